@@ -1,0 +1,126 @@
+"""The plan file (``laserfold.plan/1``): what the controller executes, as DESIGN.md fixes it.
+
+A plan is an ordered list of cut, fold and delay commands on the plan's own timeline, each with
+the predicted sheet maximum at its end, together with everything needed to re-check and re-run
+it: the net, the material and machine profiles, and the thermal grid the predictions used.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, ValidationError
+
+from .errors import InputError
+from .netfile import Net
+from .profiles import Machine, Material
+from .schema import FiniteFloat, Point2, Segment2, StrictModel, describe_validation_error
+
+PLAN_FORMAT = "laserfold.plan/1"
+
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+
+class _Timed(StrictModel):
+    index: int = Field(ge=0)
+    start_s: NonNegative
+    duration_s: NonNegative
+    #: the sheet's maximum temperature at the end of this command (°C)
+    predicted_max_c: FiniteFloat
+
+
+class CutCommand(_Timed):
+    op: Literal["cut"] = "cut"
+    cut: int = Field(ge=0)
+    segment: Segment2
+    power_w: Positive
+    speed_mm_s: Positive
+
+
+class FoldCommand(_Timed):
+    op: Literal["fold"] = "fold"
+    crease: int = Field(ge=0)
+    segment: Segment2
+    power_w: Positive
+    speed_mm_s: Positive
+    #: fold angle this pass adds (rad, signed like the crease's target)
+    angle_delta: FiniteFloat
+
+
+class DelayCommand(_Timed):
+    op: Literal["delay"] = "delay"
+    seconds: NonNegative
+
+
+Command = Annotated[CutCommand | FoldCommand | DelayCommand, Field(discriminator="op")]
+
+
+class ThermalGridSpec(StrictModel):
+    #: lower-left corner of the lower-left cell (mm)
+    origin_mm: Point2
+    cell_mm: Positive
+    #: [ny, nx]
+    shape: tuple[Annotated[int, Field(ge=1, le=4096)], Annotated[int, Field(ge=1, le=4096)]]
+
+
+class PlanSummary(StrictModel):
+    fabrication_time_s: NonNegative
+    #: the paper's measure: fabrication time converted to radians at the fold rate
+    path_length_rad: NonNegative
+    peak_temp_c: FiniteFloat
+    #: time average of the sheet maximum
+    avg_max_temp_c: FiniteFloat
+    planning_time_s: NonNegative
+    cuts: int = Field(ge=0)
+    folds: int = Field(ge=0)
+    delays: int = Field(ge=0)
+
+
+class Plan(StrictModel):
+    format: Literal["laserfold.plan/1"] = PLAN_FORMAT
+    #: ISO 8601 creation time
+    created: str
+    #: adaptive | uniform | no-delay | …
+    strategy: str
+    #: planner parameters (search, samples, k, grid, seed, …) as given
+    parameters: dict[str, Any] = {}
+    net: Net
+    material: Material
+    machine: Machine
+    thermal: ThermalGridSpec
+    commands: list[Command]
+    summary: PlanSummary
+
+
+def load_plan(path: str | Path) -> Plan:
+    """Read and validate a plan file against the schema; problems are :class:`InputError`.
+
+    Schema validation only: the plan checker (geometry, order, limits) is a separate step.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read plan file ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: plan file is not UTF-8 text") from e
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+    except RecursionError as e:
+        raise InputError(f"{path}: JSON nested too deeply") from e
+    if not isinstance(data, dict) or data.get("format") != PLAN_FORMAT:
+        found = data.get("format") if isinstance(data, dict) else type(data).__name__
+        raise InputError(f"{path}: not a plan file (format {found!r}, expected {PLAN_FORMAT!r})")
+    try:
+        return Plan.model_validate(data)
+    except ValidationError as e:
+        raise InputError(describe_validation_error(e, str(path))) from e
+
+
+def save_plan(plan: Plan, path: str | Path) -> None:
+    Path(path).write_text(plan.model_dump_json(indent=1))

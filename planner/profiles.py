@@ -1,0 +1,131 @@
+"""Material and machine profiles: TOML files read with ``tomllib``, validated strictly.
+
+Unknown keys and out-of-range values are errors that name the key. Defaults are the paper's
+setup (100 µm stainless steel on a 20 W, 1064 nm fiber marker); where the paper is silent the
+default is documented at the field.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+from pydantic import Field, ValidationError, model_validator
+
+from .errors import InputError
+from .schema import FiniteFloat, Point2, StrictModel, describe_validation_error
+
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+class FoldCalibration(StrictModel):
+    """Fold angle reached after a number of passes, interpolated monotonically.
+
+    Default: linear from the paper's calibration (Appendix A, Fig. "fold angle vs. cycle"),
+    0° at 0 passes to 82.9° after 80 passes at 2 W and 30 mm/s.
+    """
+
+    passes: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = [0.0, 80.0]
+    angle_deg: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = [0.0, 82.9]
+
+    @model_validator(mode="after")
+    def _monotonic(self) -> FoldCalibration:
+        if len(self.passes) != len(self.angle_deg) or len(self.passes) < 2:
+            raise ValueError("fold calibration needs at least two (passes, angle_deg) points")
+        if any(b <= a for a, b in zip(self.passes, self.passes[1:], strict=False)):
+            raise ValueError("fold calibration passes must increase strictly")
+        if any(b < a for a, b in zip(self.angle_deg, self.angle_deg[1:], strict=False)):
+            raise ValueError("fold calibration angles must not decrease")
+        if self.angle_deg[-1] <= self.angle_deg[0]:
+            raise ValueError("fold calibration must gain angle with passes")
+        return self
+
+
+class Material(StrictModel):
+    """The sheet and its laser process (what passes it needs), per DESIGN.md's keys."""
+
+    name: str = "stainless-steel-100um"
+    thickness_mm: Positive = 0.1
+    conductivity_w_mk: Positive = 16.3
+    density_kg_m3: Positive = 8000.0
+    specific_heat_j_kgk: Positive = 500.0
+    #: convection coefficient to still air, applied on each face (top and bottom)
+    convection_w_m2k: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 10.0
+    #: fraction of laser power absorbed. Not in the paper; 0.35 is the order reported for
+    #: oxidised/marked stainless steel at 1064 nm (bare polished steel is nearer 0.3)
+    absorptivity: Fraction = 0.35
+    #: for the optional radiation loss; oxidised stainless steel is about 0.3-0.6
+    emissivity: Fraction = 0.4
+    ambient_c: Annotated[float, Field(ge=-50, le=100, allow_inf_nan=False)] = 25.0
+    #: process: cut passes through the sheet at cut power and speed
+    cut_power_w: Positive = 20.0
+    cut_speed_mm_s: Positive = 100.0
+    cut_passes: Annotated[int, Field(ge=1, le=1000)] = 10
+    #: process: fold passes (temperature-gradient mechanism)
+    fold_power_w: Positive = 2.0
+    fold_speed_mm_s: Positive = 30.0
+    fold_calibration: FoldCalibration = FoldCalibration()
+
+
+class Machine(StrictModel):
+    """The marker, its limits, the thermal thresholds and the attached devices."""
+
+    name: str = "fiber-marker-20w"
+    #: work area: lower-left corner and size of the galvo field on the work plane (mm)
+    work_area_origin_mm: Point2 = (0.0, 0.0)
+    work_area_size_mm: tuple[Positive, Positive] = (110.0, 110.0)
+    #: the galvo mirror position; the default is 200 mm above the work area's centre
+    galvo_position_mm: tuple[FiniteFloat, FiniteFloat, FiniteFloat] | None = None
+    max_power_w: Positive = 20.0
+    max_speed_mm_s: Positive = 2000.0
+    #: laser-off travel moves between passes
+    travel_speed_mm_s: Positive = 1000.0
+    #: GRBL $30: the S value that means full power (max_power_w)
+    spindle_max_s: Positive = 1000.0
+    #: T_u: no pass may take the sheet maximum above this (°C)
+    t_upper_c: FiniteFloat = 120.0
+    #: T_l: the paper's resume level after a pause (°C)
+    t_lower_c: FiniteFloat = 80.0
+    #: hard limit: the controller stops the job when measured or predicted exceeds it (°C)
+    t_limit_c: FiniteFloat = 145.0
+    serial_port: str = "sim://"
+    camera: str = "sim://"
+
+    @model_validator(mode="after")
+    def _thresholds(self) -> Machine:
+        if not (self.t_lower_c < self.t_upper_c < self.t_limit_c):
+            raise ValueError("thresholds must satisfy t_lower_c < t_upper_c < t_limit_c")
+        return self
+
+    @property
+    def galvo(self) -> tuple[float, float, float]:
+        if self.galvo_position_mm is not None:
+            return self.galvo_position_mm
+        (x0, y0), (w, h) = self.work_area_origin_mm, self.work_area_size_mm
+        return (x0 + w / 2, y0 + h / 2, 200.0)
+
+
+def _load_toml(path: str | Path, model: type[StrictModel], what: str) -> StrictModel:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise InputError(f"{path}: cannot read {what} profile ({e.strerror})") from e
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"{path}: not valid TOML ({e})") from e
+    try:
+        return model.model_validate(data)
+    except ValidationError as e:
+        raise InputError(describe_validation_error(e, f"{path} ({what} profile)")) from e
+
+
+def load_material(path: str | Path | None) -> Material:
+    """The material profile at ``path``, or the built-in default when ``path`` is None."""
+    return Material() if path is None else _load_toml(path, Material, "material")  # type: ignore[return-value]
+
+
+def load_machine(path: str | Path | None) -> Machine:
+    """The machine profile at ``path``, or the built-in default when ``path`` is None."""
+    return Machine() if path is None else _load_toml(path, Machine, "machine")  # type: ignore[return-value]

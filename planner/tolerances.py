@@ -1,0 +1,30 @@
+"""Every geometric and numeric tolerance of the planner, in one place.
+
+Modules import :data:`tol` and never write a literal epsilon of their own, so that a change of
+precision is one edit here. Lengths are millimetres, angles radians.
+"""
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Tolerances:
+    #: two points closer than this are the same point (mm)
+    merge_mm: float = 1e-6
+    #: faces whose normals differ by less than this are coplanar and merge into one net face (rad)
+    coplanar_rad: float = 1e-6
+    #: a fold angle closer to zero than this is a flat joint, never scanned (rad)
+    flat_angle_rad: float = 1e-6
+    #: polygons whose intersection area is below this touch but do not overlap (mm²)
+    overlap_area_mm2: float = 1e-6
+    #: folding a net to its targets must reproduce the mesh within this (mm)
+    fold_back_mm: float = 1e-6
+    #: faces closer than this count as colliding; half a 100 µm sheet on each side (mm)
+    collision_clearance_mm: float = 0.05
+    #: fold angles closer than this are the same configuration (rad)
+    angle_rad: float = 1e-9
+    #: a face with an area below this is degenerate (mm²)
+    degenerate_area_mm2: float = 1e-9
+
+
+tol = Tolerances()

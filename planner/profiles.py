@@ -69,6 +69,50 @@ class Material(StrictModel):
     fold_calibration: FoldCalibration = FoldCalibration()
 
 
+class MarkerProfile(StrictModel):
+    """How to reach the marker and how hard to drive its line."""
+
+    #: ``sim://?…``, a device path, or any pyserial URL (``socket://``, ``rfc2217://``, ``spy://``)
+    url: str = "sim://"
+    baud: Annotated[int, Field(ge=1200, le=4_000_000)] = 115200
+    #: status report polling rate (GRBL recommends at most 5 Hz)
+    status_hz: Annotated[float, Field(gt=0, le=50, allow_inf_nan=False)] = 5.0
+    #: bound on laser-on motion queued in the firmware (s): GRBL keeps the laser on when the
+    #: host disappears, so this is how long the beam can stay on after a host crash
+    max_queued_laser_s: Annotated[float, Field(gt=0, le=30, allow_inf_nan=False)] = 2.0
+
+
+class CameraProfile(StrictModel):
+    """The thermal camera and how its pixels map onto the sheet."""
+
+    #: ``sim://?…``, ``v4l2:/dev/video0``, an OpenCV index, ``replay:FILE`` or ``none``
+    url: str = "sim://"
+    frame_rate_hz: Annotated[float, Field(gt=0, le=120, allow_inf_nan=False)] = 8.7
+    #: ``centikelvin`` (Lepton/PureThermal radiometric) or ``flir_raw`` (Planck constants below)
+    encoding: str = "centikelvin"
+    #: four sheet points (mm) and the camera pixels (x, y) where they appear, for the homography
+    reference_mm: tuple[Point2, Point2, Point2, Point2] = (
+        (0.0, 0.0),
+        (110.0, 0.0),
+        (110.0, 110.0),
+        (0.0, 110.0),
+    )
+    reference_px: tuple[Point2, Point2, Point2, Point2] = (
+        (10.0, 110.0),
+        (150.0, 110.0),
+        (150.0, 10.0),
+        (10.0, 10.0),
+    )
+    #: FLIR Planck constants for ``flir_raw`` (R1, R2, B, F, O) and the object emissivity
+    planck_r1: Positive = 21106.77
+    planck_r2: Positive = 0.012545258
+    planck_b: Positive = 1501.0
+    planck_f: Positive = 1.0
+    planck_o: FiniteFloat = -7340.0
+    #: readings at or above this are saturated (FLIR ONE Pro: 150 °C)
+    saturation_c: FiniteFloat = 150.0
+
+
 class Machine(StrictModel):
     """The marker, its limits, the thermal thresholds and the attached devices."""
 
@@ -90,8 +134,8 @@ class Machine(StrictModel):
     t_lower_c: FiniteFloat = 80.0
     #: hard limit: the controller stops the job when measured or predicted exceeds it (°C)
     t_limit_c: FiniteFloat = 145.0
-    serial_port: str = "sim://"
-    camera: str = "sim://"
+    marker: MarkerProfile = MarkerProfile()
+    camera: CameraProfile = CameraProfile()
 
     @model_validator(mode="after")
     def _thresholds(self) -> Machine:

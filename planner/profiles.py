@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal
 
 from pydantic import Field, ValidationError, model_validator
 
@@ -18,6 +18,7 @@ from .schema import FiniteFloat, Point2, StrictModel, describe_validation_error
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Fraction = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+Pixels = Annotated[int, Field(ge=1, le=8192)]
 
 
 class FoldCalibration(StrictModel):
@@ -89,7 +90,10 @@ class CameraProfile(StrictModel):
     url: str = "sim://"
     frame_rate_hz: Annotated[float, Field(gt=0, le=120, allow_inf_nan=False)] = 8.7
     #: ``centikelvin`` (Lepton/PureThermal radiometric) or ``flir_raw`` (Planck constants below)
-    encoding: str = "centikelvin"
+    encoding: Literal["centikelvin", "flir_raw"] = "centikelvin"
+    #: (width, height) of the frames in pixels; ``reference_px`` are given in this image, so a
+    #: camera delivering another size would be registered wrongly (160 x 120: Lepton 3.5)
+    resolution_px: tuple[Pixels, Pixels] = (160, 120)
     #: four sheet points (mm) and the camera pixels (x, y) where they appear, for the homography
     reference_mm: tuple[Point2, Point2, Point2, Point2] = (
         (0.0, 0.0),
@@ -109,6 +113,10 @@ class CameraProfile(StrictModel):
     planck_b: Positive = 1501.0
     planck_f: Positive = 1.0
     planck_o: FiniteFloat = -7340.0
+    #: object emissivity and reflected apparent temperature for ``flir_raw``; 1.0 reports the
+    #: apparent (black-body) temperature, as a Lepton in radiometric mode does
+    emissivity: Fraction = 1.0
+    reflected_c: FiniteFloat = 25.0
     #: readings at or above this are saturated (FLIR ONE Pro: 150 °C)
     saturation_c: FiniteFloat = 150.0
 

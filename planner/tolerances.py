@@ -25,6 +25,8 @@ class Tolerances:
     angle_rad: float = 1e-9
     #: a face with an area below this is degenerate (mm²)
     degenerate_area_mm2: float = 1e-9
+    #: two instants of a plan's timeline closer than this are the same instant (s)
+    timeline_s: float = 1e-6
 
 
 tol = Tolerances()

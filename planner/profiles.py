@@ -121,6 +121,23 @@ class CameraProfile(StrictModel):
     saturation_c: FiniteFloat = 150.0
 
 
+class GuardProfile(StrictModel):
+    """What the controller's guard watches while a job runs, and what it does when it trips.
+
+    The hard limit itself is the machine's ``t_limit_c``; these are the model-disagreement rule
+    and the reaction.
+    """
+
+    #: ``pause`` (hold, laser off, wait for an operator's resume) or ``abort`` (end the job)
+    action: Literal["pause", "abort"] = "pause"
+    #: measured sheet maximum above the predicted one by more than this (°C) ...
+    margin_c: Annotated[float, Field(gt=0, le=500, allow_inf_nan=False)] = 20.0
+    #: ... for this many consecutive frames means the model no longer describes the sheet
+    frames: Annotated[int, Field(ge=1, le=1000)] = 3
+    #: no camera frame for this long while the laser works trips the guard (s)
+    camera_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 2.0
+
+
 class Machine(StrictModel):
     """The marker, its limits, the thermal thresholds and the attached devices."""
 
@@ -144,6 +161,7 @@ class Machine(StrictModel):
     t_limit_c: FiniteFloat = 145.0
     marker: MarkerProfile = MarkerProfile()
     camera: CameraProfile = CameraProfile()
+    guard: GuardProfile = GuardProfile()
 
     @model_validator(mode="after")
     def _thresholds(self) -> Machine:

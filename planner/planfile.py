@@ -107,19 +107,25 @@ def load_plan(path: str | Path) -> Plan:
         raise InputError(f"{path}: cannot read plan file ({e.strerror})") from e
     except UnicodeDecodeError as e:
         raise InputError(f"{path}: plan file is not UTF-8 text") from e
+    return parse_plan(text, str(path))
+
+
+def parse_plan(text: str, source: str) -> Plan:
+    """Validate the text of a plan file (as :func:`load_plan`) that did not come from a file,
+    such as a plan submitted to the daemon; ``source`` names it in error messages."""
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
+        raise InputError(f"{source}: not valid JSON ({e.msg} at line {e.lineno})") from e
     except RecursionError as e:
-        raise InputError(f"{path}: JSON nested too deeply") from e
+        raise InputError(f"{source}: JSON nested too deeply") from e
     if not isinstance(data, dict) or data.get("format") != PLAN_FORMAT:
         found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise InputError(f"{path}: not a plan file (format {found!r}, expected {PLAN_FORMAT!r})")
+        raise InputError(f"{source}: not a plan file (format {found!r}, expected {PLAN_FORMAT!r})")
     try:
         return Plan.model_validate(data)
     except ValidationError as e:
-        raise InputError(describe_validation_error(e, str(path))) from e
+        raise InputError(describe_validation_error(e, source)) from e
 
 
 def save_plan(plan: Plan, path: str | Path) -> None:

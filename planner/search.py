@@ -1,0 +1,205 @@
+"""Shortest paths on a roadmap whose edge costs depend on how a node was reached.
+
+The thermal planner's edge cost d* is not a property of the edge: it is what the local planner
+needs from the temperature field the path arrived with. These searches therefore run over a
+directed graph with an ``evaluate(u, v, state)`` callback that returns the edge's cost, the
+state at ``v`` and a payload (the commands), and call it only when the search expands ``u``.
+
+- :func:`astar` is the paper's Algorithm 1: one label (cost, state) per node, replaced when a
+  cheaper one arrives; the heuristic must be admissible (the thermal planner's d to the goal).
+  It is optimal when the cost of the rest of a path does not depend on the state, which is not
+  the case here: a slower, cooler arrival can be cheaper later, and it is discarded.
+- :func:`exact_search` keeps every non-dominated label per node (a label-setting search), so it
+  returns the optimum whenever ``dominates(a, b)`` implies that every continuation of ``b`` is
+  at least as expensive from ``a``.
+- :func:`brute_force` evaluates every start-goal path of a DAG: the reference for tests.
+
+The searches are generic (nodes are ints, states opaque) and know nothing about heat.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
+
+S = TypeVar("S")
+
+#: ``evaluate(u, v, state_at_u) -> (cost, state_at_v, payload)``, or None when the edge is
+#: infeasible from that state (a collision, a pass that cannot stay below the limit)
+Evaluate = Callable[[int, int, S], "tuple[float, S, Any] | None"]
+
+
+@dataclass(eq=False)
+class Label(Generic[S]):
+    """A way of reaching ``node``: its cost, the state it arrives with, how it got there."""
+
+    node: int
+    cost: float
+    state: S
+    parent: Label[S] | None = None
+    payload: Any = None
+    alive: bool = True
+
+    def chain(self) -> list[Label[S]]:
+        """The labels from the start to this one."""
+        out: list[Label[S]] = []
+        cur: Label[S] | None = self
+        while cur is not None:
+            out.append(cur)
+            cur = cur.parent
+        return out[::-1]
+
+
+@dataclass
+class SearchResult(Generic[S]):
+    """The best path found: its node sequence and the labels carrying each edge's payload."""
+
+    cost: float
+    labels: list[Label[S]]
+    edges_evaluated: int = 0
+    expansions: int = 0
+    labels_kept: int = 0
+
+    @property
+    def path(self) -> list[int]:
+        return [lab.node for lab in self.labels]
+
+    @property
+    def payloads(self) -> list[Any]:
+        """One payload per edge of the path, in order."""
+        return [lab.payload for lab in self.labels[1:]]
+
+
+class NoPath(RuntimeError):
+    """The goal cannot be reached: every path has an infeasible edge."""
+
+
+class _Open(Generic[S]):
+    """Priority queue of labels by f = cost + h, ties to the deeper (costlier) label, then FIFO."""
+
+    def __init__(self) -> None:
+        self._heap: list[tuple[float, float, int, Label[S]]] = []
+        self._order = itertools.count()
+
+    def push(self, label: Label[S], h: float) -> None:
+        heapq.heappush(self._heap, (label.cost + h, -label.cost, next(self._order), label))
+
+    def pop(self) -> Iterator[Label[S]]:
+        while self._heap:
+            yield heapq.heappop(self._heap)[3]
+
+
+def astar(
+    graph: Mapping[int, Sequence[int]],
+    start: int,
+    goal: int,
+    start_state: S,
+    heuristic: Callable[[int], float],
+    evaluate: Evaluate[S],
+) -> SearchResult[S]:
+    """Algorithm 1: A* keeping one (cost, state) per node, edges evaluated on expansion."""
+    best: dict[int, Label[S]] = {start: Label(start, 0.0, start_state)}
+    closed: set[int] = set()
+    queue: _Open[S] = _Open()
+    queue.push(best[start], heuristic(start))
+    evaluated = expansions = 0
+    for label in queue.pop():
+        if not label.alive or label.node in closed:
+            continue
+        if label.node == goal:
+            return SearchResult(label.cost, label.chain(), evaluated, expansions, len(best))
+        closed.add(label.node)
+        expansions += 1
+        for succ in graph.get(label.node, ()):
+            if succ in closed:
+                continue
+            evaluated += 1
+            result = evaluate(label.node, succ, label.state)
+            if result is None:
+                continue
+            cost, state, payload = result
+            known = best.get(succ)
+            if known is not None and known.cost <= label.cost + cost:
+                continue
+            if known is not None:
+                known.alive = False
+            best[succ] = Label(succ, label.cost + cost, state, label, payload)
+            queue.push(best[succ], heuristic(succ))
+    raise NoPath(f"no feasible path from node {start} to node {goal}")
+
+
+def exact_search(
+    graph: Mapping[int, Sequence[int]],
+    start: int,
+    goal: int,
+    start_state: S,
+    heuristic: Callable[[int], float],
+    evaluate: Evaluate[S],
+    dominates: Callable[[Label[S], Label[S]], bool],
+) -> SearchResult[S]:
+    """Label-setting A*: every non-dominated label per node survives until the goal is popped.
+
+    Labels leave the queue in order of f = cost + h; with an admissible heuristic the first
+    goal label popped is optimal, because any cheaper path's labels are either still queued
+    (with a smaller f) or dominated by one that continues at least as cheaply.
+    """
+    root: Label[S] = Label(start, 0.0, start_state)
+    labels: dict[int, list[Label[S]]] = {start: [root]}
+    queue: _Open[S] = _Open()
+    queue.push(root, heuristic(start))
+    evaluated = expansions = kept = 0
+    for label in queue.pop():
+        if not label.alive:
+            continue
+        if label.node == goal:
+            return SearchResult(label.cost, label.chain(), evaluated, expansions, kept + 1)
+        expansions += 1
+        for succ in graph.get(label.node, ()):
+            evaluated += 1
+            result = evaluate(label.node, succ, label.state)
+            if result is None:
+                continue
+            cost, state, payload = result
+            new = Label(succ, label.cost + cost, state, label, payload)
+            here = labels.setdefault(succ, [])
+            if any(dominates(old, new) for old in here):
+                continue
+            for old in here:
+                if dominates(new, old):
+                    old.alive = False
+            here[:] = [old for old in here if old.alive]
+            here.append(new)
+            kept += 1
+            queue.push(new, heuristic(succ))
+    raise NoPath(f"no feasible path from node {start} to node {goal}")
+
+
+def brute_force(
+    graph: Mapping[int, Sequence[int]],
+    start: int,
+    goal: int,
+    start_state: S,
+    evaluate: Evaluate[S],
+) -> SearchResult[S]:
+    """The cheapest start-goal path by evaluating every path of a DAG (small graphs only)."""
+    best: Label[S] | None = None
+    evaluated = 0
+    stack: list[Label[S]] = [Label(start, 0.0, start_state)]
+    while stack:
+        label = stack.pop()
+        if label.node == goal:
+            if best is None or label.cost < best.cost:
+                best = label
+            continue
+        for succ in graph.get(label.node, ()):
+            evaluated += 1
+            result = evaluate(label.node, succ, label.state)
+            if result is not None:
+                cost, state, payload = result
+                stack.append(Label(succ, label.cost + cost, state, label, payload))
+    if best is None:
+        raise NoPath(f"no feasible path from node {start} to node {goal}")
+    return SearchResult(best.cost, best.chain(), evaluated, 0, 0)

@@ -1,0 +1,186 @@
+"""The generic searches against brute force on synthetic path-dependent roadmaps.
+
+The synthetic "thermal" state is a vector of independent cells that cool exponentially; an
+edge is a list of passes, each heating one cell, and its cost is the greedy minimal-wait time
+that keeps every cell at or below a limit. Cells do not exchange heat, so a cooler arrival can
+never make the rest of a path more expensive, and label dominance is exact for this model.
+"""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+
+from laserfold.planner.search import Label, NoPath, astar, brute_force, exact_search
+
+LIMIT = 1.0
+TAU = 3.0
+
+
+def run_passes(
+    temps: np.ndarray, passes: list[tuple[int, float, float]]
+) -> tuple[float, np.ndarray]:
+    """Greedy minimal waits: before each pass, cool just enough that the pass stays <= LIMIT."""
+    t = temps.copy()
+    total = 0.0
+    for cell, heat, duration in passes:
+        if t[cell] + heat > LIMIT:
+            wait = TAU * math.log(t[cell] / (LIMIT - heat))
+            t *= math.exp(-wait / TAU)
+            total += wait
+        t[cell] += heat
+        t *= math.exp(-duration / TAU)
+        total += duration
+    return total, t
+
+
+def dominates(a: Label, b: Label) -> bool:
+    if a.cost > b.cost:
+        return False
+    return bool(np.all(a.state * math.exp(-(b.cost - a.cost) / TAU) <= b.state + 1e-12))
+
+
+def random_dag(rng: random.Random, n: int, cells: int):
+    """A layered DAG with random passes per edge; node 0 is the start, n - 1 the goal."""
+    graph: dict[int, list[int]] = {u: [] for u in range(n)}
+    edges: dict[tuple[int, int], list[tuple[int, float, float]]] = {}
+    for u in range(n - 1):
+        succs = rng.sample(range(u + 1, n), k=min(3, n - 1 - u))
+        for v in succs:
+            graph[u].append(v)
+            edges[u, v] = [
+                (rng.randrange(cells), rng.uniform(0.3, 0.95), rng.uniform(0.05, 0.5))
+                for _ in range(rng.randint(1, 4))
+            ]
+    base = {e: sum(p[2] for p in ps) for e, ps in edges.items()}
+    return graph, edges, base
+
+
+def heuristic_for(graph, base, goal):
+    """The exact no-wait distance to the goal: admissible since waits only add time."""
+    h: dict[int, float] = {}
+
+    def dist(u: int) -> float:
+        if u not in h:
+            h[u] = (
+                0.0
+                if u == goal
+                else min((base[u, v] + dist(v) for v in graph[u]), default=math.inf)
+            )
+        return h[u]
+
+    for u in graph:
+        dist(u)
+    return h
+
+
+def evaluator(edges):
+    def evaluate(u, v, state):
+        cost, t = run_passes(state, edges[u, v])
+        return cost, t, (u, v)
+
+    return evaluate
+
+
+def test_exact_equals_brute_force_and_astar_never_beats_it():
+    rng = random.Random(4)
+    misses = 0
+    trials = 60
+    for _ in range(trials):
+        n, cells = rng.randint(4, 9), rng.randint(1, 3)
+        graph, edges, base = random_dag(rng, n, cells)
+        h = heuristic_for(graph, base, n - 1)
+        if math.isinf(h[0]):
+            continue
+        ev = evaluator(edges)
+        start = np.zeros(cells)
+        ref = brute_force(graph, 0, n - 1, start, ev)
+        ex = exact_search(graph, 0, n - 1, start, h.__getitem__, ev, dominates)
+        a = astar(graph, 0, n - 1, start, h.__getitem__, ev)
+        assert ex.cost == pytest.approx(ref.cost, abs=1e-9)
+        assert a.cost >= ref.cost - 1e-9
+        misses += a.cost > ref.cost + 1e-9
+        assert ex.path[0] == 0 and ex.path[-1] == n - 1
+        assert len(ex.payloads) == len(ex.path) - 1
+    # the paper's single-label A* is not optimal on path-dependent costs, and this shows it
+    assert 0 < misses < trials
+
+
+def test_astar_keeps_the_cheap_hot_arrival_and_misses_the_optimum():
+    # 0 -> 1 directly is fast but leaves cell 0 hot; 0 -> 2 -> 1 is slower and cool; the last
+    # edge 1 -> 3 heats cell 0 again and must wait for it, so the cool arrival wins overall
+    graph = {0: [1, 2], 2: [1], 1: [3], 3: []}
+    edges = {
+        (0, 1): [(0, 0.9, 0.1)],
+        (0, 2): [(1, 0.5, 0.3)],
+        (2, 1): [(0, 0.1, 0.1)],
+        (1, 3): [(0, 0.9, 0.1)],
+    }
+    base = {e: sum(p[2] for p in ps) for e, ps in edges.items()}
+    h = heuristic_for(graph, base, 3)
+    ev = evaluator(edges)
+    start = np.zeros(2)
+    ref = brute_force(graph, 0, 3, start, ev)
+    a = astar(graph, 0, 3, start, h.__getitem__, ev)
+    ex = exact_search(graph, 0, 3, start, h.__getitem__, ev, dominates)
+    assert ref.path == [0, 2, 1, 3]
+    assert ex.path == ref.path and ex.cost == pytest.approx(ref.cost)
+    assert a.path == [0, 1, 3] and a.cost > ref.cost + 1.0
+
+
+def test_astar_is_optimal_when_costs_do_not_depend_on_the_state():
+    rng = random.Random(11)
+    for _ in range(30):
+        n = rng.randint(4, 10)
+        graph, _, base = random_dag(rng, n, 1)
+        h = heuristic_for(graph, base, n - 1)
+
+        def evaluate(u, v, state):
+            return base[u, v], state, None
+
+        ref = brute_force(graph, 0, n - 1, None, evaluate)
+        a = astar(graph, 0, n - 1, None, h.__getitem__, evaluate)
+        assert a.cost == pytest.approx(ref.cost)
+
+
+def test_infeasible_edges_and_no_path():
+    graph = {0: [1, 2], 1: [3], 2: [3], 3: []}
+
+    def evaluate(u, v, state):
+        return None if (u, v) == (0, 1) else (1.0, state, (u, v))
+
+    h = {0: 0.0, 1: 0.0, 2: 0.0, 3: 0.0}
+    for search in (astar, lambda *a: exact_search(*a, lambda x, y: x.cost <= y.cost)):
+        result = search(graph, 0, 3, None, h.__getitem__, evaluate)
+        assert result.path == [0, 2, 3] and result.payloads == [(0, 2), (2, 3)]
+
+    def never(u, v, state):
+        return None
+
+    with pytest.raises(NoPath):
+        astar(graph, 0, 3, None, h.__getitem__, never)
+    with pytest.raises(NoPath):
+        brute_force(graph, 0, 3, None, never)
+
+
+def test_edges_are_evaluated_only_from_expanded_nodes():
+    # a long chain with a cheap shortcut: A* with an exact heuristic never expands the chain
+    chain = list(range(1, 20))
+    graph = {0: [1, 20], 20: [21], 21: []}
+    for u in chain:
+        graph[u] = [u + 1] if u < 19 else [21]
+    cost = {(0, 1): 5.0, (0, 20): 1.0, (20, 21): 1.0}
+    cost.update({(u, graph[u][0]): 1.0 for u in chain})
+    h = heuristic_for(graph, cost, 21)
+    calls = []
+
+    def evaluate(u, v, state):
+        calls.append((u, v))
+        return cost[u, v], state, None
+
+    result = astar(graph, 0, 21, None, h.__getitem__, evaluate)
+    assert result.path == [0, 20, 21]
+    assert set(calls) == {(0, 1), (0, 20), (20, 21)}

@@ -92,6 +92,24 @@ class _Open(Generic[S]):
             yield heapq.heappop(self._heap)[3]
 
 
+class _Expander(Generic[S]):
+    """Evaluates the edges out of a label and counts how many it evaluated."""
+
+    def __init__(self, graph: Mapping[int, Sequence[int]], evaluate: Evaluate[S]) -> None:
+        self.graph, self.evaluate, self.evaluated = graph, evaluate, 0
+
+    def __call__(self, label: Label[S], skip: set[int] | None = None) -> Iterator[Label[S]]:
+        """The labels of the feasible successors of ``label`` (not those in ``skip``)."""
+        for succ in self.graph.get(label.node, ()):
+            if skip is not None and succ in skip:
+                continue
+            self.evaluated += 1
+            result = self.evaluate(label.node, succ, label.state)
+            if result is not None:
+                cost, state, payload = result
+                yield Label(succ, label.cost + cost, state, label, payload)
+
+
 def astar(
     graph: Mapping[int, Sequence[int]],
     start: int,
@@ -105,29 +123,23 @@ def astar(
     closed: set[int] = set()
     queue: _Open[S] = _Open()
     queue.push(best[start], heuristic(start))
-    evaluated = expansions = 0
+    expand = _Expander(graph, evaluate)
+    expansions = 0
     for label in queue.pop():
         if not label.alive or label.node in closed:
             continue
         if label.node == goal:
-            return SearchResult(label.cost, label.chain(), evaluated, expansions, len(best))
+            return SearchResult(label.cost, label.chain(), expand.evaluated, expansions, len(best))
         closed.add(label.node)
         expansions += 1
-        for succ in graph.get(label.node, ()):
-            if succ in closed:
-                continue
-            evaluated += 1
-            result = evaluate(label.node, succ, label.state)
-            if result is None:
-                continue
-            cost, state, payload = result
-            known = best.get(succ)
-            if known is not None and known.cost <= label.cost + cost:
+        for new in expand(label, skip=closed):
+            known = best.get(new.node)
+            if known is not None and known.cost <= new.cost:
                 continue
             if known is not None:
                 known.alive = False
-            best[succ] = Label(succ, label.cost + cost, state, label, payload)
-            queue.push(best[succ], heuristic(succ))
+            best[new.node] = new
+            queue.push(new, heuristic(new.node))
     raise NoPath(f"no feasible path from node {start} to node {goal}")
 
 
@@ -150,21 +162,16 @@ def exact_search(
     labels: dict[int, list[Label[S]]] = {start: [root]}
     queue: _Open[S] = _Open()
     queue.push(root, heuristic(start))
-    evaluated = expansions = kept = 0
+    expand = _Expander(graph, evaluate)
+    expansions = kept = 0
     for label in queue.pop():
         if not label.alive:
             continue
         if label.node == goal:
-            return SearchResult(label.cost, label.chain(), evaluated, expansions, kept + 1)
+            return SearchResult(label.cost, label.chain(), expand.evaluated, expansions, kept + 1)
         expansions += 1
-        for succ in graph.get(label.node, ()):
-            evaluated += 1
-            result = evaluate(label.node, succ, label.state)
-            if result is None:
-                continue
-            cost, state, payload = result
-            new = Label(succ, label.cost + cost, state, label, payload)
-            here = labels.setdefault(succ, [])
+        for new in expand(label):
+            here = labels.setdefault(new.node, [])
             if any(dominates(old, new) for old in here):
                 continue
             for old in here:
@@ -173,7 +180,7 @@ def exact_search(
             here[:] = [old for old in here if old.alive]
             here.append(new)
             kept += 1
-            queue.push(new, heuristic(succ))
+            queue.push(new, heuristic(new.node))
     raise NoPath(f"no feasible path from node {start} to node {goal}")
 
 
@@ -186,7 +193,7 @@ def brute_force(
 ) -> SearchResult[S]:
     """The cheapest start-goal path by evaluating every path of a DAG (small graphs only)."""
     best: Label[S] | None = None
-    evaluated = 0
+    expand = _Expander(graph, evaluate)
     stack: list[Label[S]] = [Label(start, 0.0, start_state)]
     while stack:
         label = stack.pop()
@@ -194,12 +201,7 @@ def brute_force(
             if best is None or label.cost < best.cost:
                 best = label
             continue
-        for succ in graph.get(label.node, ()):
-            evaluated += 1
-            result = evaluate(label.node, succ, label.state)
-            if result is not None:
-                cost, state, payload = result
-                stack.append(Label(succ, label.cost + cost, state, label, payload))
+        stack.extend(expand(label))
     if best is None:
         raise NoPath(f"no feasible path from node {start} to node {goal}")
-    return SearchResult(best.cost, best.chain(), evaluated, 0, 0)
+    return SearchResult(best.cost, best.chain(), expand.evaluated, 0, 0)

@@ -138,7 +138,7 @@ def test_astar_is_optimal_when_costs_do_not_depend_on_the_state():
         graph, _, base = random_dag(rng, n, 1)
         h = heuristic_for(graph, base, n - 1)
 
-        def evaluate(u, v, state):
+        def evaluate(u, v, state, base=base):
             return base[u, v], state, None
 
         ref = brute_force(graph, 0, n - 1, None, evaluate)

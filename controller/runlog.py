@@ -1,0 +1,384 @@
+"""The run recording: one rerun ``.rrd`` file per job, written while the job runs.
+
+The recording is the whole record of a run: a review or a calibration needs nothing else, so
+the plan itself (thresholds, net, planned timeline, profiles) is stored in it as static data.
+
+Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` reads it back):
+
+- timelines ``fab_time`` (seconds of machine time since the job started) and ``command``
+  (the plan index of the command executing at that moment);
+- static: ``job`` (format, job id, dry run, start time), ``plan`` (the plan JSON),
+  ``sheet/grid`` (the thermal grid spec), ``sheet/outline`` and ``sheet/creases`` (mm);
+- ``sheet/predicted``, ``sheet/measured``, ``camera/frame``: temperature images stored as
+  uint16 centi-kelvin (0.01 K steps up to 382 °C; 0 means "no data"), half the bytes of float32
+  and what radiometric cameras deliver anyway;
+- ``temperature/max/predicted``, ``temperature/max/measured``: the sheet maximum (°C), every
+  sample; ``temperature/threshold/*``: T_u, T_l and the hard limit as lines for the viewer;
+- ``laser/path``: one line strip per pass with its power; ``events``: a text log;
+  ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
+
+Decimation keeps a 16-minute job in tens of megabytes rather than gigabytes: the scalar
+maxima keep every sample, but grids are kept at most every ``grid_interval_s`` *and* whenever a
+maximum beats every earlier one (so the hottest moment is always there, for the residual map);
+predicted and measured grids of the same instant are kept or dropped together, so the review can
+always subtract them. Camera frames (which the measured grid already summarises) are kept every
+``camera_interval_s`` and at new peaks, the folded mesh at most every ``mesh_interval_s`` and
+always its last state.
+
+rerun's batcher writes to the file every ``flush_s`` (0.2 s), so a crash loses at most that
+much; a file without the final state was not closed (crash, or still being written).
+
+Conventions for :meth:`RunLog.event`: faults at level ``ERROR`` (or ``CRITICAL``), holds at
+``WARN`` with a text starting with "hold", everything else at ``INFO``.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+import rerun as rr
+
+from laserfold.planner.errors import InputError
+from laserfold.planner.planfile import Plan
+
+RUNLOG_FORMAT = "laserfold.runlog/1"
+APPLICATION_ID = "laserfold"
+
+#: Kelvin offset of the centi-kelvin encoding; code 0 is reserved for "no data"
+KELVIN_OFFSET_C = 273.15
+_CK_MAX = 65535
+
+LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")
+
+_CUT_COLOR = (230, 60, 40)
+_FOLD_COLOR = (40, 180, 80)
+
+
+def encode_centikelvin(celsius: np.ndarray) -> np.ndarray:
+    """°C (any float array, NaN = no data) → uint16 centi-kelvin with 0 for no data.
+
+    Values are rounded to 0.01 K and clipped to the representable range (−273.14 … 382.2 °C).
+    """
+    c = np.asarray(celsius, dtype=np.float64)
+    ck = np.rint((c + KELVIN_OFFSET_C) * 100.0)
+    out = np.clip(np.nan_to_num(ck, nan=0.0), 1, _CK_MAX).astype(np.uint16)
+    out[~np.isfinite(c)] = 0
+    return out
+
+
+def decode_centikelvin(ck: np.ndarray) -> np.ndarray:
+    """uint16 centi-kelvin → float32 °C, NaN where the code is 0 (no data)."""
+    ck = np.asarray(ck)
+    out = ck.astype(np.float32) / np.float32(100.0) - np.float32(KELVIN_OFFSET_C)
+    out[ck == 0] = np.nan
+    return out
+
+
+@dataclass
+class Keyframes:
+    """Which samples of a stream to keep: one per ``interval_s``, plus every new peak.
+
+    Pure bookkeeping, separate from I/O so it can be tested on its own.
+    """
+
+    interval_s: float
+    last_t: float = -math.inf
+    peak: float = -math.inf
+
+    def due(self, t: float, value: float) -> bool:
+        """Whether the sample ``value`` at time ``t`` is kept; updates the state if so."""
+        new_peak = math.isfinite(value) and value > self.peak
+        if new_peak or t - self.last_t >= self.interval_s:
+            self.last_t = t
+            if new_peak:
+                self.peak = value
+            return True
+        return False
+
+
+class RunLog:
+    """The recording of one job. Every method is thread-safe and cheap enough to call per frame.
+
+    ``path``'s directory must exist; the file is created (or replaced) at once. Use as a context
+    manager, or call :meth:`close` with the final job state.
+    """
+
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        job_id: str,
+        plan: Plan,
+        dry_run: bool = False,
+        grid_interval_s: float = 0.5,
+        camera_interval_s: float = 2.0,
+        mesh_interval_s: float = 1.0,
+        flush_s: float = 0.2,
+    ) -> None:
+        path = Path(path)
+        if not path.parent.is_dir():
+            raise InputError(
+                f"{path}: cannot write the run log, directory {path.parent} does not exist"
+            )
+        if path.is_dir():
+            raise InputError(f"{path}: cannot write the run log, it is a directory")
+        try:
+            path.touch()
+        except OSError as e:
+            raise InputError(f"{path}: cannot write the run log ({e.strerror})") from e
+        self.path = path
+        self.job_id = job_id
+        self.plan = plan
+        self._shape = tuple(plan.thermal.shape)
+        self._lock = threading.Lock()
+        self._t = 0.0
+        self._command: int | None = None
+        self._closed = False
+        self._grid_interval_s = grid_interval_s
+        self._grid_last_t = -math.inf
+        self._grid_key_t: float | None = None
+        self._grid_peaks = {"predicted": -math.inf, "measured": -math.inf}
+        self._pending: dict[str, tuple[float, np.ndarray]] = {}
+        self._camera = Keyframes(camera_interval_s)
+        self._mesh_interval_s = mesh_interval_s
+        self._mesh_last_t = -math.inf
+        self._mesh_pending: tuple[float, int | None, np.ndarray, np.ndarray] | None = None
+        self._rec = rr.RecordingStream(
+            APPLICATION_ID,
+            recording_id=job_id,
+            batcher_config=rr.ChunkBatcherConfig(flush_tick=flush_s),
+        )
+        self._rec.save(path)
+        self._rec.send_recording_name(f"laserfold job {job_id}")
+        self._log_static(dry_run)
+        self._stamp()
+        self._log_thresholds()
+
+    # --- static content -----------------------------------------------------------------------
+    def _log_static(self, dry_run: bool) -> None:
+        plan, rec = self.plan, self._rec
+        rec.log(
+            "job",
+            rr.AnyValues(
+                format=RUNLOG_FORMAT,
+                job_id=self.job_id,
+                dry_run=bool(dry_run),
+                started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+            ),
+            static=True,
+        )
+        rec.log(
+            "plan", rr.TextDocument(plan.model_dump_json(), media_type="text/plain"), static=True
+        )
+        spec = plan.thermal
+        rec.log(
+            "sheet/grid",
+            rr.AnyValues(
+                origin_mm=list(spec.origin_mm), cell_mm=spec.cell_mm, shape=list(spec.shape)
+            ),
+            static=True,
+        )
+        outlines = [[*f.polygon, f.polygon[0]] for f in plan.net.faces]
+        rec.log("sheet/outline", rr.LineStrips2D(outlines, colors=[(160, 160, 160)]), static=True)
+        creases = plan.net.scanned_creases()
+        if creases:
+            rec.log(
+                "sheet/creases",
+                rr.LineStrips2D(
+                    [c.segment for c in creases],
+                    colors=[_FOLD_COLOR],
+                    labels=[f"crease {c.id}" for c in creases],
+                ),
+                static=True,
+            )
+        # grid cell (row, col) lies at origin + cell·(col, row): the images share the outline's mm
+        placement = rr.Transform3D(
+            translation=[spec.origin_mm[0], spec.origin_mm[1], 0.0],
+            scale=[spec.cell_mm, spec.cell_mm, 1.0],
+        )
+        ambient, limit = plan.material.ambient_c, plan.machine.t_limit_c
+        depth_range = [(ambient - 5.0 + KELVIN_OFFSET_C) * 100.0, (limit + KELVIN_OFFSET_C) * 100.0]
+        for name in ("sheet/predicted", "sheet/measured"):
+            rec.log(name, placement, static=True)
+            rec.log(
+                name, rr.DepthImage.from_fields(meter=100.0, depth_range=depth_range), static=True
+            )
+        for kind, color in (("predicted", (60, 120, 220)), ("measured", (220, 90, 40))):
+            rec.log(
+                f"temperature/max/{kind}", rr.SeriesLines(colors=[color], names=[kind]), static=True
+            )
+
+    def _log_thresholds(self) -> None:
+        m = self.plan.machine
+        for name, value in (("upper", m.t_upper_c), ("lower", m.t_lower_c), ("limit", m.t_limit_c)):
+            self._rec.log(f"temperature/threshold/{name}", rr.Scalars(value))
+
+    # --- time ---------------------------------------------------------------------------------
+    def set_time(self, fab_time_s: float, command: int | None = None) -> None:
+        """Set the moment that the following calls describe (from any thread).
+
+        ``fab_time_s`` is machine time since the job started; ``command`` the plan index now
+        executing (None keeps the previous one).
+        """
+        if not math.isfinite(fab_time_s):
+            raise ValueError(f"fab_time_s must be finite, got {fab_time_s}")
+        with self._lock:
+            self._t = float(fab_time_s)
+            if command is not None:
+                self._command = int(command)
+
+    def _stamp(self) -> None:
+        # rerun's time is per thread: stamp each log call from the shared state instead.
+        self._rec.set_time("fab_time", duration=self._t)
+        if self._command is not None:
+            self._rec.set_time("command", sequence=self._command)
+
+    # --- temperatures -------------------------------------------------------------------------
+    def predicted(self, field: np.ndarray, max_c: float) -> None:
+        """The twin's field (°C, the plan's grid shape) and the sheet maximum it predicts."""
+        self._temperature("predicted", field, max_c)
+
+    def measured(self, field: np.ndarray, max_c: float) -> None:
+        """The registered camera field (°C, NaN = no data) and its maximum (NaN when none)."""
+        self._temperature("measured", field, max_c)
+
+    def _temperature(self, kind: str, field: np.ndarray, max_c: float) -> None:
+        field = np.asarray(field)
+        if field.shape != self._shape:
+            raise ValueError(
+                f"{kind} field has shape {field.shape}, the plan's grid is {self._shape}"
+            )
+        with self._lock:
+            if self._closed:
+                return
+            self._stamp()
+            if math.isfinite(max_c):
+                self._rec.log(f"temperature/max/{kind}", rr.Scalars(float(max_c)))
+            t = self._t
+            new_peak = math.isfinite(max_c) and max_c > self._grid_peaks[kind]
+            if new_peak:
+                self._grid_peaks[kind] = float(max_c)
+            if self._grid_key_t != t and (
+                new_peak or t - self._grid_last_t >= self._grid_interval_s
+            ):
+                self._grid_key_t = self._grid_last_t = t
+            encoded = encode_centikelvin(field)
+            if self._grid_key_t != t:
+                self._pending[kind] = (t, encoded)
+                return
+            self._rec.log(f"sheet/{kind}", rr.DepthImage(encoded, meter=100.0))
+            for other, (pt, pending) in self._pending.items():
+                if pt == t and other != kind:
+                    self._rec.log(f"sheet/{other}", rr.DepthImage(pending, meter=100.0))
+            self._pending.clear()
+
+    def camera_frame(self, celsius: np.ndarray) -> None:
+        """A raw camera frame (°C, NaN for invalid pixels), kept every ``camera_interval_s``."""
+        celsius = np.asarray(celsius)
+        if celsius.ndim != 2:
+            raise ValueError(f"camera frame must be 2D, got shape {celsius.shape}")
+        with self._lock:
+            if self._closed:
+                return
+            peak = float(np.nanmax(celsius)) if np.isfinite(celsius).any() else -math.inf
+            if self._camera.due(self._t, peak):
+                self._stamp()
+                self._rec.log(
+                    "camera/frame", rr.DepthImage(encode_centikelvin(celsius), meter=100.0)
+                )
+
+    # --- laser, events, shape -----------------------------------------------------------------
+    def laser_path(self, segment: np.ndarray, power_w: float) -> None:
+        """One pass of the beam along ``segment`` ((2, 2) mm) at ``power_w``."""
+        seg = np.asarray(segment, dtype=np.float64)
+        if seg.shape != (2, 2) or not np.isfinite(seg).all():
+            raise ValueError(f"laser segment must be two finite (x, y) points, got {seg.tolist()}")
+        threshold = 0.5 * (self.plan.material.fold_power_w + self.plan.material.cut_power_w)
+        color = _CUT_COLOR if power_w >= threshold else _FOLD_COLOR
+        with self._lock:
+            if self._closed:
+                return
+            self._stamp()
+            self._rec.log(
+                "laser/path",
+                rr.LineStrips2D([seg], colors=[color], radii=[0.3]),
+                rr.AnyValues(power_w=float(power_w)),
+            )
+
+    def event(self, text: str, level: str = "INFO") -> None:
+        """A line of the event log: pass starts and ends, holds, faults, state changes."""
+        level = "WARN" if level.upper() == "WARNING" else level.upper()
+        if level not in LEVELS:
+            raise ValueError(f"event level {level!r} is not one of {', '.join(LEVELS)}")
+        with self._lock:
+            if self._closed:
+                return
+            self._stamp()
+            self._rec.log("events", rr.TextLog(text, level=level))
+
+    def folded(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+        """The current folded shape ((n, 3) mm, (m, 3) vertex indices)."""
+        v = np.asarray(vertices, dtype=np.float32)
+        f = np.asarray(faces, dtype=np.uint32)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(
+                f"folded mesh needs (n, 3) vertices and (m, 3) faces, got {v.shape}, {f.shape}"
+            )
+        with self._lock:
+            if self._closed:
+                return
+            if self._t - self._mesh_last_t >= self._mesh_interval_s:
+                self._stamp()
+                self._log_mesh(v, f)
+                self._mesh_last_t = self._t
+                self._mesh_pending = None
+            else:
+                self._mesh_pending = (self._t, self._command, v, f)
+
+    def _log_mesh(self, v: np.ndarray, f: np.ndarray) -> None:
+        self._rec.log("model/folded", rr.Mesh3D(vertex_positions=v, triangle_indices=f))
+
+    # --- the end ------------------------------------------------------------------------------
+    def close(self, state: object, reason: str = "") -> None:
+        """Record the final job state and why, then finish the file. A second call does nothing."""
+        with self._lock:
+            if self._closed:
+                return
+            if self._mesh_pending is not None:
+                t, command, v, f = self._mesh_pending
+                self._rec.set_time("fab_time", duration=t)
+                if command is not None:
+                    self._rec.set_time("command", sequence=command)
+                self._log_mesh(v, f)
+            self._stamp()
+            self._log_thresholds()
+            # a JobState enum or its string value
+            final = str(getattr(state, "value", state))
+            self._rec.log("job/final", rr.AnyValues(state=final, reason=str(reason)))
+            self._closed = True
+            self._rec.flush(timeout_sec=10.0)
+            self._rec.disconnect()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> RunLog:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        if exc is None:
+            self.close("completed")
+        else:
+            self.close("failed", f"{type(exc).__name__}: {exc}")

@@ -1,0 +1,175 @@
+"""Small plans and synthetic recordings for the run-log, review and calibration tests.
+
+The plan is built by hand (two 20 mm squares joined by one crease) so these tests do not
+depend on the planner; the synthetic run writes through the real :class:`RunLog`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from laserfold.controller.runlog import RunLog
+from laserfold.planner.netfile import Crease, Cut, Face, Net, SourceMesh
+from laserfold.planner.planfile import (
+    CutCommand,
+    DelayCommand,
+    FoldCommand,
+    Plan,
+    PlanSummary,
+    ThermalGridSpec,
+)
+from laserfold.planner.profiles import Machine, Material
+
+ROOT = [(10.0, 10.0), (30.0, 10.0), (30.0, 30.0), (10.0, 30.0)]
+CHILD = [(30.0, 10.0), (50.0, 10.0), (50.0, 30.0), (30.0, 30.0)]
+CREASE = ((30.0, 10.0), (30.0, 30.0))
+CUTS = [
+    ((10.0, 10.0), (30.0, 10.0)),
+    ((10.0, 30.0), (10.0, 10.0)),
+    ((30.0, 30.0), (10.0, 30.0)),
+    ((30.0, 10.0), (50.0, 10.0)),
+    ((50.0, 10.0), (50.0, 30.0)),
+    ((50.0, 30.0), (30.0, 30.0)),
+]
+
+
+def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0) -> Plan:
+    """Six cuts, then ``fold_passes`` fold passes on the one crease, each followed by a delay."""
+    net = Net(
+        name="two-squares",
+        faces=[Face(id=0, polygon=ROOT, parent=None), Face(id=1, polygon=CHILD, parent=0)],
+        creases=[Crease(id=0, parent=0, child=1, segment=CREASE, target_angle=1.5)],
+        cuts=[Cut(id=i, segment=s, faces=[0 if i < 3 else 1]) for i, s in enumerate(CUTS)],
+        mesh=SourceMesh(
+            vertices=[(10, 10, 0), (30, 10, 0), (30, 30, 0), (10, 30, 0), (50, 10, 0), (50, 30, 0)],
+            faces=[(0, 1, 2), (0, 2, 3), (1, 4, 5), (1, 5, 2)],
+            net_face=[0, 0, 1, 1],
+        ),
+    )
+    material, machine = Material(), Machine()
+    commands: list = []
+    t = 0.0
+    for i, seg in enumerate(CUTS):
+        d = 20.0 / material.cut_speed_mm_s
+        commands.append(
+            CutCommand(
+                index=len(commands),
+                start_s=t,
+                duration_s=d,
+                predicted_max_c=60.0 + i,
+                cut=i,
+                segment=seg,
+                power_w=material.cut_power_w,
+                speed_mm_s=material.cut_speed_mm_s,
+            )
+        )
+        t += d
+    for p in range(fold_passes):
+        d = 20.0 / material.fold_speed_mm_s
+        commands.append(
+            FoldCommand(
+                index=len(commands),
+                start_s=t,
+                duration_s=d,
+                predicted_max_c=70.0 + p,
+                crease=0,
+                segment=CREASE,
+                power_w=material.fold_power_w,
+                speed_mm_s=material.fold_speed_mm_s,
+                angle_delta=1.5 / fold_passes,
+            )
+        )
+        t += d
+        commands.append(
+            DelayCommand(
+                index=len(commands),
+                start_s=t,
+                duration_s=delay_s,
+                predicted_max_c=40.0,
+                seconds=delay_s,
+            )
+        )
+        t += delay_s
+    return Plan(
+        created="2026-12-12T12:00:00+00:00",
+        strategy="uniform",
+        net=net,
+        material=material,
+        machine=machine,
+        thermal=ThermalGridSpec(origin_mm=(5.0, 5.0), cell_mm=1.0, shape=(30, 50)),
+        commands=commands,
+        summary=PlanSummary(
+            fabrication_time_s=t,
+            path_length_rad=1.5,
+            peak_temp_c=75.0,
+            avg_max_temp_c=45.0,
+            planning_time_s=0.1,
+            cuts=len(CUTS),
+            folds=fold_passes,
+            delays=fold_passes,
+        ),
+    )
+
+
+def bump(plan: Plan, center: tuple[float, float], amplitude: float) -> np.ndarray:
+    """A Gaussian hot spot of ``amplitude`` K over ambient at ``center`` (mm) on the plan's grid."""
+    spec = plan.thermal
+    ny, nx = spec.shape
+    x = spec.origin_mm[0] + (np.arange(nx) + 0.5) * spec.cell_mm
+    y = spec.origin_mm[1] + (np.arange(ny) + 0.5) * spec.cell_mm
+    r2 = (x[None, :] - center[0]) ** 2 + (y[:, None] - center[1]) ** 2
+    return plan.material.ambient_c + amplitude * np.exp(-r2 / 18.0)
+
+
+def write_synthetic_run(
+    path: Path,
+    plan: Plan,
+    *,
+    frame_hz: float = 8.0,
+    measured_offset_c: float = 2.0,
+    stop_after: int | None = None,
+    close: bool = True,
+) -> RunLog:
+    """A run of ``plan`` through :class:`RunLog` with made-up but exactly known temperatures.
+
+    The predicted sheet maximum is a hot spot at the active segment's midpoint, 50 K over
+    ambient during a pass, decaying after it; measured is predicted plus ``measured_offset_c``
+    everywhere. With ``stop_after`` the run faults after that command index.
+    """
+    log = RunLog(path, job_id="test-job", plan=plan, grid_interval_s=0.5)
+    t = 0.0
+    last_center = (30.0, 20.0)
+    stopped = None
+    for cmd in plan.commands:
+        log.set_time(t, cmd.index)
+        if cmd.op != "delay":
+            log.event(f"pass start {cmd.index}")
+            log.laser_path(np.asarray(cmd.segment), cmd.power_w)
+            (x0, y0), (x1, y1) = cmd.segment
+            last_center = ((x0 + x1) / 2, (y0 + y1) / 2)
+        steps = max(1, int(round(cmd.duration_s * frame_hz)))
+        for k in range(steps):
+            tk = t + (k + 1) * cmd.duration_s / steps
+            amp = 50.0 if cmd.op != "delay" else 50.0 * np.exp(-(tk - t) / 0.5)
+            field = bump(plan, last_center, amp)
+            log.set_time(tk)
+            log.predicted(field, float(field.max()))
+            meas = field + measured_offset_c
+            log.measured(meas, float(meas.max()))
+            log.camera_frame(np.full((12, 16), float(meas.max()), dtype=np.float32))
+        t += cmd.duration_s
+        if cmd.op != "delay":
+            log.event(f"pass end {cmd.index}")
+        if stop_after is not None and cmd.index >= stop_after:
+            stopped = cmd.index
+            break
+    log.folded(np.asarray(plan.net.mesh.vertices, float), np.asarray(plan.net.mesh.faces))
+    if stopped is not None:
+        log.event(f"ALARM:3 reset while in motion at command {stopped}", level="ERROR")
+        if close:
+            log.close("failed", "marker alarm 3")
+    elif close:
+        log.close("completed")
+    return log

@@ -184,3 +184,94 @@ def test_edges_are_evaluated_only_from_expanded_nodes():
     result = astar(graph, 0, 21, None, h.__getitem__, evaluate)
     assert result.path == [0, 20, 21]
     assert set(calls) == {(0, 1), (0, 20), (20, 21)}
+
+
+# --- configuration space and roadmap on the hand-made net of test_plan_check ---------------
+
+
+def hand_space():
+    from test_plan_check import FOLD_PASSES, make_net
+
+    from laserfold.planner.configuration import ConfigurationSpace
+
+    net = make_net()
+    scanned = net.scanned_creases()
+    return ConfigurationSpace(
+        net,
+        {c.id: [c.target_angle / FOLD_PASSES] * FOLD_PASSES for c in scanned},
+        {c.id: math.dist(*c.segment) / 30.0 for c in scanned},
+        {c.id: 10 * math.dist(*c.segment) / 100.0 for c in net.cuts},
+    )
+
+
+def test_workplane_rule_cut_sets_and_angles():
+    space = hand_space()
+    assert [c.id for c in space.creases] == [0, 1, 2]  # crease 3 is flat
+    i0, i1, i2 = (space.index[c] for c in (0, 1, 2))
+    p = space.start()
+    assert space.valid(p) and space.valid(space.goal())
+    assert space.eligible(p, i1) and space.eligible(p, i2) and not space.eligible(p, i0)
+    p[i0] = 1  # crease 0 started while crease 1 (below it) is flat: not in the work plane
+    assert not space.valid(p)
+    p[i1] = 3
+    assert space.valid(p) and not space.eligible(p, i1)
+    assert space.cuts_done(space.start()) == frozenset()
+    assert space.cuts_done(p) == {0, 1, 2, 3, 4}
+    assert space.final_cuts == {8, 9, 10, 11}
+    assert space.cuts_done(space.goal()) == frozenset(range(12))
+    np.testing.assert_allclose(space.angles(space.goal()), [0.5, 0.3, 0.4, 0.0])
+    np.testing.assert_allclose(space.angles(p), [0.5 / 3, 0.3, 0.0, 0.0])
+
+
+def test_metric_is_additive_and_one_way():
+    space = hand_space()
+    rng = np.random.default_rng(0)
+    from laserfold.planner.roadmap import schedule_samples
+
+    chain = [space.start(), *schedule_samples(space, rng, 5), space.goal()]
+    assert all(space.valid(p) for p in chain)
+    for a, b, c in zip(chain, chain[1:], chain[2:], strict=False):
+        assert space.leq(a, b) and space.leq(b, c)
+        assert space.distance(a, c) == pytest.approx(space.distance(a, b) + space.distance(b, c))
+        if not np.array_equal(a, b):
+            assert space.distance(b, a) == math.inf
+    total_folds = sum(3 * math.dist(*c.segment) / 30.0 for c in space.creases)
+    total_cuts = sum(space.cut_seconds.values())
+    assert space.distance(space.start(), space.goal()) == pytest.approx(total_folds + total_cuts)
+
+
+def test_roadmap_is_seeded_forward_and_connected():
+    from laserfold.planner.roadmap import GOAL, START, build_roadmap
+
+    space = hand_space()
+    a = build_roadmap(space, samples=12, k=4, seed=3)
+    b = build_roadmap(space, samples=12, k=4, seed=3)
+    assert a.edges == b.edges and all(
+        np.array_equal(x, y) for x, y in zip(a.nodes, b.nodes, strict=True)
+    )
+    assert len(a.nodes) == 14
+    assert len({tuple(p) for p in a.nodes}) == len(a.nodes)
+    for u, succs in a.edges.items():
+        for v in succs:
+            assert math.isfinite(a.distance(u, v)) and u != v
+    reach, stack = {START}, [START]
+    while stack:
+        for v in a.edges[stack.pop()]:
+            if v not in reach:
+                reach.add(v)
+                stack.append(v)
+    assert reach == set(range(len(a.nodes)))
+    for u in range(len(a.nodes)):  # every node reaches the goal
+        assert u == GOAL or a.edges[u]
+    assert a.heuristic(GOAL) == 0.0
+    assert a.heuristic(START) == pytest.approx(space.distance(space.start(), space.goal()))
+
+
+def test_roadmap_rejects_configurations_the_geometry_forbids():
+    from laserfold.planner.roadmap import build_roadmap
+
+    space = hand_space()
+    i2 = space.index[2]
+    roadmap = build_roadmap(space, samples=8, k=3, seed=1, valid=lambda p: p[i2] == 0)
+    assert len(roadmap.nodes) > 2
+    assert all(p[i2] == 0 for p in roadmap.nodes[2:])

@@ -114,13 +114,15 @@ def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0) -> Plan:
 
 
 def bump(plan: Plan, center: tuple[float, float], amplitude: float) -> np.ndarray:
-    """A Gaussian hot spot of ``amplitude`` K over ambient at ``center`` (mm) on the plan's grid."""
+    """A Gaussian hot spot at ``center`` (mm) on the plan's grid, exactly ``amplitude`` K over
+    ambient at its hottest cell."""
     spec = plan.thermal
     ny, nx = spec.shape
     x = spec.origin_mm[0] + (np.arange(nx) + 0.5) * spec.cell_mm
     y = spec.origin_mm[1] + (np.arange(ny) + 0.5) * spec.cell_mm
     r2 = (x[None, :] - center[0]) ** 2 + (y[:, None] - center[1]) ** 2
-    return plan.material.ambient_c + amplitude * np.exp(-r2 / 18.0)
+    g = np.exp(-r2 / 18.0)
+    return plan.material.ambient_c + amplitude * g / g.max()
 
 
 def write_synthetic_run(

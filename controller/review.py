@@ -1,0 +1,343 @@
+"""Post-run thermal review: what the part saw against what the plan and the twin promised.
+
+Pure computation on a decoded :class:`~laserfold.controller.rrd_read.Recording`; plotting and
+HTML live in :mod:`review_report`, the command in :mod:`cli_review`.
+
+Definitions (so the numbers can be checked by hand):
+
+- *planned time* is the plan's own fabrication time; *actual time* the last moment recorded.
+- *peak* and *time-averaged maximum* are over the sheet-maximum series (trapezoidal average
+  over each series' own samples).
+- *RMSE / bias of the maximum*: measured minus predicted sheet maximum, predicted interpolated
+  linearly at each measured sample; samples at or above the camera's saturation level are left
+  out (a saturated reading is a lower bound, not a measurement) and counted.
+- *seconds above T_u*: sample-and-hold time with the maximum above ``t_upper_c``, from the
+  measurement when there is one, else from the prediction.
+- *per crease / per cut peak*: the highest sheet maximum while that crease's (cut's) passes ran,
+  from the samples tagged with those commands. The hottest spot during a pass is under or near
+  the beam, so this is the temperature the crease saw, with full time resolution (grids are
+  decimated, scalars are not).
+- *hottest moment*: the recorded instant with both grids whose measured maximum is highest
+  (else the predicted one); its residual map is measured − predicted.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .rrd_read import Recording, Series
+
+FAULT_LEVELS = ("ERROR", "CRITICAL")
+
+
+@dataclass(frozen=True)
+class PartPeak:
+    """The peaks of one crease or cut."""
+
+    id: int
+    passes_planned: int
+    passes_run: int
+    #: the plan's own prediction (the highest ``predicted_max_c`` of its commands)
+    planned_peak_c: float
+    #: the twin's prediction for the run as it happened
+    predicted_peak_c: float | None
+    measured_peak_c: float | None
+
+
+@dataclass(frozen=True)
+class Hottest:
+    t: float
+    command: int
+    measured_max_c: float | None
+    predicted_max_c: float
+    residual_mean_c: float | None
+    residual_max_abs_c: float | None
+    #: (ny, nx) measured − predicted (°C), NaN where nothing was measured; not in the JSON
+    residual: np.ndarray | None = field(default=None, repr=False)
+    predicted: np.ndarray | None = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class Review:
+    job_id: str
+    dry_run: bool
+    completed: bool
+    final_state: str | None
+    final_reason: str
+    planned_time_s: float
+    actual_time_s: float
+    #: plan time up to the end of the last command that ran (equals planned time when complete)
+    planned_time_to_stop_s: float
+    commands_total: int
+    commands_run: int
+    #: where the run stopped when it did not complete: {command, op, crease|cut, t}
+    stopped_at: dict[str, Any] | None
+    planned_peak_c: float
+    predicted_peak_c: float | None
+    measured_peak_c: float | None
+    predicted_avg_max_c: float | None
+    measured_avg_max_c: float | None
+    rmse_max_c: float | None
+    bias_max_c: float | None
+    max_samples_compared: int
+    saturated_samples: int
+    #: RMSE of measured − predicted over every valid cell of the paired grids
+    rmse_field_c: float | None
+    seconds_above_t_upper: float
+    seconds_above_t_upper_predicted: float
+    seconds_above_t_upper_measured: float | None
+    t_upper_c: float
+    t_lower_c: float
+    t_limit_c: float
+    per_crease: list[PartPeak]
+    per_cut: list[PartPeak]
+    faults: list[dict[str, Any]]
+    holds: list[dict[str, Any]]
+    warnings: list[dict[str, Any]]
+    hottest: Hottest | None
+    problems: list[str]
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``--json`` object: plain numbers, lists and strings (no arrays)."""
+        out = asdict(self)
+        if self.hottest is not None:
+            out["hottest"] = {
+                k: v for k, v in out["hottest"].items() if k not in ("residual", "predicted")
+            }
+        return out
+
+
+# --- pure helpers ---------------------------------------------------------------------------
+def time_average(series: Series) -> float | None:
+    """Trapezoidal time average of a series; its single value when it has one sample."""
+    if len(series) == 0:
+        return None
+    if len(series) == 1 or series.t[-1] <= series.t[0]:
+        return float(series.value.mean())
+    return float(np.trapezoid(series.value, series.t) / (series.t[-1] - series.t[0]))
+
+
+def seconds_above(series: Series, threshold: float, end_s: float) -> float:
+    """Sample-and-hold time (s) with the value above ``threshold``; the last sample holds to
+    ``end_s``."""
+    if len(series) == 0:
+        return 0.0
+    t_next = np.append(series.t[1:], max(end_s, series.t[-1]))
+    return float(np.sum((t_next - series.t)[series.value > threshold]))
+
+
+def max_residuals(
+    predicted: Series, measured: Series, saturation_c: float
+) -> tuple[np.ndarray, int]:
+    """Measured − predicted maximum at each usable measured sample, and how many saturated.
+
+    Measured samples outside the predicted series' time span are not compared.
+    """
+    if len(predicted) == 0 or len(measured) == 0:
+        return np.zeros(0), 0
+    inside = (measured.t >= predicted.t[0]) & (measured.t <= predicted.t[-1])
+    saturated = measured.value >= saturation_c
+    use = inside & ~saturated
+    pred = np.interp(measured.t[use], predicted.t, predicted.value)
+    return measured.value[use] - pred, int(np.sum(inside & saturated))
+
+
+def command_starts(rec: Recording) -> dict[int, float]:
+    """The actual start time of every command that ran: the earliest moment anything was
+    recorded under its index (pass, event or sample)."""
+    starts: dict[int, float] = {}
+
+    def see(command: int, t: float) -> None:
+        if command >= 0 and (command not in starts or t < starts[command]):
+            starts[command] = t
+
+    for p in rec.passes:
+        see(p.command, p.t)
+    for e in rec.events:
+        see(e.command, e.t)
+    for s in (rec.predicted_max, rec.measured_max):
+        if len(s):
+            commands, first = np.unique(s.command, return_index=True)
+            for c, i in zip(commands, first, strict=True):
+                see(int(c), float(s.t[i]))
+    return dict(sorted(starts.items()))
+
+
+def _peak_by_command(series: Series, commands: set[int]) -> float | None:
+    if not commands or len(series) == 0:
+        return None
+    mask = np.isin(series.command, list(commands))
+    return float(series.value[mask].max()) if mask.any() else None
+
+
+def _part_peaks(rec: Recording, kind: str, ran: set[int]) -> list[PartPeak]:
+    by_part: dict[int, list[Any]] = {}
+    for cmd in rec.plan.commands:
+        if cmd.op == kind:
+            by_part.setdefault(cmd.crease if kind == "fold" else cmd.cut, []).append(cmd)  # type: ignore[union-attr]
+    out = []
+    for part, cmds in sorted(by_part.items()):
+        indices = {c.index for c in cmds}
+        out.append(
+            PartPeak(
+                id=part,
+                passes_planned=len(cmds),
+                passes_run=len(indices & ran),
+                planned_peak_c=max(c.predicted_max_c for c in cmds),
+                predicted_peak_c=_peak_by_command(rec.predicted_max, indices),
+                measured_peak_c=_peak_by_command(rec.measured_max, indices),
+            )
+        )
+    return out
+
+
+def _hottest(rec: Recording) -> Hottest | None:
+    pred, meas = rec.predicted, rec.measured
+    if len(pred) == 0:
+        return None
+    common, ip, im = np.intersect1d(pred.t, meas.t, return_indices=True)
+    if len(common):
+        with np.errstate(all="ignore"):
+            meas_max = np.array(
+                [np.nanmax(f) if np.isfinite(f).any() else -np.inf for f in meas.fields[im]]
+            )
+        if np.isfinite(meas_max).any():
+            k = int(np.argmax(meas_max))
+            p_field, m_field = pred.fields[ip[k]], meas.fields[im[k]]
+            residual = m_field - p_field
+            valid = np.isfinite(residual)
+            return Hottest(
+                t=float(common[k]),
+                command=int(pred.command[ip[k]]),
+                measured_max_c=float(meas_max[k]),
+                predicted_max_c=float(np.nanmax(p_field)),
+                residual_mean_c=float(residual[valid].mean()) if valid.any() else None,
+                residual_max_abs_c=float(np.abs(residual[valid]).max()) if valid.any() else None,
+                residual=residual,
+                predicted=p_field,
+            )
+    k = int(np.argmax([np.nanmax(f) for f in pred.fields]))
+    return Hottest(
+        t=float(pred.t[k]),
+        command=int(pred.command[k]),
+        measured_max_c=None,
+        predicted_max_c=float(np.nanmax(pred.fields[k])),
+        residual_mean_c=None,
+        residual_max_abs_c=None,
+        residual=None,
+        predicted=pred.fields[k],
+    )
+
+
+def _field_rmse(rec: Recording) -> float | None:
+    _, ip, im = np.intersect1d(rec.predicted.t, rec.measured.t, return_indices=True)
+    if not len(ip):
+        return None
+    diff = rec.measured.fields[im] - rec.predicted.fields[ip]
+    valid = np.isfinite(diff)
+    return float(np.sqrt(np.mean(diff[valid] ** 2))) if valid.any() else None
+
+
+def _event_dict(e: Any) -> dict[str, Any]:
+    return {"t": e.t, "command": e.command, "level": e.level, "text": e.text}
+
+
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+# --- the review -----------------------------------------------------------------------------
+def review(rec: Recording) -> Review:
+    """All the numbers of a post-run review of ``rec``."""
+    plan, machine = rec.plan, rec.plan.machine
+    starts = command_starts(rec)
+    ran = set(starts)
+    by_index = {c.index: c for c in plan.commands}
+    last = max(ran) if ran else None
+    completed = rec.final_state == "completed"
+
+    stopped_at = None
+    if not completed:
+        stopped_at = {"command": last, "t": rec.end_time_s}
+        if last is not None and last in by_index:
+            cmd = by_index[last]
+            stopped_at["op"] = cmd.op
+            if cmd.op == "fold":
+                stopped_at["crease"] = cmd.crease
+            elif cmd.op == "cut":
+                stopped_at["cut"] = cmd.cut
+    planned_to_stop = (
+        plan.summary.fabrication_time_s
+        if completed or last is None or last not in by_index
+        else by_index[last].start_s + by_index[last].duration_s
+    )
+
+    residuals, saturated = max_residuals(
+        rec.predicted_max, rec.measured_max, machine.camera.saturation_c
+    )
+    above_pred = seconds_above(rec.predicted_max, machine.t_upper_c, rec.end_time_s)
+    above_meas = (
+        seconds_above(rec.measured_max, machine.t_upper_c, rec.end_time_s)
+        if len(rec.measured_max)
+        else None
+    )
+    faults = [_event_dict(e) for e in rec.events if e.level in FAULT_LEVELS]
+    holds = [
+        _event_dict(e)
+        for e in rec.events
+        if e.level == "WARN" and e.text.lower().startswith("hold")
+    ]
+    warns = [_event_dict(e) for e in rec.events if e.level == "WARN" and e not in holds]
+    if rec.final_state in ("failed", "aborted", "interrupted") and not faults:
+        faults.append(
+            {
+                "t": rec.end_time_s,
+                "command": last,
+                "level": "ERROR",
+                "text": f"job {rec.final_state}: {rec.final_reason}".rstrip(": "),
+            }
+        )
+    problems = list(rec.problems)
+    if len(rec.measured_max) == 0:
+        problems.append("no measured temperatures (no camera): measured figures are absent")
+
+    return Review(
+        job_id=rec.job_id,
+        dry_run=rec.dry_run,
+        completed=completed,
+        final_state=rec.final_state,
+        final_reason=rec.final_reason,
+        planned_time_s=plan.summary.fabrication_time_s,
+        actual_time_s=rec.end_time_s,
+        planned_time_to_stop_s=planned_to_stop,
+        commands_total=len(plan.commands),
+        commands_run=len(ran),
+        stopped_at=stopped_at,
+        planned_peak_c=plan.summary.peak_temp_c,
+        predicted_peak_c=float(rec.predicted_max.value.max()) if len(rec.predicted_max) else None,
+        measured_peak_c=float(rec.measured_max.value.max()) if len(rec.measured_max) else None,
+        predicted_avg_max_c=time_average(rec.predicted_max),
+        measured_avg_max_c=time_average(rec.measured_max),
+        rmse_max_c=float(np.sqrt(np.mean(residuals**2))) if len(residuals) else None,
+        bias_max_c=float(residuals.mean()) if len(residuals) else None,
+        max_samples_compared=len(residuals),
+        saturated_samples=saturated,
+        rmse_field_c=_finite_or_none(_field_rmse(rec)),
+        seconds_above_t_upper=above_meas if above_meas is not None else above_pred,
+        seconds_above_t_upper_predicted=above_pred,
+        seconds_above_t_upper_measured=above_meas,
+        t_upper_c=machine.t_upper_c,
+        t_lower_c=machine.t_lower_c,
+        t_limit_c=machine.t_limit_c,
+        per_crease=_part_peaks(rec, "fold", ran),
+        per_cut=_part_peaks(rec, "cut", ran),
+        faults=faults,
+        holds=holds,
+        warnings=warns,
+        hottest=_hottest(rec),
+        problems=problems,
+    )

@@ -248,6 +248,16 @@ class Journal:
                     (max(indices), job_id),
                 )
 
+    def unsend(self, job_id: int, indices: list[int]) -> None:
+        """Forget ``sent`` records of commands known not to have run (the firmware was reset
+        before they started), so that a resume sends them."""
+        with self._tx() as db:
+            for index in indices:
+                db.execute(
+                    "DELETE FROM executed WHERE job_id = ? AND idx = ? AND status = 'sent'",
+                    (job_id, index),
+                )
+
     def executed(self, job_id: int) -> list[Executed]:
         with self._lock:
             rows = self._db.execute(

@@ -1,0 +1,701 @@
+"""GRBL 1.1 laser marker over pyserial: character-counting streaming with the laser kept on a leash.
+
+How it streams (gnea/grbl ``doc/markdown/interface.md``): every byte of every line in flight,
+the ``\\n`` included, is counted until its ``ok`` / ``error:N`` comes back, and the count never
+exceeds the receive buffer ``$I`` reported (less the one slot GRBL's ring buffer keeps empty).
+Lines end in ``\\n`` only: ``\\r\\n`` would earn two ``ok`` and break the count.
+
+What ``ok`` does not tell: it means "in the planner", not "done". Execution is read from status
+reports polled at ``status_hz`` of the clock: the number of used planner blocks (``Bf:``, which
+connect switches on through ``$10`` when it is off) says how many accepted motions are still
+queued, and the reported position dates the motion that is running. From those the driver dates
+when each block started and finished, in ``clock()`` seconds.
+
+Safety, because GRBL keeps a laser on when the host disappears:
+
+- at most ``max_queued_laser_s`` of laser-on motion is ever sent and not yet known to be done;
+  a line that alone exceeds the bound is refused at :meth:`submit`;
+- hold, resume and the emergency stop (soft reset 0x18, which turns the beam off) go on the wire
+  at once from the calling thread, and nothing queued is written after an emergency stop;
+- every fault (alarm, error, unexpected reset, garbage, silence, lost line) is one path: soft
+  reset, drop the queue, a FAULT event, and :class:`MarkerError` carrying the last 200 lines
+  sent and received on every later call.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import serial
+
+from .gcode import Action, GcodeError, ModalState, dwell_duration, interpret, line_number
+from .grbl_protocol import (
+    CYCLE_START,
+    FEED_HOLD,
+    REALTIME_BYTES,
+    SOFT_RESET,
+    STATUS_QUERY,
+    BuildInfo,
+    Kind,
+    ProtocolError,
+    StatusReport,
+    banner_version,
+    classify,
+    describe_alarm,
+    describe_error,
+    parse_build_info,
+    parse_setting,
+    parse_status,
+)
+from .interfaces import (
+    Marker,
+    MarkerBlock,
+    MarkerError,
+    MarkerEvent,
+    MarkerEventKind,
+    MarkerInfo,
+    MarkerStatus,
+)
+
+_REALTIME_NAMES = {
+    SOFT_RESET: "<0x18 soft reset>",
+    FEED_HOLD: "! (hold)",
+    CYCLE_START: "~ (resume)",
+}
+
+
+@dataclass
+class _Block:
+    """Execution tracking of one submitted block."""
+
+    tag: int
+    lines: int
+    motions: list[int] = field(default_factory=list)
+    acked: int = 0
+    #: clock time at which the last dwell line of the block was answered (its end)
+    dwell_end: float | None = None
+    dwell_s: float = 0.0
+    last_ack: float | None = None
+    started: float | None = None
+    finished: float | None = None
+
+
+@dataclass
+class _Line:
+    data: bytes
+    block: _Block
+    action: Action
+    motion: int | None
+    laser_s: float
+
+
+@dataclass
+class _Motion:
+    start: tuple[float, float, float]
+    end: tuple[float, float, float]
+    duration_s: float
+    laser_s: float
+    acked_at: float | None = None
+    started: float | None = None
+    finished: float | None = None
+
+
+class GrblMarker(Marker):
+    """A GRBL 1.1 controller in laser mode at ``url`` (device path or any pyserial URL)."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        clock: Callable[[], float] = time.monotonic,
+        baud: int = 115200,
+        status_hz: float = 5.0,
+        max_queued_laser_s: float = 2.0,
+        send_response: bool = False,
+        line_numbers: bool = True,
+        expect_settings: Mapping[int, float] | None = None,
+        connect_timeout_s: float = 5.0,
+        stall_timeout_s: float = 2.0,
+        traffic_lines: int = 200,
+    ) -> None:
+        if not (status_hz > 0 and max_queued_laser_s > 0 and stall_timeout_s > 0):
+            raise ValueError("status_hz, max_queued_laser_s and stall_timeout_s must be positive")
+        self.url = url
+        self._clock = clock
+        self._baud = baud
+        self._poll_s = 1.0 / status_hz
+        self.max_queued_laser_s = max_queued_laser_s
+        self._send_response = send_response
+        self._line_numbers = line_numbers
+        self._expect = dict(expect_settings or {})
+        self._connect_timeout_s = connect_timeout_s
+        self._stall_timeout_s = stall_timeout_s
+        self._traffic: deque[str] = deque(maxlen=traffic_lines)
+        self._lock = threading.RLock()
+        self._write_lock = threading.Lock()
+        self._events_ready = threading.Condition(self._lock)
+        self._port: Any = None
+        self._thread: threading.Thread | None = None
+        self._rxbuf = bytearray()
+        self._closed = False
+        self._reset_all()
+
+    def _reset_all(self) -> None:
+        self._info: MarkerInfo | None = None
+        self._fault: MarkerError | None = None
+        self._stopping = False
+        self._line_dead = False
+        self._pending: deque[_Line] = deque()
+        self._in_flight: deque[_Line] = deque()
+        self._in_flight_bytes = 0
+        self._queued_laser_s = 0.0
+        self._lit: deque[_Line] = deque()
+        self._blocks: deque[_Block] = deque()
+        self._motions: list[_Motion] = []
+        self._acked_motions = 0
+        self._done = 0
+        self._events: list[MarkerEvent] = []
+        self._status: MarkerStatus | None = None
+        self._state = ""
+        self._held = False
+        self._wco = (0.0, 0.0, 0.0)
+        self._modal = ModalState()
+        self._last_report_t: float | None = None
+        self._last_finish = -math.inf
+        self._next_poll = 0.0
+        self._last_rx_real = time.monotonic()
+        self._rx_limit = 127
+        self._planner_blocks = 15
+        self._rapid_mm_s = 1000.0
+        self._steps = (1000.0, 1000.0, 1000.0)
+
+    # --- the Marker interface ---------------------------------------------------------------
+    def connect(self, *, unlock_alarm: bool = False) -> MarkerInfo:
+        """Reset the controller, check it (banner, ``$I``, ``$$``, laser mode) and start streaming."""
+        self._stop_thread()
+        with self._lock:
+            self._reset_all()
+            self._closed = False
+        if self._port is None:
+            try:
+                self._port = serial.serial_for_url(
+                    self.url, baudrate=self._baud, timeout=0.005, write_timeout=2.0
+                )
+            except (serial.SerialException, ValueError, OSError) as e:
+                raise MarkerError(f"cannot open marker {self.url}: {e}") from None
+        try:
+            info = self._handshake(unlock_alarm)
+        except (serial.SerialException, OSError) as e:
+            raise MarkerError(
+                f"serial line to {self.url} failed while connecting: {e}", self._traffic
+            ) from None
+        self._info = info
+        self._thread = threading.Thread(target=self._run, name="grbl-io", daemon=True)
+        self._thread.start()
+        return info
+
+    def submit(self, block: MarkerBlock) -> None:
+        """Queue a block; it is streamed in the background. Bad G-code is a ValueError."""
+        with self._lock:
+            self._check_usable()
+            if not block.lines:
+                raise ValueError(f"block {block.tag} has no lines")
+            modal, motions = self._modal, len(self._motions)
+            tracked = _Block(block.tag, len(block.lines))
+            lines: list[_Line] = []
+            new_motions: list[_Motion] = []
+            for k, text in enumerate(block.lines):
+                self._check_text(block.tag, k, text)
+                try:
+                    action, modal = interpret(text, modal)
+                except GcodeError as e:
+                    raise ValueError(f"block {block.tag} line {k} {text!r}: {e}") from None
+                laser_s = action.laser_on_s(self._rapid_mm_s)
+                if laser_s > self.max_queued_laser_s:
+                    raise ValueError(
+                        f"block {block.tag} line {k} keeps the laser on for {laser_s:.2f} s, over the "
+                        f"{self.max_queued_laser_s:g} s bound on queued laser time: split the pass"
+                    )
+                motion = None
+                if action.kind == "motion" and not action.is_empty(self._steps):
+                    motion = motions + len(new_motions)
+                    duration = action.duration_s(self._rapid_mm_s)
+                    new_motions.append(_Motion(action.start, action.end, duration, laser_s))
+                    tracked.motions.append(motion)
+                if action.kind == "dwell":
+                    tracked.dwell_s += dwell_duration(action.dwell_s)
+                prefix = f"N{line_number(block.tag, k)} " if self._line_numbers else ""
+                data = (prefix + text + "\n").encode("ascii")
+                if len(data) - 1 > 79:
+                    raise ValueError(
+                        f"block {block.tag} line {k} is longer than GRBL's 79 characters"
+                    )
+                lines.append(_Line(data, tracked, action, motion, laser_s))
+            self._modal = modal
+            self._motions.extend(new_motions)
+            self._blocks.append(tracked)
+            self._pending.extend(lines)
+
+    def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
+        with self._events_ready:
+            if not self._events and timeout_s > 0:
+                self._events_ready.wait(timeout_s)
+            out, self._events = self._events, []
+            return out
+
+    def status(self) -> MarkerStatus | None:
+        with self._lock:
+            return self._status
+
+    def hold(self) -> None:
+        """Feed hold: motion decelerates and stops; under M4 the beam goes out with it."""
+        with self._lock:
+            self._check_usable()
+        self._realtime(FEED_HOLD)
+        self._next_poll = 0.0
+
+    def resume(self) -> None:
+        with self._lock:
+            self._check_usable()
+        self._realtime(CYCLE_START)
+        self._next_poll = 0.0
+
+    def emergency_stop(self) -> None:
+        """Soft reset now, ahead of every queued line; never raises (the line may be gone)."""
+        self._stopping = True
+        try:
+            self._realtime(SOFT_RESET)
+        except (serial.SerialException, OSError, MarkerError):
+            pass
+        self._fail("emergency stop: soft reset sent, laser off", reset=False)
+
+    def shutdown(self) -> None:
+        """Laser off (soft reset), stop streaming, close the port. Idempotent, never raises."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._stopping = True
+        if self._port is not None and not self._line_dead:
+            try:
+                self._realtime(SOFT_RESET)
+            except (serial.SerialException, OSError, MarkerError):
+                pass
+        self._stop_thread()
+        if self._port is not None:
+            try:
+                self._port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._port = None
+
+    # --- extras -----------------------------------------------------------------------------
+    @property
+    def queued_laser_s(self) -> float:
+        """Laser-on seconds sent to the firmware and not yet known to be executed."""
+        with self._lock:
+            return self._queued_laser_s
+
+    @property
+    def traffic(self) -> list[str]:
+        with self._lock:
+            return list(self._traffic)
+
+    def idle(self) -> bool:
+        """Everything submitted has been reported finished."""
+        with self._lock:
+            return not self._pending and not self._in_flight and not self._blocks
+
+    # --- checks -----------------------------------------------------------------------------
+    def _check_usable(self) -> None:
+        if self._fault is not None:
+            raise MarkerError(str(self._fault), self._fault.traffic)
+        if self._info is None or self._closed:
+            raise MarkerError(f"marker {self.url} is not connected")
+
+    @staticmethod
+    def _check_text(tag: int, k: int, text: str) -> None:
+        bad = [c for c in text if not (" " <= c <= "~") or ord(c) in REALTIME_BYTES]
+        if bad:
+            raise ValueError(
+                f"block {tag} line {k} {text!r} contains {bad[0]!r}: line ends and realtime "
+                "characters (? ! ~) would break the stream"
+            )
+
+    # --- low level I/O ----------------------------------------------------------------------
+    def _note(self, direction: str, text: str) -> None:
+        with self._lock:
+            self._traffic.append(f"{direction} {text}")
+
+    def _write(self, data: bytes) -> None:
+        with self._write_lock:
+            if self._stopping and data != SOFT_RESET:
+                return
+            self._port.write(data)
+        self._note(">", data.decode("ascii").rstrip("\n"))
+
+    def _realtime(self, byte: bytes) -> None:
+        if self._port is None:
+            raise MarkerError(f"marker {self.url} is not connected")
+        with self._write_lock:
+            self._port.write(byte)
+        if byte != STATUS_QUERY:
+            self._note(">", _REALTIME_NAMES.get(byte, repr(byte)))
+        else:
+            self._note(">", "?")
+
+    def _read_lines(self) -> list[str]:
+        """Complete lines received so far (waits at most the port timeout for bytes)."""
+        data = self._port.read(max(1, self._port.in_waiting))
+        if data:
+            self._last_rx_real = time.monotonic()
+            self._rxbuf.extend(data)
+        lines = []
+        while (cut := self._rxbuf.find(b"\n")) >= 0:
+            raw = bytes(self._rxbuf[:cut]).rstrip(b"\r")
+            del self._rxbuf[: cut + 1]
+            text = raw.decode("ascii", "backslashreplace")
+            self._note("<", text)
+            lines.append(text)
+        return lines
+
+    # --- connecting (send-response, before the streaming thread runs) -----------------------
+    def _await(self, want: Callable[[str], bool], what: str) -> list[str]:
+        deadline = time.monotonic() + self._connect_timeout_s
+        seen: list[str] = []
+        while time.monotonic() < deadline:
+            for line in self._read_lines():
+                seen.append(line)
+                if want(line):
+                    return seen
+        raise MarkerError(
+            f"marker {self.url}: no {what} within {self._connect_timeout_s:g} s", self._traffic
+        )
+
+    def _exchange(self, line: str) -> list[str]:
+        """Send one line and wait for its answer (send-response); the lines before ``ok``."""
+        self._write(line.encode("ascii") + b"\n")
+        seen = self._await(
+            lambda s: s == "ok" or s.startswith(("error:", "ALARM:")), f"answer to {line}"
+        )
+        last = seen[-1]
+        if last != "ok":
+            code = int(last.split(":")[1]) if last.split(":")[1].isdigit() else -1
+            text = describe_error(code) if last.startswith("error") else describe_alarm(code)
+            raise MarkerError(f"marker refused {line!r}: {text}", self._traffic)
+        return seen[:-1]
+
+    def _handshake(self, unlock_alarm: bool) -> MarkerInfo:
+        self._port.reset_input_buffer()
+        self._rxbuf.clear()
+        self._realtime(SOFT_RESET)
+        seen = self._await(lambda s: banner_version(s) is not None, "GRBL banner after reset")
+        banner = seen[-1]
+        version = banner_version(banner)
+        if version is None or version[:2] != (1, 1):
+            raise MarkerError(
+                f"marker {self.url} runs {banner!r}; laserfold needs GRBL 1.1", self._traffic
+            )
+        build: BuildInfo = parse_build_info([s for s in self._exchange("$I") if s.startswith("[")])
+        settings = dict(
+            parse_setting(s) for s in self._exchange("$$") if s.startswith("$") and "=" in s
+        )
+        if settings.get(32) != 1:
+            raise MarkerError(
+                f"marker {self.url} is not in laser mode ($32={settings.get(32, 'missing')}); "
+                "set $32=1 so that the beam follows motion and is off on G0",
+                self._traffic,
+            )
+        for key, value in self._expect.items():
+            if not math.isclose(settings.get(key, math.nan), value, rel_tol=1e-9):
+                raise MarkerError(
+                    f"marker {self.url} has ${key}={settings.get(key, 'missing')} but the machine "
+                    f"profile expects {value:g}",
+                    self._traffic,
+                )
+        mask = int(settings.get(10, 1))
+        if not mask & 2:
+            # buffer state in status reports is how execution is dated; a one-time EEPROM write
+            self._exchange(f"$10={mask | 2}")
+            settings[10] = float(mask | 2)
+        self._planner_blocks = build.planner_blocks
+        self._rx_limit = build.rx_buffer_bytes - 1
+        self._rapid_mm_s = min(settings.get(110, 60000.0), settings.get(111, 60000.0)) / 60.0
+        self._steps = (settings.get(100, 250.0), settings.get(101, 250.0), settings.get(102, 250.0))
+        report = self._query_status()
+        if report.planner_free is None:
+            raise MarkerError(
+                f"marker {self.url} sends no buffer state (Bf:) in status reports even with "
+                f"$10={settings[10]:g}; execution cannot be tracked",
+                self._traffic,
+            )
+        if report.state == "Alarm":
+            if not unlock_alarm:
+                raise MarkerError(
+                    f"marker {self.url} is in the alarm state (position may be lost); "
+                    "check the machine, then connect with unlock to clear it ($X)",
+                    self._traffic,
+                )
+            self._exchange("$X")
+            report = self._query_status()
+        if report.state not in ("Idle", "Check"):
+            raise MarkerError(
+                f"marker {self.url} is {report.state}, not Idle, after reset", self._traffic
+            )
+        position = self._work_position(report)
+        self._modal = ModalState(position=position)
+        self._on_status(report, self._clock())
+        return MarkerInfo(banner, build.planner_blocks, build.rx_buffer_bytes, settings)
+
+    def _query_status(self) -> StatusReport:
+        self._realtime(STATUS_QUERY)
+        seen = self._await(lambda s: s.startswith("<"), "status report")
+        try:
+            return parse_status(seen[-1])
+        except ProtocolError as e:
+            raise MarkerError(f"marker {self.url}: {e}", self._traffic) from None
+
+    def _work_position(self, report: StatusReport) -> tuple[float, float, float]:
+        if report.wco is not None:
+            self._wco = (report.wco + (0.0,))[:3]
+        if report.wpos is not None:
+            return report.wpos[:3]  # type: ignore[return-value]
+        assert report.mpos is not None
+        return tuple(m - w for m, w in zip(report.mpos[:3], self._wco, strict=True))  # type: ignore[return-value]
+
+    # --- the streaming thread ---------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._closed:
+            try:
+                lines = self._read_lines()
+            except (serial.SerialException, OSError) as e:
+                self._line_dead = True
+                self._fail(f"serial line to {self.url} lost: {e}", reset=False)
+                return
+            with self._lock:
+                for line in lines:
+                    self._on_line(line)
+                if self._fault is None:
+                    self._check_stall()
+            try:
+                self._poll()
+                self._fill()
+            except (serial.SerialException, OSError) as e:
+                self._line_dead = True
+                self._fail(f"serial line to {self.url} lost: {e}", reset=False)
+                return
+
+    def _poll(self) -> None:
+        if self._clock() >= self._next_poll:
+            self._next_poll = self._clock() + self._poll_s
+            self._realtime(STATUS_QUERY)
+
+    def _check_stall(self) -> None:
+        silent = time.monotonic() - self._last_rx_real
+        if silent > self._stall_timeout_s:
+            self._fail(f"marker {self.url} stopped answering (no reply for {silent:.1f} s)")
+
+    def _fill(self) -> None:
+        """Send queued lines while the receive buffer and the laser-on bound allow."""
+        while True:
+            with self._lock:
+                if self._fault is not None or not self._pending:
+                    return
+                line = self._pending[0]
+                if self._in_flight_bytes + len(line.data) > self._rx_limit:
+                    return
+                if self._send_response and self._in_flight:
+                    return
+                if (
+                    line.laser_s > 0
+                    and self._queued_laser_s + line.laser_s > self.max_queued_laser_s + 1e-9
+                ):
+                    return
+                self._pending.popleft()
+                self._in_flight.append(line)
+                self._in_flight_bytes += len(line.data)
+                if line.laser_s > 0:
+                    self._queued_laser_s += line.laser_s
+                    if line.motion is not None:
+                        self._lit.append(line)
+            self._write(line.data)
+
+    def _on_line(self, text: str) -> None:
+        if self._fault is not None:
+            return
+        try:
+            message = classify(text)
+        except ProtocolError:
+            self._fail(f"unintelligible response from marker {self.url}: {text!r} (line noise?)")
+            return
+        now = self._clock()
+        if message.kind is Kind.OK:
+            self._on_ack(now)
+        elif message.kind is Kind.ERROR:
+            sent = self._in_flight[0] if self._in_flight else None
+            what = sent.data.decode().strip() if sent else "an unknown line"
+            tag = f" (block {sent.block.tag})" if sent else ""
+            self._fail(f"marker refused {what!r}{tag}: {describe_error(message.code or 0)}")
+        elif message.kind is Kind.ALARM:
+            self._fail(f"marker alarm: {describe_alarm(message.code or 0)}")
+        elif message.kind is Kind.BANNER:
+            self._fail(f"marker {self.url} reset unexpectedly (banner {text!r} mid-job)")
+        elif message.kind is Kind.STATUS:
+            try:
+                report = parse_status(text)
+            except ProtocolError as e:
+                self._fail(f"unintelligible status from marker {self.url}: {e}")
+                return
+            self._on_status(report, now)
+
+    def _on_ack(self, now: float) -> None:
+        if not self._in_flight:
+            self._fail(
+                f"marker {self.url} answered a line that was never sent (stream out of step)"
+            )
+            return
+        line = self._in_flight.popleft()
+        self._in_flight_bytes -= len(line.data)
+        block = line.block
+        block.acked += 1
+        block.last_ack = now
+        if line.motion is not None:
+            self._motions[line.motion].acked_at = now
+            self._acked_motions = line.motion + 1
+        elif line.action.kind == "dwell":
+            block.dwell_end = now
+        if line.motion is None and line.laser_s > 0:
+            # a lit dwell (M3) is over when it is answered
+            self._queued_laser_s = max(0.0, self._queued_laser_s - line.laser_s)
+        self._attribute(now)
+
+    def _on_status(self, report: StatusReport, now: float) -> None:
+        position = self._work_position(report)
+        state = report.state + (f":{report.substate}" if report.substate is not None else "")
+        feed = (report.feed or 0.0) / 60.0
+        self._status = MarkerStatus(state, position, feed, report.speed or 0.0, now)
+        if report.state in ("Hold", "Door") and not self._held:
+            self._held = True
+            self._emit(MarkerEventKind.HOLD, now, None, state)
+        elif report.state in ("Run", "Idle") and self._held:
+            self._held = False
+            self._emit(MarkerEventKind.RESUMED, now, None, state)
+        elif report.state == "Alarm" and self._info is not None:
+            self._fail(f"marker {self.url} is in the alarm state")
+            return
+        if report.planner_free is not None:
+            used = self._planner_blocks - report.planner_free
+            done = max(self._done, self._acked_motions - max(used, 0))
+            self._complete(done, now, position if report.state == "Run" else None)
+        self._last_report_t = now
+        self._attribute(now)
+
+    def _complete(self, done: int, now: float, position: tuple[float, float, float] | None) -> None:
+        """Motions ``[self._done, done)`` finished; date them (forward from what is known)."""
+        anchor = now
+        running = (
+            self._motions[done] if position is not None and done < self._acked_motions else None
+        )
+        if running is not None and running.started is None:
+            travelled = math.dist(position, running.start) if position else 0.0
+            speed = (
+                math.dist(running.start, running.end) / running.duration_s
+                if running.duration_s
+                else 1.0
+            )
+            floor = self._last_report_t if self._last_report_t is not None else now
+            anchor = min(max(now - travelled / speed, floor), now)
+        elif running is not None and running.started is not None:
+            anchor = running.started
+        t = self._motions[self._done - 1].finished if self._done > 0 else None
+        for k in range(self._done, done):
+            m = self._motions[k]
+            if m.started is None:
+                m.started = max(
+                    t if t is not None else -math.inf, m.acked_at if m.acked_at is not None else now
+                )
+                m.started = min(m.started, anchor)
+            m.finished = min(m.started + m.duration_s, anchor)
+            t = m.finished
+        if running is not None and running.started is None:
+            running.started = max(anchor, t) if t is not None else anchor
+        for k in range(self._done, done):
+            self._release_laser(k)
+        self._done = max(self._done, done)
+
+    def _release_laser(self, motion: int) -> None:
+        while self._lit and self._lit[0].motion is not None and self._lit[0].motion <= motion:
+            line = self._lit.popleft()
+            self._queued_laser_s = max(0.0, self._queued_laser_s - line.laser_s)
+
+    def _attribute(self, now: float) -> None:
+        """Emit STARTED / FINISHED for blocks in order, as far as the evidence goes."""
+        while self._blocks:
+            block = self._blocks[0]
+            if block.started is None:
+                start = self._block_start(block)
+                if start is None:
+                    return
+                block.started = max(start, self._last_finish)
+                self._emit(MarkerEventKind.STARTED, block.started, block.tag)
+            if block.acked < block.lines or (block.motions and block.motions[-1] >= self._done):
+                return
+            ends = [block.started]
+            if block.motions:
+                ends.append(self._motions[block.motions[-1]].finished or now)
+            if block.dwell_end is not None:
+                ends.append(block.dwell_end)
+            if not block.motions and block.dwell_end is None and block.last_ack is not None:
+                ends.append(block.last_ack)
+            block.finished = max(ends)
+            self._last_finish = block.finished
+            self._emit(MarkerEventKind.FINISHED, block.finished, block.tag)
+            self._blocks.popleft()
+
+    def _block_start(self, block: _Block) -> float | None:
+        if block.motions:
+            first = self._motions[block.motions[0]]
+            return first.started
+        if block.acked < block.lines or block.last_ack is None:
+            return None
+        if block.dwell_end is not None:
+            return block.dwell_end - block.dwell_s
+        return block.last_ack
+
+    def _emit(self, kind: MarkerEventKind, t: float, tag: int | None, detail: str = "") -> None:
+        with self._events_ready:
+            self._events.append(MarkerEvent(kind, t, tag, detail))
+            self._events_ready.notify_all()
+
+    # --- faults -----------------------------------------------------------------------------
+    def _fail(self, message: str, *, reset: bool = True) -> None:
+        """The one fault path: laser off, queue dropped, FAULT event, MarkerError from now on."""
+        with self._lock:
+            if self._fault is not None:
+                return
+            self._stopping = True
+            self._pending.clear()
+            if reset and not self._line_dead:
+                try:
+                    self._realtime(SOFT_RESET)
+                except (serial.SerialException, OSError, MarkerError):
+                    self._line_dead = True
+            self._fault = MarkerError(message, list(self._traffic))
+            self._emit(
+                MarkerEventKind.FAULT,
+                self._clock(),
+                self._blocks[0].tag if self._blocks else None,
+                message,
+            )
+
+    def _stop_thread(self) -> None:
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            self._closed = True
+            thread.join(timeout=2.0)

@@ -1,0 +1,112 @@
+"""Options of a simulated marker, read from the query of its ``sim://`` URL.
+
+Faults are named after what a user would see and are deterministic, so a test can say "the
+line drops after 40 lines" and get exactly that. Line counts are 1-based and count the G-code
+lines the device receives (``$`` system commands, as sent while connecting, do not count), so
+they mean the same whatever the driver does to set up.
+
+=============== ================================================================================
+option          meaning
+=============== ================================================================================
+time_scale      machine seconds per wall second (default 1; 20 runs a job 20× faster)
+baud            emulated line rate in bits per machine second, 10 bits a byte (default 115200)
+log             write the execution log (JSON lines) to this path
+drop_after=N    the line goes dead after the N-th G-code line (a USB cable pulled)
+stall_after=N   after the N-th line the firmware stops reading and answering (a hung link);
+                motion already queued keeps running, as on a real controller
+error_at=N      answer line N with ``error:20`` instead of executing it
+alarm_at=N      line N triggers ``ALARM:1`` (hard limit): motion stops at once, reset needed
+reset_at=N      the controller reboots on line N: motion stops, banner mid-job
+garbage=P       each byte the device sends is replaced by a random byte with probability P
+seed            seed of the garbage generator (default 0)
+laser_mode      ``$32`` at power-up (default 1; 0 makes the driver refuse the device)
+start_alarm     1: power up in the alarm state, as GRBL does with homing enabled
+=============== ================================================================================
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from urllib.parse import parse_qsl, urlsplit
+
+from laserfold.planner.errors import InputError
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    time_scale: float = 1.0
+    baud: int = 115200
+    log: str | None = None
+    drop_after: int | None = None
+    stall_after: int | None = None
+    error_at: int | None = None
+    alarm_at: int | None = None
+    reset_at: int | None = None
+    garbage: float = 0.0
+    seed: int = 0
+    laser_mode: int = 1
+    start_alarm: int = 0
+
+
+_LINE_FAULTS = ("drop_after", "stall_after", "error_at", "alarm_at", "reset_at")
+
+
+def _number(name: str, text: str, kind: type) -> float:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise InputError(
+            f"sim option {name}={text!r} is not {'an integer' if kind is int else 'a number'}"
+        ) from None
+    if not math.isfinite(value):
+        raise InputError(f"sim option {name}={text!r} must be finite")
+    return value
+
+
+def parse_query(query: str) -> SimOptions:
+    """The options in a URL query string such as ``time_scale=20&alarm_at=40``."""
+    try:
+        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
+    except ValueError:
+        raise InputError(f"malformed sim options {query!r} (expected name=value&…)") from None
+    known = {f.name for f in fields(SimOptions)}
+    values: dict[str, object] = {}
+    for name, text in pairs:
+        if name not in known:
+            raise InputError(f"unknown sim option {name!r} (known: {', '.join(sorted(known))})")
+        if name in values:
+            raise InputError(f"sim option {name!r} given twice")
+        if name == "log":
+            if not text:
+                raise InputError("sim option log needs a path")
+            values[name] = text
+        elif name in ("time_scale", "garbage"):
+            values[name] = _number(name, text, float)
+        else:
+            values[name] = int(_number(name, text, int))
+    options = SimOptions(**values)  # type: ignore[arg-type]
+    if not options.time_scale > 0:
+        raise InputError(f"sim option time_scale must be > 0, got {options.time_scale}")
+    if not 1200 <= options.baud <= 4_000_000:
+        raise InputError(f"sim option baud must be within 1200..4000000, got {options.baud}")
+    if not 0.0 <= options.garbage <= 1.0:
+        raise InputError(f"sim option garbage is a probability within 0..1, got {options.garbage}")
+    for name in _LINE_FAULTS:
+        n = getattr(options, name)
+        if n is not None and n < 1:
+            raise InputError(f"sim option {name} counts lines from 1, got {n}")
+    for name in ("laser_mode", "start_alarm"):
+        if getattr(options, name) not in (0, 1):
+            raise InputError(f"sim option {name} must be 0 or 1")
+    return options
+
+
+def parse_sim_url(url: str) -> SimOptions:
+    """The options of ``sim://?…``; anything else after ``sim://`` is an error naming it."""
+    parts = urlsplit(url)
+    if parts.scheme != "sim":
+        raise InputError(f"not a sim:// URL: {url!r}")
+    if parts.netloc or parts.path not in ("", "/") or parts.fragment:
+        raise InputError(f"malformed sim URL {url!r}: options go in the query, sim://?name=value&…")
+    return parse_query(parts.query)

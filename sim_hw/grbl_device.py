@@ -1,0 +1,691 @@
+"""A GRBL 1.1 laser controller simulated behind a real pseudo terminal.
+
+The real driver reaches it through pyserial exactly as it reaches hardware, so everything the
+driver does (character counting, realtime bytes, status parsing, fault handling) is exercised.
+What it reproduces, per gnea/grbl ``doc/markdown``:
+
+- the banner, ``$$`` / ``$x=val`` / ``$I`` (``[OPT:V,15,128]``) / ``$X`` / ``$C`` / ``$G``,
+  ``ok`` and ``error:N`` per line, an ``ok`` for every empty line (so ``\\r\\n`` earns two);
+- a 128-byte receive buffer filled at the emulated baud rate; bytes beyond it are lost and
+  recorded as a protocol violation, as on the real chip; realtime bytes (``?`` ``!`` ``~``
+  0x18) are taken out of the stream the moment they arrive;
+- a 15-block planner: a motion line is answered once it is in the planner, so ``ok`` means
+  "queued", not "done"; zero-length moves never enter it;
+- M3/M4/M5 changes and G4 first wait for the planner to empty; G4 dwells in whole 50 ms steps;
+  under M3 the beam stays on during a dwell, M4 lights it only while moving, G0 never;
+- feed hold and resume; a soft reset during motion gives ``ALARM:3`` and locks G-code with
+  ``error:9`` until ``$X``;
+- status reports with ``Bf:`` (when ``$10`` asks for it), ``FS:``, and the intermittent
+  ``WCO:`` and ``Ov:`` fields;
+- motion timed from the feed rates (constant speed, no acceleration) in machine seconds of a
+  :class:`SimClock`, and the faults of :mod:`laserfold.sim_hw.faults`.
+
+What it executes is written to the execution log (:mod:`laserfold.sim_hw.execution_log`) and
+handed to listeners, which is how the simulated camera's world gets its heat.
+
+Three threads: the wire in (baud pacing, realtime bytes, receive buffer), the wire out (baud
+pacing, garbage), and the firmware (parser, planner, motion). Motion time is exact: each block
+starts when the previous one ends in machine time, however late the thread notices.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import select
+import threading
+import time
+import tty
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+from laserfold.hw.gcode import Action, GcodeError, ModalState, dwell_duration, fmt, interpret
+
+from .clock import SimClock
+from .execution_log import (
+    SLICE_S,
+    DeviceEvent,
+    ExecutionRecord,
+    LogWriter,
+    MotionSegment,
+)
+from .faults import SimOptions
+
+VERSION = "1.1h.20190825"
+BANNER = "Grbl 1.1h ['$' for help]"
+PLANNER_BLOCKS = 15
+RX_BUFFER_BYTES = 128
+BITS_PER_BYTE = 10
+
+
+@dataclass
+class _Block:
+    """One planner block: a straight motion at constant speed."""
+
+    start: tuple[float, float, float]
+    end: tuple[float, float, float]
+    duration_s: float
+    feed_mm_min: float
+    power_s: float
+    power_w: float
+    line: int | None
+
+    def at(self, offset_s: float) -> tuple[float, float, float]:
+        f = 1.0 if self.duration_s <= 0 else min(max(offset_s / self.duration_s, 0.0), 1.0)
+        return tuple(a + (b - a) * f for a, b in zip(self.start, self.end, strict=True))  # type: ignore[return-value]
+
+
+@dataclass
+class _Wait:
+    """A parsed line that cannot be answered yet (planner full, sync or dwell pending)."""
+
+    action: Action
+    line: int | None
+    parsed_at: float = 0.0
+    dwell_end: float | None = None
+    dwell_left: float | None = None
+
+
+def _default_settings(spindle_max_s: float, laser_mode: int, rapid_mm_s: float) -> dict[int, float]:
+    rapid = rapid_mm_s * 60.0
+    return {
+        0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: 0.010, 12: 0.002, 13: 0,
+        20: 0, 21: 0, 22: 0, 23: 0, 24: 25.0, 25: 500.0, 26: 250, 27: 1.0,
+        30: spindle_max_s, 31: 0, 32: laser_mode,
+        100: 1000.0, 101: 1000.0, 102: 1000.0, 110: rapid, 111: rapid, 112: rapid,
+        120: 10000.0, 121: 10000.0, 122: 10000.0, 130: 200.0, 131: 200.0, 132: 200.0,
+    }  # fmt: skip
+
+
+class GrblDevice:
+    """The simulated controller. ``start()`` opens the pty and returns the port path.
+
+    ``max_power_w`` is the beam power at ``S = $30`` and ``rapid_mm_s`` the G0 rate, both taken
+    from the machine profile by whoever starts the device.
+    """
+
+    def __init__(
+        self,
+        options: SimOptions | None = None,
+        *,
+        clock: SimClock | None = None,
+        max_power_w: float = 20.0,
+        spindle_max_s: float = 1000.0,
+        rapid_mm_s: float = 1000.0,
+    ) -> None:
+        self.options = options or SimOptions()
+        self.clock = clock or SimClock(self.options.time_scale)
+        self.max_power_w = max_power_w
+        self.settings = _default_settings(spindle_max_s, self.options.laser_mode, rapid_mm_s)
+        self._byte_real_s = BITS_PER_BYTE / (self.options.baud * self.clock.time_scale)
+        self._lock = threading.RLock()
+        self._fd_lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._out: deque[bytes] = deque()
+        self._out_ready = threading.Condition(threading.Lock())
+        self._listeners: list[Callable[[ExecutionRecord], None]] = []
+        self._log = LogWriter(self.options.log) if self.options.log else None
+        self._rng = random.Random(self.options.seed)
+        self._threads: list[threading.Thread] = []
+        self._master = self._slave = -1
+        self.port = ""
+        self._closing = False
+        self._dropped = False
+        self._stalled = False
+        # firmware state
+        self._state = "Alarm" if self.options.start_alarm else "Idle"
+        self._critical = False
+        self._check_mode = False
+        self._modal = ModalState()
+        self._rx = bytearray()
+        self._planner: deque[_Block] = deque()
+        self._head_t0 = 0.0  # machine time the head's current run began
+        self._head_done = 0.0  # seconds of the head executed before that
+        self._emitted = 0.0  # seconds of the head already written as segments
+        self._running = False
+        self._position = (0.0, 0.0, 0.0)
+        self._wait: _Wait | None = None
+        self._idle_since = 0.0
+        self._reports = 0
+        self._gcode_lines = 0
+        # observations for tests and benchmarks
+        self.violations: list[str] = []
+        self.max_rx_fill = 0
+        #: (machine time, "line" | "realtime", text) in wire order, before any buffering
+        self.wire: list[tuple[float, str, str]] = []
+        self._wire_line = bytearray()
+
+    # --- lifecycle --------------------------------------------------------------------------
+    def start(self) -> str:
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._master)
+        tty.setraw(self._slave)
+        self.port = os.ttyname(self._slave)
+        self._record(DeviceEvent(self.clock.now(), "power_up"))
+        self._send_line(BANNER)
+        if self._state == "Alarm":
+            self._send_line("[MSG:'$H'|'$X' to unlock]")
+        for target, name in (
+            (self._wire_in, "in"),
+            (self._wire_out, "out"),
+            (self._firmware, "fw"),
+        ):
+            thread = threading.Thread(target=target, name=f"sim-grbl-{name}", daemon=True)
+            thread.start()
+            self._threads.append(thread)
+        return self.port
+
+    def add_listener(self, fn: Callable[[ExecutionRecord], None]) -> None:
+        """Call ``fn(record)`` on the device thread for every execution record from now on."""
+        with self._lock:
+            self._listeners.append(fn)
+
+    def wait_idle(self, timeout_s: float) -> bool:
+        """Wait (wall seconds) until nothing is queued, moving or dwelling; True if it happened."""
+        deadline = time.monotonic() + timeout_s
+        with self._wake:
+            while self._busy():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._wake.wait(min(left, 0.01))
+                self._advance(self.clock.now())
+        return True
+
+    def _busy(self) -> bool:
+        pending_line = any(b in (0x0A, 0x0D) for b in self._rx) and not self._critical
+        return bool(self._planner) or self._wait is not None or pending_line
+
+    def close(self, drain_timeout_s: float = 5.0) -> None:
+        """Let queued motion finish (as firmware would), then stop the threads and the pty."""
+        self.wait_idle(drain_timeout_s)
+        with self._wake:
+            self._advance(self.clock.now())
+            self._stop_motion(self.clock.now())
+            self._closing = True
+            self._wake.notify_all()
+        with self._out_ready:
+            self._out_ready.notify_all()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        self._close_fds()
+        if self._log is not None:
+            self._log.close()
+
+    def _close_fds(self) -> None:
+        with self._fd_lock:
+            for fd in (self._master, self._slave):
+                if fd >= 0:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+            self._master = self._slave = -1
+
+    # --- records ----------------------------------------------------------------------------
+    def _record(self, record: ExecutionRecord) -> None:
+        if self._log is not None:
+            self._log.write(record)
+        for fn in self._listeners:
+            fn(record)
+
+    def _event(self, t: float, name: str, detail: str = "", line: int | None = None) -> None:
+        self._record(DeviceEvent(t, name, line, detail))
+
+    # --- output -----------------------------------------------------------------------------
+    def _send_line(self, text: str) -> None:
+        if self._stalled or self._dropped:
+            return
+        with self._out_ready:
+            self._out.append(text.encode("ascii") + b"\r\n")
+            self._out_ready.notify()
+
+    def _wire_out(self) -> None:
+        free_at = time.monotonic()
+        while True:
+            with self._out_ready:
+                while not self._out and not self._closing:
+                    self._out_ready.wait(0.05)
+                if self._closing:
+                    return
+                chunk = bytearray(self._out.popleft())
+            if self._stalled or self._dropped:
+                continue
+            if self.options.garbage > 0:
+                for i in range(len(chunk)):
+                    if self._rng.random() < self.options.garbage:
+                        chunk[i] = self._rng.randrange(256)
+            free_at = max(free_at, time.monotonic()) + len(chunk) * self._byte_real_s
+            delay = free_at - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            with self._fd_lock:
+                if self._master < 0 or self._dropped:
+                    continue
+                try:
+                    os.write(self._master, bytes(chunk))
+                except OSError:
+                    return
+
+    # --- input ------------------------------------------------------------------------------
+    def _wire_in(self) -> None:
+        arrival = time.monotonic()
+        while not self._closing:
+            if self._dropped:
+                self._close_fds()
+                return
+            if self._stalled:
+                time.sleep(0.01)
+                continue
+            try:
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+                data = os.read(self._master, 1024) if ready else b""
+            except OSError:
+                return
+            for byte in data:
+                # the emulated line delivers one byte every BITS_PER_BYTE / baud seconds
+                arrival = max(arrival, time.monotonic()) + self._byte_real_s
+                delay = arrival - time.monotonic()
+                if delay > 0.0005:
+                    time.sleep(delay)
+                self._receive(byte)
+
+    def _receive(self, byte: int) -> None:
+        now = self.clock.now()
+        with self._wake:
+            if self._stalled or self._dropped:
+                return
+            if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
+                self.wire.append((now, "realtime", chr(byte)))
+                self._realtime(byte, now)
+                self._wake.notify_all()
+                return
+            if byte in (0x0A, 0x0D):
+                self.wire.append((now, "line", self._wire_line.decode("ascii", "replace")))
+                self._wire_line.clear()
+            else:
+                self._wire_line.append(byte)
+            if len(self._rx) >= RX_BUFFER_BYTES:
+                message = f"receive buffer overflow: byte {byte:#04x} lost at t={now:.4f}"
+                self.violations.append(message)
+                self._event(now, "protocol_violation", message)
+                return
+            self._rx.append(byte)
+            self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
+            self._wake.notify_all()
+
+    # --- realtime commands ------------------------------------------------------------------
+    def _realtime(self, byte: int, now: float) -> None:
+        self._advance(now)
+        if byte == 0x18:
+            self._soft_reset(now)
+        elif byte == 0x3F:
+            if not self._critical:
+                self._send_line(self._status_report(now))
+        elif byte == 0x21:
+            if self._state in ("Idle", "Run") and not self._check_mode:
+                self._hold(now)
+        elif byte == 0x7E:
+            if self._state == "Hold":
+                self._resume(now)
+
+    def _hold(self, now: float) -> None:
+        if self._running:
+            self._emit_head(now, force=True)
+            self._head_done += now - self._head_t0
+            self._running = False
+            if self._planner[0].power_w > 0:
+                self._event(now, "laser_off", "hold", self._planner[0].line)
+        if self._wait is not None and self._wait.dwell_end is not None:
+            self._wait.dwell_left = max(0.0, self._wait.dwell_end - now)
+            self._wait.dwell_end = None
+        self._state = "Hold"
+        self._event(now, "hold")
+
+    def _resume(self, now: float) -> None:
+        if self._planner:
+            self._head_t0 = now
+            self._running = True
+        if self._wait is not None and self._wait.dwell_left is not None:
+            self._wait.dwell_end = now + self._wait.dwell_left
+            self._wait.dwell_left = None
+        self._state = "Run" if self._planner else "Idle"
+        self._event(now, "resume")
+
+    def _stop_motion(self, now: float) -> bool:
+        """Halt everything now; True if the machine was moving (position may be lost)."""
+        moving = bool(self._planner)
+        if self._running:
+            self._emit_head(now, force=True)
+        if self._planner:
+            head = self._planner[0]
+            offset = self._head_done + (now - self._head_t0 if self._running else 0.0)
+            self._position = head.at(offset)
+            if self._running and head.power_w > 0:
+                self._event(now, "laser_off", "stopped", head.line)
+        self._planner.clear()
+        self._running = False
+        self._wait = None
+        self._rx.clear()
+        return moving
+
+    def _soft_reset(self, now: float, *, reboot: bool = False) -> None:
+        moving = self._stop_motion(now)
+        self._event(now, "reset", "reboot" if reboot else "soft reset")
+        if moving and not reboot:
+            self._state = "Alarm"
+            self._event(now, "alarm", "ALARM:3")
+            self._send_line("ALARM:3")
+        elif reboot:
+            self._state = "Alarm" if self.options.start_alarm else "Idle"
+        elif self._state != "Alarm":
+            self._state = "Idle"
+        self._critical = False
+        self._check_mode = False
+        self._modal = ModalState(position=self._position)
+        self._reports = 0
+        self._send_line(BANNER)
+        if self._state == "Alarm":
+            self._send_line("[MSG:'$H'|'$X' to unlock]")
+
+    # --- status -----------------------------------------------------------------------------
+    def _status_report(self, now: float) -> str:
+        if self._check_mode:
+            state = "Check"
+        elif self._state == "Hold":
+            state = "Hold:0"
+        else:
+            state = self._state
+        position = self._current_position(now)
+        mask = int(self.settings[10])
+        pos = ",".join(f"{v:.3f}" for v in position)
+        fields = [state, f"MPos:{pos}" if mask & 1 else f"WPos:{pos}"]
+        if mask & 2:
+            fields.append(
+                f"Bf:{PLANNER_BLOCKS - len(self._planner)},{RX_BUFFER_BYTES - len(self._rx)}"
+            )
+        moving = self._running and self._planner
+        feed = self._planner[0].feed_mm_min if moving else 0.0
+        speed = self._planner[0].power_s if moving else 0.0
+        fields.append(f"FS:{fmt(feed)},{fmt(speed)}")
+        self._reports += 1
+        every = 10 if moving else 30
+        if self._reports % every == 1:
+            fields.append("WCO:0.000,0.000,0.000")
+        elif self._reports % every == 2:
+            fields.append("Ov:100,100,100")
+        return "<" + "|".join(fields) + ">"
+
+    def _current_position(self, now: float) -> tuple[float, float, float]:
+        if not self._planner:
+            return self._position
+        offset = self._head_done + (now - self._head_t0 if self._running else 0.0)
+        return self._planner[0].at(offset)
+
+    # --- motion -----------------------------------------------------------------------------
+    def _emit_head(self, now: float, *, force: bool = False) -> None:
+        """Write the running head block's motion up to ``now`` as segments of at most SLICE_S.
+
+        A last, shorter slice is written when the block completes or when ``force`` (hold,
+        reset, alarm) cuts it short, so that segments always tile what really ran.
+        """
+        head = self._planner[0]
+        executed = min(self._head_done + (now - self._head_t0), head.duration_s)
+        final = force or executed >= head.duration_s
+        while executed - self._emitted >= SLICE_S or (final and executed - self._emitted > 1e-12):
+            stop = min(self._emitted + SLICE_S, executed)
+            (x0, y0, _), (x1, y1, _) = head.at(self._emitted), head.at(stop)
+            t0 = self._head_t0 - self._head_done + self._emitted
+            t1 = self._head_t0 - self._head_done + stop
+            self._record(MotionSegment(t0, t1, x0, y0, x1, y1, head.power_w, head.line))
+            self._emitted = stop
+
+    def _advance(self, now: float) -> None:
+        """Execute planner blocks up to machine time ``now``, exactly in machine time."""
+        while self._running and self._planner:
+            head = self._planner[0]
+            end = self._head_t0 + head.duration_s - self._head_done
+            if end > now:
+                self._emit_head(now)
+                return
+            self._emit_head(end, force=True)
+            self._position = head.end
+            self._planner.popleft()
+            self._head_t0, self._head_done, self._emitted = end, 0.0, 0.0
+            if not self._planner:
+                self._running = False
+                self._idle_since = end
+                if self._state == "Run":
+                    self._state = "Idle"
+                if head.power_w > 0:
+                    self._event(end, "laser_off", "planner empty", head.line)
+            elif head.power_w > 0 and self._planner[0].power_w <= 0:
+                self._event(end, "laser_off", "", head.line)
+            self._wake.notify_all()
+
+    def _rapid_mm_s(self) -> float:
+        return min(self.settings[110], self.settings[111]) / 60.0
+
+    def _enqueue(self, action: Action, now: float) -> None:
+        rapid = self._rapid_mm_s()
+        feed = min(action.feed_mm_s or rapid, rapid)
+        spm = (self.settings[100], self.settings[101], self.settings[102])
+        if action.is_empty(spm):
+            return
+        s = min(action.power_s, self.settings[30])
+        power = s / self.settings[30] * self.max_power_w if action.lit else 0.0
+        block = _Block(
+            action.start,
+            action.end,
+            action.length_mm / feed,
+            feed * 60.0,
+            s if action.lit else 0.0,
+            power,
+            action.line_number,
+        )
+        self._planner.append(block)
+        if not self._running and len(self._planner) == 1 and self._state != "Hold":
+            self._head_t0, self._head_done, self._emitted = now, 0.0, 0.0
+            self._running = True
+            self._state = "Run"
+
+    # --- the firmware loop ------------------------------------------------------------------
+    def _firmware(self) -> None:
+        with self._wake:
+            while not self._closing:
+                now = self.clock.now()
+                self._advance(now)
+                # a dead or hung link does not stop the firmware: what it has received still runs
+                if not self._critical:
+                    if self._wait is not None:
+                        self._continue_wait(now)
+                    while self._wait is None and self._take_line(now):
+                        pass
+                self._wake.wait(self._idle_timeout(now))
+
+    def _idle_timeout(self, now: float) -> float:
+        ends = []
+        if self._running and self._planner:
+            ends.append(self._head_t0 + self._planner[0].duration_s - self._head_done)
+        if self._wait is not None and self._wait.dwell_end is not None:
+            ends.append(self._wait.dwell_end)
+        timeout = 0.005
+        for end in ends:
+            timeout = min(timeout, max(self.clock.to_real(end - now), 0.0002))
+        return timeout
+
+    def _take_line(self, now: float) -> bool:
+        cut = next((i for i, b in enumerate(self._rx) if b in (0x0A, 0x0D)), -1)
+        if cut < 0:
+            return False
+        text = self._rx[:cut].decode("ascii", "replace")
+        del self._rx[: cut + 1]
+        self._line(text, now)
+        return True
+
+    def _line(self, text: str, now: float) -> None:
+        stripped = text.strip()
+        if not stripped:
+            self._send_line("ok")
+            return
+        if stripped.startswith("$"):
+            self._system(stripped, now)
+            return
+        self._gcode_lines += 1
+        n, opts = self._gcode_lines, self.options
+        if n == opts.alarm_at:
+            self._stop_motion(now)
+            self._state, self._critical = "Alarm", True
+            self._event(now, "alarm", "ALARM:1")
+            self._send_line("ALARM:1")
+            self._send_line("[MSG:Reset to continue]")
+            return
+        if n == opts.reset_at:
+            self._soft_reset(now, reboot=True)
+            return
+        if n == opts.error_at:
+            self._event(now, "error", "error:20", n)
+            self._send_line("error:20")
+        else:
+            self._gcode(stripped, now)
+        if n == opts.stall_after:
+            self._event(now, "stalled", f"after line {n}")
+            self._stalled = True
+        if n == opts.drop_after:
+            self._event(now, "line_dropped", f"after line {n}")
+            self._dropped = True
+
+    def _gcode(self, text: str, now: float) -> None:
+        if self._state == "Alarm":
+            self._send_line("error:9")
+            return
+        try:
+            action, after = interpret(text, self._modal)
+        except GcodeError as e:
+            self._event(now, "error", f"error:{e.code}", None)
+            self._send_line(f"error:{e.code}")
+            return
+        self._modal = after
+        if self._check_mode:
+            self._send_line("ok")
+            return
+        self._wait = _Wait(action, action.line_number, parsed_at=now)
+        self._continue_wait(now)
+
+    def _continue_wait(self, now: float) -> None:
+        """Answer the waiting line once GRBL would: planner room, an empty planner, a dwell."""
+        wait = self._wait
+        assert wait is not None
+        action = wait.action
+        needs_sync = action.kind == "dwell" or action.spindle_changed or action.program_end
+        if action.kind == "motion" and not needs_sync:
+            if len(self._planner) >= PLANNER_BLOCKS:
+                return
+            self._enqueue(action, now)
+        elif needs_sync:
+            if self._planner or self._state == "Hold" and wait.dwell_left is None:
+                return
+            if action.kind == "dwell":
+                if wait.dwell_end is None and wait.dwell_left is None:
+                    # the dwell begins when the planner drained, which may be before we looked
+                    begin = max(wait.parsed_at, self._idle_since)
+                    duration = dwell_duration(action.dwell_s)
+                    wait.dwell_end = begin + duration
+                    self._event(begin, "dwell", fmt(duration), wait.line)
+                    if action.lit:
+                        s_max = self.settings[30]
+                        power = min(action.power_s, s_max) / s_max * self.max_power_w
+                        x, y, _ = self._position
+                        self._record(
+                            MotionSegment(begin, begin + duration, x, y, x, y, power, wait.line)
+                        )
+                if wait.dwell_end is None or wait.dwell_end > now:
+                    return
+            if action.program_end:
+                self._send_line("[MSG:Pgm End]")
+        self._wait = None
+        self._send_line("ok")
+
+    def _system(self, text: str, now: float) -> None:
+        command = text.replace(" ", "").upper()
+        idle = self._state in ("Idle", "Alarm") and not self._planner
+        if command == "$":
+            self._send_line(
+                "[HLP:$$ $# $G $I $N $x=val $Nx=line $J=line $SLP $C $X $H ~ ! ? ctrl-x]"
+            )
+        elif command == "$$":
+            if not idle:
+                self._send_line("error:8")
+                return
+            for key, value in self.settings.items():
+                self._send_line(f"${key}={fmt(value) if value != int(value) else int(value)}")
+        elif command == "$I":
+            self._send_line(f"[VER:{VERSION}:]")
+            self._send_line(f"[OPT:V,{PLANNER_BLOCKS},{RX_BUFFER_BYTES}]")
+        elif command == "$G":
+            m = self._modal
+            modes = f"G{m.motion} G54 G17 G21 G{90 if m.absolute else 91} G94 M{m.spindle} M9 T0"
+            self._send_line(f"[GC:{modes} F{fmt(m.feed_mm_min)} S{fmt(m.s)}]")
+        elif command == "$N":
+            self._send_line("$N0=")
+            self._send_line("$N1=")
+        elif command == "$X":
+            if self._state == "Alarm":
+                self._state = "Idle"
+                self._send_line("[MSG:Caution: Unlocked]")
+        elif command == "$C":
+            if self._check_mode:
+                self._send_line("[MSG:Disabled]")
+                self._send_line("ok")
+                self._soft_reset(now)
+                return
+            if self._state != "Idle" or self._planner:
+                self._send_line("error:8")
+                return
+            self._check_mode = True
+            self._send_line("[MSG:Enabled]")
+        elif command == "$H":
+            self._send_line("error:5")
+            return
+        elif "=" in command and command[1:].split("=", 1)[0].isdigit():
+            key_text, value_text = command[1:].split("=", 1)
+            key = int(key_text)
+            if key not in self.settings:
+                self._send_line("error:3")
+                return
+            if not idle:
+                self._send_line("error:8")
+                return
+            try:
+                value = float(value_text)
+            except ValueError:
+                self._send_line("error:2")
+                return
+            if value < 0:
+                self._send_line("error:4")
+                return
+            self.settings[key] = value
+        else:
+            self._send_line("error:3")
+            return
+        self._send_line("ok")
+
+    # --- faults driven from outside ---------------------------------------------------------
+    def drop_line(self) -> None:
+        """Close the device's end of the line now (a cable pulled); queued motion still runs."""
+        with self._wake:
+            self._event(self.clock.now(), "line_dropped", "by request")
+            self._dropped = True
+
+    def snapshot(self) -> dict[str, object]:
+        """State for tests: firmware state, planner fill and receive-buffer fill."""
+        with self._wake:
+            self._advance(self.clock.now())
+            return {
+                "state": self._state,
+                "planner": len(self._planner),
+                "rx": len(self._rx),
+                "position": self._current_position(self.clock.now()),
+                "modal": replace(self._modal),
+            }

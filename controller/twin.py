@@ -1,0 +1,92 @@
+"""The digital twin: the plan's thermal model advanced with the *actual* execution times.
+
+The plan predicted temperatures on its own ideal timeline; at the machine, streaming and
+status polling add gaps (which only cool the sheet). The twin replays what really happened:
+each command at the machine time it really ran, cooling through every gap, so "predicted" in
+the log is what the model says about this run, and the guard compares the camera with that.
+
+Timing of a pass: the marker reports a block started at its first motion (the travel move
+comes first) and finished at its last, from status reports polled a few times a second, so
+both times are late by up to a poll period and several short blocks may be reported at
+once. The twin puts the lit pass at the end of the reported interval, never before the end
+of the previous command, and always gives it its physical duration (length / speed): the
+energy of every pass is deposited exactly once, and clock jitter only shifts it in time.
+
+Same grid, material and cut bookkeeping as the planner (``ThermalGrid.from_spec`` of the
+plan, a cut complete after ``cut_passes`` passes), so on the plan's own timeline the twin
+reproduces the plan's predictions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand, Plan
+from laserfold.planner.thermal import ThermalGrid, ThermalModel, ThermalState
+
+
+class Twin:
+    def __init__(self, plan: Plan) -> None:
+        self.plan = plan
+        self.grid = ThermalGrid.from_spec(plan.thermal)
+        self.model = ThermalModel(
+            self.grid, plan.material, cuts={c.id: c.segment for c in plan.net.cuts}
+        )
+        self.state: ThermalState = self.model.initial_state()
+        #: job time (s) the state describes
+        self.t_s = 0.0
+        self._cut_passes: dict[int, int] = {}
+        self._peek: tuple[float, ThermalState] | None = None
+
+    @property
+    def sheet_mask(self) -> np.ndarray:
+        """(ny, nx) cells that are sheet (the rest is void)."""
+        return self.grid.sheet
+
+    def cool_to(self, t_s: float) -> None:
+        if t_s > self.t_s:
+            self.state = self.model.cool(self.state, t_s - self.t_s)
+            self.t_s = t_s
+            self._peek = None
+
+    def execute(
+        self, cmd: CutCommand | FoldCommand | DelayCommand, started_s: float, finished_s: float
+    ) -> None:
+        """Command ``cmd`` ran from ``started_s`` to ``finished_s`` (job time, as reported)."""
+        if isinstance(cmd, DelayCommand):
+            self.cool_to(finished_s)
+            return
+        duration = self.model.pass_seconds(cmd.segment, cmd.speed_mm_s)
+        self.cool_to(max(finished_s - duration, started_s))
+        self.state, _ = self.model.scan(self.state, cmd.segment, cmd.power_w, cmd.speed_mm_s)
+        self.t_s += duration
+        self._peek = None
+        if isinstance(cmd, CutCommand):
+            done = self._cut_passes.get(cmd.cut, 0) + 1
+            self._cut_passes[cmd.cut] = done
+            if done == self.plan.material.cut_passes:
+                self.state = self.model.complete_cut(self.state, cmd.cut)
+
+    def _at(self, t_s: float) -> ThermalState:
+        """The state cooled to ``t_s`` without committing it (cached for repeated asks)."""
+        if t_s <= self.t_s:
+            return self.state
+        if self._peek is None or self._peek[0] != t_s:
+            self._peek = (t_s, self.model.cool(self.state, t_s - self.t_s))
+        return self._peek[1]
+
+    def field_at(self, t_s: float) -> np.ndarray:
+        """(ny, nx) predicted temperatures (°C) at job time ``t_s``."""
+        return self._at(t_s).field
+
+    def max_c_at(self, t_s: float) -> float:
+        return float(self._at(t_s).max_c)
+
+    def wait_before(self, cmd: CutCommand | FoldCommand | DelayCommand, t_s: float) -> float:
+        """How long to wait from ``t_s`` before ``cmd`` so that it keeps the sheet at or below
+        the plan's T_u (0 for a delay: waiting is what it does)."""
+        if isinstance(cmd, DelayCommand):
+            return 0.0
+        return self.model.min_wait(
+            self._at(t_s), cmd.segment, cmd.power_w, cmd.speed_mm_s, self.plan.machine.t_upper_c
+        )

@@ -1,0 +1,206 @@
+"""Forward kinematics of a net: fold angles → the rigid pose of every face.
+
+Convention (DESIGN.md): the net lies in z = 0 with the root face fixed (identity pose). A
+crease turns its child about the crease line; a positive angle lifts the child toward the
+laser (+z). Angles are an array of shape ``(len(net.creases),)`` in ``net.creases`` order
+(rad). Folding to the target angles reproduces the source mesh by a rigid motion.
+
+:class:`Chain` holds what depends on the net alone (order, axes), so callers that evaluate
+many configurations of one net build it once; the module functions build it per call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .netfile import Net
+from .tolerances import tol
+
+
+class Chain:
+    """The kinematic tree of a net: faces by depth and one hinge axis per crease."""
+
+    def __init__(self, net: Net) -> None:
+        self.net = net
+        self.index = {f.id: i for i, f in enumerate(net.faces)}
+        n = len(net.faces)
+        self.parent = np.full(n, -1)
+        #: the crease (index in net.creases) joining each face to its parent, -1 for the root
+        self.crease_of = np.full(n, -1)
+        self.points = np.zeros((len(net.creases), 3))
+        self.axes = np.zeros((len(net.creases), 3))
+        for k, c in enumerate(net.creases):
+            child = self.index[c.child]
+            self.parent[child] = self.index[c.parent]
+            self.crease_of[child] = k
+            s0, s1 = np.asarray(c.segment[0], float), np.asarray(c.segment[1], float)
+            if not _child_left_of(np.asarray(net.faces[child].polygon, float), s0, s1):
+                s0, s1 = s1, s0
+            d = s1 - s0
+            self.points[k, :2] = s0
+            self.axes[k, :2] = d / np.linalg.norm(d)
+        depth = np.zeros(n, int)
+        order = [self.index[net.root]]
+        children: list[list[int]] = [[] for _ in range(n)]
+        for i, p in enumerate(self.parent):
+            if p >= 0:
+                children[p].append(i)
+        for f in order:
+            for g in children[f]:
+                depth[g] = depth[f] + 1
+                order.append(g)
+        self.order = np.array(order)
+        self.depth = depth
+        #: faces at depth 1, 2, …: each level's parents are posed before it
+        self.levels = [np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1)]
+        self.polygons = [np.asarray(f.polygon, float) for f in net.faces]
+
+    def crease_transforms(self, angles: np.ndarray) -> np.ndarray:
+        """``(n_creases, 4, 4)``: each crease's rotation about its own axis (Rodrigues)."""
+        angles = np.asarray(angles, float)
+        if angles.shape != (len(self.axes),):
+            raise ValueError(f"angles must have shape ({len(self.axes)},), got {angles.shape}")
+        d = self.axes
+        c, s = np.cos(angles)[:, None, None], np.sin(angles)[:, None, None]
+        cross = np.zeros((len(d), 3, 3))
+        cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
+        cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
+        outer = d[:, :, None] * d[:, None, :]
+        rot = c * np.eye(3) + s * cross + (1 - c) * outer
+        out = np.zeros((len(d), 4, 4))
+        out[:, :3, :3] = rot
+        out[:, :3, 3] = self.points - np.einsum("nij,nj->ni", rot, self.points)
+        out[:, 3, 3] = 1.0
+        return out
+
+    def transforms(self, angles: np.ndarray) -> np.ndarray:
+        """``(n_faces, 4, 4)`` poses in net.faces order; the root is the identity."""
+        local = self.crease_transforms(angles)
+        out = np.broadcast_to(np.eye(4), (len(self.parent), 4, 4)).copy()
+        for level in self.levels:
+            out[level] = out[self.parent[level]] @ local[self.crease_of[level]]
+        return out
+
+
+def _apply(transform: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Points of the z = 0 plane, ``(k, 2)``, under a pose: ``(k, 3)``."""
+    return xy @ transform[:3, :2].T + transform[:3, 3]
+
+
+def _child_left_of(polygon: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> bool:
+    """Whether the child polygon (counter-clockwise) lies to the left of s0 → s1.
+
+    The child's boundary runs along the crease and counter-clockwise order keeps the interior
+    on the left, so the child is on the left exactly when its boundary leaves the vertex at
+    s0 along the crease toward s1.
+    """
+    i0 = int(np.argmin(np.linalg.norm(polygon - s0, axis=1)))
+    step = polygon[(i0 + 1) % len(polygon)] - polygon[i0]
+    d = s1 - s0
+    return float(step @ d) > (1.0 - tol.coplanar_rad) * float(
+        np.linalg.norm(step) * np.linalg.norm(d)
+    )
+
+
+def face_transforms(net: Net, angles: np.ndarray) -> np.ndarray:
+    """``(n_faces, 4, 4)`` rigid poses of the faces, in net.faces order; root = identity."""
+    return Chain(net).transforms(angles)
+
+
+def folded_polygons(net: Net, angles: np.ndarray) -> list[np.ndarray]:
+    """The face polygons posed in 3D, ``(k_i, 3)`` each, in net.faces order."""
+    chain = Chain(net)
+    return [_apply(t, p) for p, t in zip(chain.polygons, chain.transforms(angles), strict=True)]
+
+
+def target_angles(net: Net) -> np.ndarray:
+    """The crease targets, ``(n_creases,)`` rad, in net.creases order."""
+    return np.array([c.target_angle for c in net.creases], float)
+
+
+def rigid_fit(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float]:
+    """The proper rigid motion (4, 4) best taking ``source`` (k, 3) onto ``target`` (k, 3),
+    and the largest remaining distance (mm). Kabsch, with the reflection excluded, so a
+    mirror image never fits."""
+    a, b = np.asarray(source, float), np.asarray(target, float)
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
+    rot = vt.T @ flip @ u.T
+    out = np.eye(4)
+    out[:3, :3], out[:3, 3] = rot, cb - rot @ ca
+    residual = float(np.linalg.norm(a @ rot.T + out[:3, 3] - b, axis=1).max())
+    return out, residual
+
+
+def mesh_to_net(net: Net) -> tuple[np.ndarray, np.ndarray]:
+    """Per net face, the rigid motion ``(n_faces, 4, 4)`` taking its mesh triangles onto its
+    polygon in the flat net, and the worst fit (mm) per face ``(n_faces,)``.
+
+    Read from the net file alone. A face's polygon is the boundary loop of its mesh
+    triangles, walked in their winding from the lowest vertex id and then reversed (the
+    outside faces down, so the winding turns clockwise seen from the laser); that fixes which
+    polygon vertex is which mesh vertex even for symmetric faces. A net laid out otherwise
+    is matched over the loop's cyclic shifts, with the outward normal pinned to -z. A small
+    fit error means the face keeps the mesh's edge lengths.
+    """
+    vertices = np.asarray(net.mesh.vertices, float)
+    triangles = np.asarray(net.mesh.faces, int)
+    owner = np.asarray(net.mesh.net_face, int)
+    maps = np.zeros((len(net.faces), 4, 4))
+    worst = np.full(len(net.faces), np.inf)
+    for i, face in enumerate(net.faces):
+        polygon = np.c_[np.asarray(face.polygon, float), np.zeros(len(face.polygon))]
+        mine = triangles[owner == face.id]
+        maps[i] = np.eye(4)
+        found = boundary_loop(mine)
+        if found is None or len(found) != len(polygon):
+            continue
+        loop = found[::-1]
+        maps[i], worst[i] = rigid_fit(vertices[loop], polygon)
+        if worst[i] <= tol.fold_back_mm:
+            continue
+        corners = vertices[mine]
+        normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]).sum(axis=0)
+        size = float(np.ptp(polygon, axis=0).max())
+        outward = vertices[loop].mean(axis=0) + normal / np.linalg.norm(normal) * size
+        down = polygon.mean(axis=0) - (0.0, 0.0, size)
+        for shift in range(1, len(loop)):
+            fit = rigid_fit(
+                np.vstack([vertices[np.roll(loop, shift)], outward]), np.vstack([polygon, down])
+            )
+            if fit[1] < worst[i]:
+                maps[i], worst[i] = fit
+    return maps, worst
+
+
+def boundary_loop(triangles: np.ndarray) -> np.ndarray | None:
+    """Vertex ids around the boundary of a disc of triangles ``(t, 3)``, in their winding,
+    starting at the lowest id; None when the boundary is not one simple loop (a hole, or the
+    region touching itself at a vertex)."""
+    directed = {
+        (int(u), int(v)) for t in triangles for u, v in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0]))
+    }
+    edges = [(u, v) for u, v in directed if (v, u) not in directed]
+    nxt = dict(edges)
+    if not nxt or len(nxt) != len(edges):
+        return None
+    loop = [min(nxt)]
+    while nxt[loop[-1]] != loop[0] and len(loop) <= len(nxt):
+        loop.append(nxt[loop[-1]])
+    return np.array(loop) if len(loop) == len(nxt) else None
+
+
+def folded_triangles(net: Net, angles: np.ndarray) -> np.ndarray:
+    """The source mesh's triangles posed by the folded net, ``(n_triangles, 3, 3)``.
+
+    At the target angles this is the mesh itself up to one rigid motion; at any other
+    configuration it is the folded shape to draw (for example in the run log).
+    """
+    maps, _ = mesh_to_net(net)
+    poses = Chain(net).transforms(angles)
+    index = {f.id: i for i, f in enumerate(net.faces)}
+    owner = np.array([index[f] for f in net.mesh.net_face])
+    whole = poses[owner] @ maps[owner]  # mesh → folded, per triangle
+    corners = np.asarray(net.mesh.vertices, float)[np.asarray(net.mesh.faces, int)]
+    return np.einsum("nij,nkj->nki", whole[:, :3, :3], corners) + whole[:, None, :3, 3]

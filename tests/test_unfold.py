@@ -1,0 +1,151 @@
+"""Unfolding: every built-in model's net read back by an independent checker, the overlap
+test on constructed layouts (touching is not overlapping), and the search's failure message."""
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
+
+from laserfold.planner import unfold as unfold_module
+from laserfold.planner.errors import InputError
+from laserfold.planner.mesh_io import load_mesh
+from laserfold.planner.models import model_names
+from laserfold.planner.netfile import Net, load_net, save_net
+from laserfold.planner.profiles import Machine
+from laserfold.planner.unfold import net_for, net_summary, overlapping_pairs, unfold
+
+EPS = 1e-6
+
+
+@pytest.fixture(scope="module")
+def nets():
+    return {name: net_for(name, Machine()) for name in model_names()}
+
+
+def _on_segment(p, seg) -> bool:
+    a, b = np.asarray(seg[0]), np.asarray(seg[1])
+    ab, ap = b - a, np.asarray(p) - a
+    t = float(ap @ ab) / float(ab @ ab)
+    return -EPS <= t <= 1 + EPS and np.linalg.norm(ap - t * ab) < EPS
+
+
+def _edges(polygon):
+    return [(polygon[i], polygon[(i + 1) % len(polygon)]) for i in range(len(polygon))]
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_net_file_survives_an_independent_reader(nets, name, tmp_path):
+    save_net(nets[name], tmp_path / "net.json")
+    net = load_net(tmp_path / "net.json")  # validates one root and the tree
+    polys = [shapely.Polygon(f.polygon) for f in net.faces]
+    assert all(p.is_valid and p.exterior.is_ccw for p in polys)
+    # no two faces overlap (brute force, no broad phase)
+    for i in range(len(polys)):
+        for j in range(i + 1, len(polys)):
+            assert polys[i].intersection(polys[j]).area < EPS
+    # every face edge is a crease of that face or lies on a cut that names it, and back
+    for face in net.faces:
+        creases = [c.segment for c in net.creases if face.id in (c.parent, c.child)]
+        cuts = [c.segment for c in net.cuts if face.id in c.faces]
+        for a, b in _edges(face.polygon):
+            mid = ((a[0] + b[0]) / 2, (a[1] + b[1]) / 2)
+            on_crease = any(_on_segment(a, s) and _on_segment(b, s) for s in creases)
+            on_cut = any(_on_segment(a, s) and _on_segment(b, s) for s in cuts)
+            assert on_crease != on_cut, (face.id, a, b)
+            assert on_crease or any(_on_segment(mid, s) for s in cuts)
+        boundary = sum(math.dist(a, b) for a, b in _edges(face.polygon))
+        assert boundary == pytest.approx(
+            sum(math.dist(*s) for s in creases) + sum(math.dist(*s) for s in cuts)
+        )
+    # inside the work area
+    pts = np.array([p for f in net.faces for p in f.polygon])
+    assert pts.min() >= 0.0 and pts.max() <= 110.0
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_crease_targets_are_the_signed_dihedral_angles(nets, name):
+    net = nets[name]
+    _, mesh = load_mesh(name)
+    owner = np.asarray(net.mesh.net_face)
+    adjacency = mesh.face_adjacency
+    for c in net.creases:
+        pairs = {(c.parent, c.child), (c.child, c.parent)}
+        hits = [k for k, (t0, t1) in enumerate(adjacency) if (owner[t0], owner[t1]) in pairs]
+        assert hits
+        angle = mesh.face_adjacency_angles[hits[0]]
+        signed = angle if mesh.face_adjacency_convex[hits[0]] else -angle
+        assert c.target_angle == pytest.approx(signed, abs=1e-9)
+
+
+def test_ranking_prefers_positive_shallow_trees(nets):
+    assert all(c.target_angle > 0 for c in nets["cross"].creases)  # its concave edges are cut
+    assert net_summary(nets["open-cube"])["tree_depth"] == 1  # the base carries four walls
+    summary = net_summary(nets["antenna"])
+    assert summary["faces"] == 191 and summary["creases"] == 190
+    # as shallow as a tree can be: the radius of the triangle adjacency graph
+    _, mesh = load_mesh("antenna")
+    graph = csr_matrix((np.ones(len(mesh.face_adjacency)), mesh.face_adjacency.T), shape=(191, 191))
+    radius = shortest_path(graph, directed=False, unweighted=True).max(axis=1).min()
+    assert summary["tree_depth"] == radius
+    assert max(summary["size_mm"]) < 106.0
+
+
+def test_summary_reports_cut_length_and_box(nets):
+    s = net_summary(nets["closed-cube"])
+    assert s["faces"] == 6 and s["creases"] == 5 and s["tree_depth"] >= 1
+    # a cube net of six 20 mm squares: 24 edges of the cube outline minus the 5 creases, x2
+    assert s["cut_length_mm"] == pytest.approx((4 * 6 - 2 * 5) * 20.0)
+    x0, y0, x1, y1 = s["bbox_mm"]
+    assert [x1 - x0, y1 - y0] == pytest.approx(s["size_mm"])
+
+
+def _square(x, y, size=1.0, turn=0.0):
+    pts = np.array([(0, 0), (size, 0), (size, size), (0, size)], float)
+    c, s = math.cos(turn), math.sin(turn)
+    return shapely.Polygon(pts @ np.array([[c, s], [-s, c]]) + (x, y))
+
+
+def test_overlap_test_separates_overlap_from_touching():
+    turn = 0.3  # rotated layouts give coordinates with rounding noise at the shared edge
+    base = _square(0, 0, turn=turn)
+    c, s = math.cos(turn), math.sin(turn)
+    right = _square(c, s, turn=turn)  # shares an edge exactly, up to rounding
+    corner = _square(c - s, s + c, turn=turn)  # touches at one corner
+    far = _square(5, 5)
+    overlapping = _square(0.5 * c, 0.5 * s, turn=turn)  # half over the base
+    polys = np.array([base, right, corner, far, overlapping], dtype=object)
+    i, j, area = overlapping_pairs(polys)
+    found = {(int(a), int(b)) for a, b in zip(i, j, strict=True)}
+    assert found == {(0, 4), (1, 4)}
+    assert area == pytest.approx([0.5, 0.5])
+    sliver = np.array([base, _square(c - 1e-4 * c, s - 1e-4 * s, turn=turn)], dtype=object)
+    assert len(overlapping_pairs(sliver)[0]) == 1  # 1e-4 mm² of true overlap is an overlap
+
+
+def test_search_failure_says_what_was_tried(monkeypatch):
+    _, mesh = load_mesh("pyramid")
+    monkeypatch.setattr(unfold_module, "overlap_area", lambda polygons: 1.0)
+    with pytest.raises(
+        InputError, match=r"no single-piece non-overlapping net found \(tried 5 root"
+    ):
+        unfold(mesh, "pyramid", Machine())
+
+
+def test_net_too_large_for_the_work_area_is_an_input_error():
+    _, mesh = load_mesh("closed-cube")
+    small = Machine(work_area_size_mm=(50.0, 50.0))
+    with pytest.raises(InputError, match="larger than the work area 50 x 50 mm"):
+        unfold(mesh, "closed-cube", small)
+    huge = mesh.copy()
+    huge.apply_scale(10.0)
+    with pytest.raises(InputError, match="its net cannot fit"):
+        unfold(huge, "big", Machine())
+
+
+def test_unfold_is_deterministic(nets):
+    again = net_for("cross", Machine())
+    assert isinstance(again, Net)
+    assert again.model_dump() == nets["cross"].model_dump()

@@ -17,8 +17,9 @@ Definitions (so the numbers can be checked by hand):
   from the samples tagged with those commands. The hottest spot during a pass is under or near
   the beam, so this is the temperature the crease saw, with full time resolution (grids are
   decimated, scalars are not).
-- *hottest moment*: the recorded instant with both grids whose measured maximum is highest
-  (else the predicted one); its residual map is measured − predicted.
+- *hottest moment*: the measured grid with the highest maximum (else the hottest predicted
+  grid); its residual map is measured − the nearest predicted grid in time (at most
+  ``PAIR_MAX_DT_S`` apart; the same pairing gives the RMSE over the sheet).
 """
 
 from __future__ import annotations
@@ -29,9 +30,12 @@ from typing import Any
 
 import numpy as np
 
-from .rrd_read import Recording, Series
+from .rrd_read import Grids, Recording, Series
 
 FAULT_LEVELS = ("ERROR", "CRITICAL")
+#: a measured grid is compared with a predicted grid at most this far apart in time (s): the
+#: writer keeps the other kind's next sample, a twin tick or a camera frame later
+PAIR_MAX_DT_S = 0.25
 
 
 @dataclass(frozen=True)
@@ -146,6 +150,20 @@ def max_residuals(
     return measured.value[use] - pred, int(np.sum(inside & saturated))
 
 
+def pair_grids(
+    pred: Grids, meas: Grids, max_dt_s: float = PAIR_MAX_DT_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (into ``pred``, into ``meas``) pairing each measured grid with the nearest
+    predicted grid in time, when that is at most ``max_dt_s`` away."""
+    if len(pred) == 0 or len(meas) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    right = np.clip(np.searchsorted(pred.t, meas.t), 0, len(pred) - 1)
+    left = np.clip(right - 1, 0, len(pred) - 1)
+    nearest = np.where(np.abs(pred.t[left] - meas.t) <= np.abs(pred.t[right] - meas.t), left, right)
+    ok = np.abs(pred.t[nearest] - meas.t) <= max_dt_s
+    return nearest[ok], np.nonzero(ok)[0]
+
+
 def command_starts(rec: Recording) -> dict[int, float]:
     """The actual start time of every command that ran: the earliest moment anything was
     recorded under its index (pass, event or sample)."""
@@ -199,28 +217,28 @@ def _hottest(rec: Recording) -> Hottest | None:
     pred, meas = rec.predicted, rec.measured
     if len(pred) == 0:
         return None
-    common, ip, im = np.intersect1d(pred.t, meas.t, return_indices=True)
-    if len(common):
-        with np.errstate(all="ignore"):
-            meas_max = np.array(
-                [np.nanmax(f) if np.isfinite(f).any() else -np.inf for f in meas.fields[im]]
-            )
-        if np.isfinite(meas_max).any():
-            k = int(np.argmax(meas_max))
-            p_field, m_field = pred.fields[ip[k]], meas.fields[im[k]]
-            residual = m_field - p_field
-            valid = np.isfinite(residual)
-            return Hottest(
-                t=float(common[k]),
-                command=int(pred.command[ip[k]]),
-                measured_max_c=float(meas_max[k]),
-                predicted_max_c=float(np.nanmax(p_field)),
-                residual_mean_c=float(residual[valid].mean()) if valid.any() else None,
-                residual_max_abs_c=float(np.abs(residual[valid]).max()) if valid.any() else None,
-                residual=residual,
-                predicted=p_field,
-            )
-    k = int(np.argmax([np.nanmax(f) for f in pred.fields]))
+    ip, im = pair_grids(pred, meas)
+    with np.errstate(all="ignore"):
+        meas_max = np.array(
+            [np.nanmax(f) if np.isfinite(f).any() else -np.inf for f in meas.fields[im]]
+        )
+    if len(im) and np.isfinite(meas_max).any():
+        k = int(np.argmax(meas_max))
+        p_field, m_field = pred.fields[ip[k]], meas.fields[im[k]]
+        residual = m_field - p_field
+        valid = np.isfinite(residual)
+        return Hottest(
+            t=float(meas.t[im[k]]),
+            command=int(meas.command[im[k]]),
+            measured_max_c=float(meas_max[k]),
+            predicted_max_c=float(np.nanmax(p_field)),
+            residual_mean_c=float(residual[valid].mean()) if valid.any() else None,
+            residual_max_abs_c=float(np.abs(residual[valid]).max()) if valid.any() else None,
+            residual=residual,
+            predicted=p_field,
+        )
+    with np.errstate(all="ignore"):
+        k = int(np.argmax([np.nanmax(f) if np.isfinite(f).any() else -np.inf for f in pred.fields]))
     return Hottest(
         t=float(pred.t[k]),
         command=int(pred.command[k]),
@@ -234,7 +252,7 @@ def _hottest(rec: Recording) -> Hottest | None:
 
 
 def _field_rmse(rec: Recording) -> float | None:
-    _, ip, im = np.intersect1d(rec.predicted.t, rec.measured.t, return_indices=True)
+    ip, im = pair_grids(rec.predicted, rec.measured)
     if not len(ip):
         return None
     diff = rec.measured.fields[im] - rec.predicted.fields[ip]
@@ -286,12 +304,13 @@ def review(rec: Recording) -> Review:
         else None
     )
     faults = [_event_dict(e) for e in rec.events if e.level in FAULT_LEVELS]
-    holds = [
+    # a guard's hold is logged at ERROR: it is both a hold and a fault
+    holds = [_event_dict(e) for e in rec.events if e.text.lower().startswith("hold")]
+    warns = [
         _event_dict(e)
         for e in rec.events
-        if e.level == "WARN" and e.text.lower().startswith("hold")
+        if e.level == "WARN" and not e.text.lower().startswith("hold")
     ]
-    warns = [_event_dict(e) for e in rec.events if e.level == "WARN" and e not in holds]
     if rec.final_state in ("failed", "aborted", "interrupted") and not faults:
         faults.append(
             {

@@ -18,18 +18,20 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
   ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
 
 Decimation keeps a 16-minute job in tens of megabytes rather than gigabytes: the scalar
-maxima keep every sample, but grids are kept at most every ``grid_interval_s`` *and* whenever a
-maximum beats every earlier one (so the hottest moment is always there, for the residual map);
-predicted and measured grids of the same instant are kept or dropped together, so the review can
-always subtract them. Camera frames (which the measured grid already summarises) are kept every
+maxima keep every sample, but grids are kept every ``grid_interval_s`` *and* whenever their
+maximum beats every earlier one (so the hottest moment is always there, for the residual map).
+Predicted grids come at the twin's ticks and measured ones at camera frames, so when one kind is
+kept the other's sample of the same instant, or else its next one, is kept too: the review
+pairs each measured grid with the nearest predicted grid, at most a tick or a frame away. Camera frames (which the measured grid already summarises) are kept every
 ``camera_interval_s`` and at new peaks, the folded mesh at most every ``mesh_interval_s`` and
 always its last state.
 
 rerun's batcher writes to the file every ``flush_s`` (0.2 s), so a crash loses at most that
 much; a file without the final state was not closed (crash, or still being written).
 
-Conventions for :meth:`RunLog.event`: faults at level ``ERROR`` (or ``CRITICAL``), holds at
-``WARN`` with a text starting with "hold", everything else at ``INFO``.
+Conventions for :meth:`RunLog.event` that the review relies on: faults at level ``ERROR`` (or
+``CRITICAL``); a hold's text starts with "hold" (at ``WARN`` for a requested pause, ``ERROR``
+when a guard tripped); everything else at ``INFO``.
 """
 
 from __future__ import annotations
@@ -141,9 +143,11 @@ class RunLog:
         self._command: int | None = None
         self._closed = False
         self._grid_interval_s = grid_interval_s
-        self._grid_last_t = -math.inf
-        self._grid_key_t: float | None = None
+        self._grid_clock = -math.inf
         self._grid_peaks = {"predicted": -math.inf, "measured": -math.inf}
+        #: kinds whose next grid is kept because the other kind's was (pairs for residuals)
+        self._follow: set[str] = set()
+        self._logged_t = dict.fromkeys(self._grid_peaks, -math.inf)
         self._pending: dict[str, tuple[float, np.ndarray]] = {}
         self._camera = Keyframes(camera_interval_s)
         self._mesh_interval_s = mesh_interval_s
@@ -264,19 +268,30 @@ class RunLog:
             new_peak = math.isfinite(max_c) and max_c > self._grid_peaks[kind]
             if new_peak:
                 self._grid_peaks[kind] = float(max_c)
-            if self._grid_key_t != t and (
-                new_peak or t - self._grid_last_t >= self._grid_interval_s
-            ):
-                self._grid_key_t = self._grid_last_t = t
+            # one clock for both kinds: the first grid after each interval, the other follows
+            own = new_peak or t - self._grid_clock >= self._grid_interval_s
+            if own:
+                self._grid_clock = max(self._grid_clock, t)
+            followed = kind in self._follow
+            self._follow.discard(kind)
             encoded = encode_centikelvin(field)
-            if self._grid_key_t != t:
+            if not (own or followed):
                 self._pending[kind] = (t, encoded)
                 return
             self._rec.log(f"sheet/{kind}", rr.DepthImage(encoded, meter=100.0))
-            for other, (pt, pending) in self._pending.items():
-                if pt == t and other != kind:
-                    self._rec.log(f"sheet/{other}", rr.DepthImage(pending, meter=100.0))
-            self._pending.clear()
+            self._pending.pop(kind, None)
+            self._logged_t[kind] = t
+            if not own:
+                return  # kept only to pair with the other kind's grid: no chain of follows
+            for other in self._grid_peaks:
+                if other == kind or self._logged_t[other] == t:
+                    continue
+                pending = self._pending.pop(other, None)
+                if pending is not None and pending[0] == t:
+                    self._rec.log(f"sheet/{other}", rr.DepthImage(pending[1], meter=100.0))
+                    self._logged_t[other] = t
+                else:
+                    self._follow.add(other)
 
     def camera_frame(self, celsius: np.ndarray) -> None:
         """A raw camera frame (°C, NaN for invalid pixels), kept every ``camera_interval_s``."""

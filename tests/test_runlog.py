@@ -107,6 +107,24 @@ def test_predicted_and_measured_grids_pair_up_whatever_the_call_order(tmp_path: 
     np.testing.assert_array_equal(rec.measured.t, [0.0, 1.0])
 
 
+def test_grids_at_different_instants_pair_within_a_tick(tmp_path: Path) -> None:
+    """The twin ticks at 20 Hz, the camera runs at 8.7 Hz: never at the same instant."""
+    plan = two_face_plan()
+    path = tmp_path / "ticks.rrd"
+    log = RunLog(path, job_id="ticks", plan=plan, grid_interval_s=0.5)
+    events = [(k * 0.05, "predicted") for k in range(400)]
+    events += [(0.013 + k / 8.7, "measured") for k in range(170)]
+    for t, kind in sorted(events):
+        field = bump(plan, (20.0, 20.0), 10.0 + 5 * np.sin(t))
+        log.set_time(t)
+        getattr(log, kind)(field, float(field.max()))
+    log.close("completed")
+    rec = read_recording(path)
+    assert 20 <= len(rec.measured) <= 60 and len(rec.predicted) <= 2 * len(rec.measured) + 5
+    nearest = np.abs(rec.predicted.t[None, :] - rec.measured.t[:, None]).min(axis=1)
+    assert nearest.max() <= 1 / 8.7 + 1e-9  # a frame period at most
+
+
 def test_nan_measurements_are_no_data(tmp_path: Path) -> None:
     plan = two_face_plan()
     path = tmp_path / "nan.rrd"

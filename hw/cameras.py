@@ -39,6 +39,8 @@ Encoding = Literal["centikelvin", "flir_raw"]
 KELVIN_OFFSET = 273.15
 #: consecutive failed grabs after which a live camera is considered gone
 _GRAB_FAILURES = 5
+#: how long a pacer sleeps at a time while it does not know its clock's rate yet (s)
+_UNKNOWN_RATE_STEP_S = 0.002
 
 
 # --- decoding -------------------------------------------------------------------------------
@@ -164,21 +166,28 @@ def as_raw16(image: np.ndarray | None, width: int, height: int) -> np.ndarray:
 class ClockPacer:
     """Sleep until a clock reaches a time, for clocks that may run faster than the wall.
 
-    A time-scaled simulation's clock runs ``k`` times faster than ``time.monotonic``; the pacer
-    learns ``k`` from the two clocks and sleeps the wall time that corresponds, in short steps,
-    so it neither spins nor oversleeps when the rate changes.
+    A time-scaled simulation's clock runs ``k`` times faster than ``time.monotonic``. A clock
+    that declares it (a ``time_scale`` attribute, as ``sim_hw.clock.SimClock`` has, on the
+    clock or the object of a bound ``now``) is taken at its word; otherwise the pacer learns
+    ``k`` from the two clocks, sleeping in short steps until it can tell, so that it neither
+    spins nor oversleeps.
     """
 
     def __init__(self, clock: Clock) -> None:
         self.clock = clock
+        owner = getattr(clock, "__self__", clock)
+        declared = getattr(owner, "time_scale", None)
+        self._declared = float(declared) if isinstance(declared, int | float) else None
         self._wall0 = time.monotonic()
         self._clock0 = clock()
 
-    def rate(self) -> float:
-        """Clock seconds per wall second, as observed so far (1.0 until measurable)."""
+    def rate(self) -> float | None:
+        """Clock seconds per wall second: declared, or as observed (None until measurable)."""
+        if self._declared is not None:
+            return self._declared
         wall = time.monotonic() - self._wall0
         ticks = self.clock() - self._clock0
-        return ticks / wall if wall > 0.05 and ticks > 0 else 1.0
+        return ticks / wall if wall > 0.05 and ticks > 0 else None
 
     def wait_until(self, target: float, timeout_s: float) -> bool:
         """True once ``clock() >= target``; False if ``timeout_s`` wall seconds pass first."""
@@ -190,7 +199,9 @@ class ClockPacer:
             left = deadline - time.monotonic()
             if left <= 0:
                 return False
-            time.sleep(min(left, 0.05, max(2e-4, 0.9 * (target - now) / self.rate())))
+            rate = self.rate()
+            step = 0.9 * (target - now) / rate if rate else _UNKNOWN_RATE_STEP_S
+            time.sleep(min(left, 0.05, max(2e-4, step)))
 
 
 # --- live: V4L2 through OpenCV --------------------------------------------------------------

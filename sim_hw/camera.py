@@ -1,0 +1,188 @@
+"""The simulated thermal camera: the true sheet of a :class:`SimWorld`, seen as a camera sees it.
+
+Each frame is the world's field at the frame's machine time, drawn through the perspective
+view of the profile's reference points (the same homography registration inverts), blurred by
+the optics, with sensor noise, quantised to 0.01 K and decoded by the real
+:class:`~laserfold.hw.cameras.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
+exactly as a real frame would. Outside the sheet the camera sees the table at ambient.
+
+Timing: frames are due every ``1 / frame_rate_hz`` seconds of machine time on ``clock``. A
+time-scaled simulation would deliver them ``time_scale`` times faster in wall time, so
+``max_wall_hz`` caps the wall rate by spacing frames further apart in machine time (their
+indices stay consecutive: nothing is lost). A reader that falls more than a frame behind loses
+the frames it missed, as with a real camera, and sees the gap in ``Frame.index``.
+
+Faults on request, deterministic: ``drop_every=N`` loses every N-th frame, ``freeze_at=N`` with
+``freeze_frames=M`` repeats frame N-1's image M times (a hung bridge, a Lepton's flat-field
+correction), ``stop_after=N`` stops delivering after N frames (``read`` then times out).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from laserfold.hw.cameras import ClockPacer, RawDecoder, centikelvin
+from laserfold.hw.interfaces import CameraError, Frame, ThermalCamera
+from laserfold.hw.registration import Registration
+from laserfold.planner.profiles import CameraProfile
+
+from .world import SimWorld
+
+
+@dataclass(frozen=True)
+class SimCameraFaults:
+    """Deterministic faults of the simulated camera (0 / None: off)."""
+
+    drop_every: int = 0
+    stop_after: int | None = None
+    freeze_at: int | None = None
+    freeze_frames: int = 0
+
+    def __post_init__(self) -> None:
+        if self.drop_every < 0 or self.freeze_frames < 0:
+            raise ValueError("drop_every and freeze_frames must not be negative")
+        if self.drop_every == 1:
+            raise ValueError("drop_every=1 would drop every frame; use stop_after=0")
+        if self.stop_after is not None and self.stop_after < 0:
+            raise ValueError("stop_after must not be negative")
+        if self.freeze_at is not None and self.freeze_at < 1:
+            raise ValueError("freeze_at must be at least 1 (frame 0 has nothing to repeat)")
+
+
+class SimThermalCamera(ThermalCamera):
+    """A radiometric camera looking at a :class:`SimWorld`.
+
+    Parameters
+    ----------
+    world : the true sheet
+    profile : frame rate, resolution, reference points, saturation
+    clock : machine seconds (the simulated marker's clock)
+    noise_c : standard deviation of the sensor noise (°C); a Lepton's NETD is about 0.05 °C,
+        its radiometric accuracy a few °C; the default lies between
+    psf_px : standard deviation of the optical blur (pixels)
+    max_wall_hz : cap on frames per wall-clock second (None: no cap)
+    """
+
+    def __init__(
+        self,
+        world: SimWorld,
+        profile: CameraProfile,
+        clock: Callable[[], float] = time.monotonic,
+        *,
+        noise_c: float = 0.3,
+        psf_px: float = 0.5,
+        faults: SimCameraFaults | None = None,
+        seed: int = 0,
+        max_wall_hz: float | None = 30.0,
+    ) -> None:
+        if not (noise_c >= 0 and math.isfinite(noise_c)):
+            raise ValueError(f"noise_c must be a non-negative number, got {noise_c}")
+        if not (psf_px >= 0 and math.isfinite(psf_px)):
+            raise ValueError(f"psf_px must be a non-negative number, got {psf_px}")
+        if max_wall_hz is not None and not (max_wall_hz > 0 and math.isfinite(max_wall_hz)):
+            raise ValueError(f"max_wall_hz must be positive, got {max_wall_hz}")
+        self.world = world
+        self.profile = profile
+        self.clock = clock
+        self.frame_rate_hz = profile.frame_rate_hz
+        self.noise_c = noise_c
+        self.psf_px = psf_px
+        self.faults = faults or SimCameraFaults()
+        self.seed = seed
+        self.max_wall_hz = max_wall_hz
+        self.width, self.height = profile.resolution_px
+        self.registration = Registration(profile.reference_mm, profile.reference_px)
+        self.decoder = RawDecoder("centikelvin", saturation_c=profile.saturation_c)
+        self._map_x, self._map_y = self.registration.grid_maps(
+            (self.height, self.width), world.origin_mm, world.cell_mm
+        )
+        self._rng = np.random.default_rng(seed)
+        self._pacer = ClockPacer(clock)
+        self._open = False
+        self._index = 0
+        self._due = 0.0
+        self._delivered = 0
+        self._last: Frame | None = None
+
+    def open(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        self._pacer = ClockPacer(self.clock)
+        self._index, self._delivered, self._last = 0, 0, None
+        self._due = self.clock()
+        self._open = True
+
+    def close(self) -> None:
+        self._open = False
+
+    def read(self, timeout_s: float) -> Frame | None:
+        if not self._open:
+            raise CameraError("simulated camera not open")
+        deadline = time.monotonic() + max(0.0, timeout_s)
+        stop_after = self.faults.stop_after
+        while True:
+            if stop_after is not None and self._delivered >= stop_after:
+                time.sleep(max(0.0, deadline - time.monotonic()))
+                return None
+            if not self._pacer.wait_until(self._due, deadline - time.monotonic()):
+                return None
+            period = self._period()
+            behind = self.clock() - self._due
+            if behind > period:
+                missed = math.floor(behind / period)
+                self._index += missed
+                self._due += missed * period
+            index, stamp = self._index, self._due
+            self._index += 1
+            self._due += period
+            if self.faults.drop_every and (index + 1) % self.faults.drop_every == 0:
+                continue
+            frame = self._frame(index, stamp)
+            self._delivered += 1
+            self._last = frame
+            return frame
+
+    def render(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The (h, w) image (°C, valid) the camera makes of the world at machine time ``t``."""
+        field = self.world.field_at(t).astype(np.float32)
+        image = cv2.remap(
+            field,
+            self._map_x,
+            self._map_y,
+            interpolation=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float(self.world.ambient_c),
+        )
+        if self.psf_px > 0:
+            image = cv2.GaussianBlur(
+                image, (0, 0), sigmaX=self.psf_px, borderType=cv2.BORDER_REPLICATE
+            )
+        if self.noise_c > 0:
+            image = image + self._rng.normal(0.0, self.noise_c, image.shape)
+        # the sensor clips at its range: a saturated pixel reads the limit, never more
+        clipped = np.minimum(image, self.profile.saturation_c)
+        raw = centikelvin(clipped, np.ones(clipped.shape, bool), self.profile.saturation_c)
+        return self.decoder.decode(raw)
+
+    def _frame(self, index: int, stamp: float) -> Frame:
+        freeze_at = self.faults.freeze_at
+        if (
+            freeze_at is not None
+            and freeze_at <= index < freeze_at + self.faults.freeze_frames
+            and self._last is not None
+        ):
+            return Frame(stamp, self._last.celsius.copy(), self._last.valid.copy(), index)
+        celsius, valid = self.render(stamp)
+        return Frame(stamp, celsius, valid, index)
+
+    def _period(self) -> float:
+        """Machine seconds between frames: the frame rate, or wider under the wall-rate cap."""
+        period = 1.0 / self.frame_rate_hz
+        if self.max_wall_hz is not None:
+            period = max(period, (self._pacer.rate() or 1.0) / self.max_wall_hz)
+        return period

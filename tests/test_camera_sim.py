@@ -1,0 +1,176 @@
+"""The simulated camera: what it renders registers back onto the world; timing; faults."""
+
+import time
+
+import numpy as np
+import pytest
+
+from laserfold.controller.camera_urls import open_camera, registration_for
+from laserfold.hw.frame_checks import FrameMonitor
+from laserfold.hw.interfaces import CameraError, Frame
+from laserfold.planner.errors import InputError
+from laserfold.planner.profiles import CameraProfile, Machine, Material
+from laserfold.sim_hw.camera import SimCameraFaults, SimThermalCamera
+from laserfold.sim_hw.clock import SimClock
+from laserfold.sim_hw.execution_log import MotionSegment
+from laserfold.sim_hw.world import SimWorld
+
+PROFILE = CameraProfile()
+
+
+class ManualClock:
+    """Machine time set by the test: frames come exactly when the test says."""
+
+    def __init__(self, t: float = 0.0) -> None:
+        self.t = t
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def heated_world() -> SimWorld:
+    """The default work area with a few fold passes, left to smooth out for a while."""
+    world = SimWorld((0, 0), (110, 110), Material(), cell_mm=1.0)
+    t = 0.0
+    for y in (30.0, 50.0, 70.0):
+        length = 60.0
+        for _ in range(4):
+            world.on_record(MotionSegment(t, t + length / 30, 25, y, 85, y, 2.0, 1))
+            t += length / 30 + 0.2
+    return world
+
+
+def block_mean(field: np.ndarray, k: int) -> np.ndarray:
+    ny, nx = field.shape[0] // k, field.shape[1] // k
+    return field[: ny * k, : nx * k].reshape(ny, k, nx, k).mean(axis=(1, 3))
+
+
+def test_rendered_frame_registers_back_onto_the_world_within_noise() -> None:
+    world = heated_world()
+    clock = ManualClock(30.0)
+    camera = SimThermalCamera(world, PROFILE, clock, noise_c=0.3, seed=4)
+    celsius, valid = camera.render(30.0)
+    assert celsius.shape == (120, 160) and celsius.dtype == np.float32 and valid.all()
+    # outside the sheet the camera sees the table at ambient
+    assert abs(float(np.mean(celsius[:5, :5])) - 25.0) < 0.5
+
+    registration = registration_for(PROFILE)
+    field, mask = registration.sample_to_grid(Frame(30.0, celsius, valid, 0), (0, 0), 2.0, (55, 55))
+    truth = block_mean(world.field_at(30.0), 2)
+    assert mask.all()
+    rise = truth.max() - 25.0
+    assert rise > 5.0
+    error = field - truth
+    assert abs(float(np.mean(error))) < 0.1  # no bias
+    assert float(np.sqrt(np.mean(error**2))) < 0.3 + 0.05 * rise  # noise plus the optics' blur
+    hottest = np.unravel_index(np.argmax(truth), truth.shape)
+    assert np.hypot(*np.subtract(np.unravel_index(np.argmax(field), field.shape), hottest)) <= 1.5
+
+
+def test_saturated_pixels_read_the_limit_and_are_invalid() -> None:
+    world = SimWorld((0, 0), (110, 110), Material(), cell_mm=1.0)
+    world.on_record(MotionSegment(0.0, 2.0, 45, 55, 65, 55, 20.0, 1))  # a slow pass at cut power
+    camera = SimThermalCamera(world, PROFILE, ManualClock(), noise_c=0.0)
+    celsius, valid = camera.render(2.0)
+    assert world.peak_c > 150.0
+    assert (~valid).any()
+    assert np.all(celsius[~valid] == pytest.approx(150.0, abs=0.006))
+    assert np.all(celsius[valid] < 150.0)
+
+
+def test_frames_are_due_at_the_frame_rate_of_machine_time() -> None:
+    clock = SimClock(time_scale=5.0)
+    camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=None)
+    SimThermalCamera(heated_world(), PROFILE, clock).render(0.2)  # load compiled kernels
+    camera.open()
+    start = time.monotonic()
+    frames = [camera.read(1.0) for _ in range(9)]
+    wall = time.monotonic() - start
+    assert all(f is not None for f in frames)
+    stamps = np.array([f.timestamp_s for f in frames if f is not None])
+    np.testing.assert_allclose(np.diff(stamps), 1 / 8.7, rtol=1e-9)
+    assert wall < 0.6  # 8 periods of 115 ms machine time at 5x: about 0.18 s of wall time
+    camera.close()
+
+
+def test_wall_rate_cap_spaces_frames_out_without_losing_any() -> None:
+    clock = SimClock(time_scale=200.0)
+    camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=40.0)
+    camera.open()
+    start = time.monotonic()
+    frames = [camera.read(1.0) for _ in range(8)]
+    wall = time.monotonic() - start
+    indices = [f.index for f in frames if f is not None]
+    assert indices == list(range(indices[0], indices[0] + 8))
+    assert wall >= 6 / 40.0  # no faster than the cap
+    camera.close()
+
+
+def test_a_reader_that_falls_behind_loses_frames() -> None:
+    clock = ManualClock(0.0)
+    camera = SimThermalCamera(heated_world(), PROFILE, clock)
+    camera.open()
+    first = camera.read(0.1)
+    clock.t = 1.0  # the reader comes back a second later
+    later = camera.read(0.1)
+    assert first is not None and later is not None
+    assert first.index == 0 and later.index == int(1.0 * 8.7)
+    assert later.timestamp_s == pytest.approx(later.index / 8.7)
+    assert camera.read(0.0) is None  # the next one is not due yet
+
+
+def test_faults_drop_freeze_and_stop() -> None:
+    faults = SimCameraFaults(drop_every=4, freeze_at=5, freeze_frames=3, stop_after=9)
+    clock = ManualClock(0.0)
+    camera = SimThermalCamera(heated_world(), PROFILE, clock, faults=faults, noise_c=0.3)
+    camera.open()
+    monitor = FrameMonitor(frozen_after=2)
+    frames, checks = [], []
+    for k in range(14):
+        clock.t = k / 8.7 + 1e-9
+        frame = camera.read(0.0)
+        if frame is not None:
+            frames.append(frame)
+            checks.append(monitor.check(frame))
+    # every 4th frame lost: 3, 7, 11; delivery stops after 9 frames
+    assert [f.index for f in frames] == [0, 1, 2, 4, 5, 6, 8, 9, 10]
+    assert [c.dropped for c in checks] == [0, 0, 0, 1, 0, 0, 1, 0, 0]
+    # frames 5, 6 repeat frame 4's image (7 is dropped); 8 is fresh again
+    assert [c.repeats for c in checks] == [0, 0, 0, 0, 1, 2, 0, 0, 0]
+    assert monitor.frozen_episodes == 1
+    start = time.monotonic()
+    assert camera.read(0.05) is None  # stopped: it waits, then nothing
+    assert time.monotonic() - start >= 0.04
+
+
+def test_sim_url_builds_the_world_and_the_camera() -> None:
+    machine = Machine()
+    clock = ManualClock(0.0)
+    camera = open_camera(
+        "sim://?noise=0.1&seed=3&drop_every=5&absorptivity_scale=1.1&convection_scale=0.9",
+        machine,
+        clock=clock,
+        material=Material(),
+    )
+    assert isinstance(camera, SimThermalCamera)
+    assert camera.noise_c == 0.1 and camera.faults.drop_every == 5 and camera.seed == 3
+    assert camera.world.material.absorptivity == pytest.approx(0.385)
+    assert camera.world.material.convection_w_m2k == pytest.approx(9.0)
+    assert camera.world.shape == (110, 110)
+    camera.open()
+    frame = camera.read(0.0)
+    assert frame is not None and frame.celsius.shape == (120, 160)
+
+
+def test_sim_url_with_a_world_made_elsewhere() -> None:
+    world = SimWorld((10, 10), (50, 40), Material())
+    camera = open_camera("sim://", Machine(), world=world)
+    assert isinstance(camera, SimThermalCamera) and camera.world is world
+    with pytest.raises(InputError, match="made elsewhere"):
+        open_camera("sim://?convection_scale=2", Machine(), world=world)
+
+
+def test_camera_must_be_open() -> None:
+    camera = SimThermalCamera(heated_world(), PROFILE, ManualClock())
+    with pytest.raises(CameraError, match="not open"):
+        camera.read(0.0)

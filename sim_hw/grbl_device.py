@@ -306,7 +306,8 @@ class GrblDevice:
                 self._wire_line.clear()
             else:
                 self._wire_line.append(byte)
-            if len(self._rx) >= RX_BUFFER_BYTES:
+            # GRBL's ring buffer keeps one slot free: 127 of the 128 bytes hold data
+            if len(self._rx) >= RX_BUFFER_BYTES - 1:
                 message = f"receive buffer overflow: byte {byte:#04x} lost at t={now:.4f}"
                 self.violations.append(message)
                 self._event(now, "protocol_violation", message)
@@ -677,6 +678,31 @@ class GrblDevice:
         with self._wake:
             self._event(self.clock.now(), "line_dropped", "by request")
             self._dropped = True
+
+    def queued_laser_s(self) -> float:
+        """Laser-on seconds the firmware holds and has not executed: the planner's remaining lit
+        motion, the line waiting to enter it, and the lit lines still in the receive buffer.
+        This is how long the beam would keep going if the host vanished now."""
+        with self._wake:
+            now = self.clock.now()
+            self._advance(now)
+            total = 0.0
+            for i, block in enumerate(self._planner):
+                if block.power_w > 0:
+                    done = self._head_done + (now - self._head_t0 if self._running else 0.0)
+                    total += block.duration_s - (done if i == 0 else 0.0)
+            rapid = self._rapid_mm_s()
+            modal = self._modal
+            if self._wait is not None:
+                total += self._wait.action.laser_on_s(rapid)
+            text = self._rx.decode("ascii", "replace").replace("\r", "\n")
+            for line in text.split("\n")[:-1]:
+                try:
+                    action, modal = interpret(line, modal)
+                except GcodeError:
+                    continue
+                total += action.laser_on_s(rapid)
+            return total
 
     def snapshot(self) -> dict[str, object]:
         """State for tests: firmware state, planner fill and receive-buffer fill."""

@@ -218,6 +218,9 @@ class SimWorld:
         self._inbox: deque[ExecutionRecord] = deque()
         self._inbox_lock = threading.Lock()
         self._lock = threading.Lock()
+        # load the compiled pass kernel now, not while the first frame of a job waits for it
+        x, y = self.origin_mm
+        self.model.scan(self._state, ((x, y), (x + cell_mm, y)), 0.0, 1.0)
 
     @property
     def ambient_c(self) -> float:

@@ -21,6 +21,11 @@ class Tolerances:
     fold_back_mm: float = 1e-6
     #: faces closer than this count as colliding; half a 100 µm sheet on each side (mm)
     collision_clearance_mm: float = 0.05
+    #: faces that touch by design (a shared mesh vertex, or touching in the flat net) are
+    #: tested shrunk by this much, so only a true interpenetration deeper than it counts (mm)
+    contact_inset_mm: float = 0.2
+    #: along a motion, no point of the sheet moves more than this between two checks (mm)
+    motion_step_mm: float = 0.5
     #: fold angles closer than this are the same configuration (rad)
     angle_rad: float = 1e-9
     #: a face with an area below this is degenerate (mm²)

@@ -1,0 +1,237 @@
+"""The geometric constraints of laser forming, checked for the planner.
+
+- **Workplane**: the lens focuses on z = 0 only, so a crease can be scanned only while it
+  lies in the work plane, that is while every crease between it and the root is at angle 0.
+  A crease must therefore be finished before any ancestor crease starts (outside-in).
+- **Visibility**: the beam comes from the galvo mirror (``Machine.galvo``); a crease is
+  visible when the segments from the mirror to ``VISIBILITY_SAMPLES`` points along it meet
+  no face (its own two faces excepted, they contain it).
+- **Self-collision** at a configuration and along a straight motion between two, by
+  :mod:`collision`.
+
+Each check returns ``None`` or a :class:`Violation` that says which rule failed, for which
+faces, at which angle. :class:`GeometryChecker` precomputes everything that depends on the
+net alone, and remembers the poses of the last configurations it saw, because the planner
+asks about the same configuration many times in a row.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from .collision import SelfCollision, face_triangles
+from .kinematics import Chain
+from .netfile import Net
+from .profiles import Machine
+from .tolerances import tol
+
+#: points sampled along a crease for visibility, at the centres of equal parts (ends excluded)
+VISIBILITY_SAMPLES = 7
+#: configurations whose poses are remembered
+POSE_CACHE = 64
+
+
+@dataclass(frozen=True)
+class Violation:
+    kind: str  # "workplane" | "visibility" | "collision"
+    #: the crease id the check was about (for a collision along a motion: the crease that
+    #: moved the most); None for a collision at a configuration
+    crease: int | None
+    #: the faces involved: the folded ancestor's two faces, the blocking faces, the colliding pair
+    faces: tuple[int, ...]
+    #: the angle of ``crease`` (rad) at the violation, when there is a crease
+    angle: float | None
+    message: str
+
+
+class GeometryChecker:
+    """Workplane, visibility and self-collision checks for one net on one machine."""
+
+    def __init__(self, net: Net, machine: Machine) -> None:
+        self.net = net
+        self.chain = Chain(net)
+        self.galvo = np.asarray(machine.galvo, float)
+        self.crease_index = {c.id: k for k, c in enumerate(net.creases)}
+        self.face_ids = np.array([f.id for f in net.faces])
+        triangles = face_triangles(net)
+        self.triangles = np.concatenate(triangles)  # (T, 3, 2) in net coordinates
+        self.owner = np.concatenate([np.full(len(t), k) for k, t in enumerate(triangles)])
+        self.collision = SelfCollision(self.chain)
+        # creases on the path from each face to the root, nearest first
+        self.path: list[list[int]] = []
+        for f in range(len(net.faces)):
+            path, cur = [], f
+            while self.chain.parent[cur] >= 0:
+                path.append(int(self.chain.crease_of[cur]))
+                cur = int(self.chain.parent[cur])
+            self.path.append(path)
+        self.reach = self._reach()
+        self._poses: OrderedDict[bytes, np.ndarray] = OrderedDict()
+
+    def poses(self, angles: np.ndarray) -> np.ndarray:
+        """Face poses for ``angles`` (remembered for the last few configurations)."""
+        angles = np.asarray(angles, float)
+        key = angles.tobytes()
+        if key in self._poses:
+            self._poses.move_to_end(key)
+            return self._poses[key]
+        poses = self.chain.transforms(angles)
+        self._poses[key] = poses
+        if len(self._poses) > POSE_CACHE:
+            self._poses.popitem(last=False)
+        return poses
+
+    # --- workplane and visibility ----------------------------------------------------------------
+    def scannable(self, angles: np.ndarray, crease_id: int) -> Violation | None:
+        """Whether the laser can scan ``crease_id`` now: workplane first, then visibility."""
+        angles = np.asarray(angles, float)
+        k = self.crease_index[crease_id]
+        crease = self.net.creases[k]
+        parent = self.chain.parent[self.chain.index[crease.child]]
+        for a in self.path[parent]:
+            if abs(angles[a]) > tol.angle_rad:
+                up = self.net.creases[a]
+                return Violation(
+                    kind="workplane",
+                    crease=crease_id,
+                    faces=(up.parent, up.child),
+                    angle=float(angles[k]),
+                    message=(
+                        f"crease {crease_id} is off the work plane: ancestor crease {up.id} is "
+                        f"folded to {math.degrees(angles[a]):.2f}°"
+                    ),
+                )
+        blocking = self._blocking(self.poses(angles), k)
+        if blocking:
+            return Violation(
+                kind="visibility",
+                crease=crease_id,
+                faces=blocking,
+                angle=float(angles[k]),
+                message=f"crease {crease_id} is hidden from the laser by face(s) {list(blocking)}",
+            )
+        return None
+
+    def _blocking(self, poses: np.ndarray, k: int) -> tuple[int, ...]:
+        """Face ids that cut a segment from the galvo to a sample point of crease ``k``."""
+        crease = self.net.creases[k]
+        own = {self.chain.index[crease.parent], self.chain.index[crease.child]}
+        lifted = ~np.all(np.isclose(poses, np.eye(4), rtol=0.0, atol=tol.angle_rad), axis=(1, 2))
+        lifted[list(own)] = False
+        mask = lifted[self.owner]
+        if not mask.any():
+            return ()
+        tri2 = self.triangles[mask]
+        pose = poses[self.owner[mask]]
+        tri = np.einsum("nij,nkj->nki", pose[:, :3, :2], tri2) + pose[:, None, :3, 3]
+        s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in crease.segment)
+        t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
+        samples = s0 + t[:, None] * (s1 - s0)
+        hit = segments_hit_triangles(self.galvo, samples, tri)
+        faces = np.unique(self.owner[mask][hit.any(axis=0)])
+        return tuple(int(self.face_ids[f]) for f in faces)
+
+    # --- self-collision ----------------------------------------------------------------------
+    def configuration(self, angles: np.ndarray) -> Violation | None:
+        """Whether the net is free of self-collision at ``angles``."""
+        pair = self.collision.first_collision(angles, self.poses(angles))
+        if pair is None:
+            return None
+        a, b = (int(self.face_ids[f]) for f in pair)
+        return Violation(
+            kind="collision",
+            crease=None,
+            faces=(a, b),
+            angle=None,
+            message=f"faces {a} and {b} collide at this configuration",
+        )
+
+    def motion(self, angles_from: np.ndarray, angles_to: np.ndarray) -> Violation | None:
+        """Whether the straight motion from one configuration to another is collision-free.
+
+        The start is checked in full; then, at steps small enough that no point of the sheet
+        moves more than ``tol.motion_step_mm``, only the pairs whose relative pose changes
+        along the motion (a changing crease on their tree path).
+        """
+        a0, a1 = np.asarray(angles_from, float), np.asarray(angles_to, float)
+        start = self.configuration(a0)
+        if start is not None:
+            return start
+        delta = a1 - a0
+        changing = np.abs(delta) > tol.angle_rad
+        if not changing.any():
+            return None
+        sweep = max(
+            float(np.abs(delta[p]) @ r) if p else 0.0
+            for p, r in zip(self.path, self.reach, strict=True)
+        )
+        steps = max(1, math.ceil(sweep / tol.motion_step_mm))
+        label = self.collision.components(changing)
+        moving = label[self.collision.i] != label[self.collision.j]
+        lead = int(np.argmax(np.abs(delta)))
+        for s in range(1, steps + 1):
+            angles = a0 + delta * (s / steps)
+            pair = self.collision.first_collision(angles, self.chain.transforms(angles), moving)
+            if pair is not None:
+                a, b = (int(self.face_ids[f]) for f in pair)
+                crease = self.net.creases[lead]
+                return Violation(
+                    kind="collision",
+                    crease=crease.id,
+                    faces=(a, b),
+                    angle=float(angles[lead]),
+                    message=(
+                        f"faces {a} and {b} collide during the motion, crease {crease.id} at "
+                        f"{math.degrees(angles[lead]):.2f}°"
+                    ),
+                )
+        return None
+
+    def _reach(self) -> list[np.ndarray]:
+        """Per face, for each crease on its path, how far its corners lie from that crease's
+        axis in the flat net: a bound (up to folding of the crease's descendants) on how far a
+        unit turn of that crease moves the face."""
+        out = []
+        for f, path in enumerate(self.path):
+            corners = np.c_[self.chain.polygons[f], np.zeros(len(self.chain.polygons[f]))]
+            r = []
+            for c in path:
+                rel = corners - self.chain.points[c]
+                along = rel @ self.chain.axes[c]
+                r.append(
+                    float(np.linalg.norm(rel - along[:, None] * self.chain.axes[c], axis=1).max())
+                )
+            out.append(np.array(r))
+        return out
+
+
+def segments_hit_triangles(
+    origin: np.ndarray, targets: np.ndarray, triangles: np.ndarray
+) -> np.ndarray:
+    """``(m, T)`` bool: whether the segment origin → ``targets[m]`` crosses ``triangles[T]``.
+
+    Möller–Trumbore, vectorised. A crossing within ``tol.collision_clearance_mm`` of the
+    target does not count: the face then touches the crease rather than hiding it.
+    """
+    v0, e1, e2 = (
+        triangles[:, 0],
+        triangles[:, 1] - triangles[:, 0],
+        triangles[:, 2] - triangles[:, 0],
+    )
+    d = targets - origin  # (m, 3)
+    p = np.cross(d[:, None, :], e2[None])  # (m, T, 3)
+    det = np.einsum("tj,mtj->mt", e1, p)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = origin - v0  # (T, 3)
+    u = np.einsum("tj,mtj->mt", s, p) * inv
+    q = np.cross(s, e1)  # (T, 3)
+    v = np.einsum("mj,tj->mt", d, q) * inv
+    t = np.einsum("tj,tj->t", e2, q)[None] * inv
+    length = np.linalg.norm(d, axis=1)[:, None]
+    near_end = 1.0 - tol.collision_clearance_mm / length
+    return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < near_end)

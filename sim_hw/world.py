@@ -152,18 +152,14 @@ class KerfTracker:
         return kerf
 
     def _stretches(self, kerf: _Kerf, samples: Sequence[int]) -> list[Segment]:
+        """Runs of consecutive samples as segments."""
         runs: list[Segment] = []
-        start = previous = None
-        for k in sorted(samples):
-            if start is None:
-                start = previous = k
-            elif k == previous + 1:
-                previous = k
-            else:
-                runs.append(self._segment(kerf, start, previous))
-                start = previous = k
-        if start is not None and previous is not None:
-            runs.append(self._segment(kerf, start, previous))
+        ordered = sorted(samples)
+        begin = 0
+        for n in range(1, len(ordered) + 1):
+            if n == len(ordered) or ordered[n] != ordered[n - 1] + 1:
+                runs.append(self._segment(kerf, ordered[begin], ordered[n - 1]))
+                begin = n
         return runs
 
     def _segment(self, kerf: _Kerf, first: int, last: int) -> Segment:
@@ -215,7 +211,7 @@ class SimWorld:
         self._preview: tuple[float, ThermalState] | None = None
         self._pending: deque[MotionSegment] = deque()
         self._to_disconnect: list[Segment] = []
-        self._inbox: deque[ExecutionRecord] = deque()
+        self._inbox: deque[MotionSegment] = deque()
         self._inbox_lock = threading.Lock()
         self._lock = threading.Lock()
         # load the compiled pass kernel now, not while the first frame of a job waits for it

@@ -38,3 +38,36 @@ def review_command(
     if html is not None:
         review_report.write_html(rec, rev, html)
     emit(rev.to_json(), as_json, "\n".join(review_report.summary_lines(rev)))
+
+
+@command("calibrate")
+def calibrate_command(
+    rrd: list[Path] = typer.Argument(..., help="Run recordings (.rrd) with camera measurements."),
+    output: Path = typer.Option(
+        ..., "-o", "--output", help="Write the fitted material profile (TOML)."
+    ),
+    fit: str = typer.Option(
+        "absorptivity,convection_w_m2k",
+        "--fit",
+        help="Comma-separated parameters to fit: absorptivity, convection_w_m2k, "
+        "conductivity_w_mk, heat_source_sigma_mm.",
+    ),
+    max_frames: int = typer.Option(240, "--max-frames", min=3, help="Measured grids used per run."),
+    as_json: bool = JsonOption,
+) -> None:
+    """Fit the thermal model to logged runs and write a material profile for ``plan --material``."""
+    from .calibrate import calibrate, write_material
+    from .rrd_read import read_recording
+
+    _output(output, "material profile")
+    names = [n.strip() for n in fit.split(",") if n.strip()]
+    recordings = [read_recording(path) for path in rrd]
+    result = calibrate(recordings, names, max_frames)
+    write_material(result, output)
+    data = result.to_json() | {"output": str(output)}
+    lines = [f"{k}: {result.initial[k]:.4g} -> {v:.4g}" for k, v in result.fitted.items()]
+    lines.append(
+        f"field RMSE: {result.rmse_before_c:.2f} °C before, {result.rmse_after_c:.2f} °C after"
+    )
+    lines.append(f"wrote {output}")
+    emit(data, as_json, "\n".join(lines))

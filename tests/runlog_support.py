@@ -21,6 +21,7 @@ from laserfold.planner.planfile import (
     ThermalGridSpec,
 )
 from laserfold.planner.profiles import Machine, Material
+from laserfold.sim_hw.world import Perturbation
 
 ROOT = [(10.0, 10.0), (30.0, 10.0), (30.0, 30.0), (10.0, 30.0)]
 CHILD = [(30.0, 10.0), (50.0, 10.0), (50.0, 30.0), (30.0, 30.0)]
@@ -35,8 +36,9 @@ CUTS = [
 ]
 
 
-def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0) -> Plan:
-    """Six cuts, then ``fold_passes`` fold passes on the one crease, each followed by a delay."""
+def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0, final_delay_s: float = 0.0) -> Plan:
+    """Six cuts, then ``fold_passes`` fold passes on the one crease, each followed by a delay
+    (the last one ``final_delay_s`` when that is given)."""
     net = Net(
         name="two-squares",
         faces=[Face(id=0, polygon=ROOT, parent=None), Face(id=1, polygon=CHILD, parent=0)],
@@ -67,6 +69,7 @@ def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0) -> Plan:
         )
         t += d
     for p in range(fold_passes):
+        wait = final_delay_s if final_delay_s and p == fold_passes - 1 else delay_s
         d = 20.0 / material.fold_speed_mm_s
         commands.append(
             FoldCommand(
@@ -86,12 +89,12 @@ def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0) -> Plan:
             DelayCommand(
                 index=len(commands),
                 start_s=t,
-                duration_s=delay_s,
+                duration_s=wait,
                 predicted_max_c=40.0,
-                seconds=delay_s,
+                seconds=wait,
             )
         )
-        t += delay_s
+        t += wait
     return Plan(
         created="2026-12-12T12:00:00+00:00",
         strategy="uniform",
@@ -175,3 +178,64 @@ def write_synthetic_run(
     elif close:
         log.close("completed")
     return log
+
+
+def write_world_run(
+    path: Path,
+    plan: Plan,
+    perturb: Perturbation,
+    *,
+    frame_hz: float = 2.0,
+    noise_c: float = 0.3,
+    seed: int = 0,
+    world_cell_mm: float = 1.0,
+) -> None:
+    """A run of ``plan`` on its own timeline in the simulated world (``sim_hw.world``: a finer
+    grid over the whole work area, the material perturbed by ``perturb``), its field sampled
+    onto the plan's grid with camera-like noise as the measurement, through :class:`RunLog`."""
+    from laserfold.sim_hw.execution_log import MotionSegment
+    from laserfold.sim_hw.world import SimWorld
+
+    m = plan.machine
+    world = SimWorld(
+        m.work_area_origin_mm,
+        m.work_area_size_mm,
+        plan.material,
+        cell_mm=world_cell_mm,
+        perturb=perturb,
+    )
+    for cmd in plan.commands:
+        if cmd.op != "delay":
+            (x0, y0), (x1, y1) = cmd.segment
+            world.on_record(
+                MotionSegment(
+                    cmd.start_s,
+                    cmd.start_s + cmd.duration_s,
+                    x0,
+                    y0,
+                    x1,
+                    y1,
+                    cmd.power_w,
+                    cmd.index,
+                )
+            )
+    spec = plan.thermal
+    ny, nx = spec.shape
+    xs = spec.origin_mm[0] + (np.arange(nx) + 0.5) * spec.cell_mm
+    ys = spec.origin_mm[1] + (np.arange(ny) + 0.5) * spec.cell_mm
+    col = np.floor((xs - world.origin_mm[0]) / world.cell_mm).astype(int)
+    row = np.floor((ys - world.origin_mm[1]) / world.cell_mm).astype(int)
+    rng = np.random.default_rng(seed)
+    log = RunLog(path, job_id="world", plan=plan, grid_interval_s=0.0)
+    end = plan.summary.fabrication_time_s
+    timeline = [(c.start_s, 0, c) for c in plan.commands]
+    timeline += [(k / frame_hz, 1, None) for k in range(1, int(end * frame_hz) + 1)]
+    for t, _, cmd in sorted(timeline, key=lambda e: (e[0], e[1])):
+        if cmd is not None:
+            log.set_time(t, cmd.index)
+            log.event(f"start {cmd.op} {cmd.index}")
+            continue
+        field = world.field_at(t)[np.ix_(row, col)] + rng.normal(0.0, noise_c, (ny, nx))
+        log.set_time(t)
+        log.measured(field, float(field.max()))
+    log.close("completed")

@@ -1,0 +1,113 @@
+"""Calibration: recover known perturbed parameters of the simulated world from a recording."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from runlog_support import two_face_plan, write_world_run
+from typer.testing import CliRunner
+
+import laserfold.controller.cli_review  # noqa: F401  (registers review and calibrate)
+from laserfold.controller.calibrate import (
+    _residuals,
+    calibrate,
+    prepare,
+    sheet_domain,
+)
+from laserfold.controller.cli_common import app
+from laserfold.controller.rrd_read import read_recording
+from laserfold.controller.runlog import RunLog
+from laserfold.planner.profiles import load_material
+from laserfold.sim_hw.world import Perturbation
+
+CLI = typer.Typer()
+CLI.registered_commands = app.registered_commands
+CLI.callback()(lambda: None)
+
+TRUE = Perturbation(absorptivity_scale=1.25, convection_scale=0.7)
+
+
+@pytest.fixture(scope="module")
+def world_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("world") / "run.rrd"
+    write_world_run(path, two_face_plan(fold_passes=4, final_delay_s=60.0), TRUE)
+    return path
+
+
+def test_sheet_domain_contains_the_plan_grid_cell_for_cell() -> None:
+    plan = two_face_plan()
+    grid, (r0, c0) = sheet_domain(plan)
+    spec = plan.thermal
+    ny, nx = spec.shape
+    centers = grid.cell_centers()[r0 : r0 + ny, c0 : c0 + nx]
+    np.testing.assert_allclose(centers[0, 0], np.add(spec.origin_mm, spec.cell_mm / 2))
+    np.testing.assert_allclose(
+        centers[-1, -1], np.add(spec.origin_mm, np.multiply((nx - 0.5, ny - 0.5), spec.cell_mm))
+    )
+    (wx, wy), (ww, wh) = plan.machine.work_area_origin_mm, plan.machine.work_area_size_mm
+    assert grid.origin_mm[0] <= wx + 1e-9 and grid.origin_mm[1] <= wy + 1e-9
+    assert grid.origin_mm[0] + grid.shape[1] * grid.cell_mm >= wx + ww - 1e-9
+    assert grid.origin_mm[1] + grid.shape[0] * grid.cell_mm >= wy + wh - 1e-9
+
+
+def test_calibration_recovers_the_world_parameters(world_run: Path) -> None:
+    rec = read_recording(world_run)
+    result = calibrate([rec], max_frames=60)
+    base = rec.plan.material
+    assert result.fitted["absorptivity"] == pytest.approx(base.absorptivity * 1.25, rel=0.05)
+    assert result.fitted["convection_w_m2k"] == pytest.approx(base.convection_w_m2k * 0.7, rel=0.05)
+    assert result.rmse_after_c < 0.5 * result.rmse_before_c
+    assert result.material.absorptivity == result.fitted["absorptivity"]
+    assert result.material.conductivity_w_mk == base.conductivity_w_mk  # not fitted: unchanged
+
+
+def test_fitted_profile_predicts_another_run_better(world_run: Path, tmp_path: Path) -> None:
+    """Fit on one run, check on a different one (other passes and delays) of the same world."""
+    fitted = calibrate([read_recording(world_run)], max_frames=60)
+    other = tmp_path / "other.rrd"
+    write_world_run(
+        other, two_face_plan(fold_passes=6, delay_s=2.5, final_delay_s=30.0), TRUE, seed=7
+    )
+    run = prepare(read_recording(other), max_frames=80)
+    default_rmse = np.sqrt(np.mean(_residuals([run], {}) ** 2))
+    fitted_rmse = np.sqrt(np.mean(_residuals([run], fitted.fitted) ** 2))
+    assert fitted_rmse < 0.5 * default_rmse
+
+
+def test_calibrate_command_writes_a_profile_plan_loads(world_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "fitted.toml"
+    result = CliRunner().invoke(
+        CLI, ["calibrate", str(world_run), "-o", str(out), "--json", "--max-frames", "40"]
+    )
+    assert result.exit_code == 0, result.stderr
+    data = json.loads(result.stdout)
+    assert data["rmse_after_c"] < data["rmse_before_c"]
+    material = load_material(out)
+    assert material.absorptivity == pytest.approx(data["fitted"]["absorptivity"], rel=1e-6)
+    assert material.convection_w_m2k == pytest.approx(data["fitted"]["convection_w_m2k"], rel=1e-6)
+    assert out.read_text().startswith("# material profile fitted by `laserfold calibrate`")
+
+
+def test_calibrate_command_bad_inputs(world_run: Path, tmp_path: Path) -> None:
+    out = tmp_path / "m.toml"
+    bad = CliRunner().invoke(CLI, ["calibrate", str(world_run), "-o", str(out), "--fit", "density"])
+    assert bad.exit_code == 2 and "cannot fit density" in bad.stderr and not out.exists()
+    nocam = tmp_path / "nocam.rrd"  # a run without a camera: predicted only
+    plan = two_face_plan()
+    with RunLog(nocam, job_id="nocam", plan=plan) as log:
+        for cmd in plan.commands:
+            log.set_time(cmd.start_s, cmd.index)
+            log.event(f"start {cmd.index}")
+            log.predicted(np.full(plan.thermal.shape, 30.0), 30.0)
+    none = CliRunner().invoke(CLI, ["calibrate", str(nocam), "-o", str(out)])
+    assert none.exit_code == 2 and "measured grids" in none.stderr and not out.exists()
+    missing = CliRunner().invoke(CLI, ["calibrate", str(tmp_path / "absent.rrd"), "-o", str(out)])
+    assert missing.exit_code == 2 and "no such" in missing.stderr
+    nodir = CliRunner().invoke(
+        CLI, ["calibrate", str(world_run), "-o", str(tmp_path / "x" / "m.toml")]
+    )
+    assert nodir.exit_code == 2 and "does not exist" in nodir.stderr

@@ -72,6 +72,8 @@ class _Block:
     line: int | None
 
     def at(self, offset_s: float) -> tuple[float, float, float]:
+        if offset_s >= self.duration_s * (1.0 - 1e-12):
+            return self.end
         f = 1.0 if self.duration_s <= 0 else min(max(offset_s / self.duration_s, 0.0), 1.0)
         return tuple(a + (b - a) * f for a, b in zip(self.start, self.end, strict=True))  # type: ignore[return-value]
 
@@ -174,6 +176,12 @@ class GrblDevice:
             thread = threading.Thread(target=target, name=f"sim-grbl-{name}", daemon=True)
             thread.start()
             self._threads.append(thread)
+        # the power-up output is on the line before anyone can open the port (as on hardware)
+        deadline = time.monotonic() + 2.0
+        while self._out and time.monotonic() < deadline:
+            time.sleep(0.001)
+        with self._fd_lock:
+            pass
         return self.port
 
     def add_listener(self, fn: Callable[[ExecutionRecord], None]) -> None:
@@ -250,7 +258,7 @@ class GrblDevice:
                 if self._closing:
                     return
                 chunk = bytearray(self._out.popleft())
-            if self._stalled or self._dropped:
+            if self._dropped:
                 continue
             if self.options.garbage > 0:
                 for i in range(len(chunk)):

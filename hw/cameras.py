@@ -112,7 +112,10 @@ class RawDecoder:
             raise CameraError(f"expected a 2-D uint16 raw frame, got {raw.dtype} {raw.shape}")
         if self.encoding == "centikelvin":
             reading = raw > 0
-            celsius = np.where(reading, raw.astype(np.float64) / 100.0 - KELVIN_OFFSET, np.nan)
+            celsius = raw.astype(np.float32)
+            celsius *= np.float32(0.01)
+            celsius -= np.float32(KELVIN_OFFSET)
+            celsius[~reading] = np.nan
         else:
             assert self.planck is not None
             celsius, reading = self.planck.celsius(raw)
@@ -127,11 +130,16 @@ def centikelvin(celsius: np.ndarray, valid: np.ndarray, saturation_c: float) -> 
     Invalid pixels are stored as 0 (no reading) unless they are saturated readings, which keep
     their value so that a replay still shows where the camera was blinded.
     """
-    c = np.asarray(celsius, dtype=np.float64)
+    # float32 is exact enough: codes are 0.01 K apart, float32 errors near 400 K are ~3e-5 K
+    c = np.asarray(celsius, dtype=np.float32)
     with np.errstate(invalid="ignore"):
-        keep = np.isfinite(c) & (valid | (c >= saturation_c))
-    scaled = np.rint((np.where(keep, c, 0.0) + KELVIN_OFFSET) * 100.0)
-    return np.where(keep, np.clip(scaled, 1, 65535), 0).astype(np.uint16)
+        keep = (valid | (c >= saturation_c)) & np.isfinite(c)
+        scaled = (c + np.float32(KELVIN_OFFSET)) * np.float32(100.0)
+        np.rint(scaled, out=scaled)
+        np.clip(scaled, 1, 65535, out=scaled)
+        raw = scaled.astype(np.uint16)
+    raw[~keep] = 0
+    return raw
 
 
 def as_raw16(image: np.ndarray | None, width: int, height: int) -> np.ndarray:

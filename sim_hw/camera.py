@@ -99,10 +99,13 @@ class SimThermalCamera(ThermalCamera):
         self.width, self.height = profile.resolution_px
         self.registration = Registration(profile.reference_mm, profile.reference_px)
         self.decoder = RawDecoder("centikelvin", saturation_c=profile.saturation_c)
-        self._map_x, self._map_y = self.registration.grid_maps(
+        map_x, map_y = self.registration.grid_maps(
             (self.height, self.width), world.origin_mm, world.cell_mm
         )
+        # fixed-point maps: the same bilinear interpolation, about twice as fast per frame
+        self._map_xy, self._map_frac = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
         self._rng = np.random.default_rng(seed)
+        self._noise = self._noise_bank()
         self._pacer = ClockPacer(clock)
         self._open = False
         self._index = 0
@@ -112,6 +115,7 @@ class SimThermalCamera(ThermalCamera):
 
     def open(self) -> None:
         self._rng = np.random.default_rng(self.seed)
+        self._noise = self._noise_bank()
         self._pacer = ClockPacer(self.clock)
         self._index, self._delivered, self._last = 0, 0, None
         self._due = self.clock()
@@ -152,8 +156,8 @@ class SimThermalCamera(ThermalCamera):
         field = self.world.field_at(t).astype(np.float32)
         image = cv2.remap(
             field,
-            self._map_x,
-            self._map_y,
+            self._map_xy,
+            self._map_frac,
             interpolation=cv2.INTER_LINEAR,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=float(self.world.ambient_c),
@@ -163,11 +167,25 @@ class SimThermalCamera(ThermalCamera):
                 image, (0, 0), sigmaX=self.psf_px, borderType=cv2.BORDER_REPLICATE
             )
         if self.noise_c > 0:
-            image = image + self._rng.normal(0.0, self.noise_c, image.shape)
+            dy = int(self._rng.integers(self.height))
+            dx = int(self._rng.integers(self.width))
+            image = image + self._noise[dy : dy + self.height, dx : dx + self.width]
         # the sensor clips at its range: a saturated pixel reads the limit, never more
         clipped = np.minimum(image, self.profile.saturation_c)
         raw = centikelvin(clipped, np.ones(clipped.shape, bool), self.profile.saturation_c)
         return self.decoder.decode(raw)
+
+    def _noise_bank(self) -> np.ndarray:
+        """Sensor noise for every frame: a random window of one (2h, 2w) white-noise field.
+
+        Drawing h·w normal numbers per frame would cost more than the rest of the frame; each
+        window is white noise of the right level, and two frames share a pattern only when
+        they draw the same offset (one chance in h·w).
+        """
+        shape = (2 * self.height, 2 * self.width)
+        return (self._rng.standard_normal(shape, dtype=np.float32) * self.noise_c).astype(
+            np.float32
+        )
 
     def _frame(self, index: int, stamp: float) -> Frame:
         freeze_at = self.faults.freeze_at

@@ -111,14 +111,15 @@ class RawDecoder:
         if raw.dtype != np.uint16 or raw.ndim != 2:
             raise CameraError(f"expected a 2-D uint16 raw frame, got {raw.dtype} {raw.shape}")
         if self.encoding == "centikelvin":
-            reading = raw > 0
             celsius = raw.astype(np.float32)
             celsius *= np.float32(0.01)
             celsius -= np.float32(KELVIN_OFFSET)
-            celsius[~reading] = np.nan
-        else:
-            assert self.planck is not None
-            celsius, reading = self.planck.celsius(raw)
+            celsius[raw == 0] = np.nan
+            # compared as codes: the saturation code must not turn valid by float rounding
+            limit = round((self.saturation_c + KELVIN_OFFSET) * 100.0)
+            return celsius, (raw > 0) & (raw < limit)
+        assert self.planck is not None
+        celsius, reading = self.planck.celsius(raw)
         with np.errstate(invalid="ignore"):
             valid = reading & (celsius < self.saturation_c)
         return celsius.astype(np.float32), valid

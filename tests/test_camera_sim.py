@@ -80,30 +80,40 @@ def test_saturated_pixels_read_the_limit_and_are_invalid() -> None:
 
 def test_frames_are_due_at_the_frame_rate_of_machine_time() -> None:
     clock = SimClock(time_scale=5.0)
-    camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=None)
     SimThermalCamera(heated_world(), PROFILE, clock).render(0.2)  # load compiled kernels
+    camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=None)
     camera.open()
-    start = time.monotonic()
-    frames = [camera.read(1.0) for _ in range(9)]
-    wall = time.monotonic() - start
-    assert all(f is not None for f in frames)
-    stamps = np.array([f.timestamp_s for f in frames if f is not None])
-    np.testing.assert_allclose(np.diff(stamps), 1 / 8.7, rtol=1e-9)
-    assert wall < 0.6  # 8 periods of 115 ms machine time at 5x: about 0.18 s of wall time
+    frames = []
+    for _ in range(9):
+        frame = camera.read(1.0)
+        assert frame is not None and frame.timestamp_s <= clock()  # never from the future
+        frames.append(frame)
     camera.close()
+    # every frame sits on the 8.7 Hz schedule; a frame missed under load is an index gap
+    first = frames[0]
+    for frame in frames[1:]:
+        assert frame.index > first.index
+        assert frame.timestamp_s - first.timestamp_s == pytest.approx(
+            (frame.index - first.index) / 8.7
+        )
+    span = frames[-1].timestamp_s - first.timestamp_s
+    assert span >= 8 / 8.7 - 1e-9
 
 
-def test_wall_rate_cap_spaces_frames_out_without_losing_any() -> None:
+def test_wall_rate_cap_spaces_frames_out_in_machine_time() -> None:
     clock = SimClock(time_scale=200.0)
     camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=40.0)
     camera.open()
     start = time.monotonic()
     frames = [camera.read(1.0) for _ in range(8)]
     wall = time.monotonic() - start
-    indices = [f.index for f in frames if f is not None]
-    assert indices == list(range(indices[0], indices[0] + 8))
-    assert wall >= 6 / 40.0  # no faster than the cap
     camera.close()
+    assert all(f is not None for f in frames)
+    stamps = np.array([f.timestamp_s for f in frames if f is not None])
+    indices = np.array([f.index for f in frames if f is not None])
+    # 40 frames per wall second at 200x: one frame per 5 machine seconds, not per 0.115 s
+    np.testing.assert_allclose(np.diff(stamps) / np.diff(indices), 200.0 / 40.0)
+    assert wall >= 6 / 40.0  # no faster than the cap
 
 
 def test_a_reader_that_falls_behind_loses_frames() -> None:

@@ -253,19 +253,16 @@ class V4l2Camera(ThermalCamera):
     def open(self) -> None:
         if self._thread is not None:
             return
-        params = [cv2.CAP_PROP_CONVERT_RGB, 0]
-        if self.api == cv2.CAP_V4L2:
-            params += [
-                cv2.CAP_PROP_FOURCC,
-                cv2.VideoWriter.fourcc("Y", "1", "6", " "),
-                cv2.CAP_PROP_FRAME_WIDTH,
-                self.width,
-                cv2.CAP_PROP_FRAME_HEIGHT,
-                self.height,
-            ]
+        # the FFmpeg backend takes the raw-format request only when opening; V4L2 takes the
+        # pixel format and size as properties once the device is open (as PureThermal docs do)
+        params = [cv2.CAP_PROP_CONVERT_RGB, 0] if self.api == cv2.CAP_FFMPEG else []
         capture = cv2.VideoCapture(self.source, self.api, params)
         if not capture.isOpened():
             raise CameraError(f"cannot open camera {self.source!r}")
+        if self.api == cv2.CAP_V4L2:
+            capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc("Y", "1", "6", " "))
+            capture.set(cv2.CAP_PROP_FRAME_WIDTH, self.width)
+            capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self.height)
         capture.set(cv2.CAP_PROP_CONVERT_RGB, 0)
         self._capture = capture
         self._stop.clear()
@@ -556,7 +553,12 @@ class ReplayCamera(ThermalCamera):
     def _slot(self, position: int) -> tuple[int, float]:
         """Index and time offset (s) of the ``position``-th frame of the file."""
         if position < len(self._times):
-            first = self._times[0][1]
             index, stamp = self._times[position]
-            return index, stamp - first
-        return position, position / self.frame_rate_hz
+            return index, stamp - self._times[0][1]
+        if not self._times:
+            return position, position / self.frame_rate_hz
+        # frames past the end of the sidecar (a recording cut short): continue its numbering
+        last_index, last_stamp = self._times[-1]
+        extra = position - len(self._times) + 1
+        offset = last_stamp - self._times[0][1] + extra / self.frame_rate_hz
+        return last_index + extra, offset

@@ -235,3 +235,18 @@ def test_v4l2_camera_that_cannot_open() -> None:
         camera.open()
     with pytest.raises(CameraError, match="not open"):
         camera.read(0.0)
+
+
+def test_replay_continues_past_a_sidecar_cut_short(tmp_path: Path) -> None:
+    path = tmp_path / "cut.npy"
+    with FrameRecorder(path, frame_rate_hz=10.0) as recorder:
+        for i, raw in enumerate(raw_frames(4)):
+            recorder.write_raw(raw, 2 * i, i * 0.2)
+    sidecar = tmp_path / "cut.npy.csv"
+    sidecar.write_text("".join(sidecar.read_text().splitlines(keepends=True)[:3]))  # 2 rows
+    camera = ReplayCamera(path, frame_rate_hz=10.0, realtime=False, clock=lambda: 0.0)
+    camera.open()
+    frames = [camera.read(0.1) for _ in range(4)]
+    assert [f.index for f in frames if f is not None] == [0, 2, 3, 4]
+    stamps = [f.timestamp_s for f in frames if f is not None]
+    assert stamps == pytest.approx([0.0, 0.2, 0.3, 0.4])

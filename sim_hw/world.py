@@ -97,6 +97,9 @@ class _Kerf:
     #: passes per sample along the line: sample k covers [k·step, (k+1)·step) from the origin
     passes: dict[int, int] = field(default_factory=dict)
     through: set[int] = field(default_factory=set)
+    #: the farthest the beam went along the line either way (mm from the origin)
+    low: float = math.inf
+    high: float = -math.inf
 
 
 class KerfTracker:
@@ -122,6 +125,7 @@ class KerfTracker:
         s0, s1 = sorted(
             (float((a - kerf.origin) @ kerf.direction), float((b - kerf.origin) @ kerf.direction))
         )
+        kerf.low, kerf.high = min(kerf.low, s0), max(kerf.high, s1)
         first, last = math.ceil(s0 / self.step_mm - 0.5), math.ceil(s1 / self.step_mm - 0.5) - 1
         newly = []
         for k in range(first, last + 1):
@@ -163,8 +167,13 @@ class KerfTracker:
         return runs
 
     def _segment(self, kerf: _Kerf, first: int, last: int) -> Segment:
-        p = kerf.origin + kerf.direction * (first * self.step_mm)
-        q = kerf.origin + kerf.direction * ((last + 1) * self.step_mm)
+        """Samples ``first..last`` as a segment; a stretch that reaches the kerf's outermost
+        sample reaches as far as the beam went, so a cut ends where its passes ended (a corner
+        of the net), not at a sample boundary short of it."""
+        low = kerf.low if first == min(kerf.passes) else first * self.step_mm
+        high = kerf.high if last == max(kerf.passes) else (last + 1) * self.step_mm
+        p = kerf.origin + kerf.direction * low
+        q = kerf.origin + kerf.direction * high
         return ((float(p[0]), float(p[1])), (float(q[0]), float(q[1])))
 
 

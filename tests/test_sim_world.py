@@ -142,6 +142,9 @@ def test_kerf_tracker_counts_what_each_pass_crossed() -> None:
     assert kerfs.add((10, 0), (6, 0)) == [((6.0, 0.0), (10.0, 0.0))]
     assert kerfs.add((6, 0.005), (4, 0.005)) == [((4.0, 0.0), (6.0, 0.0))]
     assert kerfs.through() == [((4.0, 0.0), (10.0, 0.0))]
+    # a cut ending between samples is through all the way to where its passes ended
+    corner = KerfTracker(passes_needed=1, step_mm=0.5)
+    assert corner.add((0, 0), (0, 10.2)) == [((0.0, 0.0), (0.0, 10.2))]
     # a parallel line 1 mm away is another kerf; a crossing line too
     assert kerfs.add((0, 1), (10, 1)) == []
     assert kerfs.add((5, -5), (5, 5)) == []

@@ -207,3 +207,48 @@ def test_records_from_another_thread(tmp_path: Path) -> None:
     from_log = SimWorld((0, 0), (40, 30), Material())
     from_log.feed_log(log)
     np.testing.assert_allclose(from_log.field_at(12.0), expected, atol=1e-9)
+
+
+def test_cutting_out_a_net_isolates_the_part_from_the_scrap() -> None:
+    from shapely.geometry import Point, Polygon
+    from shapely.ops import unary_union
+
+    from laserfold.planner.profiles import Machine
+    from laserfold.planner.unfold import net_for
+
+    net = net_for("open-cube", Machine())
+    part = unary_union([Polygon(f.polygon) for f in net.faces])
+    lo = np.min([p for f in net.faces for p in f.polygon], axis=0) - 5.0
+    hi = np.max([p for f in net.faces for p in f.polygon], axis=0) + 5.0
+
+    def world_after(heat_inside: bool) -> np.ndarray:
+        world = SimWorld(lo, hi - lo, ADIABATIC, cell_mm=1.0)
+        t = 0.0
+        for cut in net.cuts:  # diagonal and straight edges, meeting at the net's corners
+            for k in range(ADIABATIC.cut_passes):
+                p, q = cut.segment if k % 2 == 0 else cut.segment[::-1]
+                world.feed(pass_records(t, p, q, 20.0, 100.0, slices=3))
+                t += float(np.hypot(*np.subtract(q, p))) / 100.0 + 0.05
+        if heat_inside:
+            c = part.centroid
+            world.feed(pass_records(t + 1, (c.x - 5, c.y), (c.x + 5, c.y), 2.0, 30.0))
+        field = world.field_at(t + 40.0)
+        assert len(world.cuts_through()) == len(net.cuts)
+        return field
+
+    heated, cold = world_after(True), world_after(False)
+    ny, nx = heated.shape
+    scrap = np.array(
+        [
+            [part.distance(Point(lo[0] + i + 0.5, lo[1] + j + 0.5)) > 1.0 for i in range(nx)]
+            for j in range(ny)
+        ]
+    )
+    inside = np.array(
+        [
+            [part.contains(Point(lo[0] + i + 0.5, lo[1] + j + 0.5)) for i in range(nx)]
+            for j in range(ny)
+        ]
+    )
+    assert np.min(heated[inside] - cold[inside]) > 0.05  # the heat spread over the whole part
+    assert np.max(np.abs(heated[scrap] - cold[scrap])) < 1e-3  # and none of it left the part

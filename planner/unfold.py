@@ -18,7 +18,12 @@ Trees tried, from each of up to ``MAX_ROOTS`` root faces (most central and large
 a breadth-first tree (choosing, for each face, the longest positive crease to the previous
 layer) and a maximum-crease-length tree (Prim), each followed by a greedy repair that moves
 faces of overlapping pairs (and their near ancestors) to another neighbouring parent while
-the overlap area shrinks. The root is the base face that stays on the work plane.
+the overlap area shrinks. Trees that already rank below the best valid net on negative
+creases or depth are not repaired. The root is the base face that stays on the work plane.
+
+Net polygons list the face's mesh boundary loop, walked in the mesh winding from its lowest
+vertex id, in reverse (counter-clockwise seen from the laser): :func:`kinematics.mesh_to_net`
+reads the vertex correspondence back from that.
 """
 
 from __future__ import annotations
@@ -78,8 +83,23 @@ class _Layout:
     parent: np.ndarray  # (n,) parent face (-1 for the root)
     hinge: np.ndarray  # (n,) hinge index joining a face to its parent (-1 for the root)
     order: list[int]  # parents before children
+    children: list[list[int]]
+    depth: int  # creases on the longest path from the root
     placed: list[np.ndarray]  # per face: (k, 2) its vertices in the net
     polygons: np.ndarray  # (n,) shapely polygons
+
+    def subtree(self, v: int) -> list[int]:
+        out = [v]
+        for f in out:
+            out.extend(self.children[f])
+        return out
+
+    def ancestors(self, f: int) -> list[int]:
+        out = []
+        while self.parent[f] >= 0:
+            f = int(self.parent[f])
+            out.append(f)
+        return out
 
 
 class Unfolder:
@@ -94,6 +114,15 @@ class Unfolder:
             for g in range(self.labels.max() + 1)
         ]
         self.hinges = self._hinges()
+        self.ring_index = np.concatenate(
+            [np.full(len(f.loop), g) for g, f in enumerate(self.faces)]
+        )
+        self.convex = np.array(
+            [
+                shapely.Polygon(f.local[f.loop]).convex_hull.area <= f.area + tol.overlap_area_mm2
+                for f in self.faces
+            ]
+        )
         self.adjacent: list[list[int]] = [[] for _ in self.faces]
         for i, h in enumerate(self.hinges):
             self.adjacent[h.a].append(i)
@@ -277,8 +306,10 @@ class Unfolder:
             if p >= 0:
                 children[p].append(g)
         order = [root]
+        depth = np.zeros(len(self.faces), int)
         for f in order:
             order.extend(children[f])
+            depth[children[f]] = depth[f] + 1
         placed: list[np.ndarray] = [np.empty((0, 2))] * len(self.faces)
         placed[root] = self.faces[root].local
         for g in order[1:]:
@@ -289,13 +320,26 @@ class Unfolder:
             turn = math.atan2(*(B - A)[::-1]) - math.atan2(*(b - a)[::-1])
             c, s = math.cos(turn), math.sin(turn)
             placed[g] = (pg.local - a) @ np.array([[c, s], [-s, c]]) + A
-        polygons = np.empty(len(self.faces), dtype=object)
-        polygons[:] = [
-            shapely.Polygon(placed[g][self.faces[g].loop]) for g in range(len(self.faces))
-        ]
-        return _Layout(
-            parent=parent, hinge=hinge.copy(), order=order, placed=placed, polygons=polygons
+        rings = shapely.linearrings(
+            np.vstack([placed[g][f.loop] for g, f in enumerate(self.faces)]),
+            indices=self.ring_index,
         )
+        return _Layout(
+            parent=parent,
+            hinge=hinge.copy(),
+            order=order,
+            children=children,
+            depth=int(depth.max()),
+            placed=placed,
+            polygons=shapely.polygons(rings),
+        )
+
+    def overlaps(self, lay: _Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Overlapping pairs of a layout. A convex face and its convex parent lie on either
+        side of their crease, so they are not tested: they are most of the touching pairs."""
+        parent = lay.parent
+        skip = np.flatnonzero((parent >= 0) & self.convex & self.convex[np.maximum(parent, 0)])
+        return overlapping_pairs(lay.polygons, exempt=np.c_[parent[skip], skip])
 
     # --- search -----------------------------------------------------------------------------
     def search(self) -> tuple[int, _Layout]:
@@ -304,7 +348,10 @@ class Unfolder:
         roots = self.root_candidates()
         for root in roots:
             for tree in (self.bfs_tree, self.longest_tree):
-                lay = self.repair(root, self.layout(root, tree(root)))
+                lay = self.layout(root, tree(root))
+                if best is not None and self.rank(lay)[:2] > best[0][:2]:
+                    continue  # already worse in negative creases or depth: not worth repairing
+                lay = self.repair(root, lay)
                 if lay is None:
                     continue
                 key = self.rank(lay)
@@ -320,19 +367,21 @@ class Unfolder:
 
     def repair(self, root: int, lay: _Layout) -> _Layout | None:
         """Greedy: move a face of an overlapping pair to another parent while overlap shrinks."""
-        area = overlap_area(lay.polygons)
+        area = float(self.overlaps(lay)[2].sum())
         for _ in range(MAX_REPAIR_MOVES):
             if area <= 0:
                 return lay
-            a, b, _ = overlapping_pairs(lay.polygons)
+            a, b, _ = self.overlaps(lay)
             movers: set[int] = set()
             for f in {*a.tolist(), *b.tolist()}:
                 movers.add(f)
-                movers.update(_ancestors(lay.parent, f)[:2])
+                movers.update(lay.ancestors(f)[:2])
             movers.discard(root)
             best: tuple[float, int, _Layout] | None = None
             for v in sorted(movers):
-                below = set(_subtree(lay.parent, v))
+                if best is not None and best[0] <= 0 and best[1] <= lay.depth:
+                    break  # a move that removes every overlap without deepening the tree
+                below = set(lay.subtree(v))
                 for h in self.adjacent[v]:
                     w = self.other(h, v)
                     if w in below or h == lay.hinge[v]:
@@ -340,10 +389,9 @@ class Unfolder:
                     hinge = lay.hinge.copy()
                     hinge[v] = h
                     candidate = self.layout(root, hinge)
-                    cand_area = overlap_area(candidate.polygons)
-                    depth = _depth(candidate.parent)
-                    if best is None or (cand_area, depth) < (best[0], best[1]):
-                        best = (cand_area, depth, candidate)
+                    cand_area = float(self.overlaps(candidate)[2].sum())
+                    if best is None or (cand_area, candidate.depth) < (best[0], best[1]):
+                        best = (cand_area, candidate.depth, candidate)
             if best is None or best[0] >= area - tol.overlap_area_mm2:
                 return None
             area, lay = best[0], best[2]
@@ -355,7 +403,7 @@ class Unfolder:
         lifting = len({int(p) for p in lay.parent if p >= 0} - {lay.order[0]})
         perimeter = float(shapely.length(lay.polygons).sum())
         cut = perimeter - 2 * sum(h.length for h in creases)
-        return (negative, _depth(lay.parent), lifting, round(cut, 6))
+        return (negative, lay.depth, lifting, round(cut, 6))
 
     # --- the net ----------------------------------------------------------------------------
     def net(self, root: int, lay: _Layout, machine: Machine) -> Net:
@@ -479,23 +527,9 @@ def _placement(points: np.ndarray, machine: Machine, name: str) -> tuple[float, 
     )
 
 
-def _ancestors(parent: np.ndarray, f: int) -> list[int]:
-    out = []
-    while parent[f] >= 0:
-        f = int(parent[f])
-        out.append(f)
-    return out
-
-
-def _subtree(parent: np.ndarray, v: int) -> list[int]:
-    return [g for g in range(len(parent)) if g == v or v in _ancestors(parent, g)]
-
-
-def _depth(parent: np.ndarray) -> int:
-    return max((len(_ancestors(parent, g)) for g in range(len(parent))), default=0)
-
-
-def overlapping_pairs(polygons: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def overlapping_pairs(
+    polygons: np.ndarray, exempt: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(i, j, area)`` for every pair i < j whose interiors overlap by more than the tolerance.
 
     A broad phase (shapely's STR tree) finds the pairs whose boundaries or interiors meet; the
@@ -506,14 +540,14 @@ def overlapping_pairs(polygons: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     tree = shapely.STRtree(polygons)
     i, j = tree.query(polygons, predicate="intersects")
     keep = i < j
+    if exempt is not None and len(exempt):
+        n = len(polygons)
+        lo, hi = exempt.min(axis=1), exempt.max(axis=1)
+        keep &= ~np.isin(i * n + j, lo * n + hi)
     i, j = i[keep], j[keep]
     area = shapely.area(shapely.intersection(polygons[i], polygons[j]))
     bad = area > tol.overlap_area_mm2
     return i[bad], j[bad], area[bad]
-
-
-def overlap_area(polygons: np.ndarray) -> float:
-    return float(overlapping_pairs(polygons)[2].sum())
 
 
 def unfold(mesh: trimesh.Trimesh, name: str, machine: Machine) -> Net:

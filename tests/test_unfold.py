@@ -127,7 +127,8 @@ def test_overlap_test_separates_overlap_from_touching():
 
 def test_search_failure_says_what_was_tried(monkeypatch):
     _, mesh = load_mesh("pyramid")
-    monkeypatch.setattr(unfold_module, "overlap_area", lambda polygons: 1.0)
+    always = (np.array([0]), np.array([1]), np.array([1.0]))
+    monkeypatch.setattr(unfold_module, "overlapping_pairs", lambda *a, **k: always)
     with pytest.raises(
         InputError, match=r"no single-piece non-overlapping net found \(tried 5 root"
     ):

@@ -1,0 +1,98 @@
+"""Geometry benchmark: unfolding and self-collision on the 191-triangle antenna model.
+
+Measures, on the same machine in the same run:
+
+- ``unfold_s``: mesh → net (faces merged, trees searched, layout checked, net built);
+- ``checker_setup_s``: building the GeometryChecker (fcl BVHs, pair classes);
+- ``collision_check_s``: one full self-collision check at half the target angles (every
+  crease bent, so no pair is skipped for being flat) and ``collision_pairs_tested``, the pairs
+  left to fcl by the broad phase, out of ``collision_pairs`` in all;
+- ``motion_check_s``: the straight motion from the flat sheet to the folded antenna;
+- ``scannable_s``: one workplane + visibility check, averaged over the inner creases with
+  every leaf flap folded to its target (so the rays meet lifted faces);
+- ``unfold_ratio_cube``: unfold time of the antenna over that of the open cube (size scaling).
+
+    .venv/bin/python bench/geometry.py [--json] [--model antenna] [--repeat 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from laserfold.planner.constraints import GeometryChecker
+from laserfold.planner.kinematics import target_angles
+from laserfold.planner.mesh_io import load_mesh
+from laserfold.planner.profiles import Machine
+from laserfold.planner.unfold import unfold
+
+
+def best_of(repeat: int, fn: Callable[[], Any]) -> tuple[float, Any]:
+    """The fastest of ``repeat`` runs (s) and the last result: the least disturbed timing."""
+    times, result = [], None
+    for _ in range(repeat):
+        started = time.perf_counter()
+        result = fn()
+        times.append(time.perf_counter() - started)
+    return min(times), result
+
+
+def measure(model: str, repeat: int) -> dict[str, Any]:
+    machine = Machine()
+    name, mesh = load_mesh(model)
+    unfold_s, net = best_of(repeat, lambda: unfold(mesh, name, machine))
+    _, cube = load_mesh("open-cube")
+    cube_s, _ = best_of(repeat, lambda: unfold(cube, "open-cube", machine))
+    setup_s, checker = best_of(repeat, lambda: GeometryChecker(net, machine))
+    half = target_angles(net) / 2
+    poses = checker.chain.transforms(half)
+    collision_s, verdict = best_of(repeat, lambda: checker.collision.first_collision(half, poses))
+    tested = len(checker.collision.candidates(half, poses))
+    flat = np.zeros(len(net.creases))
+    motion_s, motion = best_of(
+        max(1, repeat // 2), lambda: checker.motion(flat, target_angles(net))
+    )
+    # visibility with flaps standing: leaf creases folded, every other crease checked
+    leaves = np.array([not net.children(c.child) for c in net.creases])
+    standing = np.where(leaves, target_angles(net), 0.0)
+    ids = [c.id for c, leaf in zip(net.creases, leaves, strict=True) if not leaf]
+    scan_s, _ = best_of(repeat, lambda: [checker.scannable(standing, i) for i in ids])
+    return {
+        "model": model,
+        "triangles": len(mesh.faces),
+        "faces": len(net.faces),
+        "creases": len(net.creases),
+        "unfold_s": round(unfold_s, 4),
+        "unfold_ratio_cube": round(unfold_s / cube_s, 1),
+        "checker_setup_s": round(setup_s, 4),
+        "collision_check_s": round(collision_s, 5),
+        "collision_pairs": len(checker.collision.i),
+        "collision_pairs_tested": tested,
+        "collision_free_at_half": verdict is None,
+        "motion_check_s": round(motion_s, 4),
+        "motion_free": motion is None,
+        "scannable_s": round(scan_s / len(ids), 6),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--model", default="antenna")
+    parser.add_argument("--repeat", type=int, default=5)
+    args = parser.parse_args()
+    result = measure(args.model, max(1, args.repeat))
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+
+
+if __name__ == "__main__":
+    main()

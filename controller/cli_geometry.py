@@ -1,0 +1,68 @@
+"""``laserfold models`` and ``laserfold net``: the built-in models and the unfolder."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import typer
+
+from laserfold.planner.errors import InputError
+from laserfold.planner.models import builtin_models
+from laserfold.planner.net_export import write_dxf, write_svg
+from laserfold.planner.netfile import save_net
+from laserfold.planner.profiles import load_machine
+from laserfold.planner.unfold import net_for, net_summary
+
+from .cli_common import JsonOption, command, emit
+
+
+@command("models")
+def models(json_out: bool = JsonOption) -> None:
+    """List the built-in models (usable wherever a mesh file is)."""
+    rows = [
+        {"name": m.name, "faces": m.faces, "description": m.description} for m in builtin_models()
+    ]
+    width = max(len(r["name"]) for r in rows)
+    human = "\n".join(
+        f"{r['name']:<{width}}  {r['faces']:>4} faces  {r['description']}" for r in rows
+    )
+    emit({"models": rows}, json_out, human)
+
+
+@command("net")
+def net(
+    model: str = typer.Argument(
+        ..., help="A built-in model name or a mesh file (STL, OBJ, PLY, OFF, GLB)."
+    ),
+    output: Path = typer.Option(..., "-o", "--output", help="The net file to write (net.json)."),
+    svg: Path | None = typer.Option(
+        None, "--svg", help="Also draw the net as SVG (mm, true scale)."
+    ),
+    dxf: Path | None = typer.Option(
+        None, "--dxf", help="Also write a DXF with layers CUT and FOLD."
+    ),
+    machine_file: Path | None = typer.Option(None, "--machine", help="Machine profile (TOML)."),
+    json_out: bool = JsonOption,
+) -> None:
+    """Unfold a mesh into a single-piece, non-overlapping, laser-formable net."""
+    machine = load_machine(machine_file)
+    started = time.perf_counter()
+    result = net_for(model, machine)
+    seconds = time.perf_counter() - started
+    try:
+        save_net(result, output)
+    except OSError as e:
+        raise InputError(f"{output}: cannot write the net ({e.strerror})") from e
+    if svg is not None:
+        write_svg(result, svg)
+    if dxf is not None:
+        write_dxf(result, dxf)
+    summary = {**net_summary(result), "seconds": round(seconds, 3), "output": str(output)}
+    human = (
+        f"{summary['name']}: {summary['faces']} faces, {summary['creases']} creases, "
+        f"cut {summary['cut_length_mm']:.1f} mm, tree depth {summary['tree_depth']}, "
+        f"{summary['size_mm'][0]:.1f} x {summary['size_mm'][1]:.1f} mm -> {output} "
+        f"({seconds:.2f} s)"
+    )
+    emit(summary, json_out, human)

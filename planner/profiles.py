@@ -25,7 +25,11 @@ class FoldCalibration(StrictModel):
     """Fold angle reached after a number of passes, interpolated monotonically.
 
     Default: linear from the paper's calibration (Appendix A, Fig. "fold angle vs. cycle"),
-    0° at 0 passes to 82.9° after 80 passes at 2 W and 30 mm/s.
+    0° at 0 passes to 82.9° after 80 passes at 2 W and 30 mm/s. A measured table (CSV, see
+    :func:`load_fold_calibration`) with three or more points is interpolated with PCHIP, the
+    monotone cubic, so that more passes never mean less angle; beyond the last point the angle
+    grows at the slope of the last interval (a crease folded further than it was calibrated
+    for is an extrapolation, not an error).
     """
 
     passes: list[Annotated[float, Field(ge=0, allow_inf_nan=False)]] = [0.0, 80.0]
@@ -41,7 +45,25 @@ class FoldCalibration(StrictModel):
             raise ValueError("fold calibration angles must not decrease")
         if self.angle_deg[-1] <= self.angle_deg[0]:
             raise ValueError("fold calibration must gain angle with passes")
+        if self.passes[0] != 0 or self.angle_deg[0] != 0:
+            raise ValueError("fold calibration must start at 0 passes and 0 degrees")
+        if self.angle_deg[-1] == self.angle_deg[-2]:
+            raise ValueError("fold calibration must still gain angle in its last interval")
         return self
+
+    def angle_deg_after(self, passes: float) -> float:
+        """Fold angle (degrees, unsigned) after ``passes`` passes on a flat crease."""
+        xs, ys = self.passes, self.angle_deg
+        if passes <= 0:
+            return 0.0
+        if passes >= xs[-1]:
+            slope = (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+            return ys[-1] + slope * (passes - xs[-1])
+        if len(xs) == 2:
+            return ys[0] + (ys[1] - ys[0]) * (passes - xs[0]) / (xs[1] - xs[0])
+        from scipy.interpolate import PchipInterpolator
+
+        return float(PchipInterpolator(xs, ys)(passes))
 
 
 class Material(StrictModel):
@@ -60,13 +82,28 @@ class Material(StrictModel):
     #: for the optional radiation loss; oxidised stainless steel is about 0.3-0.6
     emissivity: Fraction = 0.4
     ambient_c: Annotated[float, Field(ge=-50, le=100, allow_inf_nan=False)] = 25.0
-    #: process: cut passes through the sheet at cut power and speed
+    #: lateral standard deviation (mm) of the absorbed laser heat at the scale the thermal model
+    #: and the thresholds work on. The beam itself is ~30 µm and heat evens out through 100 µm
+    #: of steel in δ²/α ≈ 2.5 ms, so the true spot is a sub-millimetre spike of hundreds of °C
+    #: lasting milliseconds: that spike *is* the forming mechanism. What overheats a part is
+    #: the sheet temperature at the scale a thermal camera sees (FLIR ONE Pro: ~0.7 mm per
+    #: pixel on a 110 mm field) and the 50² grid resolves (~2 mm); 1 mm makes T_u/T_l/T_limit
+    #: thresholds on that temperature and makes the predicted peaks grid-independent from 50²
+    #: up. A calibration parameter (``laserfold calibrate`` may fit it).
+    heat_source_sigma_mm: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 1.0
+    #: process: cut passes through the sheet at cut power and speed. 10 passes at 200 mm/s
+    #: (0.05 s of beam per mm, 0.35 J/mm absorbed) is a usual fiber-marker recipe for 0.1 mm
+    #: stainless: each pass raises the sheet by ~35 °C at the line, far below T_u from
+    #: ambient, while back-to-back passes on one line add up past T_u within a few passes
     cut_power_w: Positive = 20.0
-    cut_speed_mm_s: Positive = 100.0
+    cut_speed_mm_s: Positive = 200.0
     cut_passes: Annotated[int, Field(ge=1, le=1000)] = 10
-    #: process: fold passes (temperature-gradient mechanism)
+    #: process: fold passes (temperature-gradient mechanism), the paper's 2 W at 30 mm/s:
+    #: 0.023 J/mm absorbed per pass, ~25 °C above the sheet at the line
     fold_power_w: Positive = 2.0
     fold_speed_mm_s: Positive = 30.0
+    #: in a TOML profile either a table (``passes = [...]``, ``angle_deg = [...]``) or the path
+    #: of a CSV of measured points, relative to the TOML file (see :func:`load_fold_calibration`)
     fold_calibration: FoldCalibration = FoldCalibration()
 
 
@@ -153,11 +190,20 @@ class Machine(StrictModel):
     travel_speed_mm_s: Positive = 1000.0
     #: GRBL $30: the S value that means full power (max_power_w)
     spindle_max_s: Positive = 1000.0
-    #: T_u: no pass may take the sheet maximum above this (°C)
-    t_upper_c: FiniteFloat = 120.0
-    #: T_l: the paper's resume level after a pause (°C)
-    t_lower_c: FiniteFloat = 80.0
-    #: hard limit: the controller stops the job when measured or predicted exceeds it (°C)
+    #: T_u: no pass may take the sheet maximum above this (°C). The temperature-gradient
+    #: mechanism needs a cool sheet around the beam: as the bulk warms, the gradient and so
+    #: the angle per pass fall below the calibration (measured with several seconds between
+    #: passes). 100 °C keeps the sheet in that regime: with the default process one pass from
+    #: ambient peaks at ~45 °C (fold) or ~60 °C (cut) at the model's scale, so a single pass
+    #: is always feasible, while back-to-back passes on one line pass 100 °C (a cut within
+    #: 4 passes, the crease of a freed 20 mm flap within 28): delays and order matter. It leaves
+    #: 45 °C between what the planner allows and the hard limit for the model's error
+    t_upper_c: FiniteFloat = 100.0
+    #: T_l: the paper's resume level after a pause (°C), 30 °C under T_u as in the paper's
+    #: hysteresis
+    t_lower_c: FiniteFloat = 70.0
+    #: hard limit: the controller stops the job when measured or predicted exceeds it (°C);
+    #: below the camera's 150 °C saturation so that the camera can still see it crossed
     t_limit_c: FiniteFloat = 145.0
     marker: MarkerProfile = MarkerProfile()
     camera: CameraProfile = CameraProfile()
@@ -167,6 +213,11 @@ class Machine(StrictModel):
     def _thresholds(self) -> Machine:
         if not (self.t_lower_c < self.t_upper_c < self.t_limit_c):
             raise ValueError("thresholds must satisfy t_lower_c < t_upper_c < t_limit_c")
+        if self.camera.url != "none" and self.t_limit_c >= self.camera.saturation_c:
+            raise ValueError(
+                "t_limit_c must be below camera.saturation_c: a saturated camera cannot see "
+                "the sheet cross the hard limit"
+            )
         return self
 
     @property
@@ -177,14 +228,51 @@ class Machine(StrictModel):
         return (x0 + w / 2, y0 + h / 2, 200.0)
 
 
+def load_fold_calibration(path: str | Path) -> FoldCalibration:
+    """A fold calibration from a CSV of measured points: a header ``passes,angle_deg``, then
+    one row per measurement (``#`` starts a comment line). Problems are :class:`InputError`.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read fold calibration ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: fold calibration is not UTF-8 text") from e
+    rows = [
+        (n, [cell.strip() for cell in line.split(",")])
+        for n, line in enumerate(lines, 1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not rows or [c.lower() for c in rows[0][1]] != ["passes", "angle_deg"]:
+        raise InputError(f"{path}: fold calibration must start with the header passes,angle_deg")
+    passes, angles = [], []
+    for n, cells in rows[1:]:
+        try:
+            p, a = (float(c) for c in cells)
+        except ValueError:
+            raise InputError(f"{path}:{n}: expected two numbers 'passes,angle_deg'") from None
+        passes.append(p)
+        angles.append(a)
+    try:
+        return FoldCalibration(passes=passes, angle_deg=angles)
+    except ValidationError as e:
+        raise InputError(describe_validation_error(e, f"{path} (fold calibration)")) from e
+
+
 def _load_toml(path: str | Path, model: type[StrictModel], what: str) -> StrictModel:
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except OSError as e:
         raise InputError(f"{path}: cannot read {what} profile ({e.strerror})") from e
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: {what} profile is not UTF-8 text") from e
     except tomllib.TOMLDecodeError as e:
         raise InputError(f"{path}: not valid TOML ({e})") from e
+    if model is Material and isinstance(data.get("fold_calibration"), str):
+        csv_path = path.parent / data["fold_calibration"]
+        data["fold_calibration"] = load_fold_calibration(csv_path).model_dump()
     try:
         return model.model_validate(data)
     except ValidationError as e:

@@ -1,0 +1,779 @@
+"""Heat on the sheet: a 2D finite-volume model whose topology changes as the net is cut.
+
+The sheet (100 µm steel) is thin enough to be isothermal through its thickness, so the model
+is a grid of square cells over the sheet plane with, per cell, the heat capacity
+``ρ·c·δ·Δx²``, conduction to its four neighbours through per-link conductances ``k·δ`` (a
+square cell's face is as long as its centres are apart), convection ``h`` to ambient from both
+faces, and optionally radiation. A completed cut sets the links it crosses to zero, so a freed
+part and the scrap around it stop exchanging heat; folding does not change conduction.
+
+Laser passes are explicit steps (:mod:`thermal_kernels`) with the beam moving along the
+segment at the scan speed and depositing the absorbed power ``η·P`` with a Gaussian footprint
+(``Material.heat_source_sigma_mm``), integrated exactly over the cells so the energy does not
+depend on the grid. The step obeys the order-preservation condition ``4·α·Δt/Δx² ≤ 0.8 < 1``
+(plus the radiation derivative at ``RADIATION_CAP_C`` when radiation is on): every new
+temperature is a non-negative combination of old ones, so a cooler start never ends hotter,
+which the planner relies on (and which makes the sheet maximum a safe thing to bound).
+
+Pure cooling (a delay) has a fast path: with equal capacity and convection on every sheet
+cell, the operator splits exactly into ``exp(-β·t)`` (convection, ``β = 2h/(ρ c δ)``) times
+``exp(-t·D)`` (conduction for the current cut pattern), and ``exp(-t·D)·u`` is evaluated in
+a Lanczos basis built from the field itself. The work is bounded whatever the wait (long waits
+only need the slow modes) instead of ``wait/Δt`` steps. Short waits use the explicit steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from . import thermal_kernels as k
+from .netfile import Net
+from .planfile import CutCommand, DelayCommand, FoldCommand, ThermalGridSpec
+from .profiles import Material
+from .tolerances import tol
+
+STEFAN_BOLTZMANN = 5.670374419e-8
+#: the explicit step uses this fraction of the largest order-preserving step
+STEP_FRACTION = 0.8
+#: radiation's contribution to the step condition is bounded at this temperature (°C):
+#: the resolved sheet temperature cannot exceed the melting range of steel
+RADIATION_CAP_C = 1500.0
+#: waits shorter than this (s) are stepped explicitly (exactly order-preserving, and cheaper
+#: than a Krylov basis: 612 steps at 50²); longer ones take the fast path, whose work does
+#: not grow with the wait. So no wait costs more than the larger of the two.
+FAST_COOL_FROM_S = 120.0
+#: the fast path's shift γ (s); with waits ≥ 4·γ it converges in about 8 to 16 solves
+KRYLOV_SHIFT_S = 30.0
+#: the fast path stops when its error estimate is below this (°C, 2-norm over the cells)
+KRYLOV_TOL_C = 1e-6
+#: the largest Krylov basis the fast path builds before falling back to explicit steps
+KRYLOV_MAX_BASIS = 64
+#: min_wait resolves the minimal wait to this (s)
+WAIT_RESOLUTION_S = 1e-3
+#: deposit patterns kept per model (one per scanned segment and step count)
+PATTERN_CACHE = 4096
+_NO_PATTERN = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+
+Point = Sequence[float]
+Segment = Sequence[Point]
+
+
+# --- grid ------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ThermalGrid:
+    """Square cells over the sheet: ``shape`` (ny, nx), lower-left corner ``origin_mm``.
+
+    ``sheet`` (ny, nx) marks the cells that are sheet; the others are void (no capacity, no
+    links, laser energy falling there is lost).
+    """
+
+    origin_mm: tuple[float, float]
+    cell_mm: float
+    shape: tuple[int, int]
+    sheet: np.ndarray
+
+    @classmethod
+    def for_rect(cls, origin_mm: Point, size_mm: Point, cell_mm: float) -> ThermalGrid:
+        """Sheet cells covering the rectangle (rounded up to whole cells)."""
+        if not cell_mm > 0 or not all(s > 0 for s in size_mm):
+            raise ValueError("a thermal grid needs a positive cell size and rectangle")
+        nx = max(1, math.ceil(size_mm[0] / cell_mm - 1e-9))
+        ny = max(1, math.ceil(size_mm[1] / cell_mm - 1e-9))
+        return cls(
+            (float(origin_mm[0]), float(origin_mm[1])),
+            float(cell_mm),
+            (ny, nx),
+            np.ones((ny, nx), dtype=bool),
+        )
+
+    @classmethod
+    def for_net(cls, net: Net, cells: int = 50, margin_mm: float = 5.0) -> ThermalGrid:
+        """The net's bounding box plus a margin of surrounding sheet (the scrap frame), with
+        ``cells`` cells along its longer side and the shorter side centred."""
+        if cells < 2:
+            raise ValueError("a thermal grid needs at least 2 cells along the sheet")
+        pts = np.array([p for f in net.faces for p in f.polygon], dtype=float)
+        lo = pts.min(axis=0) - margin_mm
+        hi = pts.max(axis=0) + margin_mm
+        size = hi - lo
+        cell = float(size.max()) / cells
+        n = np.maximum(1, np.ceil(size / cell - 1e-9)).astype(int)
+        origin = lo - (n * cell - size) / 2
+        return cls(
+            (float(origin[0]), float(origin[1])),
+            cell,
+            (int(n[1]), int(n[0])),
+            np.ones((int(n[1]), int(n[0])), dtype=bool),
+        )
+
+    @classmethod
+    def from_spec(cls, spec: ThermalGridSpec) -> ThermalGrid:
+        """The all-sheet grid a plan's predictions were made on."""
+        ny, nx = spec.shape
+        return cls(
+            (float(spec.origin_mm[0]), float(spec.origin_mm[1])),
+            float(spec.cell_mm),
+            (ny, nx),
+            np.ones((ny, nx), dtype=bool),
+        )
+
+    def spec(self) -> ThermalGridSpec:
+        return ThermalGridSpec(origin_mm=self.origin_mm, cell_mm=self.cell_mm, shape=self.shape)
+
+    def cell_centers(self) -> np.ndarray:
+        """(ny, nx, 2) centres of the cells (mm)."""
+        ny, nx = self.shape
+        xs = self.origin_mm[0] + (np.arange(nx) + 0.5) * self.cell_mm
+        ys = self.origin_mm[1] + (np.arange(ny) + 0.5) * self.cell_mm
+        gx, gy = np.meshgrid(xs, ys)
+        return np.stack([gx, gy], axis=-1)
+
+
+# --- state -----------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class Links:
+    """Conductance factors of the links (see :mod:`thermal_kernels` for the layout); shared
+    between states and never modified: a cut makes new arrays."""
+
+    wx: np.ndarray
+    wy: np.ndarray
+    _cache: dict[Any, Any] = field(default_factory=dict, repr=False)
+
+
+@dataclass(frozen=True, eq=False)
+class ThermalState:
+    """The sheet at one moment: temperatures, the link pattern, and energy bookkeeping.
+
+    Immutable and cheap to keep (the planner keeps one per search node): a pass or wait
+    returns a new state; link arrays are shared until a cut changes them.
+    """
+
+    padded: np.ndarray
+    links: Links
+    #: ids of the completed cuts
+    cut: frozenset[int] = frozenset()
+    #: model time since the initial state (s)
+    time_s: float = 0.0
+    #: laser energy absorbed by the sheet and heat lost to the surroundings so far (J)
+    deposited_j: float = 0.0
+    lost_j: float = 0.0
+    #: the sheet maximum (°C)
+    max_c: float = 0.0
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def field(self) -> np.ndarray:
+        """(ny, nx) temperatures (°C), read-only."""
+        view = self.padded[1:-1, 1:-1]
+        view.flags.writeable = False
+        return view
+
+
+@dataclass(frozen=True, eq=False)
+class ThermalHistory:
+    """A command sequence replayed: the sheet maximum over time and per command."""
+
+    #: sample times (s) and the sheet maximum at each (°C)
+    times: np.ndarray
+    max_c: np.ndarray
+    #: per command: actual start and end (s), maximum reached during it, maximum at its end
+    command_start_s: np.ndarray
+    command_end_s: np.ndarray
+    command_peak_c: np.ndarray
+    command_end_c: np.ndarray
+    final: ThermalState
+
+    @property
+    def peak_c(self) -> float:
+        return float(self.max_c.max()) if len(self.max_c) else float("nan")
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.times[-1] - self.times[0]) if len(self.times) else 0.0
+
+    @property
+    def avg_max_c(self) -> float:
+        """Time average of the sheet maximum (trapezoid over the samples)."""
+        if self.duration_s <= 0:
+            return self.peak_c
+        t, m = self.times, self.max_c
+        return float(np.sum((m[1:] + m[:-1]) * np.diff(t)) / 2 / self.duration_s)
+
+    def seconds_above(self, threshold_c: float) -> float:
+        """Time the sheet maximum spent above ``threshold_c`` (linear between samples)."""
+        t, m = self.times, self.max_c
+        total = 0.0
+        for t0, t1, m0, m1 in zip(t[:-1], t[1:], m[:-1], m[1:], strict=True):
+            if m0 > threshold_c and m1 > threshold_c:
+                total += t1 - t0
+            elif (m0 > threshold_c) != (m1 > threshold_c):
+                frac = (max(m0, m1) - threshold_c) / abs(m1 - m0)
+                total += frac * (t1 - t0)
+        return total
+
+
+def _first_true(lo: float, hi: float, ok: Callable[[float], bool]) -> float:
+    """Bisection to ``WAIT_RESOLUTION_S`` between ``lo`` (not ok) and ``hi`` (ok)."""
+    while hi - lo > WAIT_RESOLUTION_S:
+        mid = (lo + hi) / 2
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi
+
+
+def _advanced(
+    state: ThermalState,
+    padded: np.ndarray,
+    seconds: float,
+    deposited_j: float,
+    lost_j: float,
+    max_c: float,
+) -> ThermalState:
+    """``state`` moved on by ``seconds``: new temperatures, same links, energy accounted."""
+    return ThermalState(
+        padded,
+        state.links,
+        state.cut,
+        state.time_s + seconds,
+        state.deposited_j + deposited_j,
+        state.lost_j + lost_j,
+        float(max_c),
+    )
+
+
+# --- model -----------------------------------------------------------------------------------
+class ThermalModel:
+    """The sheet's heat physics on a grid; states in, states out (see the module docstring)."""
+
+    def __init__(
+        self,
+        grid: ThermalGrid,
+        material: Material,
+        *,
+        cuts: Mapping[int, Segment] | None = None,
+        dtype: type = np.float64,
+        radiation: bool = False,
+    ) -> None:
+        self.grid = grid
+        self.material = material
+        self.cuts = dict(cuts or {})
+        self.dtype = np.dtype(dtype)
+        self.radiation = radiation
+        m = material
+        delta_m = m.thickness_mm * 1e-3
+        rho_c_delta = m.density_kg_m3 * m.specific_heat_j_kgk * delta_m  # J/(m²·K)
+        #: diffusivity (mm²/s), convection rate β (1/s), capacity of one cell (J/K)
+        self.alpha_mm2_s = m.conductivity_w_mk / (m.density_kg_m3 * m.specific_heat_j_kgk) * 1e6
+        self.beta = 2 * m.convection_w_m2k / rho_c_delta
+        self.cell_capacity_j_k = rho_c_delta * (grid.cell_mm * 1e-3) ** 2
+        self.ambient_c = m.ambient_c
+        self._r0 = self.alpha_mm2_s / grid.cell_mm**2
+        self._kappa = 2 * m.emissivity * STEFAN_BOLTZMANN / rho_c_delta if radiation else 0.0
+        rad_rate = 4 * self._kappa * (RADIATION_CAP_C + k.KELVIN) ** 3
+        #: the largest explicit step (s): order-preserving with margin (module docstring)
+        self.dt_max = STEP_FRACTION / (4 * self._r0 + rad_rate)
+        if not (
+            math.exp(-self.beta * self.dt_max) * (1 - 4 * self._r0 * self.dt_max)
+            - rad_rate * self.dt_max
+            >= 0
+        ):
+            raise ValueError("thermal step condition cannot be met for these parameters")
+        self._sigma = m.heat_source_sigma_mm
+        self._spacing = min(self._sigma, grid.cell_mm / 2)
+        self.krylov_shift_s = KRYLOV_SHIFT_S
+        self._base_links = self._links_from_mask(grid.sheet)
+        self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._patterns: dict[tuple[float, float, float, float, int], Any] = {}
+
+    # --- states --------------------------------------------------------------------------
+    def initial_state(self) -> ThermalState:
+        """The flat, uncut sheet at ambient."""
+        ny, nx = self.grid.shape
+        padded = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
+        padded[1:-1, 1:-1] = self.ambient_c
+        return ThermalState(padded, self._base_links, max_c=self.ambient_c)
+
+    def max_c(self, state: ThermalState) -> float:
+        return state.max_c
+
+    def with_field(self, state: ThermalState, field_c: np.ndarray) -> ThermalState:
+        """``state`` with its temperatures replaced by ``field_c`` (ny, nx); void stays
+        ambient. For tests, calibration and a twin re-synchronised to a measurement."""
+        padded = np.zeros_like(state.padded)
+        padded[1:-1, 1:-1] = np.where(self.grid.sheet, field_c, self.ambient_c)
+        return replace(state, padded=padded, max_c=float(padded[1:-1, 1:-1].max()), _cache={})
+
+    def stored_j(self, state: ThermalState) -> float:
+        """Heat stored in the sheet above ambient (J)."""
+        u = state.padded[1:-1, 1:-1].astype(np.float64) - self.ambient_c
+        return float(u[self.grid.sheet].sum()) * self.cell_capacity_j_k
+
+    # --- topology ------------------------------------------------------------------------
+    def complete_cut(self, state: ThermalState, cut_id: int) -> ThermalState:
+        """The cut ``cut_id`` is through: the links it crosses stop conducting."""
+        if cut_id in state.cut:
+            return state
+        if cut_id not in self.cuts:
+            raise ValueError(f"cut {cut_id} is not one of the model's cuts")
+        if cut_id not in self._cut_index:
+            self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
+        links = self._without(state.links, self._cut_index[cut_id])
+        return replace(state, links=links, cut=state.cut | {cut_id}, _cache={})
+
+    def disconnect(self, state: ThermalState, segment: Segment) -> ThermalState:
+        """The links an arbitrary segment crosses stop conducting (the simulated world)."""
+        links = self._without(state.links, self._crossed_links(segment))
+        return replace(state, links=links, _cache={})
+
+    # --- passes ----------------------------------------------------------------------------
+    def scan(
+        self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
+    ) -> tuple[ThermalState, float]:
+        """One pass of the beam along ``segment``: the state after it and the sheet maximum
+        reached during it (its start included)."""
+        new, peak, _, _ = self._scan(state, segment, power_w, speed_mm_s)
+        return new, peak
+
+    def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
+        (x0, y0), (x1, y1) = segment
+        return math.hypot(x1 - x0, y1 - y0) / speed_mm_s
+
+    def _scan(
+        self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
+    ) -> tuple[ThermalState, float, np.ndarray, np.ndarray]:
+        """:meth:`scan` plus the step end times (relative) and the maximum after each step."""
+        if not (speed_mm_s > 0 and power_w >= 0):
+            raise ValueError("a pass needs a positive speed and a non-negative power")
+        (ax, ay), (bx, by) = segment
+        length = math.hypot(bx - ax, by - ay)
+        duration = length / speed_mm_s
+        if duration <= 0:
+            return state, state.max_c, np.zeros(0), np.zeros(0)
+        # the beam moves at most two footprints per step so the maximum is sampled finely
+        per_step = 2 * max(self.grid.cell_mm, self._sigma)
+        n = max(math.ceil(duration / self.dt_max), math.ceil(length / per_step), 1)
+        dt = duration / n
+        amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
+        padded, step_max, deposited, loss = self._run(state, n, dt, segment, amount)
+        peak = max(state.max_c, float(step_max.max()))
+        c = self.cell_capacity_j_k
+        new = _advanced(state, padded, duration, deposited * c, loss * c, step_max[-1])
+        return new, peak, dt * np.arange(1, n + 1), step_max
+
+    def _run(
+        self, state: ThermalState, n: int, dt: float, segment: Segment | None, amount: float
+    ) -> tuple[np.ndarray, np.ndarray, float, float]:
+        d = self.dtype.type
+        ptr, index, weight = self._pattern(segment, n) if segment is not None else _NO_PATTERN
+        return k.run_pass(
+            state.padded, state.links.wx, state.links.wy,
+            d(self.ambient_c), d(self._r0 * dt), d(math.exp(-self.beta * dt)),
+            d(self._kappa * dt), n, ptr, index, weight, float(amount),
+        )  # fmt: skip
+
+    def _pattern(self, segment: Segment, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        (ax, ay), (bx, by) = segment
+        key = (float(ax), float(ay), float(bx), float(by), n)
+        pattern = self._patterns.get(key)
+        if pattern is None:
+            if len(self._patterns) >= PATTERN_CACHE:
+                self._patterns.clear()
+            g = self.grid
+            pattern = k.deposit_pattern(
+                g.sheet, g.origin_mm[0], g.origin_mm[1], g.cell_mm, self._sigma,
+                key[0], key[1], key[2], key[3], n, self._spacing,
+            )  # fmt: skip
+            self._patterns[key] = pattern
+        return pattern
+
+    # --- waits ---------------------------------------------------------------------------
+    def cool(self, state: ThermalState, seconds: float) -> ThermalState:
+        """The sheet after ``seconds`` without the laser (bounded work for any wait)."""
+        return self._cool(state, seconds, ())[0]
+
+    def _cool(
+        self, state: ThermalState, seconds: float, sample_s: Sequence[float]
+    ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
+        """:meth:`cool`, plus the sheet maximum at relative times (explicit path: at every
+        step; fast path: at ``sample_s``)."""
+        if not seconds > 0:
+            return state, np.zeros(0), np.zeros(0)
+        n = math.ceil(seconds / self.dt_max)
+        if self.radiation or seconds < FAST_COOL_FROM_S:
+            return self._cool_explicit(state, seconds, n)
+        krylov = self._krylov(state)
+        field_t = krylov.at(seconds)
+        if field_t is None:
+            return self._cool_explicit(state, seconds, n)
+        times = np.array([t for t in sample_s if 0 < t < seconds] + [seconds])
+        maxima = np.array([krylov.max_at(t) for t in times[:-1]] + [float(field_t.max())])
+        decay = math.exp(-self.beta * seconds)
+        sum_u0 = krylov.sum_u0
+        padded = np.zeros_like(state.padded)
+        padded[1:-1, 1:-1] = field_t
+        lost = sum_u0 * (1 - decay) * self.cell_capacity_j_k
+        return _advanced(state, padded, seconds, 0.0, lost, maxima[-1]), times, maxima
+
+    def _cool_explicit(
+        self, state: ThermalState, seconds: float, n: int
+    ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
+        dt = seconds / n
+        padded, step_max, _, loss = self._run(state, n, dt, None, 0.0)
+        lost = loss * self.cell_capacity_j_k
+        return (
+            _advanced(state, padded, seconds, 0.0, lost, step_max[-1]),
+            dt * np.arange(1, n + 1),
+            step_max,
+        )
+
+    def _krylov(self, state: ThermalState) -> _Krylov:
+        kry = state._cache.get("krylov")
+        if kry is None:
+            kry = _Krylov(self, state)
+            state._cache["krylov"] = kry
+        return kry
+
+    def min_wait(
+        self,
+        state: ThermalState,
+        segment: Segment,
+        power_w: float,
+        speed_mm_s: float,
+        t_upper_c: float,
+    ) -> float:
+        """The shortest wait before the pass such that the pass keeps the sheet maximum at or
+        below ``t_upper_c`` (resolved to ``WAIT_RESOLUTION_S``); ``inf`` when even a sheet
+        at ambient would exceed it.
+
+        Waiting is not always monotone (heat from an earlier pass can spread towards this
+        segment), so the wait is the first feasible one on a grid of candidates up to a
+        proven-feasible bound, refined by bisection against the infeasible candidate before.
+        The bound: the pass from ambient peaks at ``Ta + S``; the rest of the field decays at
+        least like ``exp(-β·t)`` in the maximum norm (conduction never raises a maximum), so
+        any wait with ``exp(-β·w)·(max - Ta) ≤ T_u - Ta - S`` is feasible.
+        """
+
+        def peak_after(wait: float) -> float:
+            return self.scan(self.cool(state, wait), segment, power_w, speed_mm_s)[1]
+
+        if peak_after(0.0) <= t_upper_c:
+            return 0.0
+        ambient = replace(self.initial_state(), links=state.links, cut=state.cut)
+        source_rise = self.scan(ambient, segment, power_w, speed_mm_s)[1] - self.ambient_c
+        room = t_upper_c - self.ambient_c - source_rise
+        if room <= 0:
+            return math.inf
+        excess = state.max_c - self.ambient_c
+        if self.beta > 0:
+            hi = max(math.log(max(excess, room) / room) / self.beta, WAIT_RESOLUTION_S)
+        else:
+            hi = 1.0
+        for _ in range(40):  # the bound holds in exact arithmetic; guard against rounding
+            if peak_after(hi) <= t_upper_c:
+                break
+            hi *= 2
+        else:
+            return math.inf
+        candidates = [hi * i / 8 for i in range(1, 9)]
+        lo = 0.0
+        for c in candidates:
+            if peak_after(c) <= t_upper_c:
+                hi = c
+                break
+            lo = c
+        return _first_true(lo, hi, lambda w: peak_after(w) <= t_upper_c)
+
+    def paper_wait(
+        self,
+        state: ThermalState,
+        segment: Segment,
+        power_w: float,
+        speed_mm_s: float,
+        t_upper_c: float,
+        t_lower_c: float,
+    ) -> float:
+        """The paper's hysteresis rule as a wait before the pass: if the pass would take the
+        sheet above ``t_upper_c``, pause until the sheet maximum is down to ``t_lower_c``.
+
+        Unlike :meth:`min_wait` it does not promise the pass then stays below ``t_upper_c``
+        (a pass that adds more than ``T_u - T_l`` still overshoots), and it usually waits
+        longer than needed: the paper's behaviour, kept as the baseline to compare with.
+        """
+        if self.scan(state, segment, power_w, speed_mm_s)[1] <= t_upper_c:
+            return 0.0
+        if state.max_c <= t_lower_c:
+            return 0.0
+        if t_lower_c <= self.ambient_c:
+            return math.inf
+        # with the field at or above ambient the cooling maximum never rises: bisect
+        hi = 1.0
+        while self.cool(state, hi).max_c > t_lower_c:
+            hi *= 2
+            if hi > 1e6:
+                return math.inf
+        return _first_true(0.0, hi, lambda w: self.cool(state, w).max_c <= t_lower_c)
+
+    # --- links ---------------------------------------------------------------------------
+    def _links_from_mask(self, sheet: np.ndarray) -> Links:
+        ny, nx = sheet.shape
+        wx = np.zeros((ny, nx + 1), dtype=self.dtype)
+        wy = np.zeros((ny + 1, nx), dtype=self.dtype)
+        wx[:, 1:-1] = sheet[:, 1:] & sheet[:, :-1]
+        wy[1:-1, :] = sheet[1:, :] & sheet[:-1, :]
+        return Links(wx, wy)
+
+    def _crossed_links(self, segment: Segment) -> tuple[np.ndarray, np.ndarray]:
+        """Flat indices into ``wx`` and ``wy`` of the links ``segment`` crosses.
+
+        A link (between two cell centres) is crossed when its ends lie on different sides of
+        the segment's line (a centre exactly on the line counts as the left side, so a cut
+        along a row of centres still separates) and it meets the line within the segment
+        (with a tolerance so that cuts meeting at a vertex leave no gap).
+        """
+        g = self.grid
+        (ax, ay), (bx, by) = segment
+        ux, uy = bx - ax, by - ay
+        length2 = ux * ux + uy * uy
+        ny, nx = g.shape
+        if length2 <= tol.merge_mm**2:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+        c = g.cell_mm
+        ox, oy = g.origin_mm
+        slack = tol.merge_mm / math.sqrt(length2)
+        # cells whose centres are within one cell of the segment's bounding box
+        j0 = max(int(math.floor((min(ax, bx) - ox) / c)) - 1, 0)
+        j1 = min(int(math.floor((max(ax, bx) - ox) / c)) + 2, nx)
+        i0 = max(int(math.floor((min(ay, by) - oy) / c)) - 1, 0)
+        i1 = min(int(math.floor((max(ay, by) - oy) / c)) + 2, ny)
+        if j0 >= j1 or i0 >= i1:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+        ii, jj = np.mgrid[i0:i1, j0:j1]
+        px = ox + (jj + 0.5) * c
+        py = oy + (ii + 0.5) * c
+        side = ux * (py - ay) - uy * (px - ax)  # > 0 left of a→b
+        left = side >= 0
+
+        def crossing(d1: np.ndarray, d2: np.ndarray, x1, y1, x2, y2) -> np.ndarray:  # noqa: ANN001
+            tau = d1 / np.where(d1 == d2, 1.0, d1 - d2)
+            qx = x1 + tau * (x2 - x1)
+            qy = y1 + tau * (y2 - y1)
+            s = ((qx - ax) * ux + (qy - ay) * uy) / length2
+            return (s >= -slack) & (s <= 1 + slack)
+
+        # horizontal links: (i, j) – (i, j + 1) inside the window is wx[i, j + 1]
+        hx = (left[:, :-1] != left[:, 1:]) & crossing(
+            side[:, :-1], side[:, 1:], px[:, :-1], py[:, :-1], px[:, 1:], py[:, 1:]
+        )
+        hi_, hj = np.nonzero(hx)
+        ix = np.ravel_multi_index((hi_ + i0, hj + j0 + 1), (ny, nx + 1))
+        vy = (left[:-1, :] != left[1:, :]) & crossing(
+            side[:-1, :], side[1:, :], px[:-1, :], py[:-1, :], px[1:, :], py[1:, :]
+        )
+        vi, vj = np.nonzero(vy)
+        iy = np.ravel_multi_index((vi + i0 + 1, vj + j0), (ny + 1, nx))
+        return ix, iy
+
+    @staticmethod
+    def _without(links: Links, index: tuple[np.ndarray, np.ndarray]) -> Links:
+        ix, iy = index
+        if len(ix) == 0 and len(iy) == 0:
+            return links
+        wx = links.wx.copy()
+        wy = links.wy.copy()
+        wx.ravel()[ix] = 0
+        wy.ravel()[iy] = 0
+        return Links(wx, wy)
+
+
+def conduction_matrix(links: Links, r0: float) -> Any:
+    """The conduction operator ``D`` (1/s) of a link pattern as a sparse matrix over the
+    (ny·nx) cells: ``(D u)_p = r0·Σ_links w·(u_p - u_q)``; symmetric, positive
+    semi-definite, zero on a field that is constant on each connected piece of sheet."""
+    import scipy.sparse as sp
+
+    ny, nx = links.wy.shape[0] - 1, links.wx.shape[1] - 1
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    wx = links.wx[:, 1:-1].astype(np.float64) * r0
+    wy = links.wy[1:-1, :].astype(np.float64) * r0
+    p = np.concatenate([idx[:, :-1].ravel(), idx[:-1, :].ravel()])
+    q = np.concatenate([idx[:, 1:].ravel(), idx[1:, :].ravel()])
+    w = np.concatenate([wx.ravel(), wy.ravel()])
+    keep = w > 0
+    p, q, w = p[keep], q[keep], w[keep]
+    diag = np.bincount(p, w, ny * nx) + np.bincount(q, w, ny * nx)
+    rows = np.concatenate([p, q, np.arange(ny * nx)])
+    cols = np.concatenate([q, p, np.arange(ny * nx)])
+    vals = np.concatenate([-w, -w, diag])
+    return sp.csc_matrix((vals, (rows, cols)), shape=(ny * nx, ny * nx))
+
+
+class _Krylov:
+    """``exp(-t·D)·u0`` for one state and any ``t``: rational (shift-and-invert) Krylov.
+
+    The basis is built from ``(I + γ·D)⁻¹`` (one sparse factorisation per link pattern,
+    shared by every state with that pattern), which maps the slow modes that survive a long
+    wait close to 1 and squeezes the fast ones towards 0; the number of solves needed is then
+    independent of the grid and of the wait (van den Eshof and Hochbruck 2006), so a long
+    wait costs a fixed amount of work. The basis is kept, so further waits from the same
+    state (the bisection of :meth:`ThermalModel.min_wait`) only cost a small combination.
+    """
+
+    def __init__(self, model: ThermalModel, state: ThermalState) -> None:
+        self.model = model
+        self.gamma = model.krylov_shift_s
+        self.solve = _factor(model, state.links)
+        u0 = state.padded[1:-1, 1:-1].astype(np.float64).ravel() - model.ambient_c
+        u0[~model.grid.sheet.ravel()] = 0.0
+        self.sum_u0 = float(u0.sum())
+        self.norm = float(np.linalg.norm(u0))
+        self.V = np.zeros((KRYLOV_MAX_BASIS + 1, u0.size))
+        self.H = np.zeros((KRYLOV_MAX_BASIS + 1, KRYLOV_MAX_BASIS))
+        self.built = 0
+        self.exhausted = self.norm == 0.0
+        if self.norm > 0:
+            self.V[0] = u0 / self.norm
+
+    def _grow(self, m: int) -> None:
+        """Arnoldi with twice-repeated Gram–Schmidt (the basis is small, keep it orthogonal)."""
+        V, H = self.V, self.H
+        for j in range(self.built, min(m, KRYLOV_MAX_BASIS)):
+            w = self.solve(V[j])
+            for _ in range(2):
+                h = V[: j + 1] @ w
+                w -= h @ V[: j + 1]
+                H[: j + 1, j] += h
+            b = float(np.linalg.norm(w))
+            H[j + 1, j] = b
+            self.built = j + 1
+            if b <= 1e-12:
+                self.exhausted = True
+                return
+            V[j + 1] = w / b
+
+    def _coefficients(self, t: float, m: int) -> np.ndarray:
+        T = self.H[:m, :m]
+        mu, q = np.linalg.eigh((T + T.T) / 2)
+        rate = (1.0 / np.clip(mu, 1e-300, 1.0) - 1.0) / self.gamma
+        return q @ (np.exp(-t * rate) * q[0])
+
+    def at(self, t: float) -> np.ndarray | None:
+        """(ny, nx) temperatures after ``t`` s of cooling, or None if the basis cannot reach
+        ``KRYLOV_TOL_C`` (the caller then steps explicitly)."""
+        model = self.model
+        if self.norm == 0.0:
+            return np.full(model.grid.shape, model.ambient_c, dtype=model.dtype)
+        m = max(self.built, 8)
+        while True:
+            self._grow(m)
+            coef = self._coefficients(t, self.built)
+            if self.exhausted:
+                break
+            previous = self._coefficients(t, self.built - 4)
+            change = math.hypot(
+                float(np.linalg.norm(coef[: len(previous)] - previous)),
+                float(np.linalg.norm(coef[len(previous) :])),
+            )
+            if self.norm * math.exp(-model.beta * t) * change <= KRYLOV_TOL_C:
+                break
+            if self.built >= KRYLOV_MAX_BASIS:
+                return None
+            m = self.built + 8
+        u = (coef @ self.V[: len(coef)]) * self.norm
+        field_t = model.ambient_c + math.exp(-model.beta * t) * u.reshape(model.grid.shape)
+        return field_t.astype(model.dtype)
+
+    def max_at(self, t: float) -> float:
+        field_t = self.at(t)
+        return float(field_t.max()) if field_t is not None else math.nan
+
+
+def _factor(model: ThermalModel, links: Links) -> Any:
+    """``v ↦ (I + γ·D)⁻¹ v`` for a link pattern, factorised once and kept with the links."""
+    key = ("shift_invert", id(model))
+    solve = links._cache.get(key)
+    if solve is None:
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import factorized
+
+        D = conduction_matrix(links, model._r0)
+        solve = factorized(sp.identity(D.shape[0], format="csc") + model.krylov_shift_s * D)
+        links._cache[key] = solve
+    return solve
+
+
+# --- replay ------------------------------------------------------------------------------------
+#: a delay or gap on the fast path reports the sheet maximum at this many points
+COOL_SAMPLES = 16
+
+
+def simulate_commands(
+    model: ThermalModel,
+    commands: Sequence[CutCommand | FoldCommand | DelayCommand],
+    start_times: Sequence[float] | None = None,
+    state: ThermalState | None = None,
+) -> ThermalHistory:
+    """Replay plan commands on the model: the sheet maximum over time and per command.
+
+    Commands start at their plan ``start_s`` or, for the controller's twin, at the actual
+    ``start_times``; the sheet cools in any gap between a command's end and the next start.
+    A delay lasts until the next command starts (its ``seconds`` when it is the last). A pass
+    lasts its length over its speed. A cut is complete after ``material.cut_passes`` passes
+    with its id; its links then stop conducting. A start before the previous pass ended
+    (clock jitter) counts as no gap. ``state`` continues from an earlier state (resuming).
+    """
+    if start_times is not None and len(start_times) != len(commands):
+        raise ValueError("start_times must give one start per command")
+    n = len(commands)
+    starts = np.array(
+        [float(s) for s in start_times]
+        if start_times is not None
+        else [c.start_s for c in commands],
+        dtype=float,
+    )
+    state = model.initial_state() if state is None else state
+    t = float(starts[0]) if n else 0.0
+    times: list[np.ndarray] = [np.array([t])]
+    maxima: list[np.ndarray] = [np.array([state.max_c])]
+    passes_done: dict[int, int] = {}
+    actual_start, ends = np.zeros(n), np.zeros(n)
+    peaks, end_max = np.zeros(n), np.zeros(n)
+
+    def cool_until(until: float) -> None:
+        nonlocal state, t
+        gap = until - t
+        if gap > 0:
+            samples = np.linspace(0, gap, COOL_SAMPLES + 1)[1:-1]
+            state, ts, ms = model._cool(state, gap, samples)
+            times.append(t + ts)
+            maxima.append(ms)
+            t = until
+
+    for i, cmd in enumerate(commands):
+        cool_until(starts[i])
+        actual_start[i] = t
+        start_max = state.max_c
+        if isinstance(cmd, DelayCommand):
+            cool_until(starts[i + 1] if i + 1 < n else t + cmd.seconds)
+            peaks[i] = start_max
+        else:
+            state, peaks[i], ts, ms = model._scan(state, cmd.segment, cmd.power_w, cmd.speed_mm_s)
+            if len(ts):
+                times.append(t + ts)
+                maxima.append(ms)
+                t += float(ts[-1])
+            if isinstance(cmd, CutCommand):
+                passes_done[cmd.cut] = passes_done.get(cmd.cut, 0) + 1
+                if passes_done[cmd.cut] == model.material.cut_passes:
+                    state = model.complete_cut(state, cmd.cut)
+        ends[i] = t
+        end_max[i] = state.max_c
+    return ThermalHistory(
+        np.concatenate(times), np.concatenate(maxima), actual_start, ends, peaks, end_max, state
+    )

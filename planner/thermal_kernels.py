@@ -1,0 +1,272 @@
+"""Numba kernels of the thermal model, each with the plain numpy reference it is tested against.
+
+Layout shared by every kernel (all arrays C-contiguous):
+
+- ``field`` (ny + 2, nx + 2): temperatures (°C) of the cells with a one-cell halo; cell
+  (i, j) is ``field[i + 1, j + 1]``. The halo stays at 0 and is never read with a non-zero
+  weight, which keeps the stencil loop free of branches.
+- ``wx`` (ny, nx + 1): conductance factor of the link between cells (i, j - 1) and (i, j),
+  1 for intact sheet, 0 across a cut, a void cell or the grid edge (columns 0 and nx are 0).
+- ``wy`` (ny + 1, nx): the same between cells (i - 1, j) and (i, j) (rows 0 and ny are 0).
+
+Void cells (outside the sheet) have all their links at 0 and start at ambient, so the
+explicit step leaves them at ambient without a mask.
+
+Explicit step, with ``r = α·dt/Δx²`` and the convection decay ``e = exp(-2h·dt/(ρ c δ))``::
+
+    T' = Ta + e·(T - Ta + r·Σ_links w·(T_nb - T)) - ρ_rad·((T + 273.15)⁴ - (Ta + 273.15)⁴)
+
+Every coefficient of the old temperatures is non-negative when ``4·r ≤ 1`` (and the radiation
+derivative is bounded, see :mod:`thermal`), so the step is order-preserving: a cooler field
+stays cooler everywhere after the step. Conduction alone conserves the sum of temperatures
+exactly (every link adds to one cell what it takes from the other), so the loss of a step is
+exactly the convection (and radiation) term.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+KELVIN = 273.15
+#: the laser footprint is a Gaussian truncated at this many standard deviations
+FOOTPRINT_SIGMAS = 4.0
+
+
+#: reassociation and contraction let the stencil vectorise; no "no-NaN/no-inf" assumptions
+FAST = {"reassoc", "contract", "arcp", "nsz"}
+
+
+# --- explicit diffusion step ------------------------------------------------------------------
+@numba.njit(cache=True, fastmath=FAST)
+def diffuse_step(src, dst, wx, wy, ta, r, decay, rad, colmax):  # noqa: ANN001, ANN201
+    """One explicit step from ``src`` into ``dst`` (padded fields).
+
+    The scalars come in the field's dtype so that a float32 field is stepped in float32;
+    ``colmax`` (nx) is scratch for a per-column running maximum, which vectorises where a
+    scalar maximum would not. Returns ``(loss, max_dst)``: the sum over cells of the
+    temperature lost to the surroundings (K·cells) and the maximum after the step.
+    """
+    ny = src.shape[0] - 2
+    nx = src.shape[1] - 2
+    loss = 0.0
+    one = decay / decay
+    omd = one - decay
+    tak4 = (ta + KELVIN) ** 4
+    for j in range(nx):
+        colmax[j] = -np.inf
+    # two copies of the loop so that the common one (no radiation) vectorises
+    if rad > 0.0:
+        for i in range(ny):
+            for j in range(nx):
+                t = src[i + 1, j + 1]
+                flux = (
+                    wx[i, j] * (src[i + 1, j] - t)
+                    + wx[i, j + 1] * (src[i + 1, j + 2] - t)
+                    + wy[i, j] * (src[i, j + 1] - t)
+                    + wy[i + 1, j] * (src[i + 2, j + 1] - t)
+                )
+                u = t - ta + r * flux
+                q = rad * ((t + KELVIN) ** 4 - tak4)
+                v = ta + decay * u - q
+                dst[i + 1, j + 1] = v
+                loss += omd * u + q
+                colmax[j] = max(colmax[j], v)
+    else:
+        for i in range(ny):
+            for j in range(nx):
+                t = src[i + 1, j + 1]
+                flux = (
+                    wx[i, j] * (src[i + 1, j] - t)
+                    + wx[i, j + 1] * (src[i + 1, j + 2] - t)
+                    + wy[i, j] * (src[i, j + 1] - t)
+                    + wy[i + 1, j] * (src[i + 2, j + 1] - t)
+                )
+                u = t - ta + r * flux
+                v = ta + decay * u
+                dst[i + 1, j + 1] = v
+                loss += omd * u
+                colmax[j] = max(colmax[j], v)
+    max_dst = -np.inf
+    for j in range(nx):
+        max_dst = max(max_dst, colmax[j])
+    return loss, max_dst
+
+
+def diffuse_step_ref(src, wx, wy, ta, r, decay, rad):  # noqa: ANN001, ANN201
+    """Numpy reference of :func:`diffuse_step`; returns ``(dst, loss, max_dst)``."""
+    t = src[1:-1, 1:-1]
+    flux = (
+        wx[:, :-1] * (src[1:-1, :-2] - t)
+        + wx[:, 1:] * (src[1:-1, 2:] - t)
+        + wy[:-1, :] * (src[:-2, 1:-1] - t)
+        + wy[1:, :] * (src[2:, 1:-1] - t)
+    )
+    u = t - ta + r * flux
+    v = ta + decay * u
+    lost = (1.0 - decay) * u
+    if rad > 0.0:
+        q = rad * ((t + KELVIN) ** 4 - (ta + KELVIN) ** 4)
+        v = v - q
+        lost = lost + q
+    dst = np.zeros_like(src)
+    dst[1:-1, 1:-1] = v
+    return dst, float(lost.sum()), float(v.max())
+
+
+# --- laser deposit ----------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _phi(z):  # noqa: ANN001, ANN202
+    return 0.5 * (1.0 + math.erf(z * 0.7071067811865476))
+
+
+@numba.njit(cache=True)
+def deposit_pattern(sheet, ox, oy, cell, sigma, ax, ay, bx, by, nsteps, spacing):  # noqa: ANN001, ANN201
+    """Where the heat of each step of a pass a→b goes: the deposit as a sparse pattern.
+
+    The piece of path of each of the ``nsteps`` steps is sampled at the midpoints of equal
+    pieces no longer than ``spacing``; each sample spreads its share over the cells by the
+    exact integral of the (truncated, renormalised) Gaussian of ``sigma`` over each cell, so
+    the energy does not depend on the grid: whatever falls on sheet cells is kept, what falls
+    on void cells or off the grid is lost.
+
+    Returns ``(ptr, index, weight)``: the entries of step ``k`` are ``ptr[k]:ptr[k + 1]``,
+    ``index`` flat into the padded field, ``weight`` the fraction of the step's energy.
+    A planner scans the same segment many times, so the pattern is computed once and reused.
+    """
+    ny, nx = sheet.shape
+    step_len = math.hypot(bx - ax, by - ay) / nsteps
+    ns = max(1, int(math.ceil(step_len / spacing)))
+    reach = FOOTPRINT_SIGMAS * sigma
+    width = int(math.ceil(2.0 * reach / cell)) + 2
+    fx = np.empty(width)
+    fy = np.empty(width)
+    cap = nsteps * ns * width * width
+    index = np.empty(cap, dtype=np.int64)
+    weight = np.empty(cap)
+    ptr = np.zeros(nsteps + 1, dtype=np.int64)
+    n = 0
+    share = 1.0 / ns
+    for k in range(nsteps):
+        for q in range(ns):
+            s = (k + (q + 0.5) / ns) / nsteps
+            px = ax + s * (bx - ax)
+            py = ay + s * (by - ay)
+            j0 = int(math.floor((px - reach - ox) / cell))
+            j1 = int(math.floor((px + reach - ox) / cell))
+            i0 = int(math.floor((py - reach - oy) / cell))
+            i1 = int(math.floor((py + reach - oy) / cell))
+            lo = _phi((ox + j0 * cell - px) / sigma)
+            norm_x = _phi((ox + (j1 + 1) * cell - px) / sigma) - lo
+            for j in range(j0, j1 + 1):
+                hi = _phi((ox + (j + 1) * cell - px) / sigma)
+                fx[j - j0] = (hi - lo) / norm_x
+                lo = hi
+            lo = _phi((oy + i0 * cell - py) / sigma)
+            norm_y = _phi((oy + (i1 + 1) * cell - py) / sigma) - lo
+            for i in range(i0, i1 + 1):
+                hi = _phi((oy + (i + 1) * cell - py) / sigma)
+                fy[i - i0] = (hi - lo) / norm_y
+                lo = hi
+            for i in range(max(i0, 0), min(i1, ny - 1) + 1):
+                for j in range(max(j0, 0), min(j1, nx - 1) + 1):
+                    if sheet[i, j]:
+                        index[n] = (i + 1) * (nx + 2) + (j + 1)
+                        weight[n] = share * fy[i - i0] * fx[j - j0]
+                        n += 1
+        ptr[k + 1] = n
+    return ptr, index[:n].copy(), weight[:n].copy()
+
+
+def deposit_segment_ref(field, sheet, ox, oy, cell, sigma, ax, ay, bx, by, amount, n):  # noqa: ANN001, ANN201
+    """Numpy reference of one step of :func:`deposit_pattern`: ``amount`` K·cells along
+    a→b sampled at ``n`` midpoints, each with a dense footprint. Returns
+    ``(field, deposited)``."""
+    from scipy.special import ndtr
+
+    ny, nx = sheet.shape
+    s = (np.arange(n) + 0.5) / n
+    xs_edges = ox + cell * np.arange(nx + 1)
+    ys_edges = oy + cell * np.arange(ny + 1)
+    reach = FOOTPRINT_SIGMAS * sigma
+    total = np.zeros((ny, nx))
+    for px, py in zip(ax + s * (bx - ax), ay + s * (by - ay), strict=True):
+        # window of cells the truncated footprint covers, including cells off the grid
+        j0 = math.floor((px - reach - ox) / cell)
+        j1 = math.floor((px + reach - ox) / cell)
+        i0 = math.floor((py - reach - oy) / cell)
+        i1 = math.floor((py + reach - oy) / cell)
+        norm_x = ndtr((ox + (j1 + 1) * cell - px) / sigma) - ndtr((ox + j0 * cell - px) / sigma)
+        norm_y = ndtr((oy + (i1 + 1) * cell - py) / sigma) - ndtr((oy + i0 * cell - py) / sigma)
+        cx = np.diff(ndtr((xs_edges - px) / sigma)) / norm_x
+        cy = np.diff(ndtr((ys_edges - py) / sigma)) / norm_y
+        cols = np.arange(nx)
+        rows = np.arange(ny)
+        cx = np.where((cols >= j0) & (cols <= j1), cx, 0.0)
+        cy = np.where((rows >= i0) & (rows <= i1), cy, 0.0)
+        total += (amount / n) * np.outer(cy, cx)
+    total = np.where(sheet, total, 0.0)
+    out = field.copy()
+    out[1:-1, 1:-1] += total
+    return out, float(total.sum())
+
+
+# --- a whole pass -----------------------------------------------------------------------------
+@numba.njit(cache=True)
+def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_per_step):  # noqa: ANN001, ANN201
+    """``nsteps`` explicit steps, each followed by the deposit of ``amount_per_step`` K·cells
+    along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure cooling).
+
+    Returns ``(field, step_max, deposited, loss)``: the new padded field (``src`` is left
+    untouched), the sheet maximum after each step, and the energy bookkeeping (K·cells).
+    """
+    a = np.zeros_like(src)
+    b = np.zeros_like(src)
+    colmax = np.empty(src.shape[1] - 2, dtype=src.dtype)
+    step_max = np.empty(nsteps)
+    deposited = 0.0
+    loss = 0.0
+    cur = src
+    for k in range(nsteps):
+        dst = a if k % 2 == 0 else b
+        lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r, decay, rad, colmax)
+        loss += lost
+        if amount_per_step > 0.0:
+            flat = dst.ravel()
+            for e in range(ptr[k], ptr[k + 1]):
+                q = amount_per_step * weight[e]
+                v = flat[index[e]] + q
+                flat[index[e]] = v
+                deposited += q
+                m_dst = max(m_dst, v)
+        step_max[k] = m_dst
+        cur = dst
+    return cur, step_max, deposited, loss
+
+
+def run_pass_ref(
+    src, sheet, wx, wy, ta, r, decay, rad, nsteps, ax, ay, bx, by, amount_per_step,
+    ox, oy, cell, sigma, spacing,
+):  # fmt: skip  # noqa: ANN001, ANN201
+    """Numpy reference of :func:`run_pass` with its pattern: reference steps, and the
+    deposit of each step's piece of path with the dense reference footprint."""
+    cur = src
+    step_max = np.empty(nsteps)
+    deposited = loss = 0.0
+    ns = max(1, math.ceil(math.hypot(bx - ax, by - ay) / nsteps / spacing))
+    for k in range(nsteps):
+        cur, lost, _ = diffuse_step_ref(cur, wx, wy, ta, r, decay, rad)
+        loss += lost
+        if amount_per_step > 0.0:
+            s0, s1 = k / nsteps, (k + 1) / nsteps
+            cur, d = deposit_segment_ref(
+                cur, sheet, ox, oy, cell, sigma,
+                ax + s0 * (bx - ax), ay + s0 * (by - ay),
+                ax + s1 * (bx - ax), ay + s1 * (by - ay),
+                amount_per_step, ns,
+            )  # fmt: skip
+            deposited += d
+        step_max[k] = cur[1:-1, 1:-1].max()
+    return cur, step_max, deposited, loss

@@ -1,0 +1,69 @@
+"""Process model: passes per crease from the calibration, durations, the planner's metric."""
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from laserfold.planner.process import ProcessModel
+from laserfold.planner.profiles import FoldCalibration, Machine, Material
+
+
+def model(**material) -> ProcessModel:
+    return ProcessModel(Material(**material), Machine())
+
+
+def test_paper_calibration_80_passes_give_82_9_degrees() -> None:
+    pm = model()
+    assert pm.fold_passes(math.radians(82.9)) == 80
+    assert math.degrees(pm.angle_after(math.radians(90), 80)) == pytest.approx(82.9)
+    # 90° is an extrapolation at the last slope: 82.9/80 degrees per pass
+    assert pm.fold_passes(math.radians(90)) == math.ceil(90 / (82.9 / 80))
+
+
+@given(st.floats(min_value=-math.pi, max_value=math.pi).filter(lambda a: abs(a) > 1e-5))
+def test_deltas_add_up_to_target_exactly_and_keep_its_sign(target: float) -> None:
+    pm = model()
+    deltas = pm.fold_angle_deltas(target)
+    assert sum(deltas) == target
+    assert len(deltas) == pm.fold_passes(target)
+    assert all(math.copysign(1, d) == math.copysign(1, target) for d in deltas)
+    assert all(abs(d) <= math.radians(82.9 / 80) + 1e-12 for d in deltas)
+
+
+def test_flat_joint_has_no_passes() -> None:
+    assert model().fold_angle_deltas(0.0) == []
+
+
+def test_nonlinear_calibration_is_followed_pass_by_pass() -> None:
+    cal = FoldCalibration(passes=[0, 10, 40, 80], angle_deg=[0, 20, 60, 82.9])
+    pm = model(fold_calibration=cal)
+    deltas = pm.fold_angle_deltas(math.radians(60))
+    assert len(deltas) == 40
+    # early passes fold more than late ones on this curve, and the curve is monotone
+    assert deltas[0] > deltas[30] > 0
+    assert math.degrees(sum(deltas[:10])) == pytest.approx(20, abs=1e-9)
+
+
+def test_intermediate_angle_pass_count() -> None:
+    pm = model()
+    target = math.radians(90)
+    half = pm.angle_after(target, 40)
+    assert pm.passes_to_reach(target, half) == 40
+    assert pm.passes_to_reach(target, half + 1e-6) == 41
+
+
+def test_durations_and_metric() -> None:
+    pm = model()
+    seg = ((0.0, 0.0), (30.0, 0.0))
+    assert pm.fold_pass_seconds(seg) == pytest.approx(1.0)  # 30 mm at 30 mm/s
+    assert pm.cut_pass_seconds(seg) == pytest.approx(30 / 200)
+    assert pm.travel_seconds((0, 0), (3, 4)) == pytest.approx(5 / 1000)
+    assert pm.cut_passes == 10
+    beam = 3 * 1.0 + 10 * 0.15
+    back = (3 + 10) * 30 / 1000
+    assert pm.metric_seconds([(seg, 3)], [seg], travel=False) == pytest.approx(beam)
+    assert pm.metric_seconds([(seg, 3)], [seg]) == pytest.approx(beam + back)
+    assert pm.fold_seconds(seg, 3) == pytest.approx(3 * 1.0 + 2 * 0.03)
+    assert pm.cut_seconds(seg) == pytest.approx(10 * 0.15 + 9 * 0.03)

@@ -1,0 +1,295 @@
+"""Thermal model: kernels against the numpy reference, and the model against physics."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.special import erfc
+
+from laserfold.planner import thermal_kernels as k
+from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand
+from laserfold.planner.profiles import Material
+from laserfold.planner.thermal import (
+    FAST_COOL_FROM_S,
+    ThermalGrid,
+    ThermalModel,
+    simulate_commands,
+)
+
+MAT = Material()
+BETA = 2 * MAT.convection_w_m2k / (MAT.density_kg_m3 * MAT.specific_heat_j_kgk * 1e-4)
+ALPHA = MAT.conductivity_w_mk / (MAT.density_kg_m3 * MAT.specific_heat_j_kgk) * 1e6  # mm²/s
+
+
+def square_model(n: int = 40, size: float = 80.0, **kw) -> ThermalModel:
+    return ThermalModel(ThermalGrid.for_rect((0, 0), (size, size), size / n), MAT, **kw)
+
+
+# --- kernels -------------------------------------------------------------------------------
+@pytest.mark.parametrize("rad", [0.0, 2e-12])
+def test_pass_kernel_equals_numpy_reference(rad: float) -> None:
+    rng = np.random.default_rng(1)
+    ny, nx = 23, 31
+    sheet = rng.random((ny, nx)) > 0.1
+    field = np.zeros((ny + 2, nx + 2))
+    field[1:-1, 1:-1] = np.where(sheet, 25 + 80 * rng.random((ny, nx)), 25.0)
+    wx = np.zeros((ny, nx + 1))
+    wy = np.zeros((ny + 1, nx))
+    wx[:, 1:-1] = (sheet[:, 1:] & sheet[:, :-1]) * (rng.random((ny, nx - 1)) > 0.2)
+    wy[1:-1, :] = (sheet[1:, :] & sheet[:-1, :]) * (rng.random((ny - 1, nx)) > 0.2)
+    geometry = (-3.0, 2.0, 1.3, 0.9)  # origin x, y, cell, sigma
+    ox, oy, cell, sigma = geometry
+    seg = (2.0, 5.0, 33.0, 21.0)  # runs off the grid at its end: energy is lost there
+    n = 7
+    ptr, index, weight = k.deposit_pattern(sheet, ox, oy, cell, sigma, *seg, n, 0.45)
+    args = (25.0, 0.21, 0.995, rad)
+    got = k.run_pass(field, wx, wy, *args, n, ptr, index, weight, 3.5)
+    ref = k.run_pass_ref(field, sheet, wx, wy, *args, n, *seg, 3.5, ox, oy, cell, sigma, 0.45)
+    np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-12)
+    assert got[2] == pytest.approx(ref[2], abs=1e-12)
+    assert got[3] == pytest.approx(ref[3], abs=1e-10)
+    assert 0 < got[2] < 3.5 * n  # some of the footprint fell off the grid or on void
+
+
+def test_step_condition_is_enforced() -> None:
+    model = square_model()
+    r = ALPHA * model.dt_max / model.grid.cell_mm**2
+    assert 4 * r <= 0.8 + 1e-12
+    hot = square_model(radiation=True)
+    assert hot.dt_max < model.dt_max
+
+
+# --- validation against physics -----------------------------------------------------------
+@pytest.mark.parametrize("seconds", [30.0, 2.5 * FAST_COOL_FROM_S])
+def test_lumped_cooling_of_a_uniform_sheet(seconds: float) -> None:
+    """exp(-2h·t/(ρ c δ)) within 1 %, on the explicit steps and on the fast path."""
+    model = square_model(20)
+    state = model.with_field(model.initial_state(), np.full(model.grid.shape, 125.0))
+    cooled = model.cool(state, seconds)
+    expected = 25 + 100 * math.exp(-BETA * seconds)
+    assert np.abs(cooled.field - expected).max() <= 0.01 * (expected - 25)
+
+
+@pytest.mark.parametrize("seconds", [20.0, 1.25 * FAST_COOL_FROM_S])
+def test_conduction_from_a_step_matches_erf(seconds: float) -> None:
+    """A long strip, hot on its left half: the analytic erfc profile within 2 % of the step."""
+    grid = ThermalGrid.for_rect((0, 0), (300.0, 4.0), 1.0)
+    model = ThermalModel(grid, MAT)
+    x = grid.cell_centers()[..., 0]
+    state = model.with_field(model.initial_state(), np.where(x < 150.0, 125.0, 25.0))
+    cooled = model.cool(state, seconds)
+    amplitude = 100 * math.exp(-BETA * seconds)
+    analytic = 25 + amplitude / 2 * erfc((x - 150.0) / (2 * math.sqrt(ALPHA * seconds)))
+    assert np.abs(cooled.field - analytic).max() <= 0.02 * amplitude
+
+
+def test_energy_balance_over_a_pass_and_cool_down() -> None:
+    model = square_model(50, 100.0)
+    seg = ((30.0, 40.0), (70.0, 60.0))
+    length = math.hypot(40, 20)
+    state, _ = model.scan(model.initial_state(), seg, 20.0, 200.0)
+    deposited = MAT.absorptivity * 20.0 * length / 200.0
+    assert state.deposited_j == pytest.approx(deposited, rel=1e-9)
+    stored_after_pass = model.stored_j(state)
+    for wait in (40.0, 2 * FAST_COOL_FROM_S):
+        state = model.cool(state, wait)
+        balance = state.deposited_j - state.lost_j
+        assert balance == pytest.approx(model.stored_j(state), rel=0.005)
+    # convection is uniform, so the stored energy decays exactly as the lumped mode
+    expected = stored_after_pass * math.exp(-BETA * (40.0 + 2 * FAST_COOL_FROM_S))
+    assert model.stored_j(state) == pytest.approx(expected, rel=0.005)
+
+
+def test_deposit_is_the_same_on_every_grid() -> None:
+    seg = ((20.0, 31.0), (61.0, 47.0))
+    energies = [
+        square_model(n).scan(square_model(n).initial_state(), seg, 2.0, 30.0)[0].deposited_j
+        for n in (25, 50, 200)
+    ]
+    assert energies == pytest.approx([MAT.absorptivity * 2.0 * math.hypot(41, 16) / 30] * 3)
+
+
+def square_cuts() -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
+    corners = [(20.0, 20.0), (60.0, 20.0), (60.0, 60.0), (20.0, 60.0)]
+    return {i: (corners[i], corners[(i + 1) % 4]) for i in range(4)}
+
+
+def test_a_completed_cut_blocks_conduction() -> None:
+    model = square_model(40, 80.0, cuts=square_cuts())
+    open_state = model.initial_state()
+    cut_state = open_state
+    for cid in range(4):
+        cut_state = model.complete_cut(cut_state, cid)
+    assert cut_state.cut == frozenset(range(4))
+    centers = model.grid.cell_centers()
+    outside = (
+        (centers[..., 0] < 20)
+        | (centers[..., 0] > 60)
+        | (centers[..., 1] < 20)
+        | (centers[..., 1] > 60)
+    )
+    for state, blocked in ((cut_state, True), (open_state, False)):
+        for _ in range(5):
+            state, _ = model.scan(state, ((30.0, 40.0), (50.0, 40.0)), 20.0, 200.0)
+        stepped = model.cool(state, 60.0)  # explicit steps
+        fast = model.cool(stepped, FAST_COOL_FROM_S)  # the fast path
+        for cooled, warm in ((stepped, 25.05), (fast, 25 + 1e-6)):
+            far_side = cooled.field[outside]
+            if blocked:
+                assert np.all(far_side == 25.0)
+            else:
+                assert far_side.max() > warm
+
+
+def test_a_cut_along_a_row_of_cell_centres_still_separates() -> None:
+    model = square_model(10, 10.0)  # centres at 0.5, 1.5, …
+    state = model.disconnect(model.initial_state(), ((0.0, 4.5), (10.0, 4.5)))
+    assert np.count_nonzero(state.links.wy[1:-1, :] == 0) == 10
+    assert np.all(state.links.wx == model.initial_state().links.wx)
+
+
+def test_peak_of_a_fold_pass_converges_with_the_grid() -> None:
+    seg = ((20.0, 27.3), (40.0, 33.1))
+    peaks = []
+    for n in (50, 100, 200):
+        model = square_model(n, 60.0)
+        peaks.append(model.scan(model.initial_state(), seg, 2.0, 30.0)[1])
+    d1, d2 = abs(peaks[1] - peaks[0]), abs(peaks[2] - peaks[1])
+    order = math.log2(d1 / d2)
+    print(f"fold pass peak at 50/100/200²: {peaks}, observed order {order:.2f}")
+    assert d2 < d1
+    assert d2 < 0.02 * (peaks[2] - 25)
+    assert order > 1
+
+
+def test_order_preservation() -> None:
+    """A cooler start never ends hotter, through passes, cuts and both kinds of wait."""
+    rng = np.random.default_rng(7)
+    model = square_model(30, 60.0, cuts=square_cuts())
+    base = model.initial_state()
+    cool_field = 25 + 60 * rng.random(model.grid.shape)
+    hot_field = cool_field + 10 * rng.random(model.grid.shape)
+    a, b = model.with_field(base, cool_field), model.with_field(base, hot_field)
+    for step in range(4):
+        seg = ((10.0 + 5 * step, 12.0), (40.0, 50.0 - 3 * step))
+        a, _ = model.scan(a, seg, 20.0, 200.0)
+        b, _ = model.scan(b, seg, 20.0, 200.0)
+        a, b = model.complete_cut(a, step), model.complete_cut(b, step)
+        a, b = model.cool(a, 3.0), model.cool(b, 3.0)
+        assert np.all(a.field <= b.field)
+    a, b = model.cool(a, 1.5 * FAST_COOL_FROM_S), model.cool(b, 1.5 * FAST_COOL_FROM_S)
+    assert np.all(a.field <= b.field + 1e-7)
+
+
+def test_fast_path_agrees_with_explicit_steps() -> None:
+    model = square_model(30, 60.0, cuts=square_cuts())
+    state = model.complete_cut(model.initial_state(), 0)
+    for _ in range(6):
+        state, _ = model.scan(state, ((15.0, 25.0), (45.0, 18.0)), 20.0, 200.0)
+    seconds = 1.2 * FAST_COOL_FROM_S
+    fast = model.cool(state, seconds)
+    n = 4 * math.ceil(seconds / model.dt_max)
+    stepped = model._cool_explicit(state, seconds, n)[0]
+    assert np.abs(fast.field - stepped.field).max() < 1e-3
+
+
+def test_float32_follows_float64() -> None:
+    seg = ((10.0, 10.0), (50.0, 40.0))
+    results = []
+    for dtype in (np.float64, np.float32):
+        model = square_model(40, 60.0, dtype=dtype)
+        state = model.initial_state()
+        for _ in range(5):
+            state, _ = model.scan(state, seg, 20.0, 200.0)
+        state = model.cool(state, 10.0)
+        assert state.field.dtype == dtype
+        results.append(state.field.astype(np.float64))
+    assert np.abs(results[0] - results[1]).max() < 1e-3
+
+
+# --- waits ---------------------------------------------------------------------------------
+def hot_state(model: ThermalModel):  # noqa: ANN201
+    state = model.initial_state()
+    for _ in range(4):
+        state, _ = model.scan(state, ((20.0, 30.0), (40.0, 30.0)), 20.0, 200.0)
+    return state
+
+
+def test_min_wait_is_minimal_and_sufficient() -> None:
+    model = square_model(40, 60.0)
+    state = hot_state(model)
+    seg, t_u = ((20.0, 32.0), (40.0, 32.0)), 100.0
+    assert model.scan(state, seg, 20.0, 200.0)[1] > t_u
+    wait = model.min_wait(state, seg, 20.0, 200.0, t_u)
+    assert 0 < wait < math.inf
+    assert model.scan(model.cool(state, wait), seg, 20.0, 200.0)[1] <= t_u
+    earlier = max(wait - 0.05, 0.0)
+    assert model.scan(model.cool(state, earlier), seg, 20.0, 200.0)[1] > t_u
+
+
+def test_min_wait_zero_when_feasible_and_inf_when_impossible() -> None:
+    model = square_model(40, 60.0)
+    seg = ((10.0, 10.0), (30.0, 10.0))
+    assert model.min_wait(model.initial_state(), seg, 2.0, 30.0, 100.0) == 0.0
+    # one cut pass from ambient rises ~30 °C: a 40 °C ceiling can never be met
+    assert model.min_wait(hot_state(model), seg, 20.0, 200.0, 40.0) == math.inf
+
+
+def test_paper_rule_waits_for_the_lower_threshold() -> None:
+    model = square_model(40, 60.0)
+    state = hot_state(model)
+    seg = ((20.0, 32.0), (40.0, 32.0))
+    paper = model.paper_wait(state, seg, 20.0, 200.0, 100.0, 70.0)
+    assert model.cool(state, paper).max_c <= 70.0
+    assert model.cool(state, paper - 0.05).max_c > 70.0
+    assert paper >= model.min_wait(state, seg, 20.0, 200.0, 100.0)
+    assert model.paper_wait(model.initial_state(), seg, 20.0, 200.0, 100.0, 70.0) == 0.0
+
+
+# --- replay --------------------------------------------------------------------------------
+def commands() -> list:
+    seg = ((20.0, 30.0), (40.0, 30.0))
+    out, t = [], 0.0
+    for _ in range(10):
+        out.append(CutCommand(index=len(out), start_s=t, duration_s=0.1, predicted_max_c=0,
+                              cut=0, segment=seg, power_w=20.0, speed_mm_s=200.0))  # fmt: skip
+        t += 0.1
+    out.append(
+        DelayCommand(index=len(out), start_s=t, duration_s=5.0, predicted_max_c=0, seconds=5.0)
+    )
+    t += 5.0
+    crease = ((20.0, 20.0), (20.0, 40.0))
+    for _ in range(3):
+        out.append(FoldCommand(index=len(out), start_s=t, duration_s=20 / 30, predicted_max_c=0,
+                               crease=0, segment=crease, power_w=2.0, speed_mm_s=30.0,
+                               angle_delta=0.01))  # fmt: skip
+        t += 20 / 30
+    return out
+
+
+def test_replay_of_commands() -> None:
+    model = square_model(40, 60.0, cuts={0: ((20.0, 30.0), (40.0, 30.0))})
+    cmds = commands()
+    hist = simulate_commands(model, cmds)
+    assert hist.final.cut == frozenset({0})
+    assert np.all(np.diff(hist.times) >= 0)
+    assert hist.duration_s == pytest.approx(1.0 + 5.0 + 2.0)
+    np.testing.assert_allclose(hist.command_start_s, [c.start_s for c in cmds], atol=1e-9)
+    assert hist.peak_c == pytest.approx(hist.command_peak_c.max())
+    assert 25 < hist.avg_max_c < hist.peak_c
+    assert hist.seconds_above(hist.peak_c) == 0.0
+    # the same commands executed later (streaming only adds delay) never end hotter
+    late = simulate_commands(model, cmds, [c.start_s + 0.2 * i for i, c in enumerate(cmds)])
+    assert np.all(late.command_peak_c <= hist.command_peak_c + 1e-9)
+    assert late.duration_s == pytest.approx(hist.duration_s + 0.2 * (len(cmds) - 1))
+
+
+def test_grid_for_spec_round_trip() -> None:
+    grid = ThermalGrid.for_rect((1.0, 2.0), (30.0, 20.0), 2.0)
+    assert grid.shape == (10, 15)
+    again = ThermalGrid.from_spec(grid.spec())
+    assert again.shape == grid.shape and again.origin_mm == grid.origin_mm
+    centers = grid.cell_centers()
+    assert centers.shape == (10, 15, 2)
+    assert tuple(centers[0, 0]) == (2.0, 3.0)

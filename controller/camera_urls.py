@@ -181,6 +181,7 @@ def _sim_camera(
             faults=faults,
             seed=options.get("seed", 0),
             max_wall_hz=wall if wall > 0 else None,
+            decoder=decoder_for(machine.camera),
         )
     except ValueError as e:
         raise InputError(f"camera URL {url!r}: {e}") from None

@@ -2,7 +2,8 @@
 
 Each frame is the world's field at the frame's machine time, drawn through the perspective
 view of the profile's reference points (the same homography registration inverts), blurred by
-the optics, with sensor noise, quantised to 0.01 K and decoded by the real
+the optics, with sensor noise, turned into the raw frame the profile's camera would send
+(Lepton centi-kelvin, or FLIR counts of a grey sheet) and decoded by the real
 :class:`~laserfold.hw.cameras.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
 exactly as a real frame would. Outside the sheet the camera sees the table at ambient.
 
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from laserfold.hw.cameras import ClockPacer, RawDecoder, centikelvin
+from laserfold.hw.cameras import KELVIN_OFFSET, ClockPacer, RawDecoder, centikelvin
 from laserfold.hw.interfaces import CameraError, Frame, ThermalCamera
 from laserfold.hw.registration import Registration
 from laserfold.planner.profiles import CameraProfile
@@ -67,6 +68,11 @@ class SimThermalCamera(ThermalCamera):
         its radiometric accuracy a few °C; the default lies between
     psf_px : standard deviation of the optical blur (pixels)
     max_wall_hz : cap on frames per wall-clock second (None: no cap)
+    decoder : how the camera's raw frames are read (default: Lepton centi-kelvin). With a
+        ``flir_raw`` decoder the camera produces raw counts of a FLIR sensor looking at a grey
+        sheet of the world's emissivity reflecting the room at ambient, and the decoder's
+        emissivity setting (the profile's) decides how true the reading is, as at a real
+        machine; a Lepton in radiometric mode is taken as set to the right emissivity.
     """
 
     def __init__(
@@ -80,6 +86,7 @@ class SimThermalCamera(ThermalCamera):
         faults: SimCameraFaults | None = None,
         seed: int = 0,
         max_wall_hz: float | None = 30.0,
+        decoder: RawDecoder | None = None,
     ) -> None:
         if not (noise_c >= 0 and math.isfinite(noise_c)):
             raise ValueError(f"noise_c must be a non-negative number, got {noise_c}")
@@ -98,7 +105,7 @@ class SimThermalCamera(ThermalCamera):
         self.max_wall_hz = max_wall_hz
         self.width, self.height = profile.resolution_px
         self.registration = Registration(profile.reference_mm, profile.reference_px)
-        self.decoder = RawDecoder("centikelvin", saturation_c=profile.saturation_c)
+        self.decoder = decoder or RawDecoder("centikelvin", saturation_c=profile.saturation_c)
         map_x, map_y = self.registration.grid_maps(
             (self.height, self.width), world.origin_mm, world.cell_mm
         )
@@ -170,9 +177,23 @@ class SimThermalCamera(ThermalCamera):
             dy = int(self._rng.integers(self.height))
             dx = int(self._rng.integers(self.width))
             image = image + self._noise[dy : dy + self.height, dx : dx + self.width]
-        # the sensor clips at its range: a saturated pixel reads the limit, never more
-        clipped = np.minimum(image, self.profile.saturation_c)
-        raw = centikelvin(clipped, np.ones(clipped.shape, bool), self.profile.saturation_c)
+        planck = self.decoder.planck
+        saturation = self.decoder.saturation_c
+        if planck is None:
+            # the sensor clips at its range: a saturated pixel reads the limit, never more
+            clipped = np.minimum(image, saturation)
+            raw = centikelvin(clipped, np.ones(clipped.shape, bool), saturation)
+        else:
+            eps = self.world.material.emissivity
+            counts = eps * planck.raw_of_kelvin(image + KELVIN_OFFSET) + (
+                1 - eps
+            ) * planck.raw_of_kelvin(self.world.ambient_c + KELVIN_OFFSET)
+            # the range ends where the camera's own reading reaches the saturation level
+            own = planck.emissivity
+            limit = own * planck.raw_of_kelvin(saturation + KELVIN_OFFSET) + (
+                1 - own
+            ) * planck.raw_of_kelvin(planck.reflected_c + KELVIN_OFFSET)
+            raw = np.clip(np.rint(counts), 0, min(math.ceil(limit), 65535)).astype(np.uint16)
         return self.decoder.decode(raw)
 
     def _noise_bank(self) -> np.ndarray:

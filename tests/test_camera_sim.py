@@ -184,3 +184,35 @@ def test_camera_must_be_open() -> None:
     camera = SimThermalCamera(heated_world(), PROFILE, ManualClock())
     with pytest.raises(CameraError, match="not open"):
         camera.read(0.0)
+
+
+def test_flir_raw_camera_reads_true_only_with_the_right_emissivity() -> None:
+    world = heated_world()  # stainless steel: emissivity 0.4 in the default material
+    lepton = SimThermalCamera(world, PROFILE, ManualClock(), noise_c=0.0)
+    truth, _ = lepton.render(30.0)
+
+    def flir(emissivity: float) -> np.ndarray:
+        profile = CameraProfile(encoding="flir_raw", emissivity=emissivity)
+        camera = open_camera("sim://?noise=0", Machine(camera=profile), world=world)
+        assert isinstance(camera, SimThermalCamera)
+        celsius, valid = camera.render(30.0)
+        assert valid.all()
+        return celsius
+
+    hot = truth > 25.0 + 0.5 * (truth.max() - 25.0)
+    np.testing.assert_allclose(flir(0.4), truth, atol=0.05)  # set right: the true temperature
+    apparent = flir(1.0)  # left at 1: a grey sheet looks colder than it is
+    excess = (apparent[hot] - 25.0) / (truth[hot] - 25.0)
+    assert np.all((0.3 < excess) & (excess < 0.5))  # about the emissivity, 0.4
+    assert np.allclose(apparent[:5, :5], 25.0, atol=0.01)  # at ambient, nothing to correct
+
+
+def test_flir_raw_camera_saturates_at_its_reading() -> None:
+    world = SimWorld((0, 0), (110, 110), Material(), cell_mm=1.0)
+    world.on_record(MotionSegment(0.0, 2.0, 45, 55, 65, 55, 20.0, 1))
+    profile = CameraProfile(encoding="flir_raw", emissivity=0.4)
+    camera = open_camera("sim://?noise=0", Machine(camera=profile), world=world)
+    assert isinstance(camera, SimThermalCamera)
+    celsius, valid = camera.render(2.0)
+    assert (~valid).any() and np.all(celsius[~valid] >= 150.0)
+    assert np.all(celsius[~valid] < 150.1) and np.all(celsius[valid] < 150.0)

@@ -20,8 +20,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 from urllib.parse import parse_qsl, urlsplit
 
-from laserfold.hw.cameras import PlanckCalibration, RawDecoder, ReplayCamera, V4l2Camera
+from laserfold.hw.cameras import ReplayCamera, V4l2Camera
 from laserfold.hw.interfaces import ThermalCamera
+from laserfold.hw.radiometry import PlanckCalibration, RawDecoder
 from laserfold.hw.registration import Registration
 from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import CameraProfile, Machine, Material

@@ -1,146 +1,30 @@
-"""Radiometric thermal cameras: live over V4L2 with OpenCV, replayed from files, and recording.
+"""Radiometric thermal cameras: live over V4L2 with OpenCV, and replayed from recordings.
 
-Every source ends in the same place: 16-bit raw readings decoded to °C with a validity mask by
-one :class:`RawDecoder`, so a live frame, a replayed frame and a simulated frame are the same
-kind of thing.
-
-- ``centikelvin``: Lepton on a PureThermal board in radiometric (TLinear) mode delivers
-  ``Y16`` frames of 0.01 K; 0 means no reading.
-- ``flir_raw``: FLIR ONE and similar deliver raw sensor counts; the Planck constants of the
-  camera (R1, R2, B, F, O) turn them into temperature, with the object's emissivity and the
-  reflected apparent temperature taken out of the measured radiance.
-
-Recordings are always centi-kelvin in ``uint16`` (0 = no reading, readings at or above the
-saturation level kept as the camera gave them), in one of three containers chosen by suffix: a
-directory of 16-bit PNGs, a 16-bit FFV1 ``.mkv`` (lossless) or a ``.npy`` stack. A sidecar CSV
-(``index,timestamp_s``) keeps the frame indices and times, so replay shows the original drops
-and pacing.
+Both decode 16-bit raw frames with :class:`~laserfold.hw.radiometry.RawDecoder`; recordings
+and their containers are :mod:`laserfold.hw.recording`.
 """
 
 from __future__ import annotations
 
-import csv
 import queue
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Literal
 
 import cv2
 import numpy as np
 
 from .interfaces import CameraError, Frame, ThermalCamera
+from .radiometry import RawDecoder
+from .recording import format_of, read_recording, read_timestamps
 
 Clock = Callable[[], float]
-Encoding = Literal["centikelvin", "flir_raw"]
 
-KELVIN_OFFSET = 273.15
 #: consecutive failed grabs after which a live camera is considered gone
 _GRAB_FAILURES = 5
 #: how long a pacer sleeps at a time while it does not know its clock's rate yet (s)
 _UNKNOWN_RATE_STEP_S = 0.002
-
-
-# --- decoding -------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PlanckCalibration:
-    """A FLIR camera's calibration: raw counts S ↔ temperature T (K).
-
-    ``S = R1 / (R2 · (exp(B / T) − F)) − O`` for a black body. A grey object of emissivity ε
-    reflects the surroundings at ``reflected_c``; its own signal is
-    ``(S − (1 − ε) · S_reflected) / ε``.
-    """
-
-    r1: float
-    r2: float
-    b: float
-    f: float
-    o: float
-    emissivity: float = 1.0
-    reflected_c: float = 25.0
-
-    def __post_init__(self) -> None:
-        if not (0.0 < self.emissivity <= 1.0):
-            raise ValueError(f"emissivity must be in (0, 1], got {self.emissivity}")
-        if min(self.r1, self.r2, self.b, self.f) <= 0:
-            raise ValueError("Planck constants R1, R2, B and F must be positive")
-
-    def raw_of_kelvin(self, kelvin: np.ndarray | float) -> np.ndarray:
-        """Black-body raw counts at ``kelvin``."""
-        t = np.asarray(kelvin, dtype=np.float64)
-        return self.r1 / (self.r2 * (np.exp(self.b / t) - self.f)) - self.o
-
-    def celsius(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(h, w) raw counts → (°C float64, bool where the counts mean a temperature)."""
-        s = np.asarray(raw, dtype=np.float64)
-        reflected = self.raw_of_kelvin(self.reflected_c + KELVIN_OFFSET)
-        signal = (s - (1.0 - self.emissivity) * reflected) / self.emissivity + self.o
-        with np.errstate(divide="ignore", invalid="ignore"):
-            argument = self.r1 / (self.r2 * signal) + self.f
-            kelvin = self.b / np.log(argument)
-        ok = (signal > 0) & (argument > 1.0) & np.isfinite(kelvin)
-        return np.where(ok, kelvin - KELVIN_OFFSET, np.nan), ok
-
-
-class RawDecoder:
-    """16-bit raw frames → °C and validity, for one camera's encoding.
-
-    A pixel is valid when it holds a reading and that reading is below ``saturation_c``: a
-    saturated pixel only says "this hot or hotter", so it keeps its reading but is not valid.
-    """
-
-    def __init__(
-        self,
-        encoding: Encoding = "centikelvin",
-        *,
-        saturation_c: float = 150.0,
-        planck: PlanckCalibration | None = None,
-    ) -> None:
-        if encoding not in ("centikelvin", "flir_raw"):
-            raise ValueError(f"unknown camera encoding {encoding!r} (centikelvin or flir_raw)")
-        if encoding == "flir_raw" and planck is None:
-            raise ValueError("the flir_raw encoding needs the camera's Planck constants")
-        self.encoding = encoding
-        self.saturation_c = float(saturation_c)
-        self.planck = planck
-
-    def decode(self, raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(h, w) uint16 → (celsius float32 with NaN where no reading, valid bool)."""
-        if raw.dtype != np.uint16 or raw.ndim != 2:
-            raise CameraError(f"expected a 2-D uint16 raw frame, got {raw.dtype} {raw.shape}")
-        if self.encoding == "centikelvin":
-            celsius = raw.astype(np.float32)
-            celsius *= np.float32(0.01)
-            celsius -= np.float32(KELVIN_OFFSET)
-            celsius[raw == 0] = np.nan
-            # compared as codes: the saturation code must not turn valid by float rounding
-            limit = round((self.saturation_c + KELVIN_OFFSET) * 100.0)
-            return celsius, (raw > 0) & (raw < limit)
-        assert self.planck is not None
-        celsius, reading = self.planck.celsius(raw)
-        with np.errstate(invalid="ignore"):
-            valid = reading & (celsius < self.saturation_c)
-        return celsius.astype(np.float32), valid
-
-
-def centikelvin(celsius: np.ndarray, valid: np.ndarray, saturation_c: float) -> np.ndarray:
-    """°C frame → uint16 centi-kelvin, the recording format (inverse of the ``centikelvin`` decode).
-
-    Invalid pixels are stored as 0 (no reading) unless they are saturated readings, which keep
-    their value so that a replay still shows where the camera was blinded.
-    """
-    # float32 is exact enough: codes are 0.01 K apart, float32 errors near 400 K are ~3e-5 K
-    c = np.asarray(celsius, dtype=np.float32)
-    with np.errstate(invalid="ignore"):
-        keep = (valid | (c >= saturation_c)) & np.isfinite(c)
-        scaled = (c + np.float32(KELVIN_OFFSET)) * np.float32(100.0)
-        np.rint(scaled, out=scaled)
-        np.clip(scaled, 1, 65535, out=scaled)
-        raw = scaled.astype(np.uint16)
-    raw[~keep] = 0
-    return raw
 
 
 def as_raw16(image: np.ndarray | None, width: int, height: int) -> np.ndarray:
@@ -328,167 +212,6 @@ def _put_newest(frames: queue.Queue[Frame], frame: Frame) -> None:
                 pass
 
 
-# --- files: recording and replay ------------------------------------------------------------
-def _format_of(path: Path) -> Literal["png", "mkv", "npy"]:
-    if path.suffix.lower() == ".mkv":
-        return "mkv"
-    if path.suffix.lower() == ".npy":
-        return "npy"
-    if path.suffix == "":
-        return "png"
-    raise ValueError(f"{path}: recordings are a directory of PNGs, a .mkv or a .npy file")
-
-
-def _sidecar(path: Path) -> Path:
-    return path / "frames.csv" if _format_of(path) == "png" else path.with_name(path.name + ".csv")
-
-
-class FrameRecorder:
-    """Writes frames as they come, each one on disk before the next (a crash loses one frame).
-
-    ``path`` chooses the container: a directory (16-bit PNG per frame), ``.mkv`` (16-bit FFV1)
-    or ``.npy`` (a stack whose header is rewritten after every frame, so it always loads).
-    """
-
-    def __init__(self, path: str | Path, *, frame_rate_hz: float, saturation_c: float = 150.0):
-        self.path = Path(path)
-        self.kind = _format_of(self.path)
-        self.frame_rate_hz = frame_rate_hz
-        self.saturation_c = saturation_c
-        self.count = 0
-        self._shape: tuple[int, int] | None = None
-        self._writer: cv2.VideoWriter | None = None
-        self._npy: IO[bytes] | None = None
-        if self.kind == "png":
-            self.path.mkdir(parents=True, exist_ok=True)
-        self._times = _sidecar(self.path).open("w", newline="")
-        self._times.write("index,timestamp_s\n")
-
-    def write(self, frame: Frame) -> None:
-        raw = centikelvin(frame.celsius, frame.valid, self.saturation_c)
-        self.write_raw(raw, frame.index, frame.timestamp_s)
-
-    def write_raw(self, raw: np.ndarray, index: int, timestamp_s: float) -> None:
-        """Record one centi-kelvin frame as is (the bit-exact path)."""
-        if raw.dtype != np.uint16 or raw.ndim != 2:
-            raise ValueError(f"recordings hold 2-D uint16 frames, got {raw.dtype} {raw.shape}")
-        if self._shape is None:
-            self._shape = (raw.shape[0], raw.shape[1])
-            self._start(self._shape)
-        elif raw.shape != self._shape:
-            raise ValueError(f"frame size changed from {self._shape} to {raw.shape}")
-        if self.kind == "png":
-            if not cv2.imwrite(str(self.path / f"frame_{self.count:06d}.png"), raw):
-                raise OSError(f"{self.path}: cannot write PNG frame {self.count}")
-        elif self.kind == "mkv":
-            assert self._writer is not None
-            self._writer.write(raw)
-        else:
-            assert self._npy is not None
-            self._npy.write(np.ascontiguousarray(raw, dtype="<u2").tobytes())
-            self._write_npy_header(self.count + 1)
-            self._npy.flush()
-        self.count += 1
-        self._times.write(f"{index},{timestamp_s!r}\n")
-        self._times.flush()
-
-    def close(self) -> None:
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
-        if self._npy is not None:
-            self._npy.close()
-            self._npy = None
-        self._times.close()
-
-    def __enter__(self) -> FrameRecorder:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _start(self, shape: tuple[int, int]) -> None:
-        h, w = shape
-        if self.kind == "mkv":
-            self._writer = cv2.VideoWriter(
-                str(self.path),
-                cv2.CAP_FFMPEG,
-                cv2.VideoWriter.fourcc(*"FFV1"),
-                self.frame_rate_hz,
-                (w, h),
-                [cv2.VIDEOWRITER_PROP_DEPTH, cv2.CV_16U, cv2.VIDEOWRITER_PROP_IS_COLOR, 0],
-            )
-            if not self._writer.isOpened():
-                raise OSError(f"{self.path}: OpenCV cannot write 16-bit FFV1 video here")
-        elif self.kind == "npy":
-            self._npy = self.path.open("w+b")
-            self._write_npy_header(0)
-
-    def _write_npy_header(self, count: int) -> None:
-        """A fixed-size ``.npy`` version 1.0 header for ``count`` frames, at the file's start."""
-        assert self._npy is not None and self._shape is not None
-        h, w = self._shape
-        text = f"{{'descr': '<u2', 'fortran_order': False, 'shape': ({count}, {h}, {w}), }}"
-        body = text.ljust(_NPY_HEADER - 10 - 1) + "\n"
-        end = self._npy.tell()
-        self._npy.seek(0)
-        self._npy.write(b"\x93NUMPY\x01\x00" + len(body).to_bytes(2, "little") + body.encode())
-        self._npy.seek(max(end, _NPY_HEADER))
-
-
-#: bytes of the .npy header, a multiple of 64 as the format asks, room for any count
-_NPY_HEADER = 128
-
-
-def read_recording(path: str | Path) -> Iterator[np.ndarray]:
-    """The raw centi-kelvin frames of a recording, in order, as (h, w) uint16."""
-    path = Path(path)
-    kind = _format_of(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such recording")
-    if kind == "npy":
-        stack = np.load(path, mmap_mode="r")
-        if stack.dtype != np.uint16 or stack.ndim != 3:
-            raise ValueError(
-                f"{path}: expected a (n, h, w) uint16 stack, got {stack.dtype} {stack.shape}"
-            )
-        for raw in stack:
-            yield np.array(raw)
-    elif kind == "png":
-        for file in sorted(path.glob("*.png")):
-            raw = cv2.imread(str(file), cv2.IMREAD_UNCHANGED)
-            if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-                raise ValueError(f"{file}: not a 16-bit grey PNG")
-            yield raw
-    else:
-        capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
-        if not capture.isOpened():
-            raise ValueError(f"{path}: OpenCV cannot open this video")
-        try:
-            while True:
-                ok, raw = capture.read()
-                if not ok:
-                    return
-                if raw.dtype != np.uint16 or raw.ndim != 2:
-                    raise ValueError(f"{path}: not a 16-bit grey video ({raw.dtype} {raw.shape})")
-                yield raw
-        finally:
-            capture.release()
-
-
-def read_timestamps(path: str | Path) -> list[tuple[int, float]] | None:
-    """The ``(index, timestamp_s)`` sidecar of a recording, or None when it has none."""
-    sidecar = _sidecar(Path(path))
-    if not sidecar.exists():
-        return None
-    with sidecar.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    try:
-        return [(int(r["index"]), float(r["timestamp_s"])) for r in rows]
-    except (KeyError, ValueError) as e:
-        raise ValueError(f"{sidecar}: not an index,timestamp_s table ({e})") from e
-
-
 class ReplayCamera(ThermalCamera):
     """Frames from a recording, paced as they were recorded (or at ``frame_rate_hz``).
 
@@ -509,7 +232,7 @@ class ReplayCamera(ThermalCamera):
         realtime: bool = True,
     ) -> None:
         self.path = Path(path)
-        _format_of(self.path)
+        format_of(self.path)
         if not self.path.exists():
             raise FileNotFoundError(f"{self.path}: no such recording")
         self.frame_rate_hz = frame_rate_hz

@@ -4,7 +4,7 @@ Each frame is the world's field at the frame's machine time, drawn through the p
 view of the profile's reference points (the same homography registration inverts), blurred by
 the optics, with sensor noise, turned into the raw frame the profile's camera would send
 (Lepton centi-kelvin, or FLIR counts of a grey sheet) and decoded by the real
-:class:`~laserfold.hw.cameras.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
+:class:`~laserfold.hw.radiometry.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
 exactly as a real frame would. Outside the sheet the camera sees the table at ambient.
 
 Timing: frames are due every ``1 / frame_rate_hz`` seconds of machine time on ``clock``. A
@@ -28,8 +28,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from laserfold.hw.cameras import KELVIN_OFFSET, ClockPacer, RawDecoder, centikelvin
+from laserfold.hw.cameras import ClockPacer
 from laserfold.hw.interfaces import CameraError, Frame, ThermalCamera
+from laserfold.hw.radiometry import KELVIN_OFFSET, RawDecoder, centikelvin
 from laserfold.hw.registration import Registration
 from laserfold.planner.profiles import CameraProfile
 

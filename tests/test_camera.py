@@ -6,19 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
-from laserfold.hw.cameras import (
-    KELVIN_OFFSET,
-    FrameRecorder,
-    PlanckCalibration,
-    RawDecoder,
-    ReplayCamera,
-    V4l2Camera,
-    as_raw16,
-    centikelvin,
-    read_recording,
-    read_timestamps,
-)
+from laserfold.hw.cameras import ReplayCamera, V4l2Camera, as_raw16
 from laserfold.hw.interfaces import CameraError, Frame
+from laserfold.hw.radiometry import KELVIN_OFFSET, PlanckCalibration, RawDecoder, centikelvin
+from laserfold.hw.recording import FrameRecorder, read_recording, read_timestamps
 from laserfold.planner.profiles import CameraProfile
 
 PROFILE = CameraProfile()

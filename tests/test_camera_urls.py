@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from laserfold.controller.camera_urls import decoder_for, open_camera, registration_for
-from laserfold.hw.cameras import FrameRecorder, ReplayCamera, V4l2Camera
+from laserfold.hw.cameras import ReplayCamera, V4l2Camera
+from laserfold.hw.recording import FrameRecorder
 from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import CameraProfile, Machine
 

@@ -13,10 +13,9 @@ dominate; between passes the field says how much energy went in and how fast it 
 ``scipy.optimize.least_squares`` (trust region, soft-L1 loss so a few bad pixels do not pull)
 works on log-scale factors, so every parameter is fitted relative to its starting value.
 
-The replay domain is the whole sheet on the bed, taken to be the machine's work area, on the
-plan's grid step: in reality heat flows from the net into the surrounding stock, and a model
-cut off at the net's margin would mistake that for convection. The plan's grid is a window of
-that domain, where the measured grids are compared.
+The replay is the controller's twin, so the fitted model is exactly the one that predicts the
+next run: its grid (the plan's: the net plus a margin of surrounding sheet), its timing rules
+and its cut bookkeeping.
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.planfile import Command, CutCommand, DelayCommand, Plan
+from laserfold.planner.planfile import Command, DelayCommand, Plan
 from laserfold.planner.profiles import Material
 
 from .review import command_starts
@@ -57,7 +56,9 @@ class RunData:
     name: str
     plan: Plan
     commands: list[Command]
+    #: recorded start and end of each command (s)
     starts: np.ndarray
+    ends: np.ndarray
     #: measured grids taken between passes: times (k,), fields (k, ny, nx) with NaN = no data
     frame_t: np.ndarray
     frames: np.ndarray
@@ -93,14 +94,20 @@ class Calibration:
 
 
 # --- preparing the data ---------------------------------------------------------------------
-def pass_windows(commands: Sequence[Command], starts: np.ndarray) -> list[tuple[float, float]]:
-    """(start, end) of every pass (cut or fold) at its actual start and nominal duration."""
-    out = []
-    for cmd, t in zip(commands, starts, strict=True):
-        if not isinstance(cmd, DelayCommand):
+def command_ends(rec: Recording, commands: Sequence[Command], starts: np.ndarray) -> np.ndarray:
+    """When each command finished: a pass when its laser path was logged (``RunLog.laser_path``
+    is called once the pass has run), else its start plus its nominal duration; a delay when
+    the next command started."""
+    logged = {p.command: p.t for p in rec.passes}
+    ends = np.empty(len(commands))
+    for i, (cmd, t) in enumerate(zip(commands, starts, strict=True)):
+        if isinstance(cmd, DelayCommand):
+            ends[i] = starts[i + 1] if i + 1 < len(commands) else t + cmd.seconds
+        else:
             (x0, y0), (x1, y1) = cmd.segment
-            out.append((float(t), float(t) + math.hypot(x1 - x0, y1 - y0) / cmd.speed_mm_s))
-    return out
+            nominal = t + math.hypot(x1 - x0, y1 - y0) / cmd.speed_mm_s
+            ends[i] = max(logged.get(cmd.index, nominal), t)
+    return ends
 
 
 def prepare(rec: Recording, max_frames: int = MAX_FRAMES) -> RunData:
@@ -114,11 +121,12 @@ def prepare(rec: Recording, max_frames: int = MAX_FRAMES) -> RunData:
     starts = np.maximum.accumulate(np.array([starts_by_index[i] for i in indices]))
     if len(rec.measured) == 0:
         raise InputError(f"{rec.path}: no measured grids (no camera), calibration needs them")
-    windows = pass_windows(commands, starts)
+    ends = command_ends(rec, commands, starts)
     t = rec.measured.t
     during = np.zeros(len(t), dtype=bool)
-    for a, b in windows:
-        during |= (t >= a) & (t <= b)
+    for cmd, a, b in zip(commands, starts, ends, strict=True):
+        if not isinstance(cmd, DelayCommand):
+            during |= (t >= a) & (t <= b)
     has_data = np.isfinite(rec.measured.fields).reshape(len(t), -1).any(axis=1)
     keep = np.nonzero(~during & has_data & (t >= starts[0]))[0]
     if len(keep) < 3:
@@ -133,73 +141,39 @@ def prepare(rec: Recording, max_frames: int = MAX_FRAMES) -> RunData:
         plan=rec.plan,
         commands=commands,
         starts=starts,
+        ends=ends,
         frame_t=t[keep],
         frames=rec.measured.fields[keep],
     )
 
 
 # --- the model replay -----------------------------------------------------------------------
-def sheet_domain(plan: Plan) -> tuple[Any, tuple[int, int]]:
-    """The replay grid (the work area on the plan's grid step, aligned with the plan's cells)
-    and the (row, column) of the plan grid's first cell in it."""
-    from laserfold.planner.thermal import ThermalGrid
-
-    spec, machine = plan.thermal, plan.machine
-    cell = spec.cell_mm
-    (ox, oy), (ny, nx) = spec.origin_mm, spec.shape
-    (wx, wy), (ww, wh) = machine.work_area_origin_mm, machine.work_area_size_mm
-    left = max(0, math.ceil((ox - wx) / cell - 1e-9))
-    below = max(0, math.ceil((oy - wy) / cell - 1e-9))
-    right = max(0, math.ceil((wx + ww - (ox + nx * cell)) / cell - 1e-9))
-    above = max(0, math.ceil((wy + wh - (oy + ny * cell)) / cell - 1e-9))
-    shape = (ny + below + above, nx + left + right)
-    origin = (ox - left * cell, oy - below * cell)
-    return ThermalGrid(origin, cell, shape, np.ones(shape, dtype=bool)), (below, left)
-
-
 def replay_fields(run: RunData, material: Material) -> np.ndarray:
-    """The model's field on the plan grid at each of ``run.frame_t`` (k, ny, nx).
+    """The model's field at each of ``run.frame_t`` (k, ny, nx), with ``material``.
 
-    The commands run at their recorded starts; a delay lasts until the next start; a cut stops
-    conducting after ``material.cut_passes`` passes, as in the planner's replay.
+    The replay is the controller's :class:`~laserfold.controller.twin.Twin` (the same timing
+    rules, grid and cut bookkeeping as the prediction logged during the run) fed the recorded
+    start and end of every command.
     """
-    from laserfold.planner.thermal import ThermalModel
+    from .twin import Twin
 
-    grid, (r0, c0) = sheet_domain(run.plan)
-    ny, nx = run.plan.thermal.shape
-    model = ThermalModel(grid, material, cuts={c.id: c.segment for c in run.plan.net.cuts})
-    state = model.initial_state()
-    out = np.full((len(run.frame_t), ny, nx), material.ambient_c, dtype=np.float64)
-    times = run.frame_t
+    twin = Twin(run.plan.model_copy(update={"material": material}))
+    out = np.empty((len(run.frame_t), *run.plan.thermal.shape), dtype=np.float64)
     j = 0
-    t = float(run.starts[0])
-
-    def cool_until(until: float) -> None:
-        nonlocal state, t, j
-        while j < len(times) and times[j] <= until:
-            state = model.cool(state, max(0.0, times[j] - t))
-            t = max(t, float(times[j]))
-            out[j] = state.field[r0 : r0 + ny, c0 : c0 + nx]
-            j += 1
-        state = model.cool(state, max(0.0, until - t))
-        t = max(t, until)
-
-    passes: dict[int, int] = {}
-    for i, cmd in enumerate(run.commands):
-        cool_until(float(run.starts[i]))
+    for cmd, started, finished in zip(run.commands, run.starts, run.ends, strict=True):
         if isinstance(cmd, DelayCommand):
-            nxt = float(run.starts[i + 1]) if i + 1 < len(run.commands) else t + cmd.seconds
-            cool_until(nxt)
-            continue
-        state, _ = model.scan(state, cmd.segment, cmd.power_w, cmd.speed_mm_s)
-        t += model.pass_seconds(cmd.segment, cmd.speed_mm_s)
-        while j < len(times) and times[j] < t:
-            j += 1  # a frame inside the pass (only with clock jitter): left at ambient, masked
-        if isinstance(cmd, CutCommand):
-            passes[cmd.cut] = passes.get(cmd.cut, 0) + 1
-            if passes[cmd.cut] == material.cut_passes:
-                state = model.complete_cut(state, cmd.cut)
-    cool_until(float(times[-1]) if len(times) else t)
+            horizon = finished  # nothing happens in a delay: frames in it cool from its start
+        else:
+            horizon = max(finished - twin.model.pass_seconds(cmd.segment, cmd.speed_mm_s), started)
+        while j < len(out) and run.frame_t[j] <= horizon:
+            out[j] = twin.field_at(float(run.frame_t[j]))
+            j += 1
+        twin.execute(cmd, float(started), float(finished))
+        while j < len(out) and run.frame_t[j] <= twin.t_s:
+            out[j] = twin.field_at(twin.t_s)  # a frame inside a pass (clock jitter): its end
+            j += 1
+    for k in range(j, len(out)):
+        out[k] = twin.field_at(float(run.frame_t[k]))
     return out
 
 
@@ -208,7 +182,7 @@ def with_values(material: Material, values: dict[str, float]) -> Material:
     return material.model_copy(update=values)
 
 
-def _residuals(runs: Sequence[RunData], values: dict[str, float]) -> np.ndarray:
+def field_residuals(runs: Sequence[RunData], values: dict[str, float]) -> np.ndarray:
     """Model − measured over every measured cell of every run (each run keeps its own plan's
     material, with the fitted values)."""
     parts = []
@@ -247,7 +221,7 @@ def calibrate(
     def fun(x: np.ndarray) -> np.ndarray:
         nonlocal evaluations
         evaluations += 1
-        return _residuals(runs, values_of(x))
+        return field_residuals(runs, values_of(x))
 
     r0 = fun(np.zeros(len(fit)))
     if len(r0) < 10 * len(fit):
@@ -265,7 +239,7 @@ def calibrate(
         max_nfev=60,
     )
     fitted = values_of(result.x)
-    r1 = _residuals(runs, fitted)
+    r1 = field_residuals(runs, fitted)
     return Calibration(
         material=with_values(base, fitted),
         fitted=fitted,

@@ -190,20 +190,16 @@ def write_world_run(
     seed: int = 0,
     world_cell_mm: float = 1.0,
 ) -> None:
-    """A run of ``plan`` on its own timeline in the simulated world (``sim_hw.world``: a finer
-    grid over the whole work area, the material perturbed by ``perturb``), its field sampled
-    onto the plan's grid with camera-like noise as the measurement, through :class:`RunLog`."""
+    """A run of ``plan`` on its own timeline in the simulated world (``sim_hw.world``: its own
+    finer grid over the plan's sheet, as the controller sets it up, the material perturbed by
+    ``perturb``), its field sampled onto the plan's grid with camera-like noise as the
+    measurement, through :class:`RunLog` (each pass's laser path logged when it ends)."""
     from laserfold.sim_hw.execution_log import MotionSegment
     from laserfold.sim_hw.world import SimWorld
 
-    m = plan.machine
-    world = SimWorld(
-        m.work_area_origin_mm,
-        m.work_area_size_mm,
-        plan.material,
-        cell_mm=world_cell_mm,
-        perturb=perturb,
-    )
+    spec = plan.thermal
+    size = (spec.shape[1] * spec.cell_mm, spec.shape[0] * spec.cell_mm)
+    world = SimWorld(spec.origin_mm, size, plan.material, cell_mm=world_cell_mm, perturb=perturb)
     for cmd in plan.commands:
         if cmd.op != "delay":
             (x0, y0), (x1, y1) = cmd.segment
@@ -219,7 +215,6 @@ def write_world_run(
                     cmd.index,
                 )
             )
-    spec = plan.thermal
     ny, nx = spec.shape
     xs = spec.origin_mm[0] + (np.arange(nx) + 0.5) * spec.cell_mm
     ys = spec.origin_mm[1] + (np.arange(ny) + 0.5) * spec.cell_mm
@@ -229,11 +224,15 @@ def write_world_run(
     log = RunLog(path, job_id="world", plan=plan, grid_interval_s=0.0)
     end = plan.summary.fabrication_time_s
     timeline = [(c.start_s, 0, c) for c in plan.commands]
-    timeline += [(k / frame_hz, 1, None) for k in range(1, int(end * frame_hz) + 1)]
-    for t, _, cmd in sorted(timeline, key=lambda e: (e[0], e[1])):
+    timeline += [(c.start_s + c.duration_s, 1, c) for c in plan.commands if c.op != "delay"]
+    timeline += [(k / frame_hz, 2, None) for k in range(1, int(end * frame_hz) + 1)]
+    for t, kind, cmd in sorted(timeline, key=lambda e: (e[0], e[1])):
         if cmd is not None:
             log.set_time(t, cmd.index)
-            log.event(f"start {cmd.op} {cmd.index}")
+            if kind == 0:
+                log.event(f"start {cmd.op} {cmd.index}")
+            else:
+                log.laser_path(np.asarray(cmd.segment), cmd.power_w)
             continue
         field = world.field_at(t)[np.ix_(row, col)] + rng.normal(0.0, noise_c, (ny, nx))
         log.set_time(t)

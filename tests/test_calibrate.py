@@ -13,10 +13,9 @@ from typer.testing import CliRunner
 
 import laserfold.controller.cli_review  # noqa: F401  (registers review and calibrate)
 from laserfold.controller.calibrate import (
-    _residuals,
     calibrate,
+    field_residuals,
     prepare,
-    sheet_domain,
 )
 from laserfold.controller.cli_common import app
 from laserfold.controller.rrd_read import read_recording
@@ -38,22 +37,6 @@ def world_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return path
 
 
-def test_sheet_domain_contains_the_plan_grid_cell_for_cell() -> None:
-    plan = two_face_plan()
-    grid, (r0, c0) = sheet_domain(plan)
-    spec = plan.thermal
-    ny, nx = spec.shape
-    centers = grid.cell_centers()[r0 : r0 + ny, c0 : c0 + nx]
-    np.testing.assert_allclose(centers[0, 0], np.add(spec.origin_mm, spec.cell_mm / 2))
-    np.testing.assert_allclose(
-        centers[-1, -1], np.add(spec.origin_mm, np.multiply((nx - 0.5, ny - 0.5), spec.cell_mm))
-    )
-    (wx, wy), (ww, wh) = plan.machine.work_area_origin_mm, plan.machine.work_area_size_mm
-    assert grid.origin_mm[0] <= wx + 1e-9 and grid.origin_mm[1] <= wy + 1e-9
-    assert grid.origin_mm[0] + grid.shape[1] * grid.cell_mm >= wx + ww - 1e-9
-    assert grid.origin_mm[1] + grid.shape[0] * grid.cell_mm >= wy + wh - 1e-9
-
-
 def test_calibration_recovers_the_world_parameters(world_run: Path) -> None:
     rec = read_recording(world_run)
     result = calibrate([rec], max_frames=60)
@@ -73,8 +56,8 @@ def test_fitted_profile_predicts_another_run_better(world_run: Path, tmp_path: P
         other, two_face_plan(fold_passes=6, delay_s=2.5, final_delay_s=30.0), TRUE, seed=7
     )
     run = prepare(read_recording(other), max_frames=80)
-    default_rmse = np.sqrt(np.mean(_residuals([run], {}) ** 2))
-    fitted_rmse = np.sqrt(np.mean(_residuals([run], fitted.fitted) ** 2))
+    default_rmse = np.sqrt(np.mean(field_residuals([run], {}) ** 2))
+    fitted_rmse = np.sqrt(np.mean(field_residuals([run], fitted.fitted) ** 2))
     assert fitted_rmse < 0.5 * default_rmse
 
 

@@ -29,12 +29,20 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import serial
 
-from .gcode import Action, GcodeError, ModalState, dwell_duration, interpret, line_number
+from .gcode import (
+    MAX_LINE_CHARS,
+    Action,
+    GcodeError,
+    ModalState,
+    dwell_duration,
+    interpret,
+    line_number,
+)
 from .grbl_protocol import (
     CYCLE_START,
     FEED_HOLD,
@@ -53,6 +61,7 @@ from .grbl_protocol import (
     parse_setting,
     parse_status,
 )
+from .grbl_timeline import LineKind, LineRef, Timeline
 from .interfaces import (
     Marker,
     MarkerBlock,
@@ -71,39 +80,13 @@ _REALTIME_NAMES = {
 
 
 @dataclass
-class _Block:
-    """Execution tracking of one submitted block."""
-
-    tag: int
-    lines: int
-    motions: list[int] = field(default_factory=list)
-    acked: int = 0
-    #: clock time at which the last dwell line of the block was answered (its end)
-    dwell_end: float | None = None
-    dwell_s: float = 0.0
-    last_ack: float | None = None
-    started: float | None = None
-    finished: float | None = None
-
-
-@dataclass
 class _Line:
     data: bytes
-    block: _Block
-    action: Action
-    motion: int | None
+    ref: LineRef
+    tag: int
     laser_s: float
-
-
-@dataclass
-class _Motion:
-    start: tuple[float, float, float]
-    end: tuple[float, float, float]
-    duration_s: float
-    laser_s: float
-    acked_at: float | None = None
-    started: float | None = None
-    finished: float | None = None
+    #: position in the motion sequence of a lit motion (its laser time is released when done)
+    ordinal: int | None
 
 
 class GrblMarker(Marker):
@@ -156,18 +139,13 @@ class GrblMarker(Marker):
         self._in_flight_bytes = 0
         self._queued_laser_s = 0.0
         self._lit: deque[_Line] = deque()
-        self._blocks: deque[_Block] = deque()
-        self._motions: list[_Motion] = []
-        self._acked_motions = 0
-        self._done = 0
+        self._timeline = Timeline(15)
         self._events: list[MarkerEvent] = []
         self._status: MarkerStatus | None = None
         self._state = ""
         self._held = False
         self._wco = (0.0, 0.0, 0.0)
         self._modal = ModalState()
-        self._last_report_t: float | None = None
-        self._last_finish = -math.inf
         self._next_poll = 0.0
         self._last_rx_real = time.monotonic()
         self._rx_limit = 127
@@ -206,10 +184,9 @@ class GrblMarker(Marker):
             self._check_usable()
             if not block.lines:
                 raise ValueError(f"block {block.tag} has no lines")
-            modal, motions = self._modal, len(self._motions)
-            tracked = _Block(block.tag, len(block.lines))
-            lines: list[_Line] = []
-            new_motions: list[_Motion] = []
+            modal = self._modal
+            kinds: list[LineKind] = []
+            encoded: list[tuple[bytes, float]] = []
             for k, text in enumerate(block.lines):
                 self._check_text(block.tag, k, text)
                 try:
@@ -219,28 +196,30 @@ class GrblMarker(Marker):
                 laser_s = action.laser_on_s(self._rapid_mm_s)
                 if laser_s > self.max_queued_laser_s:
                     raise ValueError(
-                        f"block {block.tag} line {k} keeps the laser on for {laser_s:.2f} s, over the "
-                        f"{self.max_queued_laser_s:g} s bound on queued laser time: split the pass"
+                        f"block {block.tag} line {k} keeps the laser on for {laser_s:.2f} s, over "
+                        f"the {self.max_queued_laser_s:g} s bound on queued laser time: split the pass"
                     )
-                motion = None
-                if action.kind == "motion" and not action.is_empty(self._steps):
-                    motion = motions + len(new_motions)
-                    duration = action.duration_s(self._rapid_mm_s)
-                    new_motions.append(_Motion(action.start, action.end, duration, laser_s))
-                    tracked.motions.append(motion)
-                if action.kind == "dwell":
-                    tracked.dwell_s += dwell_duration(action.dwell_s)
                 prefix = f"N{line_number(block.tag, k)} " if self._line_numbers else ""
                 data = (prefix + text + "\n").encode("ascii")
-                if len(data) - 1 > 79:
+                if len(data) - 1 > MAX_LINE_CHARS:
                     raise ValueError(
-                        f"block {block.tag} line {k} is longer than GRBL's 79 characters"
+                        f"block {block.tag} line {k} is longer than GRBL's {MAX_LINE_CHARS} characters"
                     )
-                lines.append(_Line(data, tracked, action, motion, laser_s))
+                kinds.append(self._line_kind(action))
+                encoded.append((data, laser_s))
             self._modal = modal
-            self._motions.extend(new_motions)
-            self._blocks.append(tracked)
-            self._pending.extend(lines)
+            refs = self._timeline.add_block(block.tag, kinds)
+            for ref, (data, laser_s) in zip(refs, encoded, strict=True):
+                ordinal = self._timeline.motion_ordinal(ref) if laser_s > 0 else None
+                self._pending.append(_Line(data, ref, block.tag, laser_s, ordinal))
+
+    def _line_kind(self, action: Action) -> LineKind:
+        if action.kind == "motion" and not action.is_empty(self._steps):
+            duration = action.duration_s(self._rapid_mm_s)
+            return LineKind("motion", duration, action.start, action.end)
+        if action.kind == "dwell":
+            return LineKind("dwell", dwell_duration(action.dwell_s))
+        return LineKind("other")
 
     def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
         with self._events_ready:
@@ -310,7 +289,7 @@ class GrblMarker(Marker):
     def idle(self) -> bool:
         """Everything submitted has been reported finished."""
         with self._lock:
-            return not self._pending and not self._in_flight and not self._blocks
+            return not self._pending and not self._in_flight and not self._timeline.pending_blocks
 
     # --- checks -----------------------------------------------------------------------------
     def _check_usable(self) -> None:
@@ -366,12 +345,22 @@ class GrblMarker(Marker):
         return lines
 
     # --- connecting (send-response, before the streaming thread runs) -----------------------
-    def _await(self, want: Callable[[str], bool], what: str) -> list[str]:
+    def _await(self, want: Callable[[str], bool], what: str, *, strict: bool = True) -> list[str]:
+        """Lines up to the one ``want`` accepts; after the banner (``strict``) garbage is fatal."""
         deadline = time.monotonic() + self._connect_timeout_s
         seen: list[str] = []
         while time.monotonic() < deadline:
             for line in self._read_lines():
                 seen.append(line)
+                if strict:
+                    try:
+                        classify(line)
+                    except ProtocolError:
+                        raise MarkerError(
+                            f"unintelligible reply from marker {self.url} while waiting for "
+                            f"{what}: {line!r} (line noise, wrong baud rate or not GRBL?)",
+                            self._traffic,
+                        ) from None
                 if want(line):
                     return seen
         raise MarkerError(
@@ -395,7 +384,9 @@ class GrblMarker(Marker):
         self._port.reset_input_buffer()
         self._rxbuf.clear()
         self._realtime(SOFT_RESET)
-        seen = self._await(lambda s: banner_version(s) is not None, "GRBL banner after reset")
+        seen = self._await(
+            lambda s: banner_version(s) is not None, "GRBL banner after reset", strict=False
+        )
         banner = seen[-1]
         version = banner_version(banner)
         if version is None or version[:2] != (1, 1):
@@ -425,6 +416,7 @@ class GrblMarker(Marker):
             self._exchange(f"$10={mask | 2}")
             settings[10] = float(mask | 2)
         self._planner_blocks = build.planner_blocks
+        self._timeline = Timeline(build.planner_blocks)
         self._rx_limit = build.rx_buffer_bytes - 1
         self._rapid_mm_s = min(settings.get(110, 60000.0), settings.get(111, 60000.0)) / 60.0
         self._steps = (settings.get(100, 250.0), settings.get(101, 250.0), settings.get(102, 250.0))
@@ -522,9 +514,12 @@ class GrblMarker(Marker):
                 self._in_flight_bytes += len(line.data)
                 if line.laser_s > 0:
                     self._queued_laser_s += line.laser_s
-                    if line.motion is not None:
+                    if line.ordinal is not None:
                         self._lit.append(line)
             self._write(line.data)
+            with self._lock:
+                self._timeline.sent(line.ref, self._clock())
+                self._drain_timeline()
 
     def _on_line(self, text: str) -> None:
         if self._fault is not None:
@@ -540,7 +535,7 @@ class GrblMarker(Marker):
         elif message.kind is Kind.ERROR:
             sent = self._in_flight[0] if self._in_flight else None
             what = sent.data.decode().strip() if sent else "an unknown line"
-            tag = f" (block {sent.block.tag})" if sent else ""
+            tag = f" (block {sent.tag})" if sent else ""
             self._fail(f"marker refused {what!r}{tag}: {describe_error(message.code or 0)}")
         elif message.kind is Kind.ALARM:
             self._fail(f"marker alarm: {describe_alarm(message.code or 0)}")
@@ -562,18 +557,11 @@ class GrblMarker(Marker):
             return
         line = self._in_flight.popleft()
         self._in_flight_bytes -= len(line.data)
-        block = line.block
-        block.acked += 1
-        block.last_ack = now
-        if line.motion is not None:
-            self._motions[line.motion].acked_at = now
-            self._acked_motions = line.motion + 1
-        elif line.action.kind == "dwell":
-            block.dwell_end = now
-        if line.motion is None and line.laser_s > 0:
+        if line.ordinal is None and line.laser_s > 0:
             # a lit dwell (M3) is over when it is answered
             self._queued_laser_s = max(0.0, self._queued_laser_s - line.laser_s)
-        self._attribute(now)
+        self._timeline.acked(line.ref, now)
+        self._drain_timeline()
 
     def _on_status(self, report: StatusReport, now: float) -> None:
         position = self._work_position(report)
@@ -589,84 +577,16 @@ class GrblMarker(Marker):
         elif report.state == "Alarm" and self._info is not None:
             self._fail(f"marker {self.url} is in the alarm state")
             return
-        if report.planner_free is not None:
-            used = self._planner_blocks - report.planner_free
-            done = max(self._done, self._acked_motions - max(used, 0))
-            self._complete(done, now, position if report.state == "Run" else None)
-        self._last_report_t = now
-        self._attribute(now)
+        used = None if report.planner_free is None else self._planner_blocks - report.planner_free
+        self._timeline.status(now, report.state, used, position)
+        done = self._timeline.motions_done
+        while self._lit and self._lit[0].ordinal is not None and self._lit[0].ordinal < done:
+            self._queued_laser_s = max(0.0, self._queued_laser_s - self._lit.popleft().laser_s)
+        self._drain_timeline()
 
-    def _complete(self, done: int, now: float, position: tuple[float, float, float] | None) -> None:
-        """Motions ``[self._done, done)`` finished; date them (forward from what is known)."""
-        anchor = now
-        running = (
-            self._motions[done] if position is not None and done < self._acked_motions else None
-        )
-        if running is not None and running.started is None:
-            travelled = math.dist(position, running.start) if position else 0.0
-            speed = (
-                math.dist(running.start, running.end) / running.duration_s
-                if running.duration_s
-                else 1.0
-            )
-            floor = self._last_report_t if self._last_report_t is not None else now
-            anchor = min(max(now - travelled / speed, floor), now)
-        elif running is not None and running.started is not None:
-            anchor = running.started
-        t = self._motions[self._done - 1].finished if self._done > 0 else None
-        for k in range(self._done, done):
-            m = self._motions[k]
-            if m.started is None:
-                m.started = max(
-                    t if t is not None else -math.inf, m.acked_at if m.acked_at is not None else now
-                )
-                m.started = min(m.started, anchor)
-            m.finished = min(m.started + m.duration_s, anchor)
-            t = m.finished
-        if running is not None and running.started is None:
-            running.started = max(anchor, t) if t is not None else anchor
-        for k in range(self._done, done):
-            self._release_laser(k)
-        self._done = max(self._done, done)
-
-    def _release_laser(self, motion: int) -> None:
-        while self._lit and self._lit[0].motion is not None and self._lit[0].motion <= motion:
-            line = self._lit.popleft()
-            self._queued_laser_s = max(0.0, self._queued_laser_s - line.laser_s)
-
-    def _attribute(self, now: float) -> None:
-        """Emit STARTED / FINISHED for blocks in order, as far as the evidence goes."""
-        while self._blocks:
-            block = self._blocks[0]
-            if block.started is None:
-                start = self._block_start(block)
-                if start is None:
-                    return
-                block.started = max(start, self._last_finish)
-                self._emit(MarkerEventKind.STARTED, block.started, block.tag)
-            if block.acked < block.lines or (block.motions and block.motions[-1] >= self._done):
-                return
-            ends = [block.started]
-            if block.motions:
-                ends.append(self._motions[block.motions[-1]].finished or now)
-            if block.dwell_end is not None:
-                ends.append(block.dwell_end)
-            if not block.motions and block.dwell_end is None and block.last_ack is not None:
-                ends.append(block.last_ack)
-            block.finished = max(ends)
-            self._last_finish = block.finished
-            self._emit(MarkerEventKind.FINISHED, block.finished, block.tag)
-            self._blocks.popleft()
-
-    def _block_start(self, block: _Block) -> float | None:
-        if block.motions:
-            first = self._motions[block.motions[0]]
-            return first.started
-        if block.acked < block.lines or block.last_ack is None:
-            return None
-        if block.dwell_end is not None:
-            return block.dwell_end - block.dwell_s
-        return block.last_ack
+    def _drain_timeline(self) -> None:
+        for kind, t, tag in self._timeline.events():
+            self._emit(kind, t, tag)
 
     def _emit(self, kind: MarkerEventKind, t: float, tag: int | None, detail: str = "") -> None:
         with self._events_ready:
@@ -690,7 +610,7 @@ class GrblMarker(Marker):
             self._emit(
                 MarkerEventKind.FAULT,
                 self._clock(),
-                self._blocks[0].tag if self._blocks else None,
+                self._timeline.current_tag,
                 message,
             )
 

@@ -18,6 +18,7 @@ error_at=N      answer line N with ``error:20`` instead of executing it
 alarm_at=N      line N triggers ``ALARM:1`` (hard limit): motion stops at once, reset needed
 reset_at=N      the controller reboots on line N: motion stops, banner mid-job
 garbage=P       each byte the device sends is replaced by a random byte with probability P
+garbage_after=N the noise starts after the N-th G-code line (default 0: from power-up)
 seed            seed of the garbage generator (default 0)
 laser_mode      ``$32`` at power-up (default 1; 0 makes the driver refuse the device)
 start_alarm     1: power up in the alarm state, as GRBL does with homing enabled
@@ -44,6 +45,7 @@ class SimOptions:
     alarm_at: int | None = None
     reset_at: int | None = None
     garbage: float = 0.0
+    garbage_after: int = 0
     seed: int = 0
     laser_mode: int = 1
     start_alarm: int = 0
@@ -92,6 +94,8 @@ def parse_query(query: str) -> SimOptions:
         raise InputError(f"sim option baud must be within 1200..4000000, got {options.baud}")
     if not 0.0 <= options.garbage <= 1.0:
         raise InputError(f"sim option garbage is a probability within 0..1, got {options.garbage}")
+    if options.garbage_after < 0:
+        raise InputError(f"sim option garbage_after counts lines, got {options.garbage_after}")
     for name in _LINE_FAULTS:
         n = getattr(options, name)
         if n is not None and n < 1:

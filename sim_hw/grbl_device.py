@@ -260,7 +260,7 @@ class GrblDevice:
                 chunk = bytearray(self._out.popleft())
             if self._dropped:
                 continue
-            if self.options.garbage > 0:
+            if self.options.garbage > 0 and self._gcode_lines >= self.options.garbage_after:
                 for i in range(len(chunk)):
                     if self._rng.random() < self.options.garbage:
                         chunk[i] = self._rng.randrange(256)

@@ -1,0 +1,374 @@
+"""The real GRBL driver against the simulated device through a real pty (pyserial on both ends).
+
+Every fault must end with the laser off in the simulator's own execution log and a clear
+MarkerError carrying the recent traffic; the simulator checks that the bytes in flight never
+overflow its receive buffer and reports how much laser-on motion it holds.
+"""
+
+import threading
+import time
+
+import pytest
+from runlog_support import two_face_plan
+
+from laserfold.controller.marker_urls import open_marker
+from laserfold.controller.plan_gcode import blocks_for_plan
+from laserfold.hw import gcode
+from laserfold.hw.grbl import GrblMarker
+from laserfold.hw.interfaces import MarkerBlock, MarkerError, MarkerEventKind
+from laserfold.planner.errors import InputError
+from laserfold.planner.profiles import Machine
+from laserfold.sim_hw import execution_log as xlog
+
+SCALE = 20.0
+
+
+def pass_block(tag: int, y: float, length: float = 30.0, speed: float = 30.0) -> MarkerBlock:
+    lines, laser_on = gcode.pass_lines((10.0, y), (10.0 + length, y), 100.0, speed, max_piece_s=0.5)
+    return MarkerBlock(tag, tuple(lines), laser_on)
+
+
+def dwell_block(tag: int, seconds: float) -> MarkerBlock:
+    return MarkerBlock(tag, tuple(gcode.dwell_lines(seconds)))
+
+
+@pytest.fixture
+def sim(tmp_path):
+    """``sim(query) -> (marker, device, log_path)``: a connected driver on a fresh device."""
+    opened = []
+
+    def make(query: str = "", *, connect: bool = True, **driver):
+        log = tmp_path / f"exec{len(opened)}.jsonl"
+        url = f"sim://?time_scale={SCALE}&log={log}" + (f"&{query}" if query else "")
+        marker, clock = open_marker(url, Machine())
+        marker._stall_timeout_s = driver.get("stall_timeout_s", 1.0)
+        opened.append(marker)
+        if connect:
+            marker.connect()
+        return marker, marker.device, log
+
+    yield make
+    for marker in opened:
+        marker.shutdown()
+
+
+def collect(marker, until, timeout=10.0):
+    """Events until ``until(events)`` holds (or the wall timeout)."""
+    events = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not until(events):
+        events += marker.events(0.05)
+    return events
+
+
+def finished(n):
+    return lambda evs: sum(e.kind is MarkerEventKind.FINISHED for e in evs) >= n
+
+
+def faulted(evs):
+    return any(e.kind is MarkerEventKind.FAULT for e in evs)
+
+
+def test_connect_reads_buffers_settings_and_enables_buffer_reports(sim):
+    marker, device, _ = sim()
+    info = marker._info
+    assert info.banner.startswith("Grbl 1.1") and (info.planner_blocks, info.rx_buffer_bytes) == (
+        15,
+        128,
+    )
+    assert info.settings[32] == 1 and info.settings[30] == 1000 and info.settings[10] == 3
+    assert device.settings[10] == 3  # written once through send-response
+
+
+def test_blocks_are_dated_from_status_reports_like_the_device_executed_them(sim):
+    marker, device, log = sim()
+    blocks = [
+        pass_block(0, 10),
+        dwell_block(1, 1.0),
+        pass_block(2, 12),
+        dwell_block(3, 0.5),
+        pass_block(4, 14),
+    ]
+    for block in blocks:
+        marker.submit(block)
+    events = collect(marker, finished(5))
+    assert device.wait_idle(2.0)
+    kinds = [
+        (e.kind, e.tag)
+        for e in events
+        if e.kind in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
+    ]
+    assert kinds == [
+        (k, t) for t in range(5) for k in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
+    ]
+    times = [e.time_s for e in events if e.tag is not None]
+    assert times == sorted(times)
+    records = xlog.read_log(log)
+    lit = xlog.lit_segments(records)
+    by_tag: dict[int, list] = {}
+    for seg in lit:
+        by_tag.setdefault(gcode.tag_of_line(seg.line), []).append(seg)
+    assert sorted(by_tag) == [0, 2, 4]
+    tolerance = 0.25  # machine s: one status period at 5 Hz, plus thread jitter at 20x
+    for e in events:
+        if e.tag in by_tag and e.kind is MarkerEventKind.FINISHED:
+            assert e.time_s == pytest.approx(max(s.t1 for s in by_tag[e.tag]), abs=tolerance)
+        if e.tag in by_tag and e.kind is MarkerEventKind.STARTED:
+            assert e.time_s <= min(s.t0 for s in by_tag[e.tag]) + tolerance
+    dwells = xlog.events(records, "dwell")
+    starts = {e.tag: e.time_s for e in events if e.kind is MarkerEventKind.STARTED}
+    assert starts[1] == pytest.approx(dwells[0].t, abs=tolerance)
+    assert starts[3] == pytest.approx(dwells[1].t, abs=tolerance)
+    assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(3.0, abs=1e-6)
+    assert device.violations == [] and device.max_rx_fill <= 127
+    assert marker.idle() and marker.queued_laser_s == 0
+
+
+def test_queued_laser_time_never_exceeds_the_bound(sim):
+    marker, device, _ = sim()
+    bound = marker.max_queued_laser_s
+    for tag in range(12):
+        marker.submit(pass_block(tag, 10 + tag, length=40))
+    samples, stop = [], threading.Event()
+
+    def watch():
+        while not stop.is_set():
+            samples.append((device.queued_laser_s(), marker.queued_laser_s))
+            time.sleep(0.002)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    collect(marker, finished(12), timeout=20)
+    stop.set()
+    watcher.join()
+    in_device = max(s[0] for s in samples)
+    assert in_device <= bound + 1e-6
+    assert in_device > bound * 0.6  # the bound is used, not starved
+    assert max(s[1] for s in samples) <= bound + 1e-6
+    assert device.violations == []
+
+
+def test_character_counting_keeps_the_receive_buffer_from_overflowing(sim):
+    marker, device, _ = sim()
+    lines = ("M5", *(f"G1 X{i % 2} Y{i % 3} F600" for i in range(60)))
+    marker.submit(MarkerBlock(0, lines))
+    collect(marker, finished(1))
+    assert device.violations == []
+    assert 90 <= device.max_rx_fill <= 127  # it filled the buffer, and no more
+
+
+def test_send_response_mode_has_one_line_in_flight(sim):
+    marker, device, _ = sim(send_response=True)
+    marker._send_response = True
+    marker.submit(MarkerBlock(0, tuple(f"G0 X{i} Y1" for i in range(20))))
+    collect(marker, finished(1))
+    assert device.max_rx_fill <= len("N20 G0 X19 Y1\n")
+
+
+def test_emergency_stop_reaches_the_wire_ahead_of_queued_lines(sim):
+    marker, device, log = sim()
+    for tag in range(10):
+        marker.submit(pass_block(tag, 10 + tag))
+    collect(marker, lambda evs: any(e.kind is MarkerEventKind.STARTED for e in evs))
+    marker.emergency_stop()
+    events = collect(marker, faulted)
+    time.sleep(0.1)
+    wire = device.wire
+    reset_at = next(
+        i
+        for i, (_, kind, text) in enumerate(wire)
+        if kind == "realtime" and text == "\x18" and i > 5
+    )
+    assert [w for w in wire[reset_at + 1 :] if w[1] == "line"] == []
+    records = xlog.read_log(log)
+    reset = [e for e in xlog.events(records, "reset") if e.t >= wire[reset_at][0] - 1e-9][0]
+    assert xlog.laser_off_time(records) <= reset.t + 1e-9
+    assert [e.detail for e in xlog.events(records, "alarm")] == ["ALARM:3"]
+    assert "emergency stop" in next(e.detail for e in events if e.kind is MarkerEventKind.FAULT)
+    with pytest.raises(MarkerError):
+        marker.submit(pass_block(99, 50))
+
+
+def test_hold_and_resume_are_reported_and_the_beam_is_off_while_held(sim):
+    marker, device, log = sim()
+    marker.submit(pass_block(0, 10, length=60))
+    collect(marker, lambda evs: any(e.kind is MarkerEventKind.STARTED for e in evs))
+    time.sleep(0.02)
+    marker.hold()
+    events = collect(marker, lambda evs: any(e.kind is MarkerEventKind.HOLD for e in evs))
+    time.sleep(0.05)
+    marker.resume()
+    events += collect(marker, finished(1))
+    kinds = [e.kind for e in events]
+    assert (
+        kinds.index(MarkerEventKind.HOLD)
+        < kinds.index(MarkerEventKind.RESUMED)
+        < kinds.index(MarkerEventKind.FINISHED)
+    )
+    records = xlog.read_log(log)
+    (hold,), (resume,) = xlog.events(records, "hold"), xlog.events(records, "resume")
+    assert resume.t - hold.t > 0.5
+    assert not any(
+        s.t0 < resume.t - 1e-9 and s.t1 > hold.t + 1e-9 for s in xlog.lit_segments(records)
+    )
+
+
+def fault_case(sim, query, submit=8):
+    marker, device, log = sim(query)
+    for tag in range(submit):
+        marker.submit(pass_block(tag, 10 + tag))
+    events = collect(marker, faulted, timeout=15)
+    fault = next(e for e in events if e.kind is MarkerEventKind.FAULT)
+    with pytest.raises(MarkerError) as error:
+        marker.submit(pass_block(99, 50))
+    assert 0 < len(error.value.traffic) <= 200
+    assert device.wait_idle(10.0)
+    return fault, str(error.value), xlog.read_log(log), device
+
+
+def lit_after(records, t):
+    """Laser-on seconds the device executed after machine time ``t``."""
+    return sum(s.t1 - max(s.t0, t) for s in xlog.lit_segments(records) if s.t1 > t)
+
+
+def stopped_by_the_device(records):
+    """The beam went out no later than the device's first reset or alarm once motion began."""
+    began = min(r.t0 for r in records if isinstance(r, xlog.MotionSegment))
+    stops = [
+        e.t
+        for e in records
+        if isinstance(e, xlog.DeviceEvent) and e.event in ("reset", "alarm") and e.t > began
+    ]
+    assert stops and lit_after(records, min(stops)) == 0
+
+
+@pytest.mark.parametrize(
+    ("query", "words", "device_event"),
+    [
+        ("alarm_at=9", "ALARM:1 (hard limit", "alarm"),
+        ("error_at=9", "error:20 (unsupported", "error"),
+        ("reset_at=9", "reset unexpectedly", "reset"),
+        ("garbage=0.02&garbage_after=9&seed=3", "unintelligible", None),
+    ],
+)
+def test_faults_end_with_the_laser_off_and_a_clear_error(sim, query, words, device_event):
+    fault, message, records, _ = fault_case(sim, query)
+    assert words in message and words in fault.detail
+    if device_event:
+        assert xlog.events(records, device_event)
+    stopped_by_the_device(records)
+
+
+def test_a_dropped_line_is_a_fault_and_the_bound_limits_the_beam_after_it(sim):
+    fault, message, records, _ = fault_case(sim, "drop_after=10")
+    assert "serial line" in message and "lost" in message
+    (drop,) = xlog.events(records, "line_dropped")
+    # the firmware runs out what it holds; the driver never let that exceed the bound
+    assert lit_after(records, drop.t) <= 2.0 + 1e-6
+
+
+def test_a_silent_marker_is_a_fault(sim):
+    fault, message, records, _ = fault_case(sim, "stall_after=10")
+    assert "stopped answering" in message
+    (stall,) = xlog.events(records, "stalled")
+    assert lit_after(records, stall.t) <= 2.0 + 1e-6
+
+
+def test_dry_run_moves_identically_with_the_beam_off(sim):
+    plan = two_face_plan(fold_passes=1, delay_s=0.5)
+    durations = []
+    for dry in (False, True):
+        marker, device, log = sim()
+        for block in blocks_for_plan(plan, dry_run=dry):
+            marker.submit(block)
+        events = collect(marker, finished(len(plan.commands)), timeout=20)
+        assert device.wait_idle(2.0)
+        records = xlog.read_log(log)
+        moves = [r for r in records if isinstance(r, xlog.MotionSegment)]
+        durations.append(sum(s.t1 - s.t0 for s in moves))
+        assert bool(xlog.lit_segments(records)) is not dry
+        assert len([e for e in events if e.kind is MarkerEventKind.FINISHED]) == len(plan.commands)
+        marker.shutdown()
+    assert durations[0] == pytest.approx(durations[1], abs=1e-6)
+
+
+def test_garbage_while_connecting_is_refused_clearly(sim):
+    marker, _, _ = sim("garbage=0.05&seed=1", connect=False)
+    with pytest.raises(MarkerError, match="unintelligible|no GRBL banner"):
+        marker.connect()
+
+
+def test_laser_mode_off_is_refused(sim):
+    marker, _, _ = sim("laser_mode=0", connect=False)
+    with pytest.raises(MarkerError, match=r"\$32=0"):
+        marker.connect()
+
+
+def test_alarm_at_power_up_is_cleared_only_when_allowed(sim):
+    marker, device, _ = sim("start_alarm=1", connect=False)
+    with pytest.raises(MarkerError, match="alarm state"):
+        marker.connect()
+    info = marker.connect(unlock_alarm=True)
+    assert info.settings[32] == 1 and device.snapshot()["state"] == "Idle"
+
+
+def test_power_scaling_must_match_the_machine_profile(tmp_path):
+    machine = Machine(spindle_max_s=255.0)
+    marker, _ = open_marker(f"sim://?time_scale={SCALE}", Machine())
+    marker._expect = {30: machine.spindle_max_s}
+    try:
+        with pytest.raises(MarkerError, match=r"\$30=1000"):
+            marker.connect()
+    finally:
+        marker.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("lines", "words"),
+    [
+        (("G0 X1 ?",), "realtime"),
+        (("G0 X1\nG0 X2",), "line ends"),
+        (("G2 X1 Y1 I1",), "unsupported"),
+        (("G21 G90 G94 M4", "G1 X100 F600 S100"), "split the pass"),
+        (("G0 X" + "1" * 75,), "79"),
+        ((), "no lines"),
+    ],
+)
+def test_bad_blocks_are_refused_before_anything_is_sent(sim, lines, words):
+    marker, device, _ = sim()
+    before = len(device.wire)
+    with pytest.raises(ValueError, match=words):
+        marker.submit(MarkerBlock(0, lines))
+    time.sleep(0.05)
+    assert [w for w in device.wire[before:] if w[1] == "line"] == []
+
+
+def test_shutdown_is_idempotent_and_safe_without_a_line(sim):
+    marker, device, _ = sim()
+    marker.shutdown()
+    marker.shutdown()
+    with pytest.raises(MarkerError, match="not connected"):
+        marker.submit(pass_block(0, 10))
+    marker.emergency_stop()
+
+
+def test_unreachable_port_is_a_marker_error():
+    marker = GrblMarker("/dev/nonexistent-laserfold-tty")
+    with pytest.raises(MarkerError, match="cannot open"):
+        marker.connect()
+    marker.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("url", "words"),
+    [
+        ("sim://?alarm_at=forty", "alarm_at"),
+        ("sim://?colour=red", "unknown sim option"),
+        ("ftp://laser", "expected sim://"),
+        ("socket://laser", "HOST:PORT"),
+        ("none", "expected sim://"),
+    ],
+)
+def test_bad_marker_urls_are_input_errors(url, words):
+    with pytest.raises(InputError, match=words):
+        open_marker(url, Machine())

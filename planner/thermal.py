@@ -718,6 +718,7 @@ def simulate_commands(
     commands: Sequence[CutCommand | FoldCommand | DelayCommand],
     start_times: Sequence[float] | None = None,
     state: ThermalState | None = None,
+    observe: Callable[[int, float, ThermalState], None] | None = None,
 ) -> ThermalHistory:
     """Replay plan commands on the model: the sheet maximum over time and per command.
 
@@ -726,7 +727,8 @@ def simulate_commands(
     A delay lasts until the next command starts (its ``seconds`` when it is the last). A pass
     lasts its length over its speed. A cut is complete after ``material.cut_passes`` passes
     with its id; its links then stop conducting. A start before the previous pass ended
-    (clock jitter) counts as no gap. ``state`` continues from an earlier state (resuming).
+    (clock jitter) counts as no gap. ``state`` continues from an earlier state (resuming);
+    ``observe(i, end_s, state)`` sees the state at the end of every command (for recordings).
     """
     if start_times is not None and len(start_times) != len(commands):
         raise ValueError("start_times must give one start per command")
@@ -774,6 +776,8 @@ def simulate_commands(
                     state = model.complete_cut(state, cmd.cut)
         ends[i] = t
         end_max[i] = state.max_c
+        if observe is not None:
+            observe(i, t, state)
     return ThermalHistory(
         np.concatenate(times), np.concatenate(maxima), actual_start, ends, peaks, end_max, state
     )

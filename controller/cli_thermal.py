@@ -1,0 +1,162 @@
+"""``laserfold simulate``: a plan's thermal history, replayed on the thermal model.
+
+The replay uses the grid, material and cuts the plan itself records, so its numbers are what
+the planner predicted, recomputed independently of the planner's bookkeeping: a plan whose
+recorded ``predicted_max_c`` disagrees with the replay is reported (``max_deviation_c``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import typer
+
+from laserfold.planner.errors import InputError
+from laserfold.planner.planfile import CutCommand, DelayCommand, Plan, load_plan
+from laserfold.planner.thermal import (
+    ThermalGrid,
+    ThermalHistory,
+    ThermalModel,
+    ThermalState,
+    simulate_commands,
+)
+
+from .cli_common import JsonOption, command, emit, progress
+
+PlanArg = typer.Argument(..., help="A plan file (laserfold.plan/1).")
+RrdOption = typer.Option(None, "--rrd", help="Write the predicted history as a rerun .rrd.")
+PlotOption = typer.Option(None, "--plot", help="Write a PNG of the sheet maximum over time.")
+
+
+def make_model(plan: Plan) -> ThermalModel:
+    """The thermal model of the plan's own grid, material and cuts."""
+    known = {c.id for c in plan.net.cuts}
+    for cmd in plan.commands:
+        if isinstance(cmd, CutCommand) and cmd.cut not in known:
+            raise InputError(f"command {cmd.index} cuts {cmd.cut}, which is not a cut of the net")
+    grid = ThermalGrid.from_spec(plan.thermal)
+    return ThermalModel(grid, plan.material, cuts={c.id: c.segment for c in plan.net.cuts})
+
+
+def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
+    """The numbers ``simulate --json`` prints."""
+    machine = plan.machine
+    recorded = np.array([c.predicted_max_c for c in plan.commands])
+    deviation = float(np.abs(recorded - history.command_end_c).max()) if len(recorded) else 0.0
+    return {
+        "plan": plan.net.name,
+        "strategy": plan.strategy,
+        "grid": list(plan.thermal.shape),
+        "peak_temp_c": history.peak_c,
+        "avg_max_temp_c": history.avg_max_c,
+        "fabrication_time_s": history.duration_s,
+        "seconds_above_t_upper": history.seconds_above(machine.t_upper_c),
+        "exceeds_t_upper": bool(history.peak_c > machine.t_upper_c),
+        "exceeds_t_limit": bool(history.peak_c > machine.t_limit_c),
+        "t_upper_c": machine.t_upper_c,
+        "t_lower_c": machine.t_lower_c,
+        "t_limit_c": machine.t_limit_c,
+        "commands": len(plan.commands),
+        "cuts": sum(c.op == "cut" for c in plan.commands),
+        "folds": sum(c.op == "fold" for c in plan.commands),
+        "delays": sum(c.op == "delay" for c in plan.commands),
+        "delay_s": float(sum(c.seconds for c in plan.commands if isinstance(c, DelayCommand))),
+        "planned_peak_temp_c": plan.summary.peak_temp_c,
+        "planned_fabrication_time_s": plan.summary.fabrication_time_s,
+        "max_deviation_c": deviation,
+    }
+
+
+def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
+    """Sheet maximum over time with the thresholds, cut passes and fold passes marked."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    m = plan.machine
+    fig, ax = plt.subplots(figsize=(10, 4.5), dpi=110)
+    ax.plot(history.times, history.max_c, color="black", lw=0.8, label="sheet maximum")
+    for value, name, color in (
+        (m.t_limit_c, "hard limit", "darkred"),
+        (m.t_upper_c, "T_u", "red"),
+        (m.t_lower_c, "T_l", "orange"),
+    ):
+        ax.axhline(value, color=color, lw=0.8, ls="--", label=f"{name} {value:g} °C")
+    ops = np.array([c.op for c in plan.commands])
+    for op, color in (("cut", "tab:red"), ("fold", "tab:green")):
+        sel = ops == op
+        if sel.any():
+            ax.scatter(
+                history.command_end_s[sel], history.command_peak_c[sel], s=4, color=color,
+                label=f"{op} pass peak", zorder=3,
+            )  # fmt: skip
+    ax.set_xlabel("fabrication time (s)")
+    ax.set_ylabel("temperature (°C)")
+    ax.set_title(
+        f"{plan.net.name} — {plan.strategy}: peak {history.peak_c:.1f} °C, "
+        f"mean max {history.avg_max_c:.1f} °C, {history.duration_s:.0f} s"
+    )
+    ax.legend(loc="upper right", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    try:
+        fig.savefig(path)
+    except OSError as e:
+        raise InputError(f"{path}: cannot write the plot ({e.strerror})") from e
+    finally:
+        plt.close(fig)
+
+
+def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> ThermalHistory:
+    """Replay the plan into a run recording (the run log's layout, predicted side only): the
+    field and maximum at the end of every command, the laser path, one event per command."""
+    from .runlog import RunLog
+
+    with (
+        progress(len(plan.commands), "simulating", quiet) as advance,
+        RunLog(path, job_id="simulate", plan=plan, dry_run=True) as log,
+    ):
+
+        def observe(i: int, end_s: float, state: ThermalState) -> None:
+            cmd = plan.commands[i]
+            log.set_time(end_s, cmd.index)
+            log.predicted(state.field, state.max_c)
+            if not isinstance(cmd, DelayCommand):
+                log.laser_path(np.asarray(cmd.segment, dtype=float), cmd.power_w)
+            log.event(f"{cmd.op} {cmd.index} ends at {state.max_c:.1f} °C")
+            advance()
+
+        history = simulate_commands(model, plan.commands, observe=observe)
+        log.close("completed", "simulated")
+    return history
+
+
+@command("simulate")
+def simulate(
+    plan_file: Path = PlanArg,
+    rrd: Path = RrdOption,
+    plot: Path = PlotOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """Replay a plan on the thermal model: peak and time-averaged sheet maximum."""
+    plan = load_plan(plan_file)
+    model = make_model(plan)
+    if rrd is not None:
+        history = write_rrd(plan, model, rrd, as_json)
+    else:
+        history = simulate_commands(model, plan.commands)
+    result = summarize(plan, history)
+    if plot is not None:
+        write_plot(plan, history, plot)
+        result["plot"] = str(plot)
+    if rrd is not None:
+        result["rrd"] = str(rrd)
+    human = (
+        f"{plan.net.name} ({plan.strategy}): {result['fabrication_time_s']:.1f} s, "
+        f"peak {result['peak_temp_c']:.1f} °C, mean maximum {result['avg_max_temp_c']:.1f} °C, "
+        f"{result['seconds_above_t_upper']:.1f} s above T_u {plan.machine.t_upper_c:g} °C"
+    )
+    emit(result, as_json, human)

@@ -16,7 +16,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from typing import Any
 
+from .netfile import Net
+from .planfile import CutCommand, DelayCommand, FoldCommand
 from .profiles import Machine, Material
 from .tolerances import tol
 
@@ -141,3 +144,49 @@ class ProcessModel:
             back = self.return_seconds(segment) if travel else 0.0
             total += self.cut_passes * (self.cut_pass_seconds(segment) + back)
         return total
+
+
+def fixed_order_commands(
+    net: Net, process: ProcessModel, delay_s: float = 0.0
+) -> list[CutCommand | FoldCommand | DelayCommand]:
+    """A plain, thermally unplanned command sequence for a net (benchmarks, tests, and the
+    reference the planner is compared with): all cut passes first, round-robin over the cuts,
+    then every crease's passes, deepest creases first (the workplane rule: a crease is done
+    before any crease between it and the root starts), with ``delay_s`` after every pass.
+
+    The timeline includes the laser-off travel between passes; ``predicted_max_c`` is left
+    at 0 for the thermal model to fill in.
+    """
+    material = process.material
+    commands: list[CutCommand | FoldCommand | DelayCommand] = []
+    t = 0.0
+    position: Point | None = None
+
+    def add_pass(cmd_type: type, segment: Segment, power: float, speed: float, **ids: Any) -> None:
+        nonlocal t, position
+        if position is not None:
+            t += process.travel_seconds(position, segment[0])
+        duration = segment_length(segment) / speed
+        commands.append(
+            cmd_type(index=len(commands), start_s=t, duration_s=duration, predicted_max_c=0.0,
+                     segment=segment, power_w=power, speed_mm_s=speed, **ids)
+        )  # fmt: skip
+        t += duration
+        position = segment[1]
+        if delay_s > 0:
+            commands.append(
+                DelayCommand(index=len(commands), start_s=t, duration_s=delay_s,
+                             predicted_max_c=0.0, seconds=delay_s)
+            )  # fmt: skip
+            t += delay_s
+
+    for _ in range(process.cut_passes):
+        for cut in net.cuts:
+            add_pass(CutCommand, cut.segment, material.cut_power_w, material.cut_speed_mm_s,
+                     cut=cut.id)  # fmt: skip
+    depth = {f.id: sum(1 for _ in net.ancestors(f.id)) for f in net.faces}
+    for crease in sorted(net.scanned_creases(), key=lambda c: (-depth[c.child], c.id)):
+        for delta in process.fold_angle_deltas(crease.target_angle):
+            add_pass(FoldCommand, crease.segment, material.fold_power_w,
+                     material.fold_speed_mm_s, crease=crease.id, angle_delta=delta)  # fmt: skip
+    return commands

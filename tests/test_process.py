@@ -5,8 +5,9 @@ import math
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
+from thermal_support import two_square_net
 
-from laserfold.planner.process import ProcessModel
+from laserfold.planner.process import ProcessModel, fixed_order_commands
 from laserfold.planner.profiles import FoldCalibration, Machine, Material
 
 
@@ -67,3 +68,17 @@ def test_durations_and_metric() -> None:
     assert pm.metric_seconds([(seg, 3)], [seg]) == pytest.approx(beam + back)
     assert pm.fold_seconds(seg, 3) == pytest.approx(3 * 1.0 + 2 * 0.03)
     assert pm.cut_seconds(seg) == pytest.approx(10 * 0.15 + 9 * 0.03)
+
+
+def test_fixed_order_commands_follow_the_workplane_rule() -> None:
+    net = two_square_net()
+    pm = model()
+    cmds = fixed_order_commands(net, pm, delay_s=1.5)
+    passes = [c for c in cmds if c.op != "delay"]
+    assert all(c.op == "delay" and c.seconds == 1.5 for c in cmds[1::2])
+    assert [c.op for c in passes] == ["cut"] * 60 + ["fold"] * 87
+    folds = [c for c in passes if c.op == "fold"]
+    assert sum(c.angle_delta for c in folds) == net.creases[0].target_angle
+    for a, b in zip(cmds, cmds[1:], strict=False):
+        assert b.start_s >= a.start_s + a.duration_s - 1e-12
+    assert [c.index for c in cmds] == list(range(len(cmds)))

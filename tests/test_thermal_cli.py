@@ -1,25 +1,17 @@
 """``laserfold simulate`` on a plan built here from a small net and a fixed order."""
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from thermal_support import two_square_net
 from typer.testing import CliRunner
 
 from laserfold.controller.cli import register_commands
 from laserfold.controller.cli_common import app
-from laserfold.planner.netfile import Net
-from laserfold.planner.planfile import (
-    CutCommand,
-    DelayCommand,
-    FoldCommand,
-    Plan,
-    PlanSummary,
-    save_plan,
-)
-from laserfold.planner.process import ProcessModel
+from laserfold.planner.planfile import Plan, PlanSummary, save_plan
+from laserfold.planner.process import ProcessModel, fixed_order_commands
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
 
@@ -27,77 +19,18 @@ register_commands()
 runner = CliRunner()
 
 
-def two_square_net() -> Net:
-    """A 20 mm base square with one flap folded 90° along x = 20."""
-    base = [(0.0, 0.0), (20.0, 0.0), (20.0, 20.0), (0.0, 20.0)]
-    flap = [(20.0, 0.0), (40.0, 0.0), (40.0, 20.0), (20.0, 20.0)]
-    outline = [(0, 0), (20, 0), (40, 0), (40, 20), (20, 20), (0, 20)]
-    cuts = []
-    for i, (a, b) in enumerate(zip(outline, outline[1:] + outline[:1], strict=True)):
-        face = 1 if a[0] >= 20 and b[0] >= 20 and not (a[0] == b[0] == 20) else 0
-        cuts.append({"id": i, "segment": [a, b], "faces": [face]})
-    vertices = [(0, 0, 0), (20, 0, 0), (20, 20, 0), (0, 20, 0), (20, 0, 20), (20, 20, 20)]
-    return Net.model_validate(
-        {
-            "name": "two-squares",
-            "faces": [
-                {"id": 0, "polygon": base, "parent": None},
-                {"id": 1, "polygon": flap, "parent": 0},
-            ],
-            "creases": [
-                {
-                    "id": 0,
-                    "parent": 0,
-                    "child": 1,
-                    "segment": [(20, 0), (20, 20)],
-                    "target_angle": math.pi / 2,
-                },
-            ],  # fmt: skip
-            "cuts": cuts,
-            "mesh": {
-                "vertices": vertices,
-                "faces": [(0, 1, 2), (0, 2, 3), (1, 4, 5), (1, 5, 2)],
-                "net_face": [0, 0, 1, 1],
-            },
-        }
-    )
-
-
 def fixed_order_plan(delay_s: float) -> Plan:
-    """Cut passes round-robin over the cuts, then every fold pass, ``delay_s`` after each."""
+    """The net's passes in the plain fixed order, ``delay_s`` after each, with predictions."""
     net, material, machine = two_square_net(), Material(), Machine()
-    process = ProcessModel(material, machine)
+    commands = fixed_order_commands(net, ProcessModel(material, machine), delay_s)
     grid = ThermalGrid.for_net(net, 40)
-    commands: list = []
-    t = 0.0
-
-    def add(cmd_type: type, duration: float, **fields: object) -> None:
-        nonlocal t
-        commands.append(cmd_type(index=len(commands), start_s=t, duration_s=duration,
-                                 predicted_max_c=0.0, **fields))  # fmt: skip
-        t += duration
-
-    for _ in range(process.cut_passes):
-        for cut in net.cuts:
-            add(CutCommand, process.cut_pass_seconds(cut.segment), cut=cut.id,
-                segment=cut.segment, power_w=material.cut_power_w,
-                speed_mm_s=material.cut_speed_mm_s)  # fmt: skip
-            if delay_s:
-                add(DelayCommand, delay_s, seconds=delay_s)
-    crease = net.creases[0]
-    for delta in process.fold_angle_deltas(crease.target_angle):
-        add(FoldCommand, process.fold_pass_seconds(crease.segment), crease=0,
-            segment=crease.segment, power_w=material.fold_power_w,
-            speed_mm_s=material.fold_speed_mm_s, angle_delta=delta)  # fmt: skip
-        if delay_s:
-            add(DelayCommand, delay_s, seconds=delay_s)
     model = ThermalModel(grid, material, cuts={c.id: c.segment for c in net.cuts})
     history = simulate_commands(model, commands)
     for cmd, end_max in zip(commands, history.command_end_c, strict=True):
         cmd.predicted_max_c = float(end_max)
     summary = PlanSummary(
-        fabrication_time_s=t, path_length_rad=0.0, peak_temp_c=history.peak_c,
-        avg_max_temp_c=history.avg_max_c, planning_time_s=0.0,
+        fabrication_time_s=commands[-1].start_s + commands[-1].duration_s, path_length_rad=0.0,
+        peak_temp_c=history.peak_c, avg_max_temp_c=history.avg_max_c, planning_time_s=0.0,
         cuts=sum(c.op == "cut" for c in commands), folds=sum(c.op == "fold" for c in commands),
         delays=sum(c.op == "delay" for c in commands),
     )  # fmt: skip

@@ -106,6 +106,7 @@ class GrblMarker(Marker):
         connect_timeout_s: float = 5.0,
         stall_timeout_s: float = 2.0,
         traffic_lines: int = 200,
+        wire_tap: Callable[[bytes, float], None] | None = None,
     ) -> None:
         if not (status_hz > 0 and max_queued_laser_s > 0 and stall_timeout_s > 0):
             raise ValueError("status_hz, max_queued_laser_s and stall_timeout_s must be positive")
@@ -120,6 +121,8 @@ class GrblMarker(Marker):
         self._connect_timeout_s = connect_timeout_s
         self._stall_timeout_s = stall_timeout_s
         self._traffic: deque[str] = deque(maxlen=traffic_lines)
+        #: called with every chunk written and the ``time.monotonic()`` it was handed to the port
+        self._wire_tap = wire_tap
         self._lock = threading.RLock()
         self._write_lock = threading.Lock()
         self._events_ready = threading.Condition(self._lock)
@@ -317,6 +320,8 @@ class GrblMarker(Marker):
             if self._stopping and data != SOFT_RESET:
                 return
             self._port.write(data)
+            if self._wire_tap is not None:
+                self._wire_tap(data, time.monotonic())
         self._note(">", data.decode("ascii").rstrip("\n"))
 
     def _realtime(self, byte: bytes) -> None:
@@ -324,6 +329,8 @@ class GrblMarker(Marker):
             raise MarkerError(f"marker {self.url} is not connected")
         with self._write_lock:
             self._port.write(byte)
+            if self._wire_tap is not None:
+                self._wire_tap(byte, time.monotonic())
         if byte != STATUS_QUERY:
             self._note(">", _REALTIME_NAMES.get(byte, repr(byte)))
         else:

@@ -26,6 +26,10 @@ class SimClock:
 
     __call__ = now
 
+    def at(self, monotonic_s: float) -> float:
+        """The machine time of a ``time.monotonic()`` instant."""
+        return (monotonic_s - self._origin) * self.time_scale
+
     def to_real(self, machine_s: float) -> float:
         """Wall-clock seconds that ``machine_s`` of machine time take."""
         return machine_s / self.time_scale

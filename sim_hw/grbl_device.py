@@ -278,7 +278,8 @@ class GrblDevice:
 
     # --- input ------------------------------------------------------------------------------
     def _wire_in(self) -> None:
-        arrival = time.monotonic()
+        """Deliver received bytes at the emulated baud rate, in order, in small batches."""
+        free_at = time.monotonic()  # when the emulated line finishes the bytes it carries
         while not self._closing:
             if self._dropped:
                 self._close_fds()
@@ -291,37 +292,43 @@ class GrblDevice:
                 data = os.read(self._master, 1024) if ready else b""
             except OSError:
                 return
-            for byte in data:
-                # the emulated line delivers one byte every BITS_PER_BYTE / baud seconds
-                arrival = max(arrival, time.monotonic()) + self._byte_real_s
-                delay = arrival - time.monotonic()
-                if delay > 0.0005:
-                    time.sleep(delay)
-                self._receive(byte)
+            first = max(free_at, time.monotonic())
+            free_at = first + len(data) * self._byte_real_s
+            done = 0
+            while done < len(data):
+                # bytes whose last bit has arrived by now; wait for at least one
+                due = int((time.monotonic() - first) / self._byte_real_s)
+                if due <= done:
+                    time.sleep(max((done + 1) * self._byte_real_s - (time.monotonic() - first), 0.0))
+                    continue
+                due = min(due, len(data))
+                self._receive(data[done:due], first + done * self._byte_real_s)
+                done = due
 
-    def _receive(self, byte: int) -> None:
-        now = self.clock.now()
+    def _receive(self, data: bytes, first_arrival: float) -> None:
+        """Bytes off the wire: realtime ones act at once, the rest fill the receive buffer."""
         with self._wake:
             if self._stalled or self._dropped:
                 return
-            if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
-                self.wire.append((now, "realtime", chr(byte)))
-                self._realtime(byte, now)
-                self._wake.notify_all()
-                return
-            if byte in (0x0A, 0x0D):
-                self.wire.append((now, "line", self._wire_line.decode("ascii", "replace")))
-                self._wire_line.clear()
-            else:
-                self._wire_line.append(byte)
-            # GRBL's ring buffer keeps one slot free: 127 of the 128 bytes hold data
-            if len(self._rx) >= RX_BUFFER_BYTES - 1:
-                message = f"receive buffer overflow: byte {byte:#04x} lost at t={now:.4f}"
-                self.violations.append(message)
-                self._event(now, "protocol_violation", message)
-                return
-            self._rx.append(byte)
-            self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
+            for i, byte in enumerate(data):
+                arrival = self.clock.at(first_arrival + (i + 1) * self._byte_real_s)
+                if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
+                    self.wire.append((arrival, "realtime", chr(byte)))
+                    self._realtime(byte, self.clock.now())
+                    continue
+                if byte in (0x0A, 0x0D):
+                    self.wire.append((arrival, "line", self._wire_line.decode("ascii", "replace")))
+                    self._wire_line.clear()
+                else:
+                    self._wire_line.append(byte)
+                # GRBL's ring buffer keeps one slot free: 127 of the 128 bytes hold data
+                if len(self._rx) >= RX_BUFFER_BYTES - 1:
+                    message = f"receive buffer overflow: byte {byte:#04x} lost at t={arrival:.4f}"
+                    self.violations.append(message)
+                    self._event(arrival, "protocol_violation", message)
+                    continue
+                self._rx.append(byte)
+                self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
             self._wake.notify_all()
 
     # --- realtime commands ------------------------------------------------------------------

@@ -1,0 +1,155 @@
+"""Streaming benchmark: how close the GRBL driver gets to the line rate, and e-stop latency.
+
+The simulated GRBL device runs in a child process (so the driver does not share its
+interpreter lock) on a pty at an emulated 115200 baud and real time (time_scale 1). Both sides
+stamp with ``time.monotonic`` (one system clock), so the child's record of when each byte
+arrived can be compared with the moment the driver was asked to send it.
+
+- line rate: a stream of short G1 lines (tiny, fast moves, so the firmware is never the
+  bottleneck) with character counting and with send-response; the rate is measured where it
+  matters, as lines arriving at the device, and compared with what the wire can carry
+  (baud / 10 bits per byte / bytes per line).
+- e-stop: while a job streams, ``emergency_stop()`` is called. ``estop_ms_*`` is from the call
+  to the 0x18 byte handed to the port (on the wire: the kernel sends it from there);
+  ``estop_device_ms_*`` is from the call to the simulator reading it, which adds the child's
+  own scheduling delay on a busy machine (``load_average_1min`` says how busy).
+
+``--json`` prints one JSON object with ``counting_line_rate_fraction``,
+``send_response_line_rate_fraction``, ``estop_ms_median``, ``estop_ms_p99`` and the raw rates.
+Targets (issue 5): ≥ 0.95 with character counting, e-stop p99 ≤ 2 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+BAUD = 115200
+
+
+def run_device() -> None:
+    """Child mode: serve a device until stdin closes, then print its wire log as JSON."""
+    from laserfold.sim_hw.faults import parse_query
+    from laserfold.sim_hw.grbl_device import GrblDevice
+
+    device = GrblDevice(parse_query(f"time_scale=1&baud={BAUD}"))
+    port = device.start()
+    origin = time.monotonic() - device.clock.now()
+    print(json.dumps({"port": port}), flush=True)
+    sys.stdin.read()
+    wire = [(origin + t, kind, text) for t, kind, text in device.wire]
+    print(json.dumps({"wire": wire, "violations": len(device.violations)}), flush=True)
+    device.close(drain_timeout_s=1.0)
+
+
+def line_rate(port: str, lines: int, *, send_response: bool) -> tuple[float, float, float]:
+    """Start/end (monotonic) of the stream and the mean bytes per line the driver sent."""
+    from laserfold.hw.grbl import GrblMarker
+    from laserfold.hw.interfaces import MarkerBlock
+
+    marker = GrblMarker(port, send_response=send_response, stall_timeout_s=5.0)
+    marker.connect()
+    per_block = 50
+    texts = [f"G1 X{(i % 2) * 0.01:.2f} Y{(i // 2 % 2) * 0.01:.2f} F60000" for i in range(lines)]
+    sent_bytes = 0
+    start = time.monotonic()
+    for tag in range(lines // per_block):
+        chunk = tuple(texts[tag * per_block : (tag + 1) * per_block])
+        sent_bytes += sum(len(f"N{tag * 100 + k + 1} {t}\n") for k, t in enumerate(chunk))
+        marker.submit(MarkerBlock(tag, chunk))
+    while not marker.idle():
+        marker.events(0.01)
+    end = time.monotonic()
+    marker.shutdown()
+    return start, end, sent_bytes / lines
+
+
+def estop_calls(port: str, repeats: int) -> tuple[list[float], list[float]]:
+    """When emergency_stop() was called (each while a job streams) and when 0x18 left the driver."""
+    from laserfold.hw import gcode
+    from laserfold.hw.grbl import GrblMarker
+    from laserfold.hw.interfaces import MarkerBlock
+
+    written: list[float] = []
+
+    def tap(data: bytes, t: float) -> None:
+        if data == b"\x18":
+            written.append(t)
+
+    marker = GrblMarker(port, stall_timeout_s=5.0, wire_tap=tap)
+    calls = []
+    for i in range(repeats):
+        marker.connect(unlock_alarm=True)  # the last e-stop hit a moving machine: ALARM:3
+        for tag in range(6):
+            lines, laser_on = gcode.pass_lines((0, tag), (20, tag), 0, 1000, max_piece_s=0.5)
+            marker.submit(MarkerBlock(tag, tuple(lines), laser_on))
+        time.sleep(0.002 + 0.001 * (i % 5))
+        calls.append(time.monotonic())
+        marker.emergency_stop()
+    marker.shutdown()
+    return calls, written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--lines", type=int, default=2000, help="G1 lines per streaming run")
+    parser.add_argument("--estops", type=int, default=200, help="e-stop repetitions")
+    parser.add_argument("--device", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.device:
+        run_device()
+        return
+    child = subprocess.Popen(
+        [sys.executable, __file__, "--device"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    assert child.stdin is not None and child.stdout is not None
+    port = json.loads(child.stdout.readline())["port"]
+    runs = {
+        "counting": line_rate(port, args.lines, send_response=False),
+        "send_response": line_rate(port, args.lines // 4, send_response=True),
+    }
+    calls, written = estop_calls(port, args.estops)
+    time.sleep(0.2)  # let the last bytes cross the emulated line before the device reports
+    child.stdin.close()
+    report = json.loads(child.stdout.readline())
+    child.wait(timeout=10)
+    wire = report["wire"]
+
+    result: dict[str, float | int] = {"baud": BAUD, "protocol_violations": report["violations"]}
+    for name, (start, end, per_line) in runs.items():
+        arrivals = [
+            t for t, kind, text in wire if kind == "line" and start <= t <= end and " G1 " in text
+        ]
+        rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
+        wire_rate = BAUD / 10 / per_line
+        result[f"{name}_lines_per_s"] = round(rate, 1)
+        result[f"{name}_line_rate_fraction"] = round(rate / wire_rate, 4)
+        result["wire_lines_per_s"] = round(wire_rate, 1)
+    resets = [t for t, kind, text in wire if kind == "realtime" and text == "\x18"]
+    for name, times in (("estop", written), ("estop_device", resets)):
+        latencies = sorted((next(t for t in times if t >= call) - call) * 1000.0 for call in calls)
+        result[f"{name}_ms_median"] = round(statistics.median(latencies), 3)
+        result[f"{name}_ms_p99"] = round(
+            latencies[min(len(latencies) - 1, int(0.99 * len(latencies)))], 3
+        )
+        result[f"{name}_ms_max"] = round(latencies[-1], 3)
+    result["estop_samples"] = len(calls)
+    result["load_average_1min"] = round(os.getloadavg()[0], 2)
+    if args.json:
+        print(json.dumps(result))
+    else:
+        for key, value in result.items():
+            print(f"{key}: {value}")
+
+
+if __name__ == "__main__":
+    main()

@@ -72,6 +72,12 @@ def _inset(polygon: shapely.Polygon) -> np.ndarray:
     return _triangulate(polygon)
 
 
+def _padded(polygons: list[np.ndarray]) -> np.ndarray:
+    """Polygon corners ``(n, k_max, 2)``, short ones padded with their last corner."""
+    k = max(len(p) for p in polygons)
+    return np.stack([np.vstack([p, np.repeat(p[-1:], k - len(p), 0)]) for p in polygons])
+
+
 class SelfCollision:
     """Pairwise self-collision of one net's faces at any configuration."""
 
@@ -79,15 +85,12 @@ class SelfCollision:
         net = chain.net
         self.chain = chain
         n = len(net.faces)
-        triangles = face_triangles(net)
         polygons = [shapely.Polygon(f.polygon) for f in net.faces]
-        self.full = [fcl.CollisionObject(_bvh(t)) for t in triangles]
-        self.shrunk = [fcl.CollisionObject(_bvh(_inset(p))) for p in polygons]
-        # polygon corners padded to one length, for vectorised boxes
-        k = max(len(p) for p in chain.polygons)
-        self.corners = np.stack(
-            [np.vstack([p, np.repeat(p[-1:], k - len(p), 0)]) for p in chain.polygons]
-        )
+        shrunk = [_inset(p) for p in polygons]
+        self.full = [fcl.CollisionObject(_bvh(t)) for t in face_triangles(net)]
+        self.shrunk = [fcl.CollisionObject(_bvh(t)) for t in shrunk]
+        self.corners = _padded(chain.polygons)
+        self.shrunk_corners = _padded([t.reshape(-1, 2) for t in shrunk])
         i, j = np.triu_indices(n, 1)
         hinged = chain.parent[j] == i
         hinged |= chain.parent[i] == j
@@ -108,55 +111,65 @@ class SelfCollision:
         share[a, b] = True
         return share[self.i, self.j]
 
-    def boxes(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Axis-aligned boxes ``(n, 3)`` low and high of the posed faces, inflated by half the
-        clearance so that boxes that do not meet are farther apart than the clearance."""
-        pts = np.einsum("nij,nkj->nki", poses[:, :3, :2], self.corners) + poses[:, None, :3, 3]
-        pad = tol.collision_clearance_mm / 2
-        return pts.min(axis=1) - pad, pts.max(axis=1) + pad
-
     def components(self, split: np.ndarray) -> np.ndarray:
         """Face labels ``(n,)`` of the tree split at the creases marked in ``split``: faces
         with one label keep their relative pose from the flat net (or from each other)."""
         chain = self.chain
         label = np.arange(len(chain.parent))
-        for f in chain.order[1:]:
-            if not split[chain.crease_of[f]]:
-                label[f] = label[chain.parent[f]]
+        for level in chain.levels:
+            label[level] = np.where(
+                split[chain.crease_of[level]], level, label[chain.parent[level]]
+            )
         return label
 
+    def boxes(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned boxes of the posed faces, low and high, ``(3, 2n)`` each: per axis,
+        every face as a free one (first n, inflated by half the clearance, so boxes that do
+        not meet are farther apart than the clearance) and shrunk as in contact (next n)."""
+        rot, shift = poses[:, :3, :2].transpose(0, 2, 1), poses[:, None, :3, 3]
+        full = self.corners @ rot + shift
+        small = self.shrunk_corners @ rot + shift
+        pad = tol.collision_clearance_mm / 2
+        lo = np.concatenate([full.min(axis=1) - pad, small.min(axis=1)]).T.copy()
+        hi = np.concatenate([full.max(axis=1) + pad, small.max(axis=1)]).T.copy()
+        return lo, hi
+
+    def meeting(self, lo: np.ndarray, hi: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """The pairs among ``idx`` whose boxes meet (one axis at a time from flat arrays,
+        which is much faster than gathering rows)."""
+        offset = self.contact[idx] * (lo.shape[1] // 2)
+        a, b = self.i[idx] + offset, self.j[idx] + offset
+        meet = np.ones(len(idx), bool)
+        for axis in range(3):
+            low, high = lo[axis], hi[axis]
+            meet &= (low[a] <= high[b]) & (low[b] <= high[a])
+        return idx[meet]
+
     def candidates(
-        self, angles: np.ndarray, poses: np.ndarray, moving: np.ndarray | None = None
+        self, angles: np.ndarray, poses: np.ndarray, pairs: np.ndarray | None = None
     ) -> np.ndarray:
         """Indices into the pair list worth a narrow-phase test at these poses.
 
-        Pairs joined by flat creases only are skipped (the net does not overlap), and so are
-        the pairs not marked in ``moving`` when it is given: their relative pose is the one of
-        a configuration already checked.
+        Only ``pairs`` (indices into the pair list; all when None) are considered: a motion
+        passes the pairs whose relative pose changes and whose swept boxes meet. Pairs joined
+        by flat creases only are skipped (the net does not overlap); then the boxes decide.
         """
-        lo, hi = self.boxes(poses)
-        i, j = self.i, self.j
+        idx = np.arange(len(self.i)) if pairs is None else pairs
         label = self.components(np.abs(np.asarray(angles, float)) > tol.angle_rad)
-        keep = label[i] != label[j]
-        if moving is not None:
-            keep &= moving
-        idx = np.flatnonzero(keep)
-        a, b = i[idx], j[idx]
-        meet = ((lo[a] <= hi[b]) & (lo[b] <= hi[a])).all(axis=1)
-        return idx[meet]
+        idx = idx[label[self.i[idx]] != label[self.j[idx]]]
+        if len(idx) == 0:
+            return idx
+        return self.meeting(*self.boxes(poses), idx)
 
     def first_collision(
-        self, angles: np.ndarray, poses: np.ndarray, moving: np.ndarray | None = None
+        self, angles: np.ndarray, poses: np.ndarray, pairs: np.ndarray | None = None
     ) -> tuple[int, int] | None:
         """The first colliding pair of face indices at ``angles`` (posed as ``poses``), or None."""
-        pairs = self.candidates(angles, poses, moving)
-        if len(pairs) == 0:
-            return None
+        tested = self.candidates(angles, poses, pairs)
         posed: set[int] = set()
         request, dist_request = fcl.CollisionRequest(), fcl.DistanceRequest()
-        for p in pairs:
+        for p in tested:
             a, b = int(self.i[p]), int(self.j[p])
-            objects = self.shrunk if self.contact[p] else self.full
             for f in (a, b):
                 if f not in posed:
                     transform = fcl.Transform(poses[f, :3, :3], poses[f, :3, 3])
@@ -164,10 +177,10 @@ class SelfCollision:
                     self.shrunk[f].setTransform(transform)
                     posed.add(f)
             if self.contact[p]:
-                if fcl.collide(objects[a], objects[b], request, fcl.CollisionResult()) > 0:
+                if fcl.collide(self.shrunk[a], self.shrunk[b], request, fcl.CollisionResult()) > 0:
                     return a, b
             elif (
-                fcl.distance(objects[a], objects[b], dist_request, fcl.DistanceResult())
+                fcl.distance(self.full[a], self.full[b], dist_request, fcl.DistanceResult())
                 <= tol.collision_clearance_mm
             ):
                 return a, b

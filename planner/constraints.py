@@ -35,6 +35,22 @@ VISIBILITY_SAMPLES = 7
 POSE_CACHE = 64
 
 
+class _Posed:
+    """One configuration's face poses and the lifted triangles (off the work plane, so
+    able to hide a crease) with their boxes, shared by the checks at that configuration."""
+
+    def __init__(self, poses: np.ndarray, owner: np.ndarray, triangles: np.ndarray) -> None:
+        self.poses = poses
+        lifted = ~np.all(np.isclose(poses, np.eye(4), rtol=0.0, atol=tol.angle_rad), axis=(1, 2))
+        mask = lifted[owner]
+        pose = poses[owner[mask]]
+        self.owner = owner[mask]
+        self.triangles = (
+            np.einsum("nij,nkj->nki", pose[:, :3, :2], triangles[mask]) + pose[:, None, :3, 3]
+        )
+        self.lo, self.hi = self.triangles.min(axis=1), self.triangles.max(axis=1)
+
+
 @dataclass(frozen=True)
 class Violation:
     kind: str  # "workplane" | "visibility" | "collision"
@@ -70,20 +86,23 @@ class GeometryChecker:
                 cur = int(self.chain.parent[cur])
             self.path.append(path)
         self.reach = self._reach()
-        self._poses: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._cache: OrderedDict[bytes, _Posed] = OrderedDict()
 
     def poses(self, angles: np.ndarray) -> np.ndarray:
         """Face poses for ``angles`` (remembered for the last few configurations)."""
+        return self._posed(angles).poses
+
+    def _posed(self, angles: np.ndarray) -> _Posed:
         angles = np.asarray(angles, float)
         key = angles.tobytes()
-        if key in self._poses:
-            self._poses.move_to_end(key)
-            return self._poses[key]
-        poses = self.chain.transforms(angles)
-        self._poses[key] = poses
-        if len(self._poses) > POSE_CACHE:
-            self._poses.popitem(last=False)
-        return poses
+        if key in self._cache:
+            self._cache.move_to_end(key)
+            return self._cache[key]
+        posed = _Posed(self.chain.transforms(angles), self.owner, self.triangles)
+        self._cache[key] = posed
+        if len(self._cache) > POSE_CACHE:
+            self._cache.popitem(last=False)
+        return posed
 
     # --- workplane and visibility ----------------------------------------------------------------
     def scannable(self, angles: np.ndarray, crease_id: int) -> Violation | None:
@@ -105,7 +124,7 @@ class GeometryChecker:
                         f"folded to {math.degrees(angles[a]):.2f}°"
                     ),
                 )
-        blocking = self._blocking(self.poses(angles), k)
+        blocking = self._blocking(self._posed(angles), k)
         if blocking:
             return Violation(
                 kind="visibility",
@@ -116,23 +135,25 @@ class GeometryChecker:
             )
         return None
 
-    def _blocking(self, poses: np.ndarray, k: int) -> tuple[int, ...]:
+    def _blocking(self, posed: _Posed, k: int) -> tuple[int, ...]:
         """Face ids that cut a segment from the galvo to a sample point of crease ``k``."""
-        crease = self.net.creases[k]
-        own = {self.chain.index[crease.parent], self.chain.index[crease.child]}
-        lifted = ~np.all(np.isclose(poses, np.eye(4), rtol=0.0, atol=tol.angle_rad), axis=(1, 2))
-        lifted[list(own)] = False
-        mask = lifted[self.owner]
-        if not mask.any():
+        if len(posed.owner) == 0:
             return ()
-        tri2 = self.triangles[mask]
-        pose = poses[self.owner[mask]]
-        tri = np.einsum("nij,nkj->nki", pose[:, :3, :2], tri2) + pose[:, None, :3, 3]
+        crease = self.net.creases[k]
         s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in crease.segment)
         t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
         samples = s0 + t[:, None] * (s1 - s0)
-        hit = segments_hit_triangles(self.galvo, samples, tri)
-        faces = np.unique(self.owner[mask][hit.any(axis=0)])
+        # broad phase: the triangles whose boxes meet the box of the fan of rays
+        fan = np.vstack([self.galvo, s0, s1])
+        near = (posed.lo <= fan.max(axis=0)).all(axis=1) & (posed.hi >= fan.min(axis=0)).all(axis=1)
+        own = (posed.owner == self.chain.index[crease.parent]) | (
+            posed.owner == self.chain.index[crease.child]
+        )
+        near &= ~own
+        if not near.any():
+            return ()
+        hit = segments_hit_triangles(self.galvo, samples, posed.triangles[near])
+        faces = np.unique(posed.owner[near][hit.any(axis=0)])
         return tuple(int(self.face_ids[f]) for f in faces)
 
     # --- self-collision ----------------------------------------------------------------------
@@ -170,12 +191,21 @@ class GeometryChecker:
             for p, r in zip(self.path, self.reach, strict=True)
         )
         steps = max(1, math.ceil(sweep / tol.motion_step_mm))
-        label = self.collision.components(changing)
-        moving = label[self.collision.i] != label[self.collision.j]
+        collision = self.collision
+        label = collision.components(changing)
+        moving = np.flatnonzero(label[collision.i] != label[collision.j])
+        configs = [a0 + delta * (s / steps) for s in range(1, steps + 1)]
+        poses = [self.chain.transforms(a) for a in configs]
+        # pairs whose boxes swept over the whole motion never meet cannot collide on it
+        boxes = [collision.boxes(p) for p in poses]
+        swept_lo = np.min([b[0] for b in boxes], axis=0)
+        swept_hi = np.max([b[1] for b in boxes], axis=0)
+        moving = collision.meeting(swept_lo, swept_hi, moving)
         lead = int(np.argmax(np.abs(delta)))
-        for s in range(1, steps + 1):
-            angles = a0 + delta * (s / steps)
-            pair = self.collision.first_collision(angles, self.chain.transforms(angles), moving)
+        for angles, pose in zip(configs, poses, strict=True):
+            if len(moving) == 0:
+                break
+            pair = collision.first_collision(angles, pose, moving)
             if pair is not None:
                 a, b = (int(self.face_ids[f]) for f in pair)
                 crease = self.net.creases[lead]

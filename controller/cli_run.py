@@ -1,0 +1,291 @@
+"""Commands that run jobs: ``run`` (foreground), ``serve`` (the daemon) and its client commands
+``submit``, ``status``, ``pause``, ``resume``, ``abort``, ``jobs``; and ``demo``.
+
+The client commands are thin: one JSON-RPC call each, the daemon's answer printed as is with
+``--json``. A daemon error that is the caller's fault (bad plan, unknown job, a job in the wrong
+state) exits 2; no daemon on the socket exits 1.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from laserfold.planner.errors import InputError
+from laserfold.planner.profiles import load_machine
+
+from .cli_common import JsonOption, command, emit, fail
+from .cli_common import progress as progress_bar
+from .config import DaemonConfig, load_config
+from .executor import Control, RunOptions, execute_job
+from .jobs import Job, JobState
+from .journal import Journal
+from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, RpcClient, RpcError, RpcUnavailable
+from .validate import validate_plan_file
+
+DEFAULT_SOCKET = os.environ.get("LASERFOLD_SOCKET", str(DaemonConfig().socket))
+SocketOption = typer.Option(DEFAULT_SOCKET, "--socket", help="The daemon's control socket.")
+
+
+def default_state_dir() -> Path:
+    base = os.environ.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+    return Path(base) / "laserfold"
+
+
+# --- foreground ------------------------------------------------------------------------------
+def job_summary(job: Job, journal: Journal, snapshot: dict[str, Any]) -> dict[str, Any]:
+    """What ``run`` and ``demo`` report about a finished run."""
+    return {
+        "job": job.id,
+        "state": job.state.value,
+        "reason": job.reason,
+        "dry_run": job.dry_run,
+        "commands": job.commands,
+        "executed": job.checkpoint + 1,
+        "rrd": job.rrd,
+        "fabrication_time_s": snapshot.get("fab_time_s"),
+        "planned_time_s": snapshot.get("planned_s"),
+        "predicted_peak_c": snapshot.get("predicted_peak_c"),
+        "measured_peak_c": snapshot.get("measured_peak_c"),
+        "journal": str(journal.path),
+    }
+
+
+def run_foreground(
+    journal: Journal, job_id: int, machine: Any, options: RunOptions, quiet: bool
+) -> tuple[Job, dict[str, Any]]:
+    """Run a journalled job in this process with a progress bar; Ctrl-C = hold and stop."""
+    control = Control()
+    last: dict[str, Any] = {}
+    previous = signal.signal(
+        signal.SIGINT, lambda s, f: control.request("stop", "interrupted (Ctrl-C)")
+    )
+    previous_term = signal.signal(
+        signal.SIGTERM, lambda s, f: control.request("stop", "interrupted (SIGTERM)")
+    )
+    try:
+        total = journal.job(job_id).commands
+        with progress_bar(total, "running", quiet) as advance:
+            done = [0]
+
+            def tick(snap: dict[str, Any]) -> None:
+                last.update(snap)
+                step = snap["done"] - done[0]
+                done[0] = snap["done"]
+                pm, mm = snap.get("predicted_max_c"), snap.get("measured_max_c")
+                text = f"#{snap.get('command')} {snap['state']}"
+                if pm is not None:
+                    text += f" twin {pm:.0f} °C"
+                if mm is not None:
+                    text += f" cam {mm:.0f} °C"
+                advance(step, text)
+
+            options.on_tick = tick
+            job = execute_job(journal, job_id, machine, control, options)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        signal.signal(signal.SIGTERM, previous_term)
+    return job, last
+
+
+@command("run")
+def run_cmd(
+    plan: Path = typer.Argument(..., help="plan.json to execute."),
+    marker: str = typer.Option(
+        None, "--marker", help="Marker URL (default: the machine profile's)."
+    ),
+    camera: str = typer.Option(None, "--camera", help="Camera URL, or 'none'."),
+    rrd: Path = typer.Option(None, "--rrd", help="Write the recording here (default: none)."),
+    machine_file: Path = typer.Option(None, "--machine", help="Machine profile TOML."),
+    state_dir: Path = typer.Option(None, "--state-dir", help="Journal directory."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Same motion and timing, beam off."),
+    as_json: bool = JsonOption,
+) -> None:
+    """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
+    machine = load_machine(machine_file)
+    updates: dict[str, Any] = {}
+    if marker is not None:
+        updates["marker"] = machine.marker.model_copy(update={"url": marker})
+    if camera is not None:
+        updates["camera"] = machine.camera.model_copy(update={"url": camera})
+    machine = machine.model_copy(update=updates)
+    parsed, text = validate_plan_file(plan, machine)
+    if rrd is not None and not rrd.parent.is_dir():
+        raise InputError(f"{rrd}: directory {rrd.parent} does not exist")
+    journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")
+    job = journal.create_job(
+        plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
+    )
+    final, snap = run_foreground(
+        journal, job.id, machine, RunOptions(rrd=rrd, pause_ends_run=True), as_json
+    )
+    result = job_summary(final, journal, snap)
+    emit(result, as_json, f"job {final.id} {final.state.value}: {final.reason}")
+    if final.state is not JobState.COMPLETED:
+        raise typer.Exit(130 if final.state is JobState.INTERRUPTED else 1)
+
+
+# --- the daemon and its clients ----------------------------------------------------------------
+@command("serve")
+def serve_cmd(
+    config: Path = typer.Option(None, "--config", help="Daemon TOML configuration."),
+) -> None:
+    """Run the daemon: one job at a time from a queue, controlled over a Unix socket."""
+    from .daemon import Daemon, setup_logging
+
+    listener = setup_logging()
+    try:
+        Daemon(load_config(config)).serve()
+    finally:
+        listener.stop()
+
+
+def _call(socket_path: str, method: str, **params: Any) -> Any:
+    try:
+        with RpcClient(socket_path) as client:
+            return client.call(method, **params)
+    except RpcUnavailable as e:
+        raise fail(str(e), 1) from None
+    except RpcError as e:
+        status = 2 if e.code in (BAD_INPUT, CONFLICT, NOT_FOUND) else 1
+        raise fail(str(e), status) from None
+
+
+def _job_line(job: dict[str, Any]) -> str:
+    done = job["checkpoint"] + 1
+    return f"job {job['id']} {job['state']} {done}/{job['commands']} {job['name']}" + (
+        f" — {job['reason']}" if job["reason"] else ""
+    )
+
+
+@command("submit")
+def submit_cmd(
+    plan: Path = typer.Argument(..., help="plan.json to queue."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Same motion and timing, beam off."),
+    socket_path: str = SocketOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """Queue a plan on the daemon (validated there against the real machine)."""
+    try:
+        text = plan.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(f"{plan}: cannot read plan file ({e})") from e
+    job = _call(socket_path, "submit", plan=text, name=plan.name, dry_run=dry_run)
+    emit(job, as_json, _job_line(job))
+
+
+@command("status")
+def status_cmd(
+    job: int = typer.Argument(None, help="A job number (default: the running job)."),
+    socket_path: str = SocketOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """The daemon's state: running and queued jobs, progress of the running one."""
+    result = _call(socket_path, "status", **({} if job is None else {"job": job}))
+    lines = [f"running: {result['running']}", f"queued: {result['queued']}"]
+    if "job" in result:
+        lines.append(_job_line(result["job"]))
+    emit(result, as_json, "\n".join(lines))
+
+
+def _job_command(method: str, summary: str) -> None:
+    """Register ``laserfold METHOD JOB``: one RPC on one job, the job printed back."""
+
+    def run(
+        job: int = typer.Argument(..., help="The job number."),
+        socket_path: str = SocketOption,
+        as_json: bool = JsonOption,
+    ) -> None:
+        result = _call(socket_path, method, job=job)
+        emit(result, as_json, _job_line(result))
+
+    run.__doc__ = summary
+    run.__name__ = f"{method}_cmd"
+    command(method)(run)
+
+
+_job_command("pause", "Hold the running job (laser off) until resumed.")
+_job_command(
+    "resume", "Continue a paused or interrupted job from its checkpoint, after the cool-down."
+)
+_job_command("abort", "End a job: laser off, nothing more is sent.")
+
+
+@command("jobs")
+def jobs_cmd(socket_path: str = SocketOption, as_json: bool = JsonOption) -> None:
+    """Every job the daemon's journal knows."""
+    result = _call(socket_path, "jobs")
+    emit(result, as_json, "\n".join(_job_line(j) for j in result["jobs"]) or "no jobs")
+
+
+# --- the demo ----------------------------------------------------------------------------------
+DEMO_MODEL = "antenna"
+
+
+@command("demo")
+def demo_cmd(
+    out: Path = typer.Option(Path("laserfold-demo"), "--out", help="Directory for every output."),
+    model: str = typer.Option(DEMO_MODEL, "--model", help="The built-in model to make."),
+    time_scale: float = typer.Option(
+        40.0, "--time-scale", help="Simulated machine seconds per real second."
+    ),
+    samples: int = typer.Option(20, "--samples", help="Roadmap samples of the planner."),
+    as_json: bool = JsonOption,
+) -> None:
+    """Plan a built-in model (adaptive), run it on the simulated marker and camera, review it."""
+    from laserfold.planner.planfile import save_plan
+    from laserfold.planner.profiles import load_material
+    from laserfold.planner.strategies import Planner
+    from laserfold.planner.unfold import net_for
+
+    from . import review_report
+    from .review import review
+    from .rrd_read import read_recording
+
+    if not (1.0 <= time_scale <= 200.0):
+        raise InputError(f"--time-scale must be between 1 and 200, not {time_scale:g}")
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "execution.jsonl"
+    base = load_machine(None)
+    machine = base.model_copy(
+        update={
+            "marker": base.marker.model_copy(
+                update={"url": f"sim://?time_scale={time_scale:g}&log={log_path}"}
+            ),
+            "camera": base.camera.model_copy(update={"url": "sim://"}),
+        }
+    )
+    net = net_for(model, machine)
+    planner = Planner(net, load_material(None), machine, samples, 10, 50, 0)
+    with progress_bar(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
+        plan = planner.plan("adaptive", "astar", 2.0, advance).plan
+    plan_path = out / "plan.json"
+    save_plan(plan, plan_path)
+    parsed, text = validate_plan_file(plan_path, machine)
+    journal = Journal(out / "state" / "journal.sqlite3")
+    job = journal.create_job(
+        plan_path.name, text, len(parsed.commands), dry_run=False, submitted_by=None
+    )
+    rrd = out / "run.rrd"
+    # a block queued behind the one executing keeps the simulated firmware busy between blocks
+    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=1)
+    final, snap = run_foreground(journal, job.id, machine, options, as_json)
+    plot = out / "review.png"
+    rec = read_recording(final.rrd or rrd)
+    review_report.save_png(rec, review(rec), plot)
+    result = job_summary(final, journal, snap)
+    result.update(plan=str(plan_path), plot=str(plot), model=net.name, execution_log=str(log_path))
+    human = (
+        f"{net.name}: {len(parsed.commands)} commands planned for "
+        f"{plan.summary.fabrication_time_s:.0f} s, ran {final.state.value} in "
+        f"{result['fabrication_time_s']:.0f} s of machine time; peak predicted "
+        f"{result['predicted_peak_c']:.1f} °C, measured {result['measured_peak_c']:.1f} °C\n"
+        f"recording {rrd} (view: rerun {rrd}), plot {plot}, plan {plan_path}"
+    )
+    emit(result, as_json, human)
+    if final.state is not JobState.COMPLETED:
+        raise typer.Exit(1)

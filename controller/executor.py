@@ -1,0 +1,639 @@
+"""The job runner: stream a validated plan to the marker with the twin, camera, guard and journal.
+
+One loop on one thread, ticking at the twin's rate, does everything in a fixed order so there
+are no races to reason about: apply operator requests; top up the marker with blocks; take the
+marker's execution events (journal checkpoint, twin, log); take camera frames (registered onto
+the plan's grid, judged by the guard); advance the twin to now (judged by the guard); react to
+a trip. Every way out of the loop, normal or not, ends with the laser off.
+
+Exactly once. The journal records a command as *sent* before its block is handed to the
+marker, and as *done* when the marker reports it finished, so a command is never sent twice
+by construction (the journal refuses it). By default one block is in flight at a time, so
+that what the driver holds is on the wire at once. What may be in the firmware when the host
+dies is then the command sent but not done; GRBL executes what it has received when the host
+disappears (the driver bounds how much laser time that can be), so a resumed job waits out that
+work, asks the firmware where it stands (a pass ends at its segment's end, and begins with a
+travel to its start) and counts the command executed or sends it again accordingly; where the
+position cannot tell, it is counted executed (skipped rather than doubled).
+On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
+firmware, so the commands that had not started are known *not* executed and are sent again on
+resume, and the one cut short is recorded as partial (never repeated).
+
+Time. Execution times are machine seconds of the marker's clock (a :class:`SimClock` runs
+faster than real for simulated hardware); ``fab_time`` is the job's machine time, continued
+across resumes: a resumed run starts at the journal's last time plus the time spent stopped.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from laserfold.hw.interfaces import (
+    CameraError,
+    Frame,
+    Marker,
+    MarkerBlock,
+    MarkerError,
+    MarkerEventKind,
+    ThermalCamera,
+)
+from laserfold.hw.registration import Registration
+from laserfold.planner.planfile import DelayCommand, Plan, parse_plan
+from laserfold.planner.profiles import Machine
+
+from .guard import Guard, Trip
+from .jobs import Job, JobState
+from .journal import Journal
+from .twin import Twin
+
+log = logging.getLogger("laserfold.executor")
+
+#: extra wait for the firmware to finish what it held, beyond the planned time (s)
+DRAIN_MARGIN_S = 1.0
+#: the firmware stands at a pass's end or start when within this (mm; G-code has 3 decimals)
+POSITION_TOL_MM = 0.01
+
+
+class Control:
+    """Requests to a running job from other threads (RPC, signals), taken by its loop.
+
+    ``request`` never blocks and never touches the marker: the executor's own thread acts,
+    in order, so the laser is driven from one place only.
+    """
+
+    def __init__(self, on_beat: Callable[[], None] | None = None) -> None:
+        self._lock = threading.Lock()
+        self._requests: list[tuple[str, str]] = []
+        self._on_beat = on_beat
+        self._snapshot: dict[str, Any] = {}
+
+    def request(self, kind: str, reason: str) -> None:
+        if kind not in ("pause", "resume", "abort", "stop"):
+            raise ValueError(f"unknown request {kind!r}")
+        with self._lock:
+            self._requests.append((kind, reason))
+
+    def take(self) -> list[tuple[str, str]]:
+        with self._lock:
+            taken, self._requests = self._requests, []
+        return taken
+
+    def beat(self, snapshot: dict[str, Any]) -> None:
+        """The loop is alive; ``snapshot`` is what ``status`` shows about the job."""
+        with self._lock:
+            self._snapshot = snapshot
+        if self._on_beat is not None:
+            self._on_beat()
+
+    def snapshot(self) -> dict[str, Any]:
+        with self._lock:
+            return dict(self._snapshot)
+
+
+@dataclass
+class RunOptions:
+    #: recording path; a resumed run writes ``<stem>-run<N>.rrd`` beside it
+    rrd: Path | None = None
+    twin_hz: float = 10.0
+    #: blocks handed to the marker beyond the one executing. 0 (stop-and-wait) keeps what a
+    #: crash leaves uncertain to one block, which the firmware's position then settles; each
+    #: block boundary costs up to one status poll of idle time (cooling, never heating)
+    lookahead: int = 0
+    #: a guard pause ends the run (recorded interrupted, resumable) instead of waiting for an
+    #: operator's resume: a foreground run has no one to ask
+    pause_ends_run: bool = False
+    #: called with the snapshot after every tick (progress bars)
+    on_tick: Callable[[dict[str, Any]], None] | None = None
+    #: device factories; default: the machine profile's URLs
+    open_marker: Callable[[Machine], tuple[Marker, Callable[[], float]]] | None = None
+    open_camera: (
+        Callable[[Machine, Plan, Marker, Callable[[], float]], ThermalCamera | None] | None
+    ) = None
+    #: extra fields for the snapshot (the CLI shows the plan file)
+    label: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+class _Stopped(Exception):
+    """The loop ends: the job reached ``state`` for ``reason``."""
+
+    def __init__(self, state: JobState, reason: str) -> None:
+        super().__init__(reason)
+        self.state = state
+        self.reason = reason
+
+
+def execute_job(
+    journal: Journal, job_id: int, machine: Machine, control: Control, options: RunOptions
+) -> Job:
+    """Run (or resume) job ``job_id`` to an end state; returns the job as the journal has it."""
+    job = journal.job(job_id)
+    plan = parse_plan(journal.plan_text(job_id), job.name)
+    run = _Run(journal, job, plan, machine, control, options)
+    return run.execute()
+
+
+class _Run:
+    def __init__(
+        self,
+        journal: Journal,
+        job: Job,
+        plan: Plan,
+        machine: Machine,
+        control: Control,
+        options: RunOptions,
+    ) -> None:
+        self.journal, self.job, self.plan, self.machine = journal, job, plan, machine
+        self.control, self.options = control, options
+        self.commands = plan.commands
+        self.twin = Twin(plan)
+        self.guard = Guard(machine.t_limit_c, machine.guard)
+        self.registration = Registration(machine.camera.reference_mm, machine.camera.reference_px)
+        self.marker: Marker | None = None
+        self.camera: ThermalCamera | None = None
+        #: the machine clock (machine seconds); a SimClock runs time_scale times faster than real
+        self.clock: Callable[[], float] | None = None
+        self.time_scale = 1.0
+        self.t0 = 0.0
+        self.runlog: Any = None
+        self.run_number = journal.next_run(job.id)
+        self.fab_offset_s = 0.0
+        self.started: dict[int, float] = {}
+        self.in_flight: list[int] = []
+        self.next_index = 0
+        self.paused = False
+        self.measured_max: float | None = None
+        self.measured_peak = -math.inf
+        self.predicted_peak = -math.inf
+        self.current: int | None = None
+        self.frames = 0
+        self.note = ""
+        self.blocks: list[MarkerBlock] = []
+        #: commands known executed (the journal's count, kept here to spare a query per tick)
+        self.done = 0
+
+    # --- time ----------------------------------------------------------------------------
+    def fab_of(self, t: float) -> float:
+        """The job time of a machine-clock timestamp (marker events, camera frames)."""
+        return self.fab_offset_s + (t - self.t0)
+
+    def fab_now(self) -> float:
+        return self.fab_of(self.clock()) if self.clock is not None else self.fab_offset_s
+
+    def sleep(self, machine_s: float) -> None:
+        if machine_s > 0:
+            time.sleep(machine_s / self.time_scale)
+
+    # --- the run -------------------------------------------------------------------------
+    def execute(self) -> Job:
+        try:
+            uncertain = self._drain_wait()
+            self._open_devices()
+            self._reconcile(uncertain)
+            self._replay_history()
+            self._transition(JobState.RUNNING, self._start_reason() + self.note)
+            self._log_event(f"job {self.job.id}: {self._start_reason()}{self.note}")
+            self.guard.reset(self.fab_now())
+            self._cool_down("before the first command of this run")
+            self._loop()
+        except _Stopped as stop:
+            self._end(stop.state, stop.reason)
+        except (MarkerError, CameraError) as e:
+            self._laser_off()
+            self._fail_uncertain()
+            self._end(JobState.FAILED, str(e))
+        except BaseException as e:
+            self._laser_off()
+            self._fail_uncertain()
+            self._end(JobState.FAILED, f"internal error: {type(e).__name__}: {e}")
+            if not isinstance(e, Exception):
+                raise
+        return self.journal.job(self.job.id)
+
+    def _start_reason(self) -> str:
+        done = self.next_index
+        dry = " (dry run)" if self.job.dry_run else ""
+        if done == 0:
+            return f"started{dry}"
+        return f"resumed at command {done} of {len(self.commands)}{dry}"
+
+    def _drain_wait(self) -> list[int]:
+        """Commands sent but not done were in the firmware when the previous process died;
+        GRBL finishes what it received on its own. Wait out at least their planned time since
+        the last record before connecting (connecting resets the firmware). Returns them."""
+        records = self.journal.executed(self.job.id)
+        uncertain = [r.index for r in records if r.status == "sent"]
+        if uncertain:
+            last_wall = max(r.sent_s for r in records)
+            planned = sum(self.commands[i].duration_s for i in uncertain)
+            wait = planned + DRAIN_MARGIN_S - (time.time() - last_wall)
+            if wait > 0:
+                time.sleep(wait)
+        return uncertain
+
+    def _reconcile(self, uncertain: list[int]) -> None:
+        """Decide which uncertain commands the firmware executed, from where it now stands.
+
+        Every pass ends at its segment's end and starts with a travel to its start, so the
+        firmware's position says how far it got: after a whole prefix of the uncertain
+        commands, or after the travel of the next one (whose lit part then never ran). When
+        the position fits several prefixes (the same pass repeated ends at the same point),
+        the longest is taken: a command may then be skipped, never executed twice.
+        """
+        if not uncertain:
+            return
+        assert self.marker is not None
+        status = self.marker.status()
+        done_before = [r.index for r in self.journal.executed(self.job.id) if r.status != "sent"]
+        here = None if status is None else status.position_mm[:2]
+        executed = _executed_prefix(self.commands, done_before, uncertain, here)
+        self.journal.assume_executed(self.job.id, uncertain[:executed])
+        self.journal.unsend(self.job.id, uncertain[executed:])
+        where = "unknown" if here is None else f"({here[0]:.3f}, {here[1]:.3f}) mm"
+        self.note = (
+            f"; of {len(uncertain)} command(s) in flight at the stop, {executed} executed "
+            f"(firmware at {where})"
+        )
+        log.warning("job %d%s", self.job.id, self.note)
+
+    def _replay_history(self) -> None:
+        """Rebuild the twin from what the journal says was executed, at its machine times,
+        then let it cool for the time the job was stopped; the job's time continues there."""
+        records = self.journal.executed(self.job.id)
+        if not records:
+            return
+        t_end = 0.0
+        for r in records:
+            cmd = self.commands[r.index]
+            start = r.started_fab_s if r.started_fab_s is not None else t_end
+            finish = r.finished_fab_s if r.finished_fab_s is not None else start + cmd.duration_s
+            self.twin.execute(cmd, start, finish)
+            t_end = max(t_end, finish, self.twin.t_s)
+        self.next_index = 1 + max(r.index for r in records)
+        self.done = len(records)
+        stopped_wall = max(time.time() - max(r.sent_s for r in records), 0.0)
+        self.fab_offset_s = t_end + stopped_wall * self.time_scale
+        self.twin.cool_to(self.fab_offset_s)
+
+    def _open_devices(self) -> None:
+        opener = self.options.open_marker or _default_marker
+        self.marker, self.clock = opener(self.machine)
+        self.time_scale = float(getattr(self.clock, "time_scale", 1.0))
+        self.t0 = self.clock()
+        # a resumed job may find the alarm lock our own reset left (ALARM:3); every pass
+        # starts with an absolute move, so the lost position does not matter to a galvo
+        self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
+        camera_opener = self.options.open_camera or _default_camera
+        self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
+        if self.camera is not None:
+            self.camera.open()
+        if self.options.rrd is not None:
+            self._open_runlog(self.options.rrd)
+
+    def _open_runlog(self, path: Path) -> None:
+        from .runlog import RunLog
+
+        if self.run_number > 0:
+            path = path.with_name(f"{path.stem}-run{self.run_number}{path.suffix}")
+        self.runlog = RunLog(
+            path,
+            job_id=f"{self.job.id}-{self.run_number}",
+            plan=self.plan,
+            dry_run=self.job.dry_run,
+        )
+        self.journal.set_rrd(self.job.id, str(path))
+
+    # --- the loop ------------------------------------------------------------------------
+    def _loop(self) -> None:
+        """Marker events are handled the moment they arrive (a finished block is replaced at
+        once, so the firmware idles as little as possible); camera, twin, guard and progress
+        run at the twin's rate in wall time."""
+        assert self.marker is not None
+        self.blocks = self._blocks()
+        period = 1.0 / self.options.twin_hz
+        next_tick = time.monotonic()
+        while self.next_index < len(self.commands) or self.in_flight:
+            self._requests()
+            self._top_up()
+            wait = max(next_tick - time.monotonic(), 0.0)
+            self._marker_events(self.marker.events(timeout_s=wait))
+            if time.monotonic() >= next_tick:
+                next_tick = max(next_tick + period, time.monotonic())
+                self._camera_frames()
+                self._twin_tick()
+                trip = self.guard.trip
+                if trip is not None and not self.paused:
+                    self._react(trip)
+                self._beat()
+        self._end(
+            JobState.COMPLETED,
+            "all commands executed" + (" (dry run)" if self.job.dry_run else ""),
+        )
+
+    def _blocks(self) -> list[MarkerBlock]:
+        """One block per command, scaled for *this* machine's power (``$30``)."""
+        from .plan_gcode import block_for_command
+
+        return [block_for_command(c, self.machine, dry_run=self.job.dry_run) for c in self.commands]
+
+    def _top_up(self) -> None:
+        assert self.marker is not None
+        if self.paused:
+            return
+        blocks = self.blocks
+        while self.next_index < len(blocks) and len(self.in_flight) <= self.options.lookahead:
+            index = self.next_index
+            self.journal.mark_sent(self.job.id, index, self.run_number)
+            self.marker.submit(blocks[index])
+            self.in_flight.append(index)
+            self.next_index += 1
+
+    def _marker_events(self, events: list) -> None:
+        for ev in events:
+            t = self.fab_of(ev.time_s)
+            if ev.kind is MarkerEventKind.FAULT:
+                raise MarkerError(f"marker fault: {ev.detail}")
+            if ev.tag is None or ev.tag not in self.in_flight:
+                if ev.kind in (MarkerEventKind.HOLD, MarkerEventKind.RESUMED):
+                    self._log_event(f"{ev.kind.value} {ev.detail}".strip(), "WARN")
+                continue
+            cmd = self.commands[ev.tag]
+            if ev.kind is MarkerEventKind.STARTED:
+                self.started[ev.tag] = t
+                self.current = ev.tag
+                self._set_time(t, ev.tag)
+                self._log_event(f"start {_describe(cmd)}")
+            elif ev.kind is MarkerEventKind.FINISHED:
+                start = self.started.pop(ev.tag, t)
+                self.twin.execute(cmd, start, t)
+                self.journal.mark_done(self.job.id, ev.tag, start, t)
+                self.in_flight.remove(ev.tag)
+                self.done += 1
+                self._top_up()
+                self._set_time(t, ev.tag)
+                if not isinstance(cmd, DelayCommand) and self.runlog is not None:
+                    self.runlog.laser_path(np.asarray(cmd.segment), cmd.power_w)
+                self._log_event(f"end {_describe(cmd)}")
+
+    def _camera_frames(self) -> None:
+        if self.camera is None:
+            return
+        while True:
+            frame = self.camera.read(timeout_s=0.0)
+            if frame is None:
+                break
+            self._frame(frame)
+        if not self.paused:
+            self.guard.camera_alive(self.fab_now())
+
+    def _frame(self, frame: Frame) -> None:
+        spec = self.plan.thermal
+        grid, mask = self.registration.sample_to_grid(
+            frame, spec.origin_mm, spec.cell_mm, spec.shape
+        )
+        on_sheet = mask & self.twin.sheet_mask
+        measured = float(np.max(grid[on_sheet])) if on_sheet.any() else None
+        # saturated pixels are invalid but certainly hot: at least the saturation level
+        if np.any(frame.celsius >= self.machine.camera.saturation_c):
+            measured = max(measured or -math.inf, self.machine.camera.saturation_c)
+        t = self.fab_of(frame.timestamp_s)
+        self.frames += 1
+        self.measured_max = measured
+        if measured is not None:
+            self.measured_peak = max(self.measured_peak, measured)
+        predicted = self.twin.max_c_at(t)
+        self.guard.frame(measured, predicted, t)
+        if self.runlog is not None:
+            self._set_time(t)
+            self.runlog.measured(
+                np.where(on_sheet, grid, np.nan), measured if measured is not None else math.nan
+            )
+            self.runlog.camera_frame(np.where(frame.valid, frame.celsius, np.nan))
+
+    def _twin_tick(self) -> None:
+        t = self.fab_now()
+        field_now = self.twin.field_at(t)
+        predicted = float(np.max(field_now[self.twin.sheet_mask]))
+        self.predicted_peak = max(self.predicted_peak, predicted)
+        self.guard.predicted(predicted, t)
+        if self.runlog is not None:
+            self._set_time(t)
+            self.runlog.predicted(np.where(self.twin.sheet_mask, field_now, np.nan), predicted)
+
+    # --- reactions -----------------------------------------------------------------------
+    def _react(self, trip: Trip) -> None:
+        """The guard tripped: hold (laser off) at once, then pause or abort."""
+        self._hold()
+        self._log_event(f"hold: guard: {trip.reason}", "ERROR")
+        if trip.action == "abort":
+            raise _Stopped(JobState.ABORTED, f"guard: {trip.reason}")
+        self._pause(f"guard: {trip.reason}")
+        if self.options.pause_ends_run:
+            raise _Stopped(JobState.INTERRUPTED, f"guard: {trip.reason}")
+
+    def _requests(self) -> None:
+        for kind, reason in self.control.take():
+            if kind == "pause" and not self.paused:
+                self._hold()
+                self._log_event(f"hold: {reason}", "WARN")
+                self._pause(reason)
+            elif kind == "resume" and self.paused:
+                self._resume(reason)
+            elif kind == "abort":
+                raise _Stopped(JobState.ABORTED, reason)
+            elif kind == "stop":
+                raise _Stopped(JobState.INTERRUPTED, reason)
+
+    def _pause(self, reason: str) -> None:
+        self.paused = True
+        self._transition(JobState.PAUSED, reason)
+
+    def _resume(self, reason: str) -> None:
+        """Cool down as the twin says, then release the hold."""
+        assert self.marker is not None
+        self._cool_down("after the pause")
+        self.guard.reset(self.fab_now())
+        self.marker.resume()
+        self.paused = False
+        self._transition(JobState.RUNNING, reason)
+        self._log_event(f"resume: {reason}")
+
+    def _cool_down(self, why: str) -> None:
+        """Wait (laser off, requests honoured) until the twin allows the next command."""
+        if self.next_index >= len(self.commands):
+            return
+        nxt = self.commands[self.next_index]
+        wait = self.twin.wait_before(nxt, self.fab_now())
+        if wait <= 0:
+            return
+        self._log_event(
+            f"cool-down {wait:.1f} s {why} (twin: {self.twin.max_c_at(self.fab_now()):.1f} °C)"
+        )
+        end = self.fab_now() + wait
+        while self.fab_now() < end:
+            for kind, reason in self.control.take():
+                if kind in ("abort", "stop"):
+                    raise _Stopped(
+                        JobState.ABORTED if kind == "abort" else JobState.INTERRUPTED, reason
+                    )
+            self._twin_tick()
+            self._beat()
+            self.sleep(min(self.time_scale / self.options.twin_hz, end - self.fab_now()))
+
+    def _hold(self) -> None:
+        """Feed hold: under M4 the beam goes out as motion stops. A marker that already
+        faulted has reset itself (laser off), so there is nothing left to hold."""
+        if self.marker is not None:
+            try:
+                self.marker.hold()
+            except MarkerError:
+                pass
+
+    def _laser_off(self) -> None:
+        """The one path to a safe state: reset the firmware (laser off), then let go of it."""
+        if self.marker is not None:
+            try:
+                self.marker.emergency_stop()
+            except MarkerError:
+                log.exception("job %d: emergency stop failed", self.job.id)
+            finally:
+                self.marker.shutdown()
+
+    def _settle_stopped(self) -> str:
+        """After a reset we caused: unstarted commands were not executed, the started one
+        is partial (counted, never repeated). Returns a note for the reason."""
+        not_started = [i for i in self.in_flight if i not in self.started]
+        partial = [i for i in self.in_flight if i in self.started]
+        self.journal.unsend(self.job.id, not_started)
+        self.journal.assume_executed(self.job.id, partial)
+        self.in_flight = []
+        return f"; command {partial[0]} cut short" if partial else ""
+
+    def _fail_uncertain(self) -> None:
+        """A fault: what the firmware did with the commands in flight is unknown; they stay
+        recorded as sent (uncertain) and a failed job is never resumed."""
+        self.in_flight = []
+
+    def _end(self, state: JobState, reason: str) -> None:
+        if state in (JobState.INTERRUPTED, JobState.ABORTED):
+            self._hold()
+            self._laser_off()
+            reason += self._settle_stopped()
+        elif state is JobState.COMPLETED:
+            if self.marker is not None:
+                self.marker.shutdown()
+        if self.camera is not None:
+            self.camera.close()
+        job = self.journal.job(self.job.id)
+        if not job.state.finished and job.state is not state:
+            self._transition(state, reason)
+        self._log_event(
+            f"job {state.value}: {reason}", "INFO" if state is JobState.COMPLETED else "ERROR"
+        )
+        if self.runlog is not None:
+            self.runlog.close(state, reason)
+        self._beat()
+
+    # --- bookkeeping ---------------------------------------------------------------------
+    def _transition(self, state: JobState, reason: str) -> None:
+        self.job = self.journal.set_state(self.job.id, state, reason)
+
+    def _set_time(self, t: float, command: int | None = None) -> None:
+        if self.runlog is not None:
+            self.runlog.set_time(max(t, 0.0), command)
+
+    def _log_event(self, text: str, level: str = "INFO") -> None:
+        if self.runlog is not None:
+            self.runlog.event(text, level)
+
+    def _beat(self) -> None:
+        snap = {
+            "job": self.job.id,
+            "state": self.job.state.value,
+            "command": self.current,
+            "done": self.done,
+            "commands": len(self.commands),
+            "fab_time_s": self.fab_now(),
+            "planned_s": self.plan.summary.fabrication_time_s,
+            "predicted_max_c": self.twin.max_c_at(self.fab_now()),
+            "measured_max_c": self.measured_max,
+            "predicted_peak_c": self.predicted_peak if math.isfinite(self.predicted_peak) else None,
+            "measured_peak_c": self.measured_peak if math.isfinite(self.measured_peak) else None,
+        }
+        self.control.beat(snap)
+        if self.options.on_tick is not None:
+            self.options.on_tick(snap)
+
+
+def _executed_prefix(
+    commands: list[Any], done: list[int], uncertain: list[int], here: tuple[float, ...] | None
+) -> int:
+    """How many of ``uncertain`` the firmware executed, given it stands at ``here`` (see
+    :meth:`_Run._reconcile`); all of them when the position is unknown."""
+    if here is None:
+        return len(uncertain)
+
+    def at(point: Any) -> bool:
+        return point is not None and math.dist(point, here) <= POSITION_TOL_MM
+
+    passes_done = [i for i in done if commands[i].op != "delay"]
+    position = commands[passes_done[-1]].segment[1] if passes_done else None
+    fits = [0] if at(position) or position is None and not passes_done else []
+    for j, index in enumerate(uncertain):
+        cmd = commands[index]
+        if cmd.op == "delay":
+            # a dwell does not move: its prefix ends where the previous one did
+            if fits and fits[-1] == j:
+                fits.append(j + 1)
+            continue
+        if at(cmd.segment[0]):
+            fits.append(j)  # travelled to the start; the lit pass never ran
+        position = cmd.segment[1]
+        if at(position):
+            fits.append(j + 1)
+    return max(fits) if fits else len(uncertain)
+
+
+def _describe(cmd: Any) -> str:
+    if cmd.op == "delay":
+        return f"#{cmd.index} delay {cmd.seconds:.2f} s"
+    what = f"crease {cmd.crease}" if cmd.op == "fold" else f"cut {cmd.cut}"
+    return f"#{cmd.index} {cmd.op} {what} {cmd.power_w:g} W"
+
+
+def _default_marker(machine: Machine) -> tuple[Marker, Callable[[], float]]:
+    from .marker_urls import open_marker
+
+    return open_marker(machine.marker.url, machine)
+
+
+def _default_camera(
+    machine: Machine, plan: Plan, marker: Marker, clock: Callable[[], float]
+) -> ThermalCamera | None:
+    """The machine profile's camera; a simulated one watches a world over the plan's sheet,
+    heated by what the simulated marker executes, stamped with the marker's clock."""
+    from .camera_urls import open_camera
+
+    spec = plan.thermal
+    size = (spec.shape[1] * spec.cell_mm, spec.shape[0] * spec.cell_mm)
+    camera = open_camera(
+        machine.camera.url,
+        machine,
+        clock=clock,
+        material=plan.material,
+        sheet_mm=(spec.origin_mm, size),
+    )
+    world = getattr(camera, "world", None)
+    device = getattr(marker, "device", None)
+    if world is not None and device is not None:
+        device.add_listener(world.on_record)
+    return camera

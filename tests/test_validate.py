@@ -72,8 +72,11 @@ def test_this_machine_limits_apply_not_the_plans() -> None:
     small = MACHINE.model_copy(update={"max_power_w": 10.0})
     with pytest.raises(InputError, match="power-limit"):
         validate_plan_text(GOOD_TEXT, "plan.json", small)
-    cold = MACHINE.model_copy(update={"t_upper_c": 100.0})
-    with pytest.raises(InputError, match="t_upper_c = 120.0 °C, above this machine's 100.0 °C"):
+    planned = GOOD_PLAN.machine.t_upper_c
+    cold = MACHINE.model_copy(update={"t_upper_c": planned - 10.0})
+    with pytest.raises(
+        InputError, match=f"t_upper_c = {planned} °C, above this machine's {planned - 10.0} °C"
+    ):
         validate_plan_text(GOOD_TEXT, "plan.json", cold)
 
 

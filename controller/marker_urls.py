@@ -42,23 +42,22 @@ class OpenedMarker(NamedTuple):
 class SimulatedGrblMarker(GrblMarker):
     """The driver bound to the in-process device it talks to; shutdown stops both."""
 
-    def __init__(self, device: GrblDevice, **kwargs: object) -> None:
-        super().__init__(device.port, clock=device.clock, **kwargs)  # type: ignore[arg-type]
+    def __init__(self, device: GrblDevice, machine: Machine) -> None:
+        profile = machine.marker
+        super().__init__(
+            device.port,
+            clock=device.clock,
+            baud=device.options.baud,
+            status_hz=profile.status_hz,
+            max_queued_laser_s=profile.max_queued_laser_s,
+            expect_settings={30: machine.spindle_max_s},
+        )
         self.device = device
 
     def shutdown(self) -> None:
         super().shutdown()
         # queued motion (after a drop or a stall) runs out first, as it would on hardware
         self.device.close(drain_timeout_s=10.0)
-
-
-def _driver_options(machine: Machine) -> dict[str, object]:
-    profile = machine.marker
-    return {
-        "status_hz": profile.status_hz,
-        "max_queued_laser_s": profile.max_queued_laser_s,
-        "expect_settings": {30: machine.spindle_max_s},
-    }
 
 
 def check_marker_url(url: str) -> None:
@@ -102,9 +101,15 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
             rapid_mm_s=machine.travel_speed_mm_s,
         )
         device.start()
-        marker = SimulatedGrblMarker(device, baud=options.baud, **_driver_options(machine))
-        return OpenedMarker(marker, device.clock)
+        return OpenedMarker(SimulatedGrblMarker(device, machine), device.clock)
+    clock = clock or time.monotonic
+    profile = machine.marker
     driver = GrblMarker(
-        url, clock=clock or time.monotonic, baud=machine.marker.baud, **_driver_options(machine)
-    )  # type: ignore[arg-type]
-    return OpenedMarker(driver, clock or time.monotonic)
+        url,
+        clock=clock,
+        baud=profile.baud,
+        status_hz=profile.status_hz,
+        max_queued_laser_s=profile.max_queued_laser_s,
+        expect_settings={30: machine.spindle_max_s},
+    )
+    return OpenedMarker(driver, clock)

@@ -461,12 +461,14 @@ class GrblMarker(Marker):
             raise MarkerError(f"marker {self.url}: {e}", self._traffic) from None
 
     def _work_position(self, report: StatusReport) -> tuple[float, float, float]:
+        """Work coordinates (what the G-code says): WPos, or MPos less the last WCO seen."""
         if report.wco is not None:
-            self._wco = (report.wco + (0.0,))[:3]
+            self._wco = (report.wco[0], report.wco[1], report.wco[2])
         if report.wpos is not None:
-            return report.wpos[:3]  # type: ignore[return-value]
+            return (report.wpos[0], report.wpos[1], report.wpos[2])
         assert report.mpos is not None
-        return tuple(m - w for m, w in zip(report.mpos[:3], self._wco, strict=True))  # type: ignore[return-value]
+        m, w = report.mpos, self._wco
+        return (m[0] - w[0], m[1] - w[1], m[2] - w[2])
 
     # --- the streaming thread ---------------------------------------------------------------
     def _run(self) -> None:

@@ -75,7 +75,8 @@ class _Block:
         if offset_s >= self.duration_s * (1.0 - 1e-12):
             return self.end
         f = 1.0 if self.duration_s <= 0 else min(max(offset_s / self.duration_s, 0.0), 1.0)
-        return tuple(a + (b - a) * f for a, b in zip(self.start, self.end, strict=True))  # type: ignore[return-value]
+        (x0, y0, z0), (x1, y1, z1) = self.start, self.end
+        return (x0 + (x1 - x0) * f, y0 + (y1 - y0) * f, z0 + (z1 - z0) * f)
 
 
 @dataclass
@@ -299,7 +300,9 @@ class GrblDevice:
                 # bytes whose last bit has arrived by now; wait for at least one
                 due = int((time.monotonic() - first) / self._byte_real_s)
                 if due <= done:
-                    time.sleep(max((done + 1) * self._byte_real_s - (time.monotonic() - first), 0.0))
+                    time.sleep(
+                        max((done + 1) * self._byte_real_s - (time.monotonic() - first), 0.0)
+                    )
                     continue
                 due = min(due, len(data))
                 self._receive(data[done:due], first + done * self._byte_real_s)

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import shapely
 import trimesh
+from numpy.typing import ArrayLike
 
 from .errors import InputError
 
@@ -39,9 +40,7 @@ class ModelInfo:
     faces: int
 
 
-def _mesh(
-    vertices: list[list[float]] | np.ndarray, faces: list[list[int]] | np.ndarray
-) -> trimesh.Trimesh:
+def _mesh(vertices: ArrayLike, faces: ArrayLike) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(vertices, float), np.asarray(faces, np.int64), process=False)
 
 
@@ -74,7 +73,13 @@ def tetrahedron(edge_mm: float = 30.0) -> trimesh.Trimesh:
 def pyramid(base_mm: float = 30.0, height_mm: float = 15.0) -> trimesh.Trimesh:
     """Square pyramid, base included."""
     b = base_mm
-    vertices = [[0, 0, 0], [b, 0, 0], [b, b, 0], [0, b, 0], [b / 2, b / 2, height_mm]]
+    vertices = [
+        [0.0, 0.0, 0.0],
+        [b, 0.0, 0.0],
+        [b, b, 0.0],
+        [0.0, b, 0.0],
+        [b / 2, b / 2, height_mm],
+    ]
     faces = [[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]]
     return _mesh(vertices, faces)
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -127,7 +128,6 @@ class Unfolder:
         for i, h in enumerate(self.hinges):
             self.adjacent[h.a].append(i)
             self.adjacent[h.b].append(i)
-        self.tried: list[str] = []
 
     # --- planar faces and hinges ------------------------------------------------------------
     def _planar_face(self, triangles: np.ndarray) -> _PlanarFace:
@@ -348,10 +348,10 @@ class Unfolder:
         roots = self.root_candidates()
         for root in roots:
             for tree in (self.bfs_tree, self.longest_tree):
-                lay = self.layout(root, tree(root))
-                if best is not None and self.rank(lay)[:2] > best[0][:2]:
+                first = self.layout(root, tree(root))
+                if best is not None and self.rank(first)[:2] > best[0][:2]:
                     continue  # already worse in negative creases or depth: not worth repairing
-                lay = self.repair(root, lay)
+                lay = self.repair(root, first)
                 if lay is None:
                     continue
                 key = self.rank(lay)
@@ -423,7 +423,7 @@ class Unfolder:
             parent = int(lay.parent[g])
             faces.append(Face(id=new_id[g], polygon=[tuple(p) for p in polygon.tolist()],
                               parent=None if parent < 0 else new_id[parent]))  # fmt: skip
-        creases = []
+        creases: list[Crease] = []
         for g in lay.order[1:]:
             h = self.hinges[int(lay.hinge[g])]
             f = int(lay.parent[g])
@@ -441,7 +441,9 @@ class Unfolder:
         )
         return Net(name=self.name, faces=faces, creases=creases, cuts=cuts, mesh=mesh)
 
-    def _cuts(self, lay: _Layout, place, new_id: dict[int, int]) -> list[Cut]:
+    def _cuts(
+        self, lay: _Layout, place: Callable[[np.ndarray], np.ndarray], new_id: dict[int, int]
+    ) -> list[Cut]:
         """Every polygon edge that is not a crease, collinear runs merged, shared ones once."""
         crease_edges: list[set[tuple[int, int]]] = [set() for _ in self.faces]
         for g, h in enumerate(lay.hinge):

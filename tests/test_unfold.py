@@ -6,6 +6,8 @@ import math
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
 
@@ -150,3 +152,48 @@ def test_unfold_is_deterministic(nets):
     again = net_for("cross", Machine())
     assert isinstance(again, Net)
     assert again.model_dump() == nets["cross"].model_dump()
+
+
+@pytest.mark.parametrize("ext", ["stl", "obj", "ply", "off", "glb"])
+def test_mesh_files_in_every_format_unfold_like_the_model(tmp_path, ext):
+    _, pyramid = load_mesh("pyramid")
+    path = tmp_path / f"pyramid.{ext}"
+    pyramid.export(path)
+    name, mesh = load_mesh(str(path))
+    assert name == "pyramid" and len(mesh.faces) == 6 and mesh.volume == pytest.approx(4500.0)
+    net = unfold(mesh, name, Machine())
+    assert len(net.faces) == 5 and all(c.target_angle > 0 for c in net.creases)
+
+
+def test_an_inside_out_closed_mesh_is_turned_outward(tmp_path):
+    _, cube = load_mesh("closed-cube")
+    inverted = cube.copy()
+    inverted.invert()
+    path = tmp_path / "inside_out.stl"
+    inverted.export(path)
+    _, mesh = load_mesh(str(path))
+    assert mesh.volume > 0
+    net = unfold(mesh, "inside_out", Machine())
+    assert all(c.target_angle == pytest.approx(math.pi / 2) for c in net.creases)
+
+
+@settings(max_examples=30)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 20), st.integers(0, 20), st.integers(1, 6), st.integers(1, 6)),
+        min_size=2,
+        max_size=12,
+    )
+)
+def test_overlap_pairs_match_brute_force_on_random_rectangles(rects):
+    polys = np.array([shapely.box(x, y, x + w, y + h) for x, y, w, h in rects], dtype=object)
+    i, j, area = overlapping_pairs(polys)
+    found = {(int(a), int(b)): float(s) for a, b, s in zip(i, j, area, strict=True)}
+    expected = {}
+    for a in range(len(polys)):
+        for b in range(a + 1, len(polys)):
+            inter = polys[a].intersection(polys[b]).area
+            if inter > 0:
+                expected[a, b] = inter
+    assert found.keys() == expected.keys()  # rectangles that only touch are never listed
+    assert all(found[k] == pytest.approx(v) for k, v in expected.items())

@@ -252,3 +252,58 @@ def test_cutting_out_a_net_isolates_the_part_from_the_scrap() -> None:
     )
     assert np.min(heated[inside] - cold[inside]) > 0.05  # the heat spread over the whole part
     assert np.max(np.abs(heated[scrap] - cold[scrap])) < 1e-3  # and none of it left the part
+
+
+def test_the_world_agrees_with_the_planners_model_on_a_job() -> None:
+    """Same physics, finer grid: on the open cube's cuts and folds at their planned times the
+    world's sheet maximum follows the planner's model within a few percent of the rise."""
+    from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand
+    from laserfold.planner.profiles import Machine
+    from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
+    from laserfold.planner.unfold import net_for
+
+    material = Material(cut_passes=3)
+    net = net_for("open-cube", Machine())
+    commands: list[CutCommand | FoldCommand | DelayCommand] = []
+    t = 0.0
+
+    def add(make: type, duration: float, **fields: object) -> None:
+        nonlocal t
+        commands.append(
+            make(index=len(commands), start_s=t, duration_s=duration, predicted_max_c=0.0, **fields)
+        )
+        t += duration
+
+    for crease in net.creases:
+        for _ in range(4):
+            seg = crease.segment
+            add(FoldCommand, float(np.hypot(*np.subtract(*seg))) / 30.0, crease=crease.id,
+                segment=seg, power_w=2.0, speed_mm_s=30.0, angle_delta=0.01)  # fmt: skip
+            add(DelayCommand, 0.5, seconds=0.5)
+    for cut in net.cuts:
+        for _ in range(material.cut_passes):
+            add(CutCommand, float(np.hypot(*np.subtract(*cut.segment))) / 100.0, cut=cut.id,
+                segment=cut.segment, power_w=20.0, speed_mm_s=100.0)  # fmt: skip
+        add(DelayCommand, 0.3, seconds=0.3)
+
+    grid = ThermalGrid.for_net(net)
+    model = ThermalModel(grid, material, cuts={c.id: c.segment for c in net.cuts})
+    history = simulate_commands(model, commands)
+    ny, nx = grid.shape
+    world = SimWorld(grid.origin_mm, (nx * grid.cell_mm, ny * grid.cell_mm), material)
+    for c in commands:
+        if not isinstance(c, DelayCommand):
+            (x0, y0), (x1, y1) = c.segment
+            world.on_record(
+                MotionSegment(c.start_s, c.start_s + c.duration_s, x0, y0, x1, y1, c.power_w, 0)
+            )
+    ends = [c.start_s + c.duration_s for c in commands]
+    measured = np.array([world.field_at(e).max() for e in ends])
+    predicted = np.asarray(history.command_end_c)
+    assert grid.cell_mm > 1.2  # the world (1 mm) is the finer of the two
+    assert predicted.max() > 60.0  # a job that heats the sheet
+    relative = (measured - predicted) / (predicted - material.ambient_c)
+    assert abs(float(np.mean(measured - predicted))) < 1.0
+    # within a few percent of the rise: the cut peaks (150+ °C) depend most on resolution
+    assert float(np.sqrt(np.mean(relative**2))) < 0.05
+    assert len(world.cuts_through()) == len(net.cuts)

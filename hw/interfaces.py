@@ -113,7 +113,8 @@ class Marker(ABC):
 # --- thermal camera ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Frame:
-    #: host monotonic time of capture (s)
+    #: time of capture (s) on the clock the camera was given: host monotonic by default, the
+    #: simulated marker's machine clock in simulation (so frames and marker events share one time)
     timestamp_s: float
     #: (h, w) float32 temperatures (°C)
     celsius: np.ndarray

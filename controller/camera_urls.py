@@ -1,10 +1,10 @@
 """Choosing the thermal camera by URL (DESIGN.md), and the objects a profile implies.
 
 - ``sim://?…`` the simulated camera looking at a simulated world; options in the query:
-  camera ``noise`` (°C), ``psf`` (px), ``seed``, ``max_wall_hz`` (0: no cap), faults
-  ``drop_every``, ``stop_after``, ``freeze_at``, ``freeze_frames``; world (only when the world
-  is built here) ``absorptivity_scale``, ``convection_scale``, ``conductivity_scale``,
-  ``cell_mm``.
+  camera ``noise`` (°C), ``psf`` (px), ``seed``, ``max_wall_hz`` (0: no cap), ``latency``
+  (s from capture to delivery); faults ``drop_every``, ``stop_after``, ``freeze_at``,
+  ``freeze_frames``; world (only when the world is built here) ``absorptivity_scale``,
+  ``convection_scale``, ``conductivity_scale``, ``cell_mm``.
 - ``v4l2:/dev/videoN`` or an OpenCV index (``0``) a radiometric camera through OpenCV's V4L2.
 - ``replay:FILE`` recorded frames (a PNG directory, ``.mkv`` or ``.npy``).
 - ``none`` no camera (the job runs on the model alone).
@@ -42,6 +42,7 @@ _CAMERA_OPTIONS: dict[str, type] = {
     "stop_after": int,
     "freeze_at": int,
     "freeze_frames": int,
+    "latency": float,
 }
 _WORLD_OPTIONS: dict[str, type] = {
     "absorptivity_scale": float,
@@ -183,6 +184,7 @@ def _sim_camera(
             seed=options.get("seed", 0),
             max_wall_hz=wall if wall > 0 else None,
             decoder=decoder_for(machine.camera),
+            latency_s=options.get("latency", 0.0),
         )
     except ValueError as e:
         raise InputError(f"camera URL {url!r}: {e}") from None

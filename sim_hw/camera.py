@@ -74,6 +74,8 @@ class SimThermalCamera(ThermalCamera):
         sheet of the world's emissivity reflecting the room at ambient, and the decoder's
         emissivity setting (the profile's) decides how true the reading is, as at a real
         machine; a Lepton in radiometric mode is taken as set to the right emissivity.
+    latency_s : machine seconds from capture to delivery (a Lepton pipeline takes a few
+        frames); frames keep their capture time, so a guard sees how late they come
     """
 
     def __init__(
@@ -88,11 +90,14 @@ class SimThermalCamera(ThermalCamera):
         seed: int = 0,
         max_wall_hz: float | None = 30.0,
         decoder: RawDecoder | None = None,
+        latency_s: float = 0.0,
     ) -> None:
         if not (noise_c >= 0 and math.isfinite(noise_c)):
             raise ValueError(f"noise_c must be a non-negative number, got {noise_c}")
         if not (psf_px >= 0 and math.isfinite(psf_px)):
             raise ValueError(f"psf_px must be a non-negative number, got {psf_px}")
+        if not (latency_s >= 0 and math.isfinite(latency_s)):
+            raise ValueError(f"latency_s must be a non-negative number, got {latency_s}")
         if max_wall_hz is not None and not (max_wall_hz > 0 and math.isfinite(max_wall_hz)):
             raise ValueError(f"max_wall_hz must be positive, got {max_wall_hz}")
         self.world = world
@@ -104,6 +109,7 @@ class SimThermalCamera(ThermalCamera):
         self.faults = faults or SimCameraFaults()
         self.seed = seed
         self.max_wall_hz = max_wall_hz
+        self.latency_s = latency_s
         self.width, self.height = profile.resolution_px
         self.registration = Registration(profile.reference_mm, profile.reference_px)
         self.decoder = decoder or RawDecoder("centikelvin", saturation_c=profile.saturation_c)
@@ -141,10 +147,10 @@ class SimThermalCamera(ThermalCamera):
             if stop_after is not None and self._delivered >= stop_after:
                 time.sleep(max(0.0, deadline - time.monotonic()))
                 return None
-            if not self._pacer.wait_until(self._due, deadline - time.monotonic()):
+            if not self._pacer.wait_until(self._due + self.latency_s, deadline - time.monotonic()):
                 return None
             period = self._period()
-            behind = self.clock() - self._due
+            behind = self.clock() - self.latency_s - self._due
             if behind > period:
                 missed = math.floor(behind / period)
                 self._index += missed

@@ -216,3 +216,19 @@ def test_flir_raw_camera_saturates_at_its_reading() -> None:
     celsius, valid = camera.render(2.0)
     assert (~valid).any() and np.all(celsius[~valid] >= 150.0)
     assert np.all(celsius[~valid] < 150.1) and np.all(celsius[valid] < 150.0)
+
+
+def test_latency_delays_delivery_not_the_capture_time() -> None:
+    clock = ManualClock(0.0)
+    camera = open_camera("sim://?latency=0.3", Machine(), world=heated_world(), clock=clock)
+    assert isinstance(camera, SimThermalCamera)
+    camera.open()
+    clock.t = 0.2
+    assert camera.read(0.0) is None  # frame 0 was captured at 0 but is still in the pipeline
+    clock.t = 0.31
+    frame = camera.read(0.0)
+    assert frame is not None and frame.index == 0 and frame.timestamp_s == 0.0
+    clock.t = 0.3 + 1 / 8.7 + 1e-6
+    frame = camera.read(0.0)
+    assert frame is not None and frame.index == 1
+    assert frame.timestamp_s == pytest.approx(1 / 8.7)

@@ -202,6 +202,8 @@ class SimWorld:
     ) -> None:
         if not (cell_mm > 0 and math.isfinite(cell_mm)):
             raise ValueError(f"cell_mm must be positive, got {cell_mm}")
+        if not (0 < cut_power_fraction <= 1):
+            raise ValueError(f"cut_power_fraction must be in (0, 1], got {cut_power_fraction}")
         self.perturbation = perturb or Perturbation()
         self.material = self.perturbation.apply(material)
         self.grid = ThermalGrid.for_rect(
@@ -287,8 +289,11 @@ class SimWorld:
             self._pending.extend(arrived)
             self._pending = deque(sorted(self._pending, key=lambda r: r.t0))
         while self._pending and self._pending[0].t0 < t:
-            record = self._pending.popleft()
+            record = self._pending[0]
             start = record.t0 if self._time is None else max(record.t0, self._time)
+            if start >= t:
+                break  # a late record, and the world is already at or past t
+            self._pending.popleft()
             if self._time is not None and record.t0 < self._time - _LATE_S:
                 self.late_records += 1
             end = start + (record.t1 - record.t0)

@@ -307,3 +307,16 @@ def test_the_world_agrees_with_the_planners_model_on_a_job() -> None:
     # within a few percent of the rise: the cut peaks (150+ °C) depend most on resolution
     assert float(np.sqrt(np.mean(relative**2))) < 0.05
     assert len(world.cuts_through()) == len(net.cuts)
+
+
+def test_an_earlier_frame_after_a_later_one_changes_nothing() -> None:
+    world = SimWorld((0, 0), (40, 30), ADIABATIC)
+    world.feed(pass_records(0.0, (5, 15), (35, 15), 2.0, 30.0, slices=4))
+    late = world.field_at(0.8)
+    world.feed(pass_records(0.6, (5, 5), (35, 5), 2.0, 30.0))  # late: it began before 0.8
+    np.testing.assert_allclose(world.field_at(0.5), late)  # the past is not rewritten
+    assert world.late_records == 0  # not yet applied
+    world.field_at(3.0)
+    # the beam cannot be in two places: the late pass and what overlaps it are applied late
+    assert world.late_records == 2
+    assert stored_joules(world, world.field_at(3.0)) == pytest.approx(2 * 0.7, rel=0.01)

@@ -91,13 +91,16 @@ class Material(StrictModel):
     #: thresholds on that temperature and makes the predicted peaks grid-independent from 50²
     #: up. A calibration parameter (``laserfold calibrate`` may fit it).
     heat_source_sigma_mm: Annotated[float, Field(gt=0, le=20, allow_inf_nan=False)] = 1.0
-    #: process: cut passes through the sheet at cut power and speed. 10 passes at 200 mm/s
-    #: (0.05 s of beam per mm, 0.35 J/mm absorbed) is a usual fiber-marker recipe for 0.1 mm
-    #: stainless: each pass raises the sheet by ~35 °C at the line, far below T_u from
-    #: ambient, while back-to-back passes on one line add up past T_u within a few passes
+    #: process: cut passes through the sheet at cut power and speed. Markers cut foil with
+    #: many fast passes (100-1000 mm/s, 10-50 passes for 0.1 mm stainless at 20 W); 12 at
+    #: 400 mm/s is 0.03 s of beam per mm, 0.21 J/mm absorbed, some 9 times the energy that
+    #: melts a 30 µm kerf. Each pass raises the line by ~16 °C at the model's scale, far
+    #: below T_u from ambient, while back-to-back passes on one line pass T_u after 7 to 9.
+    #: The cut energy dominates the heat of a many-faced net (the antenna: 900 mm of cuts),
+    #: so fewer joules per mm is what keeps the planned delays short
     cut_power_w: Positive = 20.0
-    cut_speed_mm_s: Positive = 200.0
-    cut_passes: Annotated[int, Field(ge=1, le=1000)] = 10
+    cut_speed_mm_s: Positive = 400.0
+    cut_passes: Annotated[int, Field(ge=1, le=1000)] = 12
     #: process: fold passes (temperature-gradient mechanism), the paper's 2 W at 30 mm/s:
     #: 0.023 J/mm absorbed per pass, ~25 °C above the sheet at the line
     fold_power_w: Positive = 2.0
@@ -194,9 +197,9 @@ class Machine(StrictModel):
     #: mechanism needs a cool sheet around the beam: as the bulk warms, the gradient and so
     #: the angle per pass fall below the calibration (measured with several seconds between
     #: passes). 100 °C keeps the sheet in that regime: with the default process one pass from
-    #: ambient peaks at ~45 °C (fold) or ~60 °C (cut) at the model's scale, so a single pass
+    #: ambient peaks at ~43 °C (fold) or ~41 °C (cut) at the model's scale, so a single pass
     #: is always feasible, while back-to-back passes on one line pass 100 °C (a cut within
-    #: 4 passes, the crease of a freed 20 mm flap within 28): delays and order matter. It leaves
+    #: 7 passes, the crease of a freed 20 mm flap within 28): delays and order matter. It leaves
     #: 45 °C between what the planner allows and the hard limit for the model's error
     t_upper_c: FiniteFloat = 100.0
     #: T_l: the paper's resume level after a pause (°C), 30 °C under T_u as in the paper's

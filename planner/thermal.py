@@ -396,13 +396,13 @@ class ThermalModel:
     # --- waits ---------------------------------------------------------------------------
     def cool(self, state: ThermalState, seconds: float) -> ThermalState:
         """The sheet after ``seconds`` without the laser (bounded work for any wait)."""
-        return self._cool(state, seconds, ())[0]
+        return self._cool(state, seconds)[0]
 
     def _cool(
-        self, state: ThermalState, seconds: float, sample_s: Sequence[float]
+        self, state: ThermalState, seconds: float, samples: int = 0
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
-        """:meth:`cool`, plus the sheet maximum at relative times (explicit path: at every
-        step; fast path: at ``sample_s``)."""
+        """:meth:`cool`, plus the sheet maximum at relative times (explicit path: after
+        every step; fast path: at ``samples`` evenly spaced times and the end)."""
         if not seconds > 0:
             return state, np.zeros(0), np.zeros(0)
         n = math.ceil(seconds / self.dt_max)
@@ -412,7 +412,7 @@ class ThermalModel:
         field_t = krylov.at(seconds)
         if field_t is None:
             return self._cool_explicit(state, seconds, n)
-        times = np.array([t for t in sample_s if 0 < t < seconds] + [seconds])
+        times = seconds * np.arange(1, samples + 2) / (samples + 1)
         maxima = np.array([krylov.max_at(t) for t in times[:-1]] + [float(field_t.max())])
         decay = math.exp(-self.beta * seconds)
         sum_u0 = krylov.sum_u0
@@ -751,8 +751,7 @@ def simulate_commands(
         nonlocal state, t
         gap = until - t
         if gap > 0:
-            samples = np.linspace(0, gap, COOL_SAMPLES + 1)[1:-1]
-            state, ts, ms = model._cool(state, gap, samples)
+            state, ts, ms = model._cool(state, gap, COOL_SAMPLES)
             times.append(t + ts)
             maxima.append(ms)
             t = until

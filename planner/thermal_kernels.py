@@ -213,6 +213,15 @@ def deposit_segment_ref(field, sheet, ox, oy, cell, sigma, ax, ay, bx, by, amoun
     return out, float(total.sum())
 
 
+@numba.njit(cache=True)
+def _with_zero_halo(field):  # noqa: ANN001, ANN202
+    field[0, :] = 0
+    field[-1, :] = 0
+    field[:, 0] = 0
+    field[:, -1] = 0
+    return field
+
+
 # --- a whole pass -----------------------------------------------------------------------------
 @numba.njit(cache=True)
 def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_per_step):  # noqa: ANN001, ANN201
@@ -222,8 +231,8 @@ def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_
     Returns ``(field, step_max, deposited, loss)``: the new padded field (``src`` is left
     untouched), the sheet maximum after each step, and the energy bookkeeping (K·cells).
     """
-    a = np.zeros_like(src)
-    b = np.zeros_like(src)
+    a = _with_zero_halo(np.empty_like(src))
+    b = _with_zero_halo(np.empty_like(src)) if nsteps > 1 else a
     colmax = np.empty(src.shape[1] - 2, dtype=src.dtype)
     step_max = np.empty(nsteps)
     deposited = 0.0

@@ -59,15 +59,15 @@ def test_durations_and_metric() -> None:
     pm = model()
     seg = ((0.0, 0.0), (30.0, 0.0))
     assert pm.fold_pass_seconds(seg) == pytest.approx(1.0)  # 30 mm at 30 mm/s
-    assert pm.cut_pass_seconds(seg) == pytest.approx(30 / 200)
+    assert pm.cut_pass_seconds(seg) == pytest.approx(30 / 400)
     assert pm.travel_seconds((0, 0), (3, 4)) == pytest.approx(5 / 1000)
-    assert pm.cut_passes == 10
-    beam = 3 * 1.0 + 10 * 0.15
-    back = (3 + 10) * 30 / 1000
+    assert pm.cut_passes == 12
+    beam = 3 * 1.0 + 12 * 0.075
+    back = (3 + 12) * 30 / 1000
     assert pm.metric_seconds([(seg, 3)], [seg], travel=False) == pytest.approx(beam)
     assert pm.metric_seconds([(seg, 3)], [seg]) == pytest.approx(beam + back)
     assert pm.fold_seconds(seg, 3) == pytest.approx(3 * 1.0 + 2 * 0.03)
-    assert pm.cut_seconds(seg) == pytest.approx(10 * 0.15 + 9 * 0.03)
+    assert pm.cut_seconds(seg) == pytest.approx(12 * 0.075 + 11 * 0.03)
 
 
 def test_fixed_order_commands_follow_the_workplane_rule() -> None:
@@ -76,7 +76,7 @@ def test_fixed_order_commands_follow_the_workplane_rule() -> None:
     cmds = fixed_order_commands(net, pm, delay_s=1.5)
     passes = [c for c in cmds if c.op != "delay"]
     assert all(c.op == "delay" and c.seconds == 1.5 for c in cmds[1::2])
-    assert [c.op for c in passes] == ["cut"] * 60 + ["fold"] * 87
+    assert [c.op for c in passes] == ["cut"] * 72 + ["fold"] * 87
     folds = [c for c in passes if c.op == "fold"]
     assert sum(c.angle_delta for c in folds) == net.creases[0].target_angle
     for a, b in zip(cmds, cmds[1:], strict=False):

@@ -63,7 +63,7 @@ def test_simulate_reports_the_history(plans: dict[str, Path]) -> None:
         assert out["max_deviation_c"] < 1e-9  # replay equals the recorded predictions
         assert out["fabrication_time_s"] == pytest.approx(out["planned_fabrication_time_s"])
         assert 25 < out["avg_max_temp_c"] < out["peak_temp_c"]
-        assert out["folds"] == 87 and out["cuts"] == 60
+        assert out["folds"] == 87 and out["cuts"] == 72
     # back to back the cut passes overheat the small part; 2 s after every pass does not
     assert fast["exceeds_t_upper"] and fast["seconds_above_t_upper"] > 0
     assert not slow["exceeds_t_upper"]

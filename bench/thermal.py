@@ -1,0 +1,165 @@
+"""Thermal benchmark: kernel throughput, a whole job, and the cost of waits.
+
+Measured on the same machine in the same run, so the ratios mean something even on a busy
+machine. Times are CPU seconds of this process (``time.process_time``), which is what "on
+one core" means and what other processes on a shared machine disturb least; the wall-clock
+job times are reported beside them (``*_wall``).
+
+- ``mcells_per_s``: cell-updates per second of the explicit step, numba kernel against the
+  numpy reference, at 50², 200², 1000², float32 and float64 (best of ``--repeat``);
+- ``speedup_vs_numpy_200``: float32 kernel over float32 numpy reference at 200²;
+- ``job_seconds_50`` / ``job_seconds_200``: replaying a whole uniform-delay job (2 s after
+  every pass, the paper's baseline) of the 191-triangle antenna, net from the unfolder, on
+  the net's grid with 50 and 200 cells along the sheet;
+- ``wait60_ms_50``: one 60 s wait from a hot state at 50² as ``cool`` does it (explicit
+  steps below ``FAST_COOL_FROM_S``), and ``wait600_ms_50`` / ``wait3600_ms_50`` on the fast
+  path (the link pattern already factorised: once per cut pattern), with
+  ``fast_path_factor_ms_50`` the one-off factorisation; ``wait600_ms_200`` the same at 200².
+
+    .venv/bin/python bench/thermal.py [--json] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from laserfold.planner import thermal_kernels as k
+from laserfold.planner.mesh_io import load_mesh
+from laserfold.planner.process import ProcessModel, fixed_order_commands
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
+from laserfold.planner.unfold import unfold
+
+#: explicit steps timed per size (numba, numpy): enough work to time, little enough to wait
+STEPS = {50: (4000, 200), 200: (400, 20), 1000: (20, 2)}
+
+
+def best_of(
+    repeat: int, fn: Callable[[], Any], clock: Callable[[], float] = time.process_time
+) -> float:
+    """The fastest of ``repeat`` runs (s): the least disturbed timing on a shared machine."""
+    best = math.inf
+    for _ in range(repeat):
+        started = clock()
+        fn()
+        best = min(best, clock() - started)
+    return best
+
+
+def kernel_rates(repeat: int) -> dict[str, dict[str, float]]:
+    """Mcell-updates/s of the numba step and the numpy reference (no deposit: the stencil)."""
+    rates: dict[str, dict[str, float]] = {}
+    empty = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+    for n, (steps_numba, steps_numpy) in STEPS.items():
+        for dtype in (np.float32, np.float64):
+            rng = np.random.default_rng(0)
+            field = np.zeros((n + 2, n + 2), dtype=dtype)
+            field[1:-1, 1:-1] = 25 + 50 * rng.random((n, n))
+            wx = np.zeros((n, n + 1), dtype=dtype)
+            wy = np.zeros((n + 1, n), dtype=dtype)
+            wx[:, 1:-1] = 1
+            wy[1:-1, :] = 1
+            d = dtype
+            scalars = (d(25.0), d(0.2), d(0.999), d(0.0))
+            k.run_pass(field, wx, wy, *scalars, 1, *empty, 0.0)  # compile
+
+            def numba_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numba) -> None:  # noqa: ANN001
+                k.run_pass(field, wx, wy, *scalars, steps, *empty, 0.0)
+
+            def numpy_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numpy) -> None:  # noqa: ANN001
+                cur = field
+                for _ in range(steps):
+                    cur = k.diffuse_step_ref(cur, wx, wy, *scalars)[0]
+
+            t_numba = best_of(repeat, numba_steps)
+
+            t_numpy = best_of(repeat, numpy_steps)
+            rates[f"{n}_{np.dtype(dtype).name}"] = {
+                "numba": n * n * steps_numba / t_numba / 1e6,
+                "numpy": n * n * steps_numpy / t_numpy / 1e6,
+            }
+    return rates
+
+
+def antenna_job(cells: int) -> tuple[ThermalModel, list]:
+    """The 191-triangle antenna's fixed-order job with 2 s after every pass, on its grid."""
+    machine, material = Machine(), Material()
+    name, mesh = load_mesh("antenna")
+    net = unfold(mesh, name, machine)
+    commands = fixed_order_commands(net, ProcessModel(material, machine), delay_s=2.0)
+    grid = ThermalGrid.for_net(net, cells)
+    return ThermalModel(grid, material, cuts={c.id: c.segment for c in net.cuts}), commands
+
+
+def hot_state(model: ThermalModel):  # noqa: ANN201
+    """A sheet just after ten cut passes on one line (sharp peaks: the hard case)."""
+    state = model.initial_state()
+    seg = ((45.0, 50.0), (55.0, 50.0))
+    for _ in range(10):
+        state, _ = model.scan(state, seg, 20.0, 200.0)
+    return state
+
+
+def wait_ms(model: ThermalModel, seconds: float, repeat: int) -> float:
+    """One wait from a fresh hot state (no basis kept from an earlier wait), best of."""
+    base = hot_state(model)
+
+    def once() -> None:
+        model.cool(model.with_field(base, base.field), seconds)
+
+    once()
+    return best_of(repeat, once) * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    out: dict[str, Any] = {}
+    rates = kernel_rates(args.repeat)
+    out["mcells_per_s"] = rates
+    out["speedup_vs_numpy_200"] = rates["200_float32"]["numba"] / rates["200_float32"]["numpy"]
+    out["speedup_vs_numpy_200_float64"] = (
+        rates["200_float64"]["numba"] / rates["200_float64"]["numpy"]
+    )
+    for cells in (50, 200):
+        model, commands = antenna_job(cells)
+        simulate_commands(model, commands[:50])  # compile
+        repeat = args.repeat if cells == 50 else 1
+        started = time.perf_counter()
+        out[f"job_seconds_{cells}"] = best_of(
+            repeat, lambda m=model, c=commands: simulate_commands(m, c)
+        )
+        out[f"job_seconds_{cells}_wall"] = (time.perf_counter() - started) / repeat
+        if cells == 50:
+            history = simulate_commands(model, commands)
+            out["job_commands"] = len(commands)
+            out["job_fabrication_s"] = history.duration_s
+            out["job_peak_c_50"] = history.peak_c
+    square = ThermalModel(ThermalGrid.for_rect((0, 0), (100, 100), 2.0), Material())
+    out["wait60_ms_50"] = wait_ms(square, 60.0, args.repeat)
+    hot = hot_state(square)
+    started = time.process_time()
+    square.cool(hot, 600.0)
+    out["fast_path_factor_ms_50"] = (time.process_time() - started) * 1e3
+    out["wait600_ms_50"] = wait_ms(square, 600.0, args.repeat)
+    out["wait3600_ms_50"] = wait_ms(square, 3600.0, args.repeat)
+    fine = ThermalModel(ThermalGrid.for_rect((0, 0), (100, 100), 0.5), Material())
+    out["wait600_ms_200"] = wait_ms(fine, 600.0, 1)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f"{key}: {value}")
+
+
+if __name__ == "__main__":
+    main()

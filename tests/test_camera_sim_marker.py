@@ -48,12 +48,16 @@ def test_a_pass_on_the_simulated_marker_shows_up_in_the_camera() -> None:
     # frames are stamped in the marker's machine seconds, in order
     stamps = [f.timestamp_s for f in frames] + [after.timestamp_s]
     assert stamps == sorted(stamps) and after.timestamp_s >= max(finished.values()) - 1.0
-    hottest_frame = max(frames + [after], key=lambda f: float(np.max(f.celsius[f.valid])))
-    field, mask = registration.sample_to_grid(hottest_frame, (0.0, 0.0), 2.0, (55, 55))
+    # the device's own records heated the world along the passes
+    world = camera.world
+    assert world.peak_c > 40.0 and world.late_records == 0
+    truth = world.field_at(after.timestamp_s)  # the last frame's moment: nothing after it
+    j, i = np.unravel_index(np.argmax(truth), truth.shape)
+    assert 29.0 <= i + 0.5 <= 81.0 and abs(j + 0.5 - 40.0) <= 2.0
+    # and the camera's last frame, registered, shows that field (2 mm blocks of the 1 mm world)
+    field, mask = registration.sample_to_grid(after, (0.0, 0.0), 2.0, (55, 55))
+    blocks = truth.reshape(55, 2, 55, 2).mean(axis=(1, 3))
     assert mask.all()
-    j, i = np.unravel_index(np.nanargmax(field), field.shape)
-    hottest = ((i + 0.5) * 2.0, (j + 0.5) * 2.0)
-    assert 28.0 <= hottest[0] <= 82.0 and abs(hottest[1] - 40.0) <= 3.0
-    assert float(np.nanmax(field)) > 30.0  # far above ambient and the 0.2 °C noise
-    far = field[45:, :]  # y ≥ 90 mm, far from the passes
-    assert abs(float(np.nanmean(far)) - 25.0) < 0.5
+    rise = float(blocks.max()) - 25.0
+    assert rise > 1.0
+    assert float(np.sqrt(np.mean((field - blocks) ** 2))) < 0.2 + 0.05 * rise

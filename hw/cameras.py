@@ -17,7 +17,7 @@ import numpy as np
 
 from .interfaces import CameraError, Frame, ThermalCamera
 from .radiometry import RawDecoder
-from .recording import format_of, read_recording, read_timestamps
+from .recording import format_of, open_capture, read_recording, read_timestamps
 
 Clock = Callable[[], float]
 
@@ -140,7 +140,7 @@ class V4l2Camera(ThermalCamera):
         # the FFmpeg backend takes the raw-format request only when opening; V4L2 takes the
         # pixel format and size as properties once the device is open (as PureThermal docs do)
         params = [cv2.CAP_PROP_CONVERT_RGB, 0] if self.api == cv2.CAP_FFMPEG else []
-        capture = cv2.VideoCapture(self.source, self.api, params)
+        capture = open_capture(self.source, self.api, params)
         if not capture.isOpened():
             raise CameraError(f"cannot open camera {self.source!r}")
         if self.api == cv2.CAP_V4L2:

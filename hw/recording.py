@@ -155,7 +155,7 @@ def read_recording(path: str | Path) -> Iterator[np.ndarray]:
                 raise ValueError(f"{file}: not a 16-bit grey PNG")
             yield raw
     else:
-        capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
+        capture = open_capture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_CONVERT_RGB, 0])
         if not capture.isOpened():
             raise ValueError(f"{path}: OpenCV cannot open this video")
         try:
@@ -168,6 +168,20 @@ def read_recording(path: str | Path) -> Iterator[np.ndarray]:
                 yield raw
         finally:
             capture.release()
+
+
+def open_capture(source: str | int, api: int, params: list[int]) -> cv2.VideoCapture:
+    """``cv2.VideoCapture`` without its warning that unconverted frames are "at your own risk".
+
+    Unconverted 16-bit frames are exactly what a radiometric camera is read for, so the warning
+    OpenCV prints on every such open is muted while opening (errors still show).
+    """
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
+    try:
+        return cv2.VideoCapture(source, api, params)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
 
 
 def read_timestamps(path: str | Path) -> list[tuple[int, float]] | None:

@@ -45,16 +45,23 @@ def block_mean(field: np.ndarray, k: int) -> np.ndarray:
     return field[: ny * k, : nx * k].reshape(ny, k, nx, k).mean(axis=(1, 3))
 
 
-def test_rendered_frame_registers_back_onto_the_world_within_noise() -> None:
+# a camera looking at the sheet obliquely: the far edge appears shorter (a true perspective)
+OBLIQUE = CameraProfile(reference_px=((20.0, 112.0), (140.0, 112.0), (122.0, 14.0), (38.0, 14.0)))
+
+
+@pytest.mark.parametrize("profile", [PROFILE, OBLIQUE], ids=["default", "oblique"])
+def test_rendered_frame_registers_back_onto_the_world_within_noise(
+    profile: CameraProfile,
+) -> None:
     world = heated_world()
     clock = ManualClock(30.0)
-    camera = SimThermalCamera(world, PROFILE, clock, noise_c=0.3, seed=4)
+    camera = SimThermalCamera(world, profile, clock, noise_c=0.3, seed=4)
     celsius, valid = camera.render(30.0)
     assert celsius.shape == (120, 160) and celsius.dtype == np.float32 and valid.all()
     # outside the sheet the camera sees the table at ambient
     assert abs(float(np.mean(celsius[:5, :5])) - 25.0) < 0.5
 
-    registration = registration_for(PROFILE)
+    registration = registration_for(profile)
     field, mask = registration.sample_to_grid(Frame(30.0, celsius, valid, 0), (0, 0), 2.0, (55, 55))
     truth = block_mean(world.field_at(30.0), 2)
     assert mask.all()

@@ -57,13 +57,11 @@ def blocks_for_plan(plan: Plan, *, dry_run: bool = False) -> list[MarkerBlock]:
     return [block_for_command(c, plan.machine, dry_run=dry_run) for c in plan.commands]
 
 
-def _describe(command: Command, machine: Machine) -> str:
+def _describe(command: Command) -> str:
     if isinstance(command, DelayCommand):
         return f"; #{command.index} delay {command.seconds:g} s"
-    what = f"crease {command.crease}" if command.op == "fold" else f"cut {command.cut}"
-    return (
-        f"; #{command.index} {command.op} {what} {command.power_w:g} W {command.speed_mm_s:g} mm/s"
-    )
+    what = f"fold crease {command.crease}" if command.op == "fold" else f"cut {command.cut}"
+    return f"; #{command.index} {what} {command.power_w:g} W {command.speed_mm_s:g} mm/s"
 
 
 def program_text(plan: Plan, *, dry_run: bool = False) -> str:
@@ -81,7 +79,7 @@ def program_text(plan: Plan, *, dry_run: bool = False) -> str:
         "M5 S0",
     ]
     for command, block in zip(plan.commands, blocks, strict=True):
-        out.append(_describe(command, machine))
+        out.append(_describe(command))
         out.extend(block.lines)
     out += ["M5 S0", "M2"]
     return "\n".join(out) + "\n"

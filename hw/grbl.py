@@ -150,6 +150,8 @@ class GrblMarker(Marker):
         self._wco = (0.0, 0.0, 0.0)
         self._modal = ModalState()
         self._next_poll = 0.0
+        self._asked_at: float | None = None
+        self._asked_real = 0.0
         self._last_rx_real = time.monotonic()
         self._rx_limit = 127
         self._planner_blocks = 15
@@ -160,6 +162,13 @@ class GrblMarker(Marker):
     def connect(self, *, unlock_alarm: bool = False) -> MarkerInfo:
         """Reset the controller, check it (banner, ``$I``, ``$$``, laser mode) and start streaming."""
         self._stop_thread()
+        if self._line_dead and self._port is not None:
+            # a line that died (USB unplugged) is reopened, as a new device node may be there
+            try:
+                self._port.close()
+            except (serial.SerialException, OSError):
+                pass
+            self._port = None
         with self._lock:
             self._reset_all()
             self._closed = False
@@ -173,8 +182,13 @@ class GrblMarker(Marker):
         try:
             info = self._handshake(unlock_alarm)
         except (serial.SerialException, OSError) as e:
+            self._line_dead = True
             raise MarkerError(
                 f"serial line to {self.url} failed while connecting: {e}", self._traffic
+            ) from None
+        except ProtocolError as e:
+            raise MarkerError(
+                f"marker {self.url} answered like no GRBL 1.1: {e}", self._traffic
             ) from None
         self._info = info
         self._thread = threading.Thread(target=self._run, name="grbl-io", daemon=True)
@@ -493,9 +507,20 @@ class GrblMarker(Marker):
                 return
 
     def _poll(self) -> None:
-        if self._clock() >= self._next_poll:
-            self._next_poll = self._clock() + self._poll_s
-            self._realtime(STATUS_QUERY)
+        """Ask for a status report at the poll rate, one question at a time.
+
+        GRBL ignores a ``?`` that arrives before it answered the previous one, so a report
+        answers the oldest question outstanding; a question unanswered for a second is
+        given up (the stall check deals with a silent line).
+        """
+        now = self._clock()
+        if now < self._next_poll:
+            return
+        if self._asked_at is not None and time.monotonic() - self._asked_real < 1.0:
+            return
+        self._next_poll = now + self._poll_s
+        self._asked_at, self._asked_real = now, time.monotonic()
+        self._realtime(STATUS_QUERY)
 
     def _check_stall(self) -> None:
         silent = time.monotonic() - self._last_rx_real
@@ -587,7 +612,8 @@ class GrblMarker(Marker):
             self._fail(f"marker {self.url} is in the alarm state")
             return
         used = None if report.planner_free is None else self._planner_blocks - report.planner_free
-        self._timeline.status(now, report.state, used, position)
+        self._timeline.status(now, report.state, used, position, asked_at=self._asked_at)
+        self._asked_at = None
         done = self._timeline.motions_done
         while self._lit and self._lit[0].ordinal is not None and self._lit[0].ordinal < done:
             self._queued_laser_s = max(0.0, self._queued_laser_s - self._lit.popleft().laser_s)

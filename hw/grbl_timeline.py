@@ -125,8 +125,23 @@ class Timeline:
                 self._acked_motions += 1
         self._settle(t)
 
-    def status(self, t: float, state: str, planner_used: int | None, position: Point) -> None:
-        """A status report received at ``t`` (state without sub-state)."""
+    def status(
+        self,
+        t: float,
+        state: str,
+        planner_used: int | None,
+        position: Point,
+        *,
+        asked_at: float | None = None,
+    ) -> None:
+        """A status report (state without sub-state) received at ``t``, asked for at ``asked_at``.
+
+        The firmware made the report somewhere between the two: what it says was done is done
+        by ``t``; what it says had not finished (or not started) was so at ``asked_at``. Using
+        the receipt time for both would let a host that was slow to read (a busy machine)
+        push dates later than they were.
+        """
+        seen = t if asked_at is None else min(asked_at, t)
         if state in ("Hold", "Door"):
             if not self._holds or self._holds[-1][1] != math.inf:
                 self._holds.append([t, math.inf])
@@ -140,10 +155,10 @@ class Timeline:
         running = state == "Run" and done < self._acked_motions
         unstarted = done + 1 if running else done
         if unstarted < len(self._motions):
-            self._unstarted.append((self._motions[unstarted], t))
+            self._unstarted.append((self._motions[unstarted], seen))
         self._settle(t)
         if running:
-            self._observe_running(self._motions[done], t, position)
+            self._observe_running(self._motions[done], seen, t, position)
             self._emit_blocks()
 
     def events(self) -> list[tuple[MarkerEventKind, float, int]]:
@@ -190,9 +205,10 @@ class Timeline:
         bounds.append(self._not_before(index))
         return max(bounds)
 
-    def _observe_running(self, index: int, t: float, position: Point) -> None:
+    def _observe_running(self, index: int, seen: float, t: float, position: Point) -> None:
+        """Item ``index`` was running when a report made between ``seen`` and ``t`` said so."""
         item = self._items[index]
-        item.running_seen = t
+        item.running_seen = seen
         if item.started is not None or self._next != index:
             return
         start = min(self._chain_start(index), t)

@@ -86,6 +86,8 @@ class _Wait:
     action: Action
     line: int | None
     parsed_at: float = 0.0
+    #: the planner was full when the line was parsed: it enters when the next block ends
+    blocked: bool = False
     dwell_end: float | None = None
     dwell_left: float | None = None
 
@@ -150,6 +152,9 @@ class GrblDevice:
         self._position = (0.0, 0.0, 0.0)
         self._wait: _Wait | None = None
         self._idle_since = 0.0
+        self._last_pop = 0.0  # machine time the last planner block completed
+        self._parser_free_at = 0.0  # machine time the parser finished its last line
+        self._rx_ends: deque[float] = deque()  # arrival time of each line end in the buffer
         self._reports = 0
         self._gcode_lines = 0
         # observations for tests and benchmarks
@@ -199,7 +204,7 @@ class GrblDevice:
                 if left <= 0:
                     return False
                 self._wake.wait(min(left, 0.01))
-                self._advance(self.clock.now())
+                self._step(self.clock.now())
         return True
 
     def _busy(self) -> bool:
@@ -210,7 +215,7 @@ class GrblDevice:
         """Let queued motion finish (as firmware would), then stop the threads and the pty."""
         self.wait_idle(drain_timeout_s)
         with self._wake:
-            self._advance(self.clock.now())
+            self._step(self.clock.now())
             self._stop_motion(self.clock.now())
             self._closing = True
             self._wake.notify_all()
@@ -331,12 +336,15 @@ class GrblDevice:
                     self._event(arrival, "protocol_violation", message)
                     continue
                 self._rx.append(byte)
+                if byte in (0x0A, 0x0D):
+                    self._rx_ends.append(arrival)
                 self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
             self._wake.notify_all()
 
     # --- realtime commands ------------------------------------------------------------------
     def _realtime(self, byte: int, now: float) -> None:
-        self._advance(now)
+        # whatever arrived before this byte is dealt with first, as the real parser would have
+        self._step(now)
         if byte == 0x18:
             self._soft_reset(now)
         elif byte == 0x3F:
@@ -387,6 +395,8 @@ class GrblDevice:
         self._running = False
         self._wait = None
         self._rx.clear()
+        self._rx_ends.clear()
+        self._idle_since = self._parser_free_at = self._last_pop = now
         return moving
 
     def _soft_reset(self, now: float, *, reboot: bool = False) -> None:
@@ -471,6 +481,7 @@ class GrblDevice:
             self._emit_head(end, force=True)
             self._position = head.end
             self._planner.popleft()
+            self._last_pop = end
             self._head_t0, self._head_done, self._emitted = end, 0.0, 0.0
             if not self._planner:
                 self._running = False
@@ -505,7 +516,9 @@ class GrblDevice:
         )
         self._planner.append(block)
         if not self._running and len(self._planner) == 1 and self._state != "Hold":
-            self._head_t0, self._head_done, self._emitted = now, 0.0, 0.0
+            # an idle planner starts the block when it entered, never before it drained
+            start = max(now, self._idle_since)
+            self._head_t0, self._head_done, self._emitted = start, 0.0, 0.0
             self._running = True
             self._state = "Run"
 
@@ -514,14 +527,28 @@ class GrblDevice:
         with self._wake:
             while not self._closing:
                 now = self.clock.now()
-                self._advance(now)
-                # a dead or hung link does not stop the firmware: what it has received still runs
-                if not self._critical:
-                    if self._wait is not None:
-                        self._continue_wait(now)
-                    while self._wait is None and self._take_line(now):
-                        pass
+                self._step(now)
                 self._wake.wait(self._idle_timeout(now))
+
+    def _step(self, now: float) -> None:
+        """Run the firmware up to machine time ``now``, in machine time.
+
+        Each line is parsed at the time it arrived or the parser became free, whichever is
+        later, however late this thread gets to it; so the execution (and every status report,
+        which steps first) is what real firmware would have done, independent of how busy the
+        host running the simulation is. A dead or hung link does not stop this: what the
+        firmware has received still runs.
+        """
+        self._advance(now)
+        while not self._critical:
+            if self._wait is not None:
+                self._continue_wait(now)
+                if self._wait is not None:
+                    break
+            if not self._take_line(now):
+                break
+            self._advance(now)
+        self._advance(now)
 
     def _idle_timeout(self, now: float) -> float:
         ends = []
@@ -540,7 +567,10 @@ class GrblDevice:
             return False
         text = self._rx[:cut].decode("ascii", "replace")
         del self._rx[: cut + 1]
-        self._line(text, now)
+        arrived = self._rx_ends.popleft() if self._rx_ends else now
+        at = min(max(arrived, self._parser_free_at), now)
+        self._parser_free_at = at
+        self._line(text, at)
         return True
 
     def _line(self, text: str, now: float) -> None:
@@ -600,15 +630,20 @@ class GrblDevice:
         needs_sync = action.kind == "dwell" or action.spindle_changed or action.program_end
         if action.kind == "motion" and not needs_sync:
             if len(self._planner) >= PLANNER_BLOCKS:
+                wait.blocked = True
                 return
-            self._enqueue(action, now)
+            entered = max(wait.parsed_at, self._last_pop) if wait.blocked else wait.parsed_at
+            self._enqueue(action, entered)
+            self._parser_free_at = max(self._parser_free_at, entered)
         elif needs_sync:
             if self._planner or self._state == "Hold" and wait.dwell_left is None:
                 return
+            synced = max(wait.parsed_at, self._idle_since)
+            self._parser_free_at = max(self._parser_free_at, synced)
             if action.kind == "dwell":
                 if wait.dwell_end is None and wait.dwell_left is None:
                     # the dwell begins when the planner drained, which may be before we looked
-                    begin = max(wait.parsed_at, self._idle_since)
+                    begin = synced
                     duration = dwell_duration(action.dwell_s)
                     wait.dwell_end = begin + duration
                     self._event(begin, "dwell", fmt(duration), wait.line)
@@ -621,6 +656,7 @@ class GrblDevice:
                         )
                 if wait.dwell_end is None or wait.dwell_end > now:
                     return
+                self._parser_free_at = max(self._parser_free_at, wait.dwell_end)
             if action.program_end:
                 self._send_line("[MSG:Pgm End]")
         self._wait = None
@@ -703,7 +739,7 @@ class GrblDevice:
         This is how long the beam would keep going if the host vanished now."""
         with self._wake:
             now = self.clock.now()
-            self._advance(now)
+            self._step(now)
             total = 0.0
             for i, block in enumerate(self._planner):
                 if block.power_w > 0:
@@ -725,7 +761,7 @@ class GrblDevice:
     def snapshot(self) -> dict[str, object]:
         """State for tests: firmware state, planner fill and receive-buffer fill."""
         with self._wake:
-            self._advance(self.clock.now())
+            self._step(self.clock.now())
             return {
                 "state": self._state,
                 "planner": len(self._planner),

@@ -40,7 +40,9 @@ def as_raw16(image: np.ndarray | None, width: int, height: int) -> np.ndarray:
         raw = image.reshape(image.shape[0], image.shape[1]) if image.ndim == 3 else image
         if image.ndim == 3 and image.shape[2] != 1:
             raise CameraError(f"expected one 16-bit channel, got {image.shape[2]} channels")
-    elif image.dtype == np.uint8 and image.size == 2 * width * height:
+    elif image.dtype == np.uint8 and image.size == 2 * width * height and image.shape[0] == 1:
+        # one row of bytes is how OpenCV's V4L2 backend hands over an unconverted buffer; a
+        # (h, w, 2) byte image of the same size would be YUYV colour, not temperatures
         raw = np.ascontiguousarray(image).reshape(-1).view("<u2").reshape(height, width)
     else:
         raise CameraError(

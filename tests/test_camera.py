@@ -100,6 +100,8 @@ def test_as_raw16_accepts_what_opencv_backends_return() -> None:
     assert np.array_equal(as_raw16(packed, 160, 120), raw)
     with pytest.raises(CameraError, match="not 16-bit radiometric"):
         as_raw16(np.zeros((120, 160, 3), np.uint8), 160, 120)
+    with pytest.raises(CameraError, match="not 16-bit radiometric"):
+        as_raw16(np.zeros((120, 160, 2), np.uint8), 160, 120)  # YUYV: as many bytes as Y16
     with pytest.raises(CameraError, match="profile says 80x60"):
         as_raw16(raw, 80, 60)
     with pytest.raises(CameraError, match="no image"):

@@ -25,8 +25,10 @@ only need the slow modes) instead of ``wait/Δt`` steps. Short waits use the exp
 from __future__ import annotations
 
 import math
+import weakref
+from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -57,6 +59,8 @@ KRYLOV_MAX_BASIS = 64
 WAIT_RESOLUTION_S = 1e-3
 #: deposit patterns kept per model (one per scanned segment and step count)
 PATTERN_CACHE = 4096
+#: fast-path factorisations kept per model (one per link pattern)
+FACTOR_CACHE = 8
 _NO_PATTERN = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
 
 Point = Sequence[float]
@@ -142,7 +146,6 @@ class Links:
 
     wx: np.ndarray
     wy: np.ndarray
-    _cache: dict[Any, Any] = field(default_factory=dict, repr=False)
 
 
 @dataclass(frozen=True, eq=False)
@@ -164,7 +167,6 @@ class ThermalState:
     lost_j: float = 0.0
     #: the sheet maximum (°C)
     max_c: float = 0.0
-    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
     def field(self) -> np.ndarray:
@@ -291,6 +293,8 @@ class ThermalModel:
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._patterns: dict[tuple[float, float, float, float, int], Any] = {}
+        self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
+        self._last_krylov: tuple[weakref.ref[ThermalState], _Krylov] | None = None
 
     # --- states --------------------------------------------------------------------------
     def initial_state(self) -> ThermalState:
@@ -308,7 +312,7 @@ class ThermalModel:
         ambient. For tests, calibration and a twin re-synchronised to a measurement."""
         padded = np.zeros_like(state.padded)
         padded[1:-1, 1:-1] = np.where(self.grid.sheet, field_c, self.ambient_c)
-        return replace(state, padded=padded, max_c=float(padded[1:-1, 1:-1].max()), _cache={})
+        return replace(state, padded=padded, max_c=float(padded[1:-1, 1:-1].max()))
 
     def stored_j(self, state: ThermalState) -> float:
         """Heat stored in the sheet above ambient (J)."""
@@ -325,12 +329,12 @@ class ThermalModel:
         if cut_id not in self._cut_index:
             self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
         links = self._without(state.links, self._cut_index[cut_id])
-        return replace(state, links=links, cut=state.cut | {cut_id}, _cache={})
+        return replace(state, links=links, cut=state.cut | {cut_id})
 
     def disconnect(self, state: ThermalState, segment: Segment) -> ThermalState:
         """The links an arbitrary segment crosses stop conducting (the simulated world)."""
         links = self._without(state.links, self._crossed_links(segment))
-        return replace(state, links=links, _cache={})
+        return replace(state, links=links)
 
     # --- passes ----------------------------------------------------------------------------
     def scan(
@@ -434,11 +438,34 @@ class ThermalModel:
         )
 
     def _krylov(self, state: ThermalState) -> _Krylov:
-        kry = state._cache.get("krylov")
-        if kry is None:
-            kry = _Krylov(self, state)
-            state._cache["krylov"] = kry
+        """The fast-path basis of ``state``, kept for the last state only: the bisections of
+        the waits ask for many times from one state, and a basis per kept state would cost
+        megabytes per planner node."""
+        if self._last_krylov is not None:
+            ref, kry = self._last_krylov
+            if ref() is state:
+                return kry
+        kry = _Krylov(self, state)
+        self._last_krylov = (weakref.ref(state), kry)
         return kry
+
+    def _shift_invert(self, links: Links) -> Callable[[np.ndarray], np.ndarray]:
+        """``v ↦ (I + γ·D)⁻¹ v`` for a link pattern, factorised once; the last
+        ``FACTOR_CACHE`` patterns are kept (a planner visits many, few need long waits)."""
+        key = id(links)
+        entry = self._factors.get(key)
+        if entry is not None and entry[0]() is links:
+            self._factors.move_to_end(key)
+            return entry[1]
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import factorized
+
+        D = conduction_matrix(links, self._r0)
+        solve = factorized(sp.identity(D.shape[0], format="csc") + self.krylov_shift_s * D)
+        self._factors[key] = (weakref.ref(links), solve)
+        while len(self._factors) > FACTOR_CACHE:
+            self._factors.popitem(last=False)
+        return solve
 
     def min_wait(
         self,
@@ -628,7 +655,7 @@ class _Krylov:
     def __init__(self, model: ThermalModel, state: ThermalState) -> None:
         self.model = model
         self.gamma = model.krylov_shift_s
-        self.solve = _factor(model, state.links)
+        self.solve = model._shift_invert(state.links)
         u0 = state.padded[1:-1, 1:-1].astype(np.float64).ravel() - model.ambient_c
         u0[~model.grid.sheet.ravel()] = 0.0
         self.sum_u0 = float(u0.sum())
@@ -694,20 +721,6 @@ class _Krylov:
         return float(field_t.max()) if field_t is not None else math.nan
 
 
-def _factor(model: ThermalModel, links: Links) -> Any:
-    """``v ↦ (I + γ·D)⁻¹ v`` for a link pattern, factorised once and kept with the links."""
-    key = ("shift_invert", id(model))
-    solve = links._cache.get(key)
-    if solve is None:
-        import scipy.sparse as sp
-        from scipy.sparse.linalg import factorized
-
-        D = conduction_matrix(links, model._r0)
-        solve = factorized(sp.identity(D.shape[0], format="csc") + model.krylov_shift_s * D)
-        links._cache[key] = solve
-    return solve
-
-
 # --- replay ------------------------------------------------------------------------------------
 #: a delay or gap on the fast path reports the sheet maximum at this many points
 COOL_SAMPLES = 16
@@ -739,19 +752,19 @@ def simulate_commands(
         else [c.start_s for c in commands],
         dtype=float,
     )
-    state = model.initial_state() if state is None else state
+    current: ThermalState = model.initial_state() if state is None else state
     t = float(starts[0]) if n else 0.0
     times: list[np.ndarray] = [np.array([t])]
-    maxima: list[np.ndarray] = [np.array([state.max_c])]
+    maxima: list[np.ndarray] = [np.array([current.max_c])]
     passes_done: dict[int, int] = {}
     actual_start, ends = np.zeros(n), np.zeros(n)
     peaks, end_max = np.zeros(n), np.zeros(n)
 
     def cool_until(until: float) -> None:
-        nonlocal state, t
+        nonlocal current, t
         gap = until - t
         if gap > 0:
-            state, ts, ms = model._cool(state, gap, COOL_SAMPLES)
+            current, ts, ms = model._cool(current, gap, COOL_SAMPLES)
             times.append(t + ts)
             maxima.append(ms)
             t = until
@@ -759,12 +772,14 @@ def simulate_commands(
     for i, cmd in enumerate(commands):
         cool_until(starts[i])
         actual_start[i] = t
-        start_max = state.max_c
+        start_max = current.max_c
         if isinstance(cmd, DelayCommand):
             cool_until(starts[i + 1] if i + 1 < n else t + cmd.seconds)
             peaks[i] = start_max
         else:
-            state, peaks[i], ts, ms = model._scan(state, cmd.segment, cmd.power_w, cmd.speed_mm_s)
+            current, peaks[i], ts, ms = model._scan(
+                current, cmd.segment, cmd.power_w, cmd.speed_mm_s
+            )
             if len(ts):
                 times.append(t + ts)
                 maxima.append(ms)
@@ -772,11 +787,11 @@ def simulate_commands(
             if isinstance(cmd, CutCommand):
                 passes_done[cmd.cut] = passes_done.get(cmd.cut, 0) + 1
                 if passes_done[cmd.cut] == model.material.cut_passes:
-                    state = model.complete_cut(state, cmd.cut)
+                    current = model.complete_cut(current, cmd.cut)
         ends[i] = t
-        end_max[i] = state.max_c
+        end_max[i] = current.max_c
         if observe is not None:
-            observe(i, t, state)
+            observe(i, t, current)
     return ThermalHistory(
-        np.concatenate(times), np.concatenate(maxima), actual_start, ends, peaks, end_max, state
+        np.concatenate(times), np.concatenate(maxima), actual_start, ends, peaks, end_max, current
     )

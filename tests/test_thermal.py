@@ -251,7 +251,7 @@ def test_paper_rule_waits_for_the_lower_threshold() -> None:
 def commands() -> list:
     seg = ((20.0, 30.0), (40.0, 30.0))
     out, t = [], 0.0
-    for _ in range(10):
+    for _ in range(MAT.cut_passes):
         out.append(CutCommand(index=len(out), start_s=t, duration_s=0.1, predicted_max_c=0,
                               cut=0, segment=seg, power_w=20.0, speed_mm_s=200.0))  # fmt: skip
         t += 0.1
@@ -274,7 +274,7 @@ def test_replay_of_commands() -> None:
     hist = simulate_commands(model, cmds)
     assert hist.final.cut == frozenset({0})
     assert np.all(np.diff(hist.times) >= 0)
-    assert hist.duration_s == pytest.approx(1.0 + 5.0 + 2.0)
+    assert hist.duration_s == pytest.approx(0.1 * MAT.cut_passes + 5.0 + 2.0)
     np.testing.assert_allclose(hist.command_start_s, [c.start_s for c in cmds], atol=1e-9)
     assert hist.peak_c == pytest.approx(hist.command_peak_c.max())
     assert 25 < hist.avg_max_c < hist.peak_c

@@ -109,7 +109,8 @@ class Message:
     code: int | None = None
 
 
-_BANNER = re.compile(r"^Grbl (\d+)\.(\d+)([a-z]?) \['\$' for help\]$")
+# GRBL 1.1 and its grblHAL descendant ("GrblHAL 1.1f ['$' or '$HELP' for help]")
+_BANNER = re.compile(r"^Grbl(?:HAL)? (\d+)\.(\d+)([a-z]?) \['\$' (?:or '\$HELP' )?for help\]$")
 _SETTING = re.compile(r"^\$(\d+)=(-?\d+(?:\.\d*)?)$")
 _CODE = re.compile(r"^(error|ALARM):(\d+)$")
 _NUMBER = re.compile(r"^-?\d+(?:\.\d*)?$")
@@ -219,9 +220,12 @@ class StatusReport:
     overrides: tuple[int, int, int] | None = None
     #: ``A:`` accessory state letters (S, C, F, M)
     accessories: str | None = None
+    #: fields GRBL 1.1 does not document (forks such as grblHAL add some), kept verbatim
+    extra: tuple[tuple[str, str], ...] = ()
 
 
 _STATES = {"Idle", "Run", "Hold", "Jog", "Alarm", "Door", "Check", "Home", "Sleep"}
+_EXTRA_NAME = re.compile(r"^[A-Z][A-Za-z]{0,3}$")
 
 
 def _numbers(value: str, field: str, count: int | None = None) -> tuple[float, ...]:
@@ -241,6 +245,7 @@ def parse_status(line: str) -> StatusReport:
         raise ProtocolError(f"unknown machine state {fields[0]!r} in {line!r}")
     values: dict[str, object] = {"state": state, "substate": int(sub) if sub else None}
     values.update(mpos=None, wpos=None)
+    extra: list[tuple[str, str]] = []
     for item in fields[1:]:
         name, sep, value = item.partition(":")
         if not sep:
@@ -261,7 +266,7 @@ def parse_status(line: str) -> StatusReport:
         elif name == "F":
             values["feed"] = _numbers(value, name, 1)[0]
         elif name == "Pn":
-            if not value or any(c not in "XYZAPDHRS" for c in value):
+            if not value or not value.isalpha() or not value.isupper():
                 raise ProtocolError(f"bad Pn field {value!r}")
             values["pins"] = value
         elif name == "Ov":
@@ -271,8 +276,11 @@ def parse_status(line: str) -> StatusReport:
             if any(c not in "SCFM" for c in value):
                 raise ProtocolError(f"bad A field {value!r}")
             values["accessories"] = value
+        elif _EXTRA_NAME.match(name) and value.isprintable():
+            extra.append((name, value))
         else:
             raise ProtocolError(f"unknown field {name!r} in {line!r}")
     if values["mpos"] is None and values["wpos"] is None:
         raise ProtocolError(f"status report without a position: {line!r}")
+    values["extra"] = tuple(extra)
     return StatusReport(**values)  # type: ignore[arg-type]

@@ -79,8 +79,8 @@ def test_every_documented_state(state):
         "<Idle|FS:0,0>",
         "<Idle|MPos:0.000,0.0x0,0.000>",
         "<Idle|MPos:0,0,0|Bf:15>",
-        "<Idle|MPos:0,0,0|Zz:1>",
-        "<Idle|MPos:0,0,0|Pn:Q>",
+        "<Idle|MPos:0,0,0|zz:1>",
+        "<Idle|MPos:0,0,0|Pn:q>",
         "<Idle|MPos:0,0>",
         "<Idle|MPos:0,0,0|FS>",
     ],
@@ -105,8 +105,14 @@ def test_build_info_with_and_without_sizes():
         parse_build_info(["[OPT:V,15,128]"])
 
 
+def test_fields_of_forks_are_kept_not_refused():
+    r = parse_status("<Idle|MPos:0.000,0.000,0.000|FS:0,0|Pn:PE|SD:4.2,job.nc|H:1>")
+    assert r.pins == "PE" and r.extra == (("SD", "4.2,job.nc"), ("H", "1"))
+
+
 def test_banner_and_settings():
     assert banner_version("Grbl 1.1h ['$' for help]") == (1, 1, "h")
+    assert banner_version("GrblHAL 1.1f ['$' or '$HELP' for help]") == (1, 1, "f")
     assert banner_version("Grbl 0.9j ['$' for help]") == (0, 9, "j")
     assert banner_version("ok") is None
     assert parse_setting("$30=1000") == (30, 1000.0)

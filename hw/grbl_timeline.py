@@ -214,10 +214,13 @@ class Timeline:
         start = min(self._chain_start(index), t)
         speed = math.dist(item.start, item.end) / item.duration_s if item.duration_s > 0 else 0.0
         if speed > 0:
-            anchor = t - math.dist(item.start, position) / speed
-            if abs(anchor - start) > self.slack_s:
+            # the report was made between ``seen`` and ``t``: the start it implies lies between
+            elapsed = math.dist(item.start, position) / speed
+            low, high = seen - elapsed, t - elapsed
+            if not low - self.slack_s <= start <= high + self.slack_s:
                 previous = self._items[index - 1].finished if index > 0 else None
-                start = min(max(anchor, previous if previous is not None else -math.inf), t)
+                floor = previous if previous is not None else -math.inf
+                start = min(max(low if start < low else high, floor), t)
         item.started = start
 
     def _complete_item(self, index: int, t_known: float) -> None:

@@ -129,3 +129,14 @@ def test_motion_ordinals_for_the_laser_bound():
         0, [LineKind("other"), move(0, 1, 0.1), LineKind("dwell", 1.0), move(1, 2, 0.1)]
     )
     assert [tl.motion_ordinal(r) for r in refs] == [None, 0, None, 1]
+
+
+def test_a_report_read_late_does_not_push_dates_later():
+    for asked_at, expected in ((0.5, 1.0), (None, 3.1)):  # without the question time: late
+        tl = Timeline(15)
+        refs = tl.add_block(0, [move(0, 10, 1.0)])
+        stream(tl, refs, 0.0, 0.0)
+        # asked at 0.5, made then (half way), read only at 3.0 by a host that was busy
+        tl.status(3.0, "Run", 1, (5.0, 0, 0), asked_at=asked_at)
+        tl.status(3.1, "Idle", 0, (10.0, 0, 0), asked_at=3.05)
+        assert dates(tl)[(K.FINISHED, 0)] == pytest.approx(expected)

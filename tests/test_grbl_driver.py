@@ -372,3 +372,52 @@ def test_unreachable_port_is_a_marker_error():
 def test_bad_marker_urls_are_input_errors(url, words):
     with pytest.raises(InputError, match=words):
         open_marker(url, Machine())
+
+
+def test_pyserial_urls_reach_the_marker_spy_and_socket(tmp_path):
+    """``spy://`` (traffic dump) and ``socket://`` (a TCP bridge, as ser2net gives) both work."""
+    import os
+    import select
+    import socket
+
+    from laserfold.sim_hw.grbl_device import GrblDevice
+
+    device = GrblDevice()
+    port = device.start()
+    dump = tmp_path / "spy.txt"
+    try:
+        spy = GrblMarker(f"spy://{port}?file={dump}")
+        assert spy.connect().rx_buffer_bytes == 128
+        spy.shutdown()
+        assert "$I" in dump.read_text()
+
+        server = socket.create_server(("127.0.0.1", 0))
+        fd = os.open(port, os.O_RDWR | os.O_NOCTTY)
+        stop = threading.Event()
+
+        def bridge():
+            conn, _ = server.accept()
+            while not stop.is_set():
+                ready, _, _ = select.select([conn, fd], [], [], 0.05)
+                if conn in ready:
+                    data = conn.recv(4096)
+                    if not data:
+                        break
+                    os.write(fd, data)
+                if fd in ready:
+                    conn.sendall(os.read(fd, 4096))
+            conn.close()
+
+        thread = threading.Thread(target=bridge, daemon=True)
+        thread.start()
+        marker = GrblMarker(f"socket://127.0.0.1:{server.getsockname()[1]}")
+        marker.connect()
+        marker.submit(pass_block(0, 10, length=10))
+        assert finished(1)(collect(marker, finished(1)))
+        marker.shutdown()
+        stop.set()
+        thread.join(timeout=2)
+        os.close(fd)
+        server.close()
+    finally:
+        device.close(drain_timeout_s=1.0)

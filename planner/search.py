@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
@@ -75,6 +76,14 @@ class SearchResult(Generic[S]):
 
 class NoPath(RuntimeError):
     """The goal cannot be reached: every path has an infeasible edge."""
+
+
+class SearchLimit(RuntimeError):
+    """The exact search stopped at its label limit, before proving a path optimal."""
+
+
+#: relative slack on an upper bound, so that the known path itself survives rounding
+_BOUND_SLACK = 1e-9
 
 
 class _Open(Generic[S]):
@@ -151,12 +160,18 @@ def exact_search(
     heuristic: Callable[[int], float],
     evaluate: Evaluate[S],
     dominates: Callable[[Label[S], Label[S]], bool],
+    upper_bound: float = math.inf,
+    max_labels: int | None = None,
 ) -> SearchResult[S]:
     """Label-setting A*: every non-dominated label per node survives until the goal is popped.
 
     Labels leave the queue in order of f = cost + h; with an admissible heuristic the first
     goal label popped is optimal, because any cheaper path's labels are either still queued
     (with a smaller f) or dominated by one that continues at least as cheaply.
+    ``upper_bound`` is the cost of a known path (A*'s, say): labels whose f exceeds it cannot
+    lead to a better path and are dropped. The number of labels can grow exponentially with
+    the roadmap when few labels dominate each other; past ``max_labels`` kept labels the
+    search gives up with :class:`SearchLimit` rather than return something not proven optimal.
     """
     root: Label[S] = Label(start, 0.0, start_state)
     labels: dict[int, list[Label[S]]] = {start: [root]}
@@ -171,6 +186,8 @@ def exact_search(
             return SearchResult(label.cost, label.chain(), expand.evaluated, expansions, kept + 1)
         expansions += 1
         for new in expand(label):
+            if new.cost + heuristic(new.node) > upper_bound * (1 + _BOUND_SLACK):
+                continue
             here = labels.setdefault(new.node, [])
             if any(dominates(old, new) for old in here):
                 continue
@@ -180,6 +197,8 @@ def exact_search(
             here[:] = [old for old in here if old.alive]
             here.append(new)
             kept += 1
+            if max_labels is not None and kept > max_labels:
+                raise SearchLimit(f"the exact search kept more than {max_labels} labels")
             queue.push(new, heuristic(new.node))
     raise NoPath(f"no feasible path from node {start} to node {goal}")
 

@@ -1,0 +1,121 @@
+"""Planning benchmark: the antenna-class model with 20 samples and K = 10 (the paper's setup).
+
+Runs the adaptive planner with A* at 50 x 50 and 200 x 200 cells and the exact search at
+50 x 50, plus the two baselines at 50 x 50 for the ratios of issue 4 (adaptive <= 1.3 x
+no-delay and <= 0.6 x uniform). Then, on small models and small roadmaps where every path can
+be enumerated, it counts how often the paper's single-label A* misses the brute-force optimum
+and checks that the exact search never does.
+
+    .venv/bin/python bench/planning.py [--json] [--model antenna] [--skip-optimality]
+
+The paper reports 175 s of planning in single-threaded C++ at 50 x 50 for its antenna; the
+targets here are <= 1 s at 50 x 50 and <= 10 s at 200 x 200 on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from typing import Any
+
+from laserfold.planner.local_planner import Arrival
+from laserfold.planner.plan_check import check_plan
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.roadmap import GOAL, START
+from laserfold.planner.search import brute_force
+from laserfold.planner.strategies import Planner
+from laserfold.planner.unfold import net_for
+
+#: small models, seeds and roadmap sizes for the optimality count (brute force is exponential)
+OPTIMALITY_MODELS = ("open-cube", "tetrahedron", "pyramid", "cross")
+OPTIMALITY_SEEDS = range(4)
+OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID = 6, 3, 20
+
+
+def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any]:
+    started = time.perf_counter()
+    outcome = planner.plan(strategy, search)  # type: ignore[arg-type]
+    wall = time.perf_counter() - started + planner.setup_seconds
+    plan = outcome.plan
+    s = plan.summary
+    return {
+        "planning_time_s": round(wall, 4),
+        "fabrication_time_s": round(s.fabrication_time_s, 3),
+        "peak_temp_c": round(s.peak_temp_c, 2),
+        "avg_max_temp_c": round(s.avg_max_temp_c, 2),
+        "delays": s.delays,
+        "commands": len(plan.commands),
+        "edges_evaluated": outcome.search.edges_evaluated,
+        "checker_problems": len(check_plan(plan)),
+    }
+
+
+def optimality(material: Material, machine: Machine) -> dict[str, Any]:
+    """How often A* (one label per node) misses the optimum over the roadmap's paths."""
+    trials = misses = exact_wrong = 0
+    worst = 0.0
+    for model in OPTIMALITY_MODELS:
+        net = net_for(model, machine)
+        for seed in OPTIMALITY_SEEDS:
+            planner = Planner(
+                net, material, machine, OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID, seed
+            )
+            evaluate = planner.evaluator(planner.local_planner("adaptive"))
+            start = Arrival(planner.thermal.initial_state(), None)
+            best = brute_force(planner.roadmap.edges, START, GOAL, start, evaluate).cost
+            a = planner.plan("adaptive", "astar").search.cost
+            e = planner.plan("adaptive", "exact").search.cost
+            trials += 1
+            misses += a > best * (1 + 1e-9)
+            exact_wrong += abs(e - best) > 1e-9 * best
+            worst = max(worst, a / best - 1)
+    return {
+        "trials": trials,
+        "astar_misses": misses,
+        "exact_misses": exact_wrong,
+        "astar_worst_excess": round(worst, 5),
+        "setup": {
+            "models": list(OPTIMALITY_MODELS),
+            "seeds": len(OPTIMALITY_SEEDS),
+            "samples": OPTIMALITY_SAMPLES,
+            "k": OPTIMALITY_K,
+            "grid": OPTIMALITY_GRID,
+        },
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--model", default="antenna")
+    ap.add_argument("--skip-optimality", action="store_true")
+    args = ap.parse_args()
+    material, machine = Material(), Machine()
+    net = net_for(args.model, machine)
+    out: dict[str, Any] = {"model": args.model, "faces": len(net.faces), "samples": 20, "k": 10}
+    p50 = Planner(net, material, machine, samples=20, k=10, grid=50, seed=0)
+    out["astar_50"] = run(p50, "adaptive", "astar")
+    out["exact_50"] = run(p50, "adaptive", "exact")
+    out["no_delay_50"] = run(p50, "no-delay")
+    out["uniform_50"] = run(p50, "uniform")
+    out["astar_200"] = run(
+        Planner(net, material, machine, samples=20, k=10, grid=200, seed=0), "adaptive"
+    )
+    adaptive = out["astar_50"]["fabrication_time_s"]
+    out["ratio_vs_no_delay"] = round(adaptive / out["no_delay_50"]["fabrication_time_s"], 4)
+    out["ratio_vs_uniform"] = round(adaptive / out["uniform_50"]["fabrication_time_s"], 4)
+    out["t_upper_c"] = machine.t_upper_c
+    if not args.skip_optimality:
+        out["optimality"] = optimality(material, machine)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for key, value in out.items():
+            print(f"{key}: {value}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,198 @@
+"""``laserfold plan`` and ``laserfold compare``: the thermal-aware planner on the command line.
+
+Both check every plan they produce with the independent plan checker before writing or
+reporting it: a plan that fails is a planner bug, reported as a failure (exit 1), never written.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from laserfold.planner.errors import InputError
+from laserfold.planner.netfile import Net, load_net
+from laserfold.planner.plan_check import check_plan
+from laserfold.planner.planfile import Plan, save_plan
+from laserfold.planner.profiles import Machine, load_machine, load_material
+from laserfold.planner.search import NoPath, SearchLimit
+from laserfold.planner.strategies import (
+    COMPARE_RUNS,
+    SEARCHES,
+    STRATEGIES,
+    Planner,
+    PlannerSettings,
+)
+from laserfold.planner.unfold import net_for
+
+from .cli_common import JsonOption, command, emit, fail, progress
+
+SourceArg = typer.Argument(..., help="A built-in model name, a mesh file, or a net.json.")
+MaterialOption = typer.Option(None, "--material", help="Material profile (TOML).")
+MachineOption = typer.Option(None, "--machine", help="Machine profile (TOML).")
+SamplesOption = typer.Option(20, "--samples", help="Sampled roadmap configurations.")
+KOption = typer.Option(10, "--k", help="Nearest neighbours per roadmap node (by d).")
+GridOption = typer.Option(50, "--grid", help="Thermal grid cells per side.")
+SeedOption = typer.Option(0, "--seed", help="Seed of the roadmap sampling.")
+UniformOption = typer.Option(2.0, "--uniform-delay", help="Delay of the uniform strategy (s).")
+
+
+def _settings(
+    strategy: str, search: str, samples: int, k: int, grid: int, seed: int, uniform_delay: float
+) -> PlannerSettings:
+    """Planner settings from the options, every bad value an InputError naming the option."""
+    if strategy not in STRATEGIES:
+        raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, not {strategy!r}")
+    if search not in SEARCHES:
+        raise InputError(f"--search must be one of {', '.join(SEARCHES)}, not {search!r}")
+    if not 0 <= samples <= 1000:
+        raise InputError(f"--samples must be between 0 and 1000, not {samples}")
+    if not 1 <= k <= 1000:
+        raise InputError(f"--k must be between 1 and 1000, not {k}")
+    if not 4 <= grid <= 1024:
+        raise InputError(f"--grid must be between 4 and 1024 cells, not {grid}")
+    if not 0 <= uniform_delay <= 600:
+        raise InputError(f"--uniform-delay must be between 0 and 600 s, not {uniform_delay}")
+    return PlannerSettings(strategy, search, samples, k, grid, seed, uniform_delay)  # type: ignore[arg-type]
+
+
+def load_source(source: str, machine: Machine) -> Net:
+    """A net.json as it is, or a built-in model or mesh file unfolded for ``machine``."""
+    path = Path(source)
+    if path.suffix.lower() == ".json":
+        return load_net(path)
+    return net_for(source, machine)
+
+
+def _checked(plan: Plan) -> Plan:
+    problems = check_plan(plan)
+    if problems:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise fail(f"the planner produced an invalid {plan.strategy} plan: {problems[0]}{more}", 1)
+    return plan
+
+
+def _row(plan: Plan) -> dict[str, Any]:
+    s = plan.summary
+    return {
+        "strategy": plan.strategy,
+        "search": plan.parameters.get("search"),
+        "fabrication_time_s": s.fabrication_time_s,
+        "path_length_rad": s.path_length_rad,
+        "avg_max_temp_c": s.avg_max_temp_c,
+        "peak_temp_c": s.peak_temp_c,
+        "delays": s.delays,
+        "planning_time_s": s.planning_time_s,
+    }
+
+
+@command("plan")
+def plan_command(
+    source: str = SourceArg,
+    output: Path = typer.Option(..., "-o", "--output", help="Plan file to write."),
+    strategy: str = typer.Option("adaptive", "--strategy", help="adaptive | uniform | no-delay"),
+    search: str = typer.Option("astar", "--search", help="astar (the paper's) | exact"),
+    samples: int = SamplesOption,
+    k: int = KOption,
+    grid: int = GridOption,
+    material: Path | None = MaterialOption,
+    machine: Path | None = MachineOption,
+    seed: int = SeedOption,
+    uniform_delay: float = UniformOption,
+    as_json: bool = JsonOption,
+) -> None:
+    """Plan the cuts, folds and delays of a model: PRM + A* with the thermal model in the loop."""
+    settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay)
+    mat, mach = load_material(material), load_machine(machine)
+    net = load_source(source, mach)
+    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    with progress(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
+        try:
+            outcome = planner.plan(
+                settings.strategy, settings.search, settings.uniform_delay_s, advance
+            )
+        except NoPath as e:
+            raise fail(f"{net.name}: {e} (try more --samples or a larger --k)", 1) from None
+        except SearchLimit as e:
+            raise fail(f"{net.name}: {e} (use --search astar or a smaller roadmap)", 1) from None
+    plan = _checked(outcome.plan)
+    save_plan(plan, output)
+    result = {"output": str(output), "model": net.name, "faces": len(net.faces), **_row(plan)}
+    result.update(
+        t_upper_c=mach.t_upper_c,
+        exceeds_t_upper=plan.summary.peak_temp_c > mach.t_upper_c,
+        commands=len(plan.commands),
+        edges_evaluated=outcome.search.edges_evaluated,
+    )
+    emit(
+        result,
+        as_json,
+        f"{output}: {plan.strategy} plan of {net.name}, {len(plan.commands)} commands, "
+        f"{plan.summary.fabrication_time_s:.1f} s, peak {plan.summary.peak_temp_c:.1f} °C "
+        f"(T_u {mach.t_upper_c:g} °C), planned in {plan.summary.planning_time_s:.2f} s",
+    )
+
+
+@command("compare")
+def compare_command(
+    source: str = SourceArg,
+    samples: int = SamplesOption,
+    k: int = KOption,
+    grid: int = GridOption,
+    material: Path | None = MaterialOption,
+    machine: Path | None = MachineOption,
+    seed: int = SeedOption,
+    uniform_delay: float = UniformOption,
+    plans: Path | None = typer.Option(None, "--plans", help="Directory to write every plan to."),
+    exact: bool = typer.Option(False, "--exact", help="Add the exact search (can be slow)."),
+    as_json: bool = JsonOption,
+) -> None:
+    """Every strategy on one roadmap, side by side: the paper's Table I for this model."""
+    settings = _settings("adaptive", "astar", samples, k, grid, seed, uniform_delay)
+    mat, mach = load_material(material), load_machine(machine)
+    net = load_source(source, mach)
+    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    runs = [*COMPARE_RUNS, ("adaptive", "exact")] if exact else list(COMPARE_RUNS)
+    rows = []
+    with progress(len(runs), f"comparing strategies on {net.name}", as_json) as advance:
+        for strategy, search in runs:
+            try:
+                outcome = planner.plan(strategy, search, settings.uniform_delay_s)
+            except (NoPath, SearchLimit) as e:
+                raise fail(f"{net.name}: {strategy} ({search}): {e}", 1) from None
+            plan = _checked(outcome.plan)
+            if plans is not None:
+                plans.mkdir(parents=True, exist_ok=True)
+                save_plan(plan, plans / f"{net.name}-{strategy}-{search}.json")
+            rows.append(_row(plan))
+            advance(1.0, f"{strategy} ({search})")
+    result = {"model": net.name, "faces": len(net.faces), "t_upper_c": mach.t_upper_c, "rows": rows}
+    emit(result, as_json, _table(result))
+
+
+def _table(result: dict[str, Any]) -> str:
+    head = f"{result['model']} ({result['faces']} faces), T_u = {result['t_upper_c']:g} °C"
+    cols = [
+        "strategy",
+        "fabrication s",
+        "path rad",
+        "avg max °C",
+        "peak °C",
+        "delays",
+        "planning s",
+    ]
+    lines = [head, "  ".join(f"{c:>14}" for c in cols)]
+    for r in result["rows"]:
+        name = r["strategy"] if r["strategy"] != "adaptive" else f"adaptive/{r['search']}"
+        values = [
+            name,
+            f"{r['fabrication_time_s']:.1f}",
+            f"{r['path_length_rad']:.2f}",
+            f"{r['avg_max_temp_c']:.1f}",
+            f"{r['peak_temp_c']:.1f}",
+            str(r["delays"]),
+            f"{r['planning_time_s']:.2f}",
+        ]
+        lines.append("  ".join(f"{v:>14}" for v in values))
+    return "\n".join(lines)

@@ -1,0 +1,536 @@
+"""The thermal local planner: the passes of one roadmap edge, in order, with minimal waits.
+
+An edge goes from configuration ``p`` to ``q >= p``. Its passes are the fold passes
+``q - p`` of every crease plus the cut passes that free each crease starting in this edge
+(and, on the edge into the goal, the final cuts). Two decisions make up the local plan:
+
+**Order (where heat goes).** The workplane rule opens a crease once every crease below it is
+finished; an open crease first gets the passes of the cuts that free it (cut as late as
+possible), then its fold passes. The ``adaptive`` rule keeps every open *lane* -- a cut
+segment, or a crease whose freeing cuts are done -- on a tour in Hilbert-curve order of the
+lane midpoints and visits the tour cyclically, one pass per visit: each line is revisited only
+after every other open line had a pass (it cools meanwhile), and consecutive passes are close
+on the sheet (short travel moves). The fixed-delay rules run what a plain marker job runs: one
+crease at a time, the nearest ready one next, each cut's passes back to back.
+
+**Waits (how long to let it cool).** Before each pass the beam travels from where it is. The
+``adaptive`` rule simulates the next ``TRY_LANES`` lanes of the tour from the current state and
+takes the first whose pass keeps the sheet at or below ``T_u``; when none does, it asks the
+thermal model for the shortest wait after which the first of them does. Skipping a hot lane
+instead of waiting for it is what keeps the delays small; it also makes the order depend on
+the temperatures, so the exact search's dominance rule (a cooler, earlier arrival continues at
+least as cheaply) is checked against brute force rather than proven. ``uniform`` waits a fixed
+time before every pass but the plan's first (the paper's 2 s, no thermal check); ``no-delay``
+never waits. The model is advanced through every travel, wait and pass, so each step carries
+the predicted sheet maximum.
+
+Cuts are made whole (all their passes) before the crease they free gets its first fold pass,
+and a cut's links are removed from the thermal model when its last pass ends.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from .configuration import ConfigurationSpace, Progress
+from .process import ProcessModel
+
+Point = tuple[float, float]
+DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
+#: lanes the adaptive rule tries (one scan each) before it waits for the first of them
+TRY_LANES = 4
+
+
+@dataclass(frozen=True)
+class Task:
+    """One pass of the edge's order: a cut pass or a fold pass."""
+
+    op: Literal["cut", "fold"]
+    #: cut id or crease id
+    ident: int
+    #: index in the configuration vector (fold) or -1 (cut)
+    crease_index: int
+    segment: tuple[Point, Point]
+    #: this pass completes its cut (the thermal model then removes the cut's links)
+    completes: bool = False
+    angle_delta: float = 0.0
+
+
+@dataclass(frozen=True)
+class Step:
+    """A command of the local plan, timed from the start of the edge."""
+
+    op: Literal["cut", "fold", "delay"]
+    ident: int
+    segment: tuple[Point, Point] | None
+    power_w: float
+    speed_mm_s: float
+    angle_delta: float
+    start_s: float
+    duration_s: float
+    #: sheet maximum at the end of the step (°C)
+    end_max_c: float
+    #: sheet maximum over the step (°C)
+    peak_c: float
+
+
+@dataclass
+class Arrival:
+    """What a path brings to a node: the thermal state and where the beam is."""
+
+    thermal: Any
+    position: Point | None
+
+
+@dataclass
+class EdgePlan:
+    """The local plan of one edge: its cost d*, the arrival at its end, its steps."""
+
+    seconds: float
+    arrival: Arrival
+    steps: list[Step]
+    peak_c: float
+    delay_s: float
+
+
+class LocalPlanner:
+    """Orders and times the passes of roadmap edges on one net with one thermal model.
+
+    ``thermal`` is a ``planner.thermal.ThermalModel``; ``scannable(progress, crease_index)``
+    (optional) says whether the laser can see a crease in a configuration (visibility).
+    """
+
+    def __init__(
+        self,
+        space: ConfigurationSpace,
+        process: ProcessModel,
+        thermal: Any,
+        rule: DelayRuleName = "adaptive",
+        t_upper_c: float = math.inf,
+        uniform_delay_s: float = 2.0,
+        scannable: Callable[[Progress, int], bool] | None = None,
+        tries: int = TRY_LANES,
+    ) -> None:
+        self.space, self.process, self.thermal = space, process, thermal
+        self.rule, self.t_upper_c, self.uniform_delay_s = rule, t_upper_c, uniform_delay_s
+        self.scannable = scannable
+        #: the thermal rule spreads heat over a window of open creases; the fixed rules run
+        #: one crease at a time, nearest next, each cut whole (what a plain marker job does)
+        self.spread = rule == "adaptive"
+        self.tries = tries
+        cuts = space.net.cuts
+        mids = np.array(
+            [np.mean(c.segment, axis=0) for c in space.creases]
+            + [np.mean(c.segment, axis=0) for c in cuts]
+        ).reshape(-1, 2)
+        keys = _hilbert_keys(mids)
+        self._crease_key = keys[: space.n]
+        self._cut_key = {c.id: key for c, key in zip(cuts, keys[space.n :], strict=True)}
+        material = process.material
+        self._power = {"cut": material.cut_power_w, "fold": material.fold_power_w}
+        self._speed = {"cut": material.cut_speed_mm_s, "fold": material.fold_speed_mm_s}
+        self._orders: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Task] | None] = {}
+        self._cut_segment = {c.id: c.segment for c in space.net.cuts}
+
+    # --- order ------------------------------------------------------------------------------
+    def order(self, p: Progress, q: Progress) -> list[Task] | None:
+        """The fixed rules' passes from ``p`` to ``q``; None if a crease is hidden."""
+        key = (tuple(int(x) for x in p), tuple(int(x) for x in q))
+        if key not in self._orders:
+            frontier = _Frontier(self.space, np.array(p), np.array(q), self.scannable)
+            self._orders[key] = self._sequential_order(frontier)
+        return self._orders[key]
+
+    def tour(self, p: Progress, q: Progress) -> _Tour:
+        """The adaptive rule's rotation over the open lanes of the edge ``p -> q``."""
+        frontier = _Frontier(self.space, np.array(p), np.array(q), self.scannable)
+        return _Tour(
+            frontier, self._cut_key, self._crease_key, self._cut_segment, self.process.cut_passes
+        )
+
+    def _sequential_order(self, f: _Frontier) -> list[Task] | None:
+        """One crease at a time, the nearest ready one next; its cuts whole, then its folds."""
+        tasks: list[Task] = []
+        here: Point | None = None
+        while True:
+            ready = f.ready_list()
+            if not ready:
+                if f.final_due():
+                    final = sorted(
+                        f.open_final(), key=lambda c: self._near(here, self._cut_segment[c])
+                    )
+                    tasks.extend(self._whole_cuts(final))
+                return f.finish(tasks)
+            i = min(ready, key=lambda j: (self._near(here, self.space.creases[j].segment), j))
+            if not f.scannable_now(i):
+                return None
+            _, own = f.open(i, take=True)
+            tasks.extend(self._whole_cuts(own))
+            for c in own:
+                f.cut_done(c)
+            for _ in range(f.folds_left(i)):
+                tasks.append(f.fold_task(i))
+            f.crease_done(i)
+            here = tasks[-1].segment[1]
+
+    def _whole_cuts(self, cuts: list[int]) -> list[Task]:
+        n = self.process.cut_passes
+        return [
+            Task("cut", c, -1, self._cut_segment[c], completes=k == n - 1)
+            for c in cuts
+            for k in range(n)
+        ]
+
+    @staticmethod
+    def _near(here: Point | None, segment: tuple[Point, Point]) -> float:
+        return 0.0 if here is None else _dist(here, segment[0])
+
+    # --- timing -----------------------------------------------------------------------------
+    def run(
+        self, p: Progress, q: Progress, arrival: Arrival, simulate: bool = True
+    ) -> EdgePlan | None:
+        """The timed local plan from ``p`` to ``q`` starting from ``arrival``.
+
+        None when the edge cannot be run: a crease is hidden from the laser, or (adaptive) a
+        pass would exceed ``T_u`` even after the sheet has cooled to ambient. Without
+        ``simulate`` (fixed-delay rules only) the thermal model is not run: the timing is the
+        same and the temperatures are left at NaN, for searches that do not need them.
+        """
+        if self.rule == "adaptive":
+            if not simulate:
+                raise ValueError("the adaptive rule needs the thermal simulation")
+            return self._run_adaptive(self.tour(p, q), arrival)
+        tasks = self.order(p, q)
+        if tasks is None:
+            return None
+        line = _Timeline(self.thermal if simulate else _NoThermal(), arrival, self.process)
+        for task in tasks:
+            if self.rule == "uniform" and line.position is not None:
+                line.wait(self.uniform_delay_s)
+            power, speed = self._pass(task)
+            line.run(task, power, speed, line.scan(task, power, speed))
+        return line.edge()
+
+    def _run_adaptive(self, tour: _Tour, arrival: Arrival) -> EdgePlan | None:
+        """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
+        now; when none does, wait the minimal time for the first of them."""
+        model = self.thermal
+        line = _Timeline(model, arrival, self.process)
+        while not tour.done:
+            if tour.hidden:
+                return None
+            lanes = tour.candidates(self.tries)
+            chosen = None
+            for lane in lanes:
+                task = tour.task(lane)
+                scanned = line.scan(task, *self._pass(task))
+                if scanned[1] <= self.t_upper_c:
+                    chosen = lane, task, scanned
+                    break
+            if chosen is None:
+                task = tour.task(lanes[0])
+                ready = line.ready(task)
+                wait = model.min_wait(ready, task.segment, *self._pass(task), self.t_upper_c)
+                if not math.isfinite(wait):
+                    return None
+                line.wait(wait)
+                chosen = lanes[0], task, line.scan(task, *self._pass(task))
+            lane, task, scanned = chosen
+            tour.take(lane)
+            line.run(task, *self._pass(task), scanned)
+        return None if tour.hidden else line.edge()
+
+    def _pass(self, task: Task) -> tuple[float, float]:
+        """Power and speed of a pass."""
+        return self._power[task.op], self._speed[task.op]
+
+
+class _Timeline:
+    """The local plan as it is built: the thermal state, the beam position, the clock, the
+    steps. Travel moves are laser-off time before each pass (the sheet cools during them)."""
+
+    def __init__(self, model: Any, arrival: Arrival, process: ProcessModel) -> None:
+        self.model, self.process = model, process
+        self.state, self.position = arrival.thermal, arrival.position
+        self.t = self.waited = 0.0
+        self.peak = model.max_c(self.state)
+        self.steps: list[Step] = []
+
+    def travel(self, task: Task) -> float:
+        if self.position is None:
+            return 0.0
+        return self.process.travel_seconds(self.position, task.segment[0])
+
+    def ready(self, task: Task) -> Any:
+        """The state when the beam reaches the start of ``task`` without waiting."""
+        travel = self.travel(task)
+        return self.model.cool(self.state, travel) if travel > 0 else self.state
+
+    def scan(self, task: Task, power: float, speed: float) -> tuple[Any, float]:
+        """The state after ``task`` run now, and the sheet maximum during it."""
+        return self.model.scan(self.ready(task), task.segment, power, speed)
+
+    def wait(self, seconds: float) -> None:
+        if seconds <= 0:
+            return
+        cooled = self.model.cool(self.state, seconds)
+        self.steps.append(
+            Step(
+                "delay", -1, None, 0.0, 0.0, 0.0, self.t, seconds,
+                self.model.max_c(cooled), self.model.max_c(self.state),
+            )
+        )  # fmt: skip
+        self.state, self.t, self.waited = cooled, self.t + seconds, self.waited + seconds
+
+    def run(self, task: Task, power: float, speed: float, scanned: tuple[Any, float]) -> None:
+        """Record ``task`` as run now with the result ``scanned`` of :meth:`scan`."""
+        state, pass_peak = scanned
+        if task.completes:
+            state = self.model.complete_cut(state, task.ident)
+        self.t += self.travel(task)
+        if task.op == "cut":
+            duration = self.process.cut_pass_seconds(task.segment)
+        else:
+            duration = self.process.fold_pass_seconds(task.segment)
+        self.steps.append(
+            Step(
+                task.op, task.ident, task.segment, power, speed, task.angle_delta, self.t,
+                duration, self.model.max_c(state), pass_peak,
+            )
+        )  # fmt: skip
+        self.state, self.t = state, self.t + duration
+        self.peak = max(self.peak, pass_peak)
+        self.position = task.segment[1]
+
+    def edge(self) -> EdgePlan:
+        return EdgePlan(
+            self.t, Arrival(self.state, self.position), self.steps, self.peak, self.waited
+        )
+
+
+class _NoThermal:
+    """Stands in for the thermal model when only the timing of fixed-delay rules is wanted."""
+
+    def max_c(self, state: Any) -> float:
+        return math.nan
+
+    def cool(self, state: Any, seconds: float) -> Any:
+        return state
+
+    def scan(self, state: Any, segment: Any, power: float, speed: float) -> tuple[Any, float]:
+        return state, math.nan
+
+    def complete_cut(self, state: Any, cut_id: int) -> Any:
+        return state
+
+
+Lane = tuple[int, int, str, int]
+
+
+class _Tour:
+    """The adaptive order: every open lane (a cut segment, or a crease whose freeing cuts are
+    done) in Hilbert order of its midpoint, visited cyclically, one pass per visit."""
+
+    def __init__(
+        self,
+        frontier: _Frontier,
+        cut_key: Mapping[int, int],
+        crease_key: Sequence[int],
+        cut_segment: Mapping[int, tuple[Point, Point]],
+        cut_passes: int,
+    ) -> None:
+        self.f = frontier
+        self._cut_key, self._crease_key = cut_key, crease_key
+        self._cut_segment, self._cut_passes = cut_segment, cut_passes
+        self._lanes: list[Lane] = []  # sorted
+        self._left: dict[tuple[str, int], int] = {}
+        self._waiting: dict[int, set[int]] = {}
+        self._last = (-1, -1)
+        #: a crease that had to open could not be seen by the laser: the edge is infeasible
+        self.hidden = not self._open_ready()
+
+    @property
+    def done(self) -> bool:
+        return not self._lanes
+
+    def candidates(self, limit: int) -> list[Lane]:
+        """The next ``limit`` lanes in rotation order after the last one visited."""
+        n = len(self._lanes)
+        start = bisect.bisect_right(self._lanes, (*self._last, "~", 0))
+        return [self._lanes[(start + j) % n] for j in range(min(limit, n))]
+
+    def task(self, lane: Lane) -> Task:
+        """The pass the lane would run next (nothing changes until :meth:`take`)."""
+        _, _, kind, ident = lane
+        if kind == "cut":
+            return Task("cut", ident, -1, self._cut_segment[ident], self._left[kind, ident] == 1)
+        return self.f.fold_task(ident, advance=False)
+
+    def take(self, lane: Lane) -> Task:
+        """Run the lane's next pass in the bookkeeping; opens what it unblocks."""
+        key, tie, kind, ident = lane
+        task = self.task(lane)
+        self._last = (key, tie)
+        self._left[kind, ident] -= 1
+        finished = self._left[kind, ident] == 0
+        if finished:
+            self._lanes.remove(lane)
+            del self._left[kind, ident]
+        if kind == "cut":
+            if finished:
+                self.f.cut_done(ident)
+                for i, cuts in self._waiting.items():
+                    if ident in cuts:
+                        cuts.discard(ident)
+                        if not cuts:
+                            self._enter("fold", i, self.f.folds_left(i))
+        else:
+            self.f.fold_task(ident)
+            if finished:
+                del self._waiting[ident]
+                self.f.crease_done(ident)
+                self.hidden = self.hidden or not self._open_ready()
+        if self.done:
+            self.f.check_complete()
+        return task
+
+    def _open_ready(self) -> bool:
+        ready = self.f.take_ready()
+        if ready is None:
+            return False
+        for i in ready:
+            needed, own = self.f.open(i)
+            for c in own:
+                self._enter("cut", c, self._cut_passes)
+            self._waiting[i] = set(needed)
+            if not needed:
+                self._enter("fold", i, self.f.folds_left(i))
+        if not self._lanes and self.f.final_due():
+            for c in self.f.open_final():
+                self._enter("cut", c, self._cut_passes)
+        return True
+
+    def _enter(self, kind: str, ident: int, passes: int) -> None:
+        key = self._cut_key[ident] if kind == "cut" else self._crease_key[ident]
+        bisect.insort(self._lanes, (key, 0 if kind == "cut" else 1, kind, ident))
+        self._left[kind, ident] = passes
+
+
+class _Frontier:
+    """The bookkeeping of an edge's order: progress, which creases may open, which cuts are
+    claimed and done. Shared by both orders, so both obey the same workplane and cut rules."""
+
+    def __init__(
+        self,
+        space: ConfigurationSpace,
+        p: Progress,
+        q: Progress,
+        scannable: Callable[[Progress, int], bool] | None,
+    ) -> None:
+        self.space, self.p, self.q, self.scannable = space, p, q, scannable
+        self.progress = p.copy()
+        self.done_cuts = set(space.cuts_done(p))
+        self.claimed = set(self.done_cuts)
+        self.pending = {i for i in range(space.n) if q[i] > p[i]}
+        # scanned creases below each one that are not finished: a crease may open at 0
+        self.unfinished_below = [int(np.sum(p[b] < space.passes[b])) for b in space.below]
+        self.ready = sorted(i for i in self.pending if self.unfinished_below[i] == 0)
+
+    def ready_list(self) -> list[int]:
+        return list(self.ready)
+
+    def take_ready(self) -> list[int] | None:
+        """Every ready crease, removed from the ready set; None when one is hidden."""
+        out, self.ready = self.ready, []
+        if not all(self.scannable_now(i) for i in out):
+            return None
+        return out
+
+    def scannable_now(self, i: int) -> bool:
+        return self.scannable is None or self.scannable(self.progress, i)
+
+    def open(self, i: int, take: bool = False) -> tuple[frozenset[int], list[int]]:
+        """Open crease ``i``: the cuts it needs (not done) and those it makes itself."""
+        if take:
+            self.ready.remove(i)
+        space = self.space
+        needed = space.frees[i] - self.done_cuts if self.progress[i] == 0 else frozenset()
+        own = sorted(needed - self.claimed)
+        self.claimed.update(needed)
+        return frozenset(needed), own
+
+    def folds_left(self, i: int) -> int:
+        return int(self.q[i] - self.progress[i])
+
+    def fold_task(self, i: int, advance: bool = True) -> Task:
+        """The next fold pass of crease ``i`` (counted as done unless ``advance`` is False)."""
+        c = self.space.creases[i]
+        delta = float(self.space.deltas[i][self.progress[i]])
+        if advance:
+            self.progress[i] += 1
+        return Task("fold", c.id, i, c.segment, angle_delta=delta)
+
+    def cut_done(self, cut: int) -> None:
+        self.done_cuts.add(cut)
+
+    def crease_done(self, i: int) -> None:
+        self.pending.discard(i)
+        for a in self.space.above[i]:
+            self.unfinished_below[a] -= 1
+            if self.unfinished_below[a] == 0 and a in self.pending:
+                self.ready.append(int(a))
+
+    def final_due(self) -> bool:
+        """Every crease of the edge is folded and the edge ends at the goal."""
+        return (
+            not self.pending
+            and self.space.is_goal(self.q)
+            and bool(self.space.final_cuts - self.claimed)
+        )
+
+    def open_final(self) -> list[int]:
+        final = sorted(self.space.final_cuts - self.claimed)
+        self.claimed.update(final)
+        return final
+
+    def check_complete(self) -> None:
+        """Every crease of the edge reached its target progress (a planner invariant)."""
+        if self.pending or not np.array_equal(self.progress, self.q):
+            raise ValueError(f"edge {self.p.tolist()} -> {self.q.tolist()} leaves creases unfolded")
+
+    def finish(self, tasks: list[Task]) -> list[Task]:
+        self.check_complete()
+        return tasks
+
+
+def _hilbert_keys(points: np.ndarray, order: int = 10) -> list[int]:
+    """Hilbert-curve index of each point (n, 2) over their bounding box: nearby points get
+    nearby keys, so visiting lanes in key order makes short travel moves."""
+    if len(points) == 0:
+        return []
+    lo, hi = points.min(axis=0), points.max(axis=0)
+    side = (1 << order) - 1
+    cells = np.rint((points - lo) / np.maximum(hi - lo, 1e-9) * side).astype(np.int64)
+    keys = []
+    for x, y in cells:
+        d, s = 0, 1 << (order - 1)
+        while s > 0:
+            rx, ry = int(x & s > 0), int(y & s > 0)
+            d += s * s * ((3 * rx) ^ ry)
+            if ry == 0:
+                if rx == 1:
+                    x, y = side - x, side - y
+                x, y = y, x
+            s >>= 1
+        keys.append(d)
+    return keys
+
+
+def _dist(a: Point, b: Point) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])

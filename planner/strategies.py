@@ -1,0 +1,298 @@
+"""From a net to a plan: the adaptive planner and the two baselines of the paper's Table I.
+
+- ``adaptive``: the roadmap searched with the thermal cost d* (A* per Algorithm 1, or the exact
+  label-setting search), the local planner inserting the minimal waits that keep every pass at
+  or below ``T_u``.
+- ``uniform``: a fixed delay before every pass but the first (default 2 s), no thermal check.
+- ``no-delay``: no delay at all.
+
+The baselines, as in the paper, check geometry only: their roadmap path minimises the time they
+would take (passes, travel and fixed delays, which does not depend on temperatures), and the
+thermal model is run once over the chosen path to predict what the sheet sees. All three share
+the roadmap, the pass order of the local planner and the plan assembly, so that the comparison
+isolates the delays.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+import numpy as np
+
+from .configuration import ConfigurationSpace, Progress
+from .constraints import GeometryChecker
+from .local_planner import Arrival, EdgePlan, LocalPlanner, Step
+from .netfile import Net
+from .planfile import (
+    CutCommand,
+    DelayCommand,
+    FoldCommand,
+    Plan,
+    PlanSummary,
+)
+from .process import ProcessModel
+from .profiles import Machine, Material
+from .roadmap import GOAL, START, Roadmap, build_roadmap
+from .search import Label, SearchResult, astar, exact_search
+from .thermal import ThermalGrid, ThermalModel
+
+Strategy = Literal["adaptive", "uniform", "no-delay"]
+SearchName = Literal["astar", "exact"]
+STRATEGIES: tuple[Strategy, ...] = ("adaptive", "uniform", "no-delay")
+SEARCHES: tuple[SearchName, ...] = ("astar", "exact")
+#: the exact search gives up (rather than return an unproven path) past this many labels
+EXACT_MAX_LABELS = 20_000
+#: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--exact`` adds the exact
+#: search, whose cost can grow exponentially with the roadmap
+COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
+    ("uniform", "astar"),
+    ("no-delay", "astar"),
+    ("adaptive", "astar"),
+)
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """The planner's parameters, recorded in the plan as given."""
+
+    strategy: Strategy = "adaptive"
+    search: SearchName = "astar"
+    samples: int = 20
+    k: int = 10
+    grid: int = 50
+    seed: int = 0
+    uniform_delay_s: float = 2.0
+
+
+@dataclass
+class PlanOutcome:
+    """A plan with what the search did to find it (for benchmarks and reports)."""
+
+    plan: Plan
+    search: SearchResult[Arrival]
+    roadmap: Roadmap
+
+
+class Planner:
+    """Everything that stays fixed across strategies for one net and one pair of profiles.
+
+    Building it costs the roadmap (with its geometry checks) and the thermal grid; ``plan``
+    can then be called for each strategy, which is what ``compare`` does.
+    """
+
+    def __init__(
+        self,
+        net: Net,
+        material: Material,
+        machine: Machine,
+        samples: int = 20,
+        k: int = 10,
+        grid: int = 50,
+        seed: int = 0,
+    ) -> None:
+        self.net, self.material, self.machine = net, material, machine
+        self.samples, self.k, self.grid_cells, self.seed = samples, k, grid, seed
+        self.process = ProcessModel(material, machine)
+        self.space = ConfigurationSpace.from_process(net, self.process)
+        self.geometry = GeometryChecker(net, machine)
+        self._motion_ok: dict[tuple[int, int], bool] = {}
+        started = time.perf_counter()
+        self.roadmap = build_roadmap(self.space, samples, k, seed, valid=self._configuration_ok)
+        self.grid = ThermalGrid.for_net(net, grid)
+        self.thermal = ThermalModel(self.grid, material, cuts={c.id: c.segment for c in net.cuts})
+        self.setup_seconds = time.perf_counter() - started
+
+    # --- geometry -----------------------------------------------------------------------------
+    def _configuration_ok(self, p: Progress) -> bool:
+        return self.geometry.configuration(self.space.angles(p)) is None
+
+    def _scannable(self, p: Progress, i: int) -> bool:
+        return self.geometry.scannable(self.space.angles(p), self.space.creases[i].id) is None
+
+    def motion_free(self, u: int, v: int) -> bool:
+        """The straight motion between two roadmap nodes is free (checked once per edge)."""
+        if (u, v) not in self._motion_ok:
+            nodes = self.roadmap.nodes
+            self._motion_ok[u, v] = (
+                self.geometry.motion(self.space.angles(nodes[u]), self.space.angles(nodes[v]))
+                is None
+            )
+        return self._motion_ok[u, v]
+
+    # --- planning -----------------------------------------------------------------------------
+    def local_planner(self, strategy: Strategy, uniform_delay_s: float = 2.0) -> LocalPlanner:
+        return LocalPlanner(
+            self.space,
+            self.process,
+            self.thermal,
+            rule=strategy,
+            t_upper_c=self.machine.t_upper_c,
+            uniform_delay_s=uniform_delay_s,
+            scannable=self._scannable,
+        )
+
+    def plan(
+        self,
+        strategy: Strategy = "adaptive",
+        search: SearchName = "astar",
+        uniform_delay_s: float = 2.0,
+        on_edge: Callable[[], None] | None = None,
+    ) -> PlanOutcome:
+        """Plan with one strategy; ``on_edge`` is called after every edge the search evaluates."""
+        started = time.perf_counter()
+        local = self.local_planner(strategy, uniform_delay_s)
+        roadmap = self.roadmap
+        simulate = strategy == "adaptive"
+        evaluate = self.evaluator(local, simulate, on_edge)
+        start = Arrival(self.thermal.initial_state() if simulate else None, None)
+        result = astar(roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate)
+        if strategy == "adaptive" and search == "exact":
+            first = result
+            result = exact_search(
+                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, self._dominates,
+                upper_bound=first.cost, max_labels=EXACT_MAX_LABELS,
+            )  # fmt: skip
+            result.edges_evaluated += first.edges_evaluated
+        edges: list[EdgePlan] = result.payloads
+        if not simulate:
+            edges = self._simulate_path(local, result.path)
+        settings = PlannerSettings(
+            strategy, search, self.samples, self.k, self.grid_cells, self.seed, uniform_delay_s
+        )
+        elapsed = self.setup_seconds + time.perf_counter() - started
+        plan = assemble_plan(self, settings, edges, elapsed, result)
+        return PlanOutcome(plan, result, roadmap)
+
+    def evaluator(
+        self, local: LocalPlanner, simulate: bool = True, on_edge: Callable[[], None] | None = None
+    ) -> Callable[[int, int, Arrival], tuple[float, Arrival, EdgePlan] | None]:
+        """The search's edge cost: the local plan of a geometrically free roadmap edge."""
+        nodes = self.roadmap.nodes
+
+        def evaluate(u: int, v: int, arrival: Arrival) -> tuple[float, Arrival, EdgePlan] | None:
+            if on_edge is not None:
+                on_edge()
+            if not self.motion_free(u, v):
+                return None
+            edge = local.run(nodes[u], nodes[v], arrival, simulate=simulate)
+            return None if edge is None else (edge.seconds, edge.arrival, edge)
+
+        return evaluate
+
+    def _simulate_path(self, local: LocalPlanner, path: list[int]) -> list[EdgePlan]:
+        """Run the thermal model over a path chosen without it (the baselines)."""
+        arrival = Arrival(self.thermal.initial_state(), None)
+        out = []
+        for u, v in zip(path, path[1:], strict=False):
+            edge = local.run(self.roadmap.nodes[u], self.roadmap.nodes[v], arrival, simulate=True)
+            if edge is None:
+                raise RuntimeError(f"edge {u} -> {v} of the chosen path cannot be run")
+            out.append(edge)
+            arrival = edge.arrival
+        return out
+
+    def _dominates(self, a: Label[Arrival], b: Label[Arrival]) -> bool:
+        """``a`` can do whatever ``b`` can: it is there no later, with the same cuts, and after
+        travelling to where ``b`` is and cooling until ``b`` arrives it is nowhere hotter."""
+        slack = b.cost - a.cost
+        if slack < 0:
+            return False
+        sa, sb = a.state.thermal, b.state.thermal
+        if sa.cut != sb.cut:
+            return False
+        pa, pb = a.state.position, b.state.position
+        if pa is not None and pb is not None and self.process.travel_seconds(pa, pb) > slack:
+            return False
+        cooled = self.thermal.cool(sa, slack) if slack > 0 else sa
+        return bool(np.all(cooled.field <= sb.field))
+
+
+def assemble_plan(
+    planner: Planner,
+    settings: PlannerSettings,
+    edges: list[EdgePlan],
+    planning_seconds: float,
+    result: SearchResult[Arrival],
+) -> Plan:
+    """The plan file: the edges' steps on one timeline, with the summary of DESIGN.md."""
+    commands: list[CutCommand | FoldCommand | DelayCommand] = []
+    peaks: list[float] = []
+    offset = 0.0
+    for edge in edges:
+        for step in edge.steps:
+            commands.append(_command(len(commands), step, offset))
+            peaks.append(step.peak_c)
+        offset += edge.seconds
+    parameters: dict[str, Any] = asdict(settings)
+    parameters.update(
+        roadmap_nodes=len(planner.roadmap.nodes),
+        roadmap_edges=planner.roadmap.edge_count,
+        edges_evaluated=result.edges_evaluated,
+        expansions=result.expansions,
+        path=result.path,
+        t_upper_c=planner.machine.t_upper_c,
+    )
+    start_c = planner.thermal.max_c(planner.thermal.initial_state())
+    return Plan(
+        created=datetime.now(UTC).isoformat(timespec="seconds"),
+        strategy=settings.strategy,
+        parameters=parameters,
+        net=planner.net,
+        material=planner.material,
+        machine=planner.machine,
+        thermal=planner.grid.spec(),
+        commands=commands,
+        summary=summarise(commands, peaks, offset, planning_seconds, start_c),
+    )
+
+
+def _command(index: int, step: Step, offset: float) -> CutCommand | FoldCommand | DelayCommand:
+    timed = {
+        "index": index,
+        "start_s": offset + step.start_s,
+        "duration_s": step.duration_s,
+        "predicted_max_c": step.end_max_c,
+    }
+    if step.op == "delay":
+        return DelayCommand(seconds=step.duration_s, **timed)
+    laser = {"segment": step.segment, "power_w": step.power_w, "speed_mm_s": step.speed_mm_s}
+    if step.op == "cut":
+        return CutCommand(cut=step.ident, **laser, **timed)
+    return FoldCommand(crease=step.ident, angle_delta=step.angle_delta, **laser, **timed)
+
+
+def summarise(
+    commands: list[CutCommand | FoldCommand | DelayCommand],
+    peaks: list[float],
+    end_s: float,
+    planning_seconds: float,
+    start_c: float,
+) -> PlanSummary:
+    """Fabrication time, the paper's path length, peak and time-averaged sheet maximum.
+
+    ``peaks[i]`` is the sheet maximum during command ``i``. The path length converts time to
+    radians at the fold rate (total fold angle over total fold-pass time), as the paper's
+    Table I does. The time average of the sheet maximum integrates the maximum at the ends of
+    the commands: linear across a command, held across the travel move before it.
+    """
+    folds = [c for c in commands if isinstance(c, FoldCommand)]
+    fold_time = sum(c.duration_s for c in folds)
+    rate = sum(abs(c.angle_delta) for c in folds) / fold_time if fold_time > 0 else 0.0
+    area, t, level = 0.0, 0.0, start_c
+    for c in commands:
+        area += level * (c.start_s - t) + 0.5 * (level + c.predicted_max_c) * c.duration_s
+        t, level = c.start_s + c.duration_s, c.predicted_max_c
+    return PlanSummary(
+        fabrication_time_s=end_s,
+        path_length_rad=end_s * rate,
+        peak_temp_c=max(peaks, default=start_c),
+        avg_max_temp_c=area / end_s if end_s > 0 else start_c,
+        planning_time_s=planning_seconds,
+        cuts=sum(isinstance(c, CutCommand) for c in commands),
+        folds=len(folds),
+        delays=sum(isinstance(c, DelayCommand) for c in commands),
+    )

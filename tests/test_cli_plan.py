@@ -1,0 +1,120 @@
+"""``laserfold plan`` and ``laserfold compare`` through the real console script."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+import laserfold.controller.cli_plan  # noqa: F401  (registers plan and compare)
+from laserfold.controller.cli_common import app
+from laserfold.planner.netfile import save_net
+from laserfold.planner.plan_check import check_plan
+from laserfold.planner.planfile import load_plan
+from laserfold.planner.profiles import Machine
+from laserfold.planner.unfold import net_for
+
+T_UPPER = Machine().t_upper_c
+
+LASERFOLD = Path(sys.executable).with_name("laserfold")
+SMALL = ["--samples", "5", "--k", "3", "--grid", "20"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(LASERFOLD), *args], capture_output=True, text=True, timeout=300)
+
+
+def test_plan_writes_a_checked_plan_and_reports_json(tmp_path):
+    out = tmp_path / "plan.json"
+    r = run("plan", "open-cube", "-o", str(out), *SMALL, "--seed", "3", "--json")
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    assert report["output"] == str(out) and report["strategy"] == "adaptive"
+    assert report["search"] == "astar" and report["faces"] == 5
+    assert report["peak_temp_c"] <= report["t_upper_c"] and not report["exceeds_t_upper"]
+    plan = load_plan(out)
+    assert check_plan(plan) == []
+    assert plan.parameters["seed"] == 3 and plan.thermal.shape == (20, 20)
+    assert report["commands"] == len(plan.commands)
+    assert report["fabrication_time_s"] == pytest.approx(plan.summary.fabrication_time_s)
+
+
+def invoke(*args: str):
+    """The command in this process (fast); the exit status and the streams as the CLI has them."""
+    return CliRunner().invoke(app, list(args))
+
+
+def test_plan_takes_a_net_file_and_the_baselines(tmp_path):
+    net = tmp_path / "net.json"
+    save_net(net_for("tetrahedron", Machine()), net)
+    out = tmp_path / "plan.json"
+    r = invoke("plan", str(net), "-o", str(out), *SMALL, "--strategy", "no-delay", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["delays"] == 0
+    assert load_plan(out).strategy == "no-delay"
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--strategy", "fastest"], "--strategy must be one of"),
+        (["--search", "dijkstra"], "--search must be one of"),
+        (["--grid", "2"], "--grid must be between"),
+        (["--k", "0"], "--k must be between"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(tmp_path, args, message):
+    out = tmp_path / "plan.json"
+    r = invoke("plan", "open-cube", "-o", str(out), *args)
+    assert r.exit_code == 2
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_bad_inputs_exit_2(tmp_path):
+    out = tmp_path / "plan.json"
+    broken = tmp_path / "broken.json"
+    broken.write_text("{")
+    for source in ("no-such-model", str(tmp_path / "missing.stl")):
+        r = invoke("plan", source, "-o", str(out))
+        assert r.exit_code == 2, (source, r.output)
+        assert len(r.stderr.strip().splitlines()) == 1
+    bad_machine = tmp_path / "machine.toml"
+    bad_machine.write_text("t_upper_c = 500.0\n")
+    r = invoke("plan", "open-cube", "-o", str(out), "--machine", str(bad_machine))
+    assert r.exit_code == 2 and "t_upper_c" in r.stderr
+    # and through the real console script: one line, no traceback
+    r = run("plan", str(broken), "-o", str(out))
+    assert r.returncode == 2 and "not valid JSON" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    assert not out.exists()
+
+
+def test_compare_prints_the_table_as_json_and_writes_checked_plans(tmp_path):
+    r = invoke("compare", "open-cube", *SMALL, "--plans", str(tmp_path), "--json")
+    assert r.exit_code == 0, r.output
+    table = json.loads(r.stdout)
+    assert table["model"] == "open-cube" and table["t_upper_c"] == T_UPPER
+    keys = {
+        "strategy", "fabrication_time_s", "path_length_rad", "avg_max_temp_c",
+        "peak_temp_c", "delays", "planning_time_s",
+    }  # fmt: skip
+    assert [row["strategy"] for row in table["rows"]] == ["uniform", "no-delay", "adaptive"]
+    assert all(keys <= set(row) for row in table["rows"])
+    rows = {row["strategy"]: row for row in table["rows"]}
+    assert rows["adaptive"]["peak_temp_c"] <= T_UPPER < rows["no-delay"]["peak_temp_c"]
+    written = sorted(tmp_path.glob("*.json"))
+    assert len(written) == 3
+    assert all(check_plan(load_plan(p)) == [] for p in written)
+
+
+def test_compare_human_table():
+    r = invoke("compare", "tetrahedron", *SMALL)
+    assert r.exit_code == 0, r.output
+    lines = r.stdout.strip().splitlines()
+    assert f"T_u = {T_UPPER:g}" in lines[0] and len(lines) == 5
+    assert lines[2].split()[0] == "uniform" and lines[4].split()[0] == "adaptive/astar"

@@ -1,0 +1,179 @@
+"""The planner end to end on built-in models: the targets of issue 4 and the local planner.
+
+Default profiles unless a test says otherwise. The full-size antenna runs are marked slow.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cache
+
+import numpy as np
+import pytest
+
+from laserfold.planner.local_planner import Arrival, LocalPlanner
+from laserfold.planner.plan_check import check_plan
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.roadmap import GOAL, START
+from laserfold.planner.search import Label, brute_force
+from laserfold.planner.strategies import Planner
+from laserfold.planner.unfold import net_for
+
+MATERIAL, MACHINE = Material(), Machine()
+
+
+@cache
+def net(model: str):
+    """The model unfolded for the default machine (thresholds do not change the net)."""
+    return net_for(model, MACHINE)
+
+
+@cache
+def planner(model: str, samples: int = 8, k: int = 4, grid: int = 50, seed: int = 0) -> Planner:
+    return Planner(net(model), MATERIAL, MACHINE, samples, k, grid, seed)
+
+
+@cache
+def plans(model: str, samples: int = 8, k: int = 4):
+    p = planner(model, samples, k)
+    return {s: p.plan(s).plan for s in ("adaptive", "uniform", "no-delay")}
+
+
+def assert_targets(result, t_upper: float) -> None:
+    adaptive, uniform, none = result["adaptive"], result["uniform"], result["no-delay"]
+    for plan in result.values():
+        assert check_plan(plan) == []
+    assert adaptive.summary.peak_temp_c <= t_upper + 1e-6
+    assert max(c.predicted_max_c for c in adaptive.commands) <= t_upper + 1e-6
+    assert none.summary.peak_temp_c > t_upper
+    assert none.summary.delays == 0
+    ratio_none = adaptive.summary.fabrication_time_s / none.summary.fabrication_time_s
+    ratio_uniform = adaptive.summary.fabrication_time_s / uniform.summary.fabrication_time_s
+    assert ratio_none <= 1.3 and ratio_uniform <= 0.6
+
+
+def test_open_cube_meets_the_targets():
+    assert_targets(plans("open-cube"), MACHINE.t_upper_c)
+
+
+@pytest.mark.slow
+def test_antenna_meets_the_targets_with_the_papers_roadmap():
+    result = plans("antenna", samples=20, k=10)
+    assert len(net("antenna").faces) >= 150
+    assert_targets(result, MACHINE.t_upper_c)
+
+
+def test_plans_are_deterministic_and_carry_their_parameters():
+    a = planner("open-cube").plan("adaptive").plan
+    b = Planner(net("open-cube"), MATERIAL, MACHINE, 8, 4, 50, 0).plan("adaptive").plan
+    assert [c.model_dump() for c in a.commands] == [c.model_dump() for c in b.commands]
+    assert a.parameters["samples"] == 8 and a.parameters["k"] == 4 and a.parameters["seed"] == 0
+    assert a.parameters["path"][0] == START and a.parameters["path"][-1] == GOAL
+    assert a.thermal.shape == (50, 50)
+    assert a.summary.planning_time_s > 0
+
+
+def test_summary_matches_the_commands():
+    plan = plans("open-cube")["adaptive"]
+    s = plan.summary
+    end = plan.commands[-1].start_s + plan.commands[-1].duration_s
+    assert s.fabrication_time_s == pytest.approx(end)
+    folds = [c for c in plan.commands if c.op == "fold"]
+    rate = sum(abs(c.angle_delta) for c in folds) / sum(c.duration_s for c in folds)
+    assert s.path_length_rad == pytest.approx(s.fabrication_time_s * rate)
+    assert MATERIAL.ambient_c < s.avg_max_temp_c < s.peak_temp_c
+
+
+def test_uniform_waits_before_every_pass_but_the_first():
+    plan = plans("open-cube")["uniform"]
+    passes = [c for c in plan.commands if c.op != "delay"]
+    delays = [c for c in plan.commands if c.op == "delay"]
+    assert len(delays) == len(passes) - 1
+    assert all(d.seconds == 2.0 for d in delays)
+    assert plan.commands[0].op != "delay"
+
+
+def test_baselines_run_one_crease_at_a_time_and_each_cut_whole():
+    p = planner("open-cube")
+    tasks = p.local_planner("no-delay").order(p.space.start(), p.space.goal())
+    runs = [(t.op, t.ident) for t in tasks]
+    changes = sum(a != b for a, b in zip(runs, runs[1:], strict=False))
+    assert changes + 1 == len(set(runs))  # every cut and every crease is one contiguous run
+    assert len(tasks) == p.space.passes.sum() + MATERIAL.cut_passes * len(p.net.cuts)
+
+
+def test_adaptive_edges_keep_every_pass_below_t_upper_and_wait_only_when_needed():
+    p = planner("open-cube")
+    hot = Machine(t_lower_c=40.0, t_upper_c=60.0)
+    local = LocalPlanner(p.space, p.process, p.thermal, "adaptive", t_upper_c=hot.t_upper_c)
+    edge = local.run(p.space.start(), p.space.goal(), Arrival(p.thermal.initial_state(), None))
+    assert edge is not None and edge.delay_s > 0
+    assert edge.peak_c <= hot.t_upper_c + 1e-9
+    assert all(s.peak_c <= hot.t_upper_c + 1e-9 for s in edge.steps)
+    # each delay is needed: the pass after it, started without the delay, exceeds T_u
+    steps = edge.steps
+    state, position = p.thermal.initial_state(), None
+    for s, nxt in zip(steps, steps[1:], strict=False):
+        if s.op == "delay":
+            travel = p.process.travel_seconds(position, nxt.segment[0])
+            early = p.thermal.scan(
+                p.thermal.cool(state, travel), nxt.segment, nxt.power_w, nxt.speed_mm_s
+            )
+            assert early[1] > hot.t_upper_c
+            break
+        if s.op in ("cut", "fold"):
+            if position is not None:
+                state = p.thermal.cool(state, p.process.travel_seconds(position, s.segment[0]))
+            state, _ = p.thermal.scan(state, s.segment, s.power_w, s.speed_mm_s)
+            if (
+                s.op == "cut"
+                and sum(x.op == "cut" and x.ident == s.ident for x in steps[: steps.index(s) + 1])
+                == MATERIAL.cut_passes
+            ):
+                state = p.thermal.complete_cut(state, s.ident)
+            position = s.segment[1]
+
+
+def test_a_hidden_crease_makes_the_edge_infeasible():
+    p = planner("open-cube")
+    local = LocalPlanner(
+        p.space, p.process, p.thermal, "adaptive", scannable=lambda progress, i: i != 0
+    )
+    assert (
+        local.run(p.space.start(), p.space.goal(), Arrival(p.thermal.initial_state(), None)) is None
+    )
+    fixed = LocalPlanner(
+        p.space, p.process, p.thermal, "no-delay", scannable=lambda progress, i: i != 0
+    )
+    assert fixed.run(p.space.start(), p.space.goal(), Arrival(None, None), simulate=False) is None
+
+
+def test_dominance_of_labels():
+    p = planner("open-cube")
+    start = p.thermal.initial_state()
+    hot, _ = p.thermal.scan(start, p.space.creases[0].segment, 20.0, 200.0)
+    cool = Label(1, 10.0, Arrival(start, (0.0, 0.0)))
+    warm = Label(1, 10.0, Arrival(hot, (0.0, 0.0)))
+    assert p._dominates(cool, warm) and not p._dominates(warm, cool)
+    # the same heat arriving a minute later and a minute cooler is no better
+    later = Label(1, 70.0, Arrival(p.thermal.cool(hot, 60.0), (0.0, 0.0)))
+    assert p._dominates(warm, later) and not p._dominates(later, warm)
+    far = Label(1, 10.0 + 1e-4, Arrival(start, (100.0, 100.0)))
+    assert not p._dominates(cool, far)  # cooler, but cannot travel there in time
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_exact_search_equals_brute_force_and_astar_is_never_better(seed):
+    strict = Machine(t_lower_c=60.0, t_upper_c=70.0)
+    p = Planner(net("tetrahedron"), MATERIAL, strict, samples=5, k=3, grid=12, seed=seed)
+    evaluate = p.evaluator(p.local_planner("adaptive"))
+    best = brute_force(
+        p.roadmap.edges, START, GOAL, Arrival(p.thermal.initial_state(), None), evaluate
+    )
+    exact = p.plan("adaptive", "exact")
+    astar = p.plan("adaptive", "astar")
+    assert exact.search.cost == pytest.approx(best.cost, rel=1e-9)
+    assert astar.search.cost >= best.cost * (1 - 1e-9)
+    assert check_plan(exact.plan) == [] and exact.plan.summary.peak_temp_c <= 70.0 + 1e-6
+    assert math.isclose(exact.plan.summary.fabrication_time_s, exact.search.cost, rel_tol=1e-9)
+    assert np.isfinite(exact.plan.summary.avg_max_temp_c)

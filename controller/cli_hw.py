@@ -56,7 +56,10 @@ def export_gcode(
 @command("simhw", help="Run the simulated GRBL marker on a pty and print its path.")
 def simhw(
     options: str = typer.Option(
-        "", "--options", help="sim URL options, e.g. 'time_scale=20&alarm_at=40&log=sim.jsonl'."
+        "",
+        "--options",
+        "--url-options",
+        help="sim URL options, e.g. 'time_scale=20&alarm_at=40&log=sim.jsonl'.",
     ),
     machine_file: Path = typer.Option(None, "--machine", help="Machine profile (TOML)."),
     seconds: float = typer.Option(

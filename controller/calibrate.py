@@ -32,7 +32,7 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Command, DelayCommand, Plan
 from laserfold.planner.profiles import Material
 
-from .review import command_starts
+from .review import during_passes, executed
 from .rrd_read import Recording
 
 #: parameters that can be fitted, with the range of their factor on the starting value
@@ -72,6 +72,11 @@ class Calibration:
     #: RMSE (°C) of the model's field against the measured grids, before and after
     rmse_before_c: float
     rmse_after_c: float
+    #: RMSE and bias (measured − model) of the sheet maximum of the same grids
+    max_rmse_before_c: float
+    max_rmse_after_c: float
+    max_bias_before_c: float
+    max_bias_after_c: float
     residuals: int
     evaluations: int
     success: bool
@@ -85,6 +90,10 @@ class Calibration:
             "factors": {k: self.fitted[k] / self.initial[k] for k in self.fitted},
             "rmse_before_c": self.rmse_before_c,
             "rmse_after_c": self.rmse_after_c,
+            "max_rmse_before_c": self.max_rmse_before_c,
+            "max_rmse_after_c": self.max_rmse_after_c,
+            "max_bias_before_c": self.max_bias_before_c,
+            "max_bias_after_c": self.max_bias_after_c,
             "residuals": self.residuals,
             "evaluations": self.evaluations,
             "success": self.success,
@@ -94,39 +103,15 @@ class Calibration:
 
 
 # --- preparing the data ---------------------------------------------------------------------
-def command_ends(rec: Recording, commands: Sequence[Command], starts: np.ndarray) -> np.ndarray:
-    """When each command finished: a pass when its laser path was logged (``RunLog.laser_path``
-    is called once the pass has run), else its start plus its nominal duration; a delay when
-    the next command started."""
-    logged = {p.command: p.t for p in rec.passes}
-    ends = np.empty(len(commands))
-    for i, (cmd, t) in enumerate(zip(commands, starts, strict=True)):
-        if isinstance(cmd, DelayCommand):
-            ends[i] = starts[i + 1] if i + 1 < len(commands) else t + cmd.seconds
-        else:
-            (x0, y0), (x1, y1) = cmd.segment
-            nominal = t + math.hypot(x1 - x0, y1 - y0) / cmd.speed_mm_s
-            ends[i] = max(logged.get(cmd.index, nominal), t)
-    return ends
-
-
 def prepare(rec: Recording, max_frames: int = MAX_FRAMES) -> RunData:
     """The commands that ran with their start times, and the measured grids between passes."""
-    starts_by_index = command_starts(rec)
-    by_index = {c.index: c for c in rec.plan.commands}
-    indices = [i for i in starts_by_index if i in by_index]
-    if not indices:
+    commands, starts, ends = executed(rec)
+    if not commands:
         raise InputError(f"{rec.path}: no command of the plan ran, nothing to calibrate on")
-    commands = [by_index[i] for i in indices]
-    starts = np.maximum.accumulate(np.array([starts_by_index[i] for i in indices]))
     if len(rec.measured) == 0:
         raise InputError(f"{rec.path}: no measured grids (no camera), calibration needs them")
-    ends = command_ends(rec, commands, starts)
     t = rec.measured.t
-    during = np.zeros(len(t), dtype=bool)
-    for cmd, a, b in zip(commands, starts, ends, strict=True):
-        if not isinstance(cmd, DelayCommand):
-            during |= (t >= a) & (t <= b)
+    during = during_passes(t, commands, starts, ends)
     has_data = np.isfinite(rec.measured.fields).reshape(len(t), -1).any(axis=1)
     keep = np.nonzero(~during & has_data & (t >= starts[0]))[0]
     if len(keep) < 3:
@@ -180,6 +165,22 @@ def replay_fields(run: RunData, material: Material) -> np.ndarray:
 # --- the fit --------------------------------------------------------------------------------
 def with_values(material: Material, values: dict[str, float]) -> Material:
     return material.model_copy(update=values)
+
+
+def max_errors(runs: Sequence[RunData], values: dict[str, float]) -> tuple[float, float]:
+    """RMSE and bias (°C) of the model's sheet maximum against the measured maximum of the
+    same grids (measured − model), with ``values`` in each run's material."""
+    diffs = []
+    for run in runs:
+        model = replay_fields(run, with_values(run.plan.material, values))
+        with np.errstate(all="ignore"):
+            measured = np.nanmax(run.frames.reshape(len(run.frames), -1), axis=1)
+        predicted = np.nanmax(
+            np.where(np.isfinite(run.frames), model, np.nan).reshape(len(model), -1), axis=1
+        )
+        diffs.append(measured - predicted)
+    d = np.concatenate(diffs)
+    return float(np.sqrt(np.mean(d**2))), float(d.mean())
 
 
 def field_residuals(runs: Sequence[RunData], values: dict[str, float]) -> np.ndarray:
@@ -240,12 +241,17 @@ def calibrate(
     )
     fitted = values_of(result.x)
     r1 = field_residuals(runs, fitted)
+    max_before, max_after = max_errors(runs, initial), max_errors(runs, fitted)
     return Calibration(
         material=with_values(base, fitted),
         fitted=fitted,
         initial=initial,
         rmse_before_c=float(np.sqrt(np.mean(r0**2))),
         rmse_after_c=float(np.sqrt(np.mean(r1**2))),
+        max_rmse_before_c=max_before[0],
+        max_rmse_after_c=max_after[0],
+        max_bias_before_c=max_before[1],
+        max_bias_after_c=max_after[1],
         residuals=len(r1),
         evaluations=evaluations,
         success=bool(result.success),
@@ -264,7 +270,8 @@ def write_material(calibration: Calibration, path: str | Path) -> None:
         f"# from: {', '.join(calibration.runs)}\n"
         f"# fitted: {fitted}\n"
         f"# field RMSE {calibration.rmse_before_c:.2f} °C before, "
-        f"{calibration.rmse_after_c:.2f} °C after\n"
+        f"{calibration.rmse_after_c:.2f} °C after; sheet maximum RMSE "
+        f"{calibration.max_rmse_before_c:.2f} °C before, {calibration.max_rmse_after_c:.2f} °C after\n"
     )
     body = tomli_w.dumps(calibration.material.model_dump(mode="json"))
     Path(path).write_text(header + body)

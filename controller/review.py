@@ -5,7 +5,8 @@ HTML live in :mod:`review_report`, the command in :mod:`cli_review`.
 
 Definitions (so the numbers can be checked by hand):
 
-- *planned time* is the plan's own fabrication time; *actual time* the last moment recorded.
+- *planned time* is the plan's own fabrication time; *actual time* runs from the first
+  command's start to the last moment recorded.
 - *peak* and *time-averaged maximum* are over the sheet-maximum series (trapezoidal average
   over each series' own samples).
 - *RMSE / bias of the maximum*: measured minus predicted sheet maximum, predicted interpolated
@@ -25,10 +26,13 @@ Definitions (so the numbers can be checked by hand):
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
+
+from laserfold.planner.planfile import Command, DelayCommand
 
 from .rrd_read import Grids, Recording, Series
 
@@ -73,7 +77,11 @@ class Review:
     final_state: str | None
     final_reason: str
     planned_time_s: float
+    #: from the first command's start to the end of the recording (connecting, homing and
+    #: waiting before the first command are not fabrication time)
     actual_time_s: float
+    #: fab_time at which the first command started
+    first_start_s: float
     #: plan time up to the end of the last command that ran (equals planned time when complete)
     planned_time_to_stop_s: float
     commands_total: int
@@ -88,6 +96,11 @@ class Review:
     rmse_max_c: float | None
     bias_max_c: float | None
     max_samples_compared: int
+    #: the same, leaving out samples taken while a pass ran: the twin puts a pass where the
+    #: marker reported it (up to a status poll late), so during passes the comparison mostly
+    #: measures that latency; between passes it measures the model
+    rmse_max_between_passes_c: float | None
+    bias_max_between_passes_c: float | None
     saturated_samples: int
     #: RMSE of measured − predicted over every valid cell of the paired grids
     rmse_field_c: float | None
@@ -136,18 +149,19 @@ def seconds_above(series: Series, threshold: float, end_s: float) -> float:
 
 def max_residuals(
     predicted: Series, measured: Series, saturation_c: float
-) -> tuple[np.ndarray, int]:
-    """Measured − predicted maximum at each usable measured sample, and how many saturated.
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Times and values of measured − predicted maximum at each usable measured sample, and
+    how many samples were saturated.
 
     Measured samples outside the predicted series' time span are not compared.
     """
     if len(predicted) == 0 or len(measured) == 0:
-        return np.zeros(0), 0
+        return np.zeros(0), np.zeros(0), 0
     inside = (measured.t >= predicted.t[0]) & (measured.t <= predicted.t[-1])
     saturated = measured.value >= saturation_c
     use = inside & ~saturated
     pred = np.interp(measured.t[use], predicted.t, predicted.value)
-    return measured.value[use] - pred, int(np.sum(inside & saturated))
+    return measured.t[use], measured.value[use] - pred, int(np.sum(inside & saturated))
 
 
 def pair_grids(
@@ -183,6 +197,43 @@ def command_starts(rec: Recording) -> dict[int, float]:
             for c, i in zip(commands, first, strict=True):
                 see(int(c), float(s.t[i]))
     return dict(sorted(starts.items()))
+
+
+def command_ends(rec: Recording, commands: Sequence[Command], starts: np.ndarray) -> np.ndarray:
+    """When each command finished: a pass when its laser path was logged (``RunLog.laser_path``
+    is called once the pass has run), else its start plus its nominal duration; a delay when
+    the next command started."""
+    logged = {p.command: p.t for p in rec.passes}
+    ends = np.empty(len(commands))
+    for i, (cmd, t) in enumerate(zip(commands, starts, strict=True)):
+        if isinstance(cmd, DelayCommand):
+            ends[i] = starts[i + 1] if i + 1 < len(commands) else t + cmd.seconds
+        else:
+            (x0, y0), (x1, y1) = cmd.segment
+            nominal = t + math.hypot(x1 - x0, y1 - y0) / cmd.speed_mm_s
+            ends[i] = max(logged.get(cmd.index, nominal), t)
+    return ends
+
+
+def executed(rec: Recording) -> tuple[list[Command], np.ndarray, np.ndarray]:
+    """The plan commands that ran, in order, with their recorded starts and ends (s)."""
+    starts_by_index = command_starts(rec)
+    by_index = {c.index: c for c in rec.plan.commands}
+    commands = [by_index[i] for i in starts_by_index if i in by_index]
+    starts = np.maximum.accumulate(np.array([starts_by_index[c.index] for c in commands] or [0.0]))
+    starts = starts[: len(commands)]
+    return commands, starts, command_ends(rec, commands, starts)
+
+
+def during_passes(
+    t: np.ndarray, commands: Sequence[Command], starts: np.ndarray, ends: np.ndarray
+) -> np.ndarray:
+    """Which of the times ``t`` fall while a pass (cut or fold) ran."""
+    mask = np.zeros(len(t), dtype=bool)
+    for cmd, a, b in zip(commands, starts, ends, strict=True):
+        if not isinstance(cmd, DelayCommand):
+            mask |= (t >= a) & (t <= b)
+    return mask
 
 
 def _peak_by_command(series: Series, commands: set[int]) -> float | None:
@@ -276,6 +327,7 @@ def review(rec: Recording) -> Review:
     ran = set(starts)
     by_index = {c.index: c for c in plan.commands}
     last = max(ran) if ran else None
+    first_start = min(starts.values()) if starts else 0.0
     completed = rec.final_state == "completed"
 
     stopped_at = None
@@ -294,9 +346,10 @@ def review(rec: Recording) -> Review:
         else by_index[last].start_s + by_index[last].duration_s
     )
 
-    residuals, saturated = max_residuals(
+    res_t, residuals, saturated = max_residuals(
         rec.predicted_max, rec.measured_max, machine.camera.saturation_c
     )
+    between = residuals[~during_passes(res_t, *executed(rec))]
     above_pred = seconds_above(rec.predicted_max, machine.t_upper_c, rec.end_time_s)
     above_meas = (
         seconds_above(rec.measured_max, machine.t_upper_c, rec.end_time_s)
@@ -331,7 +384,8 @@ def review(rec: Recording) -> Review:
         final_state=rec.final_state,
         final_reason=rec.final_reason,
         planned_time_s=plan.summary.fabrication_time_s,
-        actual_time_s=rec.end_time_s,
+        actual_time_s=rec.end_time_s - first_start,
+        first_start_s=first_start,
         planned_time_to_stop_s=planned_to_stop,
         commands_total=len(plan.commands),
         commands_run=len(ran),
@@ -344,6 +398,8 @@ def review(rec: Recording) -> Review:
         rmse_max_c=float(np.sqrt(np.mean(residuals**2))) if len(residuals) else None,
         bias_max_c=float(residuals.mean()) if len(residuals) else None,
         max_samples_compared=len(residuals),
+        rmse_max_between_passes_c=float(np.sqrt(np.mean(between**2))) if len(between) else None,
+        bias_max_between_passes_c=float(between.mean()) if len(between) else None,
         saturated_samples=saturated,
         rmse_field_c=_finite_or_none(_field_rmse(rec)),
         seconds_above_t_upper=above_meas if above_meas is not None else above_pred,

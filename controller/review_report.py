@@ -45,7 +45,7 @@ def _timeline(ax: Any, rec: Recording, rev: Review) -> None:
     for p in rec.passes:
         is_cut = p.power_w >= 0.5 * (rec.plan.material.cut_power_w + rec.plan.material.fold_power_w)
         ax.axvline(p.t, color=_CUT if is_cut else _FOLD, alpha=0.25, lw=0.6)
-    plan_t = [c.start_s + c.duration_s for c in rec.plan.commands]
+    plan_t = [rev.first_start_s + c.start_s + c.duration_s for c in rec.plan.commands]
     plan_v = [c.predicted_max_c for c in rec.plan.commands]
     ax.plot(plan_t, plan_v, color=_PLAN, lw=0.8, ls=":", label="plan (own timeline)")
     if len(rec.predicted_max):
@@ -161,6 +161,7 @@ SUMMARY_ROWS = (
     ("measured_avg_max_c", "measured time-averaged maximum (°C)"),
     ("rmse_max_c", "RMSE of the maximum (°C)"),
     ("bias_max_c", "bias of the maximum, measured − predicted (°C)"),
+    ("rmse_max_between_passes_c", "RMSE of the maximum between passes (°C)"),
     ("rmse_field_c", "RMSE over the sheet (°C)"),
     ("seconds_above_t_upper", "time above T_u (s)"),
     ("commands_run", "commands run"),

@@ -310,7 +310,9 @@ class RunLog:
 
     # --- laser, events, shape -----------------------------------------------------------------
     def laser_path(self, segment: np.ndarray, power_w: float) -> None:
-        """One pass of the beam along ``segment`` ((2, 2) mm) at ``power_w``."""
+        """One pass of the beam along ``segment`` ((2, 2) mm) at ``power_w``, logged once the
+        pass has run (at its end time, under its command index): calibration takes the pass's
+        end from here."""
         seg = np.asarray(segment, dtype=np.float64)
         if seg.shape != (2, 2) or not np.isfinite(seg).all():
             raise ValueError(f"laser segment must be two finite (x, y) points, got {seg.tolist()}")

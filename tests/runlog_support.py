@@ -151,7 +151,6 @@ def write_synthetic_run(
         log.set_time(t, cmd.index)
         if cmd.op != "delay":
             log.event(f"pass start {cmd.index}")
-            log.laser_path(np.asarray(cmd.segment), cmd.power_w)
             (x0, y0), (x1, y1) = cmd.segment
             last_center = ((x0 + x1) / 2, (y0 + y1) / 2)
         steps = max(1, int(round(cmd.duration_s * frame_hz)))
@@ -166,6 +165,8 @@ def write_synthetic_run(
             log.camera_frame(np.full((12, 16), float(meas.max()), dtype=np.float32))
         t += cmd.duration_s
         if cmd.op != "delay":
+            log.set_time(t, cmd.index)
+            log.laser_path(np.asarray(cmd.segment), cmd.power_w)
             log.event(f"pass end {cmd.index}")
         if stop_after is not None and cmd.index >= stop_after:
             stopped = cmd.index

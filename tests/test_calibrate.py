@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,12 +17,13 @@ import laserfold.controller.cli_review  # noqa: F401  (registers review and cali
 from laserfold.controller.calibrate import (
     calibrate,
     field_residuals,
+    max_errors,
     prepare,
 )
 from laserfold.controller.cli_common import app
 from laserfold.controller.rrd_read import read_recording
 from laserfold.controller.runlog import RunLog
-from laserfold.planner.profiles import load_material
+from laserfold.planner.profiles import Material, load_material
 from laserfold.sim_hw.world import Perturbation
 
 CLI = typer.Typer()
@@ -94,3 +97,60 @@ def test_calibrate_command_bad_inputs(world_run: Path, tmp_path: Path) -> None:
         CLI, ["calibrate", str(world_run), "-o", str(tmp_path / "x" / "m.toml")]
     )
     assert nodir.exit_code == 2 and "does not exist" in nodir.stderr
+
+
+def _laserfold(*args: str, cwd: Path) -> dict:
+    """Run the real ``laserfold`` console script with ``--json``; its one JSON object."""
+    exe = Path(sys.executable).with_name("laserfold")
+    proc = subprocess.run(
+        [str(exe), *args, "--json"], cwd=cwd, capture_output=True, text=True, timeout=600
+    )
+    assert proc.returncode == 0, f"laserfold {' '.join(args)}: {proc.stderr}"
+    return json.loads(proc.stdout)
+
+
+@pytest.mark.slow
+def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
+    """The issue's test: plan, run on the simulated marker and camera whose world has known
+    perturbed parameters, calibrate from the recording, plan again with the fitted profile, run
+    again: the parameters come back within 10 % and the fitted model predicts the second run
+    better than the default one does."""
+    world = "sim://?absorptivity_scale=1.25&convection_scale=0.7"
+    marker = "sim://?time_scale=50"
+    # 50× time: status polls, so the twin's placing of passes, are ~10 machine seconds apart;
+    # a wide guard margin keeps that latency from pausing the job (the guard is not tested here)
+    (tmp_path / "machine.toml").write_text("[guard]\nmargin_c = 80.0\n")
+    machine = ("--machine", "machine.toml")
+    _laserfold("plan", "open-cube", *machine, "-o", "p0.json", cwd=tmp_path)
+    _laserfold("run", "p0.json", *machine, "--marker", marker, "--camera", world,
+               "--rrd", "r1.rrd", "--state-dir", "s1", cwd=tmp_path)  # fmt: skip
+    fit = _laserfold("calibrate", "r1.rrd", "-o", "fitted.toml", cwd=tmp_path)
+    assert fit["factors"]["absorptivity"] == pytest.approx(1.25, rel=0.10)
+    assert fit["factors"]["convection_w_m2k"] == pytest.approx(0.7, rel=0.10)
+    assert fit["rmse_after_c"] < fit["rmse_before_c"]
+
+    _laserfold("plan", "open-cube", *machine, "--material", "fitted.toml", "-o", "p1.json",
+               cwd=tmp_path)  # fmt: skip
+    # the simulated camera builds its world from the plan's material times the URL's scales:
+    # the scales that keep the world's true parameters those of the first run
+    fitted = load_material(tmp_path / "fitted.toml")
+    default = Material()
+    same_world = (
+        f"sim://?absorptivity_scale={default.absorptivity * 1.25 / fitted.absorptivity:.6f}"
+        f"&convection_scale={default.convection_w_m2k * 0.7 / fitted.convection_w_m2k:.6f}"
+    )
+    _laserfold("run", "p1.json", *machine, "--marker", marker, "--camera", same_world,
+               "--rrd", "r2.rrd", "--state-dir", "s2", cwd=tmp_path)  # fmt: skip
+    review = _laserfold("review", "r2.rrd", cwd=tmp_path)
+    assert review["completed"] and review["measured_peak_c"] is not None
+    # on the second run, the fitted profile predicts better than the default one
+    run2 = prepare(read_recording(tmp_path / "r2.rrd"))
+    as_default = {
+        "absorptivity": default.absorptivity,
+        "convection_w_m2k": default.convection_w_m2k,
+    }
+    rmse_default = np.sqrt(np.mean(field_residuals([run2], as_default) ** 2))
+    rmse_fitted = np.sqrt(np.mean(field_residuals([run2], {}) ** 2))
+    assert rmse_fitted < 0.5 * rmse_default
+    max_default, max_fitted = max_errors([run2], as_default), max_errors([run2], {})
+    assert max_fitted[0] < max_default[0] and abs(max_fitted[1]) < abs(max_default[1])

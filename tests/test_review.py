@@ -42,7 +42,7 @@ def test_time_average_and_seconds_above_by_hand() -> None:
 def test_saturated_measurements_are_left_out_of_the_residuals() -> None:
     pred = _series([0, 1, 2, 3], [100, 140, 160, 100])
     meas = _series([0.5, 1.5, 2.5, 5.0], [122, 150, 150, 99])  # t=5 outside the prediction
-    res, saturated = max_residuals(pred, meas, saturation_c=150.0)
+    _, res, saturated = max_residuals(pred, meas, saturation_c=150.0)
     np.testing.assert_allclose(res, [2.0])
     assert saturated == 2
 

@@ -298,11 +298,6 @@ class GrblMarker(Marker):
         with self._lock:
             return self._queued_laser_s
 
-    @property
-    def traffic(self) -> list[str]:
-        with self._lock:
-            return list(self._traffic)
-
     def idle(self) -> bool:
         """Everything submitted has been reported finished."""
         with self._lock:

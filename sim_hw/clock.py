@@ -33,7 +33,3 @@ class SimClock:
     def to_real(self, machine_s: float) -> float:
         """Wall-clock seconds that ``machine_s`` of machine time take."""
         return machine_s / self.time_scale
-
-    def sleep(self, machine_s: float) -> None:
-        if machine_s > 0:
-            time.sleep(machine_s / self.time_scale)

@@ -726,13 +726,7 @@ class GrblDevice:
             return
         self._send_line("ok")
 
-    # --- faults driven from outside ---------------------------------------------------------
-    def drop_line(self) -> None:
-        """Close the device's end of the line now (a cable pulled); queued motion still runs."""
-        with self._wake:
-            self._event(self.clock.now(), "line_dropped", "by request")
-            self._dropped = True
-
+    # --- observations ------------------------------------------------------------------
     def queued_laser_s(self) -> float:
         """Laser-on seconds the firmware holds and has not executed: the planner's remaining lit
         motion, the line waiting to enter it, and the lit lines still in the receive buffer.

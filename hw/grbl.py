@@ -145,7 +145,6 @@ class GrblMarker(Marker):
         self._timeline = Timeline(15)
         self._events: list[MarkerEvent] = []
         self._status: MarkerStatus | None = None
-        self._state = ""
         self._held = False
         self._wco = (0.0, 0.0, 0.0)
         self._modal = ModalState()
@@ -452,7 +451,7 @@ class GrblMarker(Marker):
                 )
             self._exchange("$X")
             report = self._query_status()
-        if report.state not in ("Idle", "Check"):
+        if report.state != "Idle":
             raise MarkerError(
                 f"marker {self.url} is {report.state}, not Idle, after reset", self._traffic
             )

@@ -39,7 +39,9 @@ class MarkerEventKind(enum.Enum):
 @dataclass(frozen=True)
 class MarkerEvent:
     kind: MarkerEventKind
-    #: host monotonic time at which the driver observed it (from a status report or response)
+    #: when it happened on the marker's clock (host monotonic by default, machine seconds of the
+    #: simulator's SimClock): for STARTED/FINISHED the execution time the driver dates from
+    #: status reports and responses, for the others when the driver observed it
     time_s: float
     #: the block it concerns, when there is one
     tag: int | None = None

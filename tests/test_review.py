@@ -188,3 +188,31 @@ def test_review_command_bad_output_directory(tmp_path: Path) -> None:
         CLI, ["review", str(path), "--plot", str(tmp_path / "no" / "x.png")]
     )
     assert result.exit_code == 2 and "does not exist" in result.stderr
+
+
+@pytest.mark.slow
+def test_review_of_a_real_run_stopped_by_a_marker_alarm(tmp_path: Path) -> None:
+    """The whole pipeline: plan, run on the simulated marker with an alarm injected at a line,
+    review the recording the controller wrote."""
+    exe = Path(sys.executable).with_name("laserfold")
+
+    def laserfold(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [str(exe), *args, "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600
+        )
+
+    assert laserfold("plan", "open-cube", "-o", "plan.json").returncode == 0
+    run = laserfold("run", "plan.json", "--marker", "sim://?time_scale=50&alarm_at=60",
+                    "--camera", "sim://", "--rrd", "run.rrd", "--state-dir", "state")  # fmt: skip
+    assert run.returncode == 1, run.stderr  # a failure during work
+    ran = json.loads(run.stdout)
+    result = laserfold("review", "run.rrd")
+    assert result.returncode == 0, result.stderr
+    rev = json.loads(result.stdout)
+    assert not rev["completed"] and rev["final_state"] == "failed"
+    assert "ALARM:1" in rev["final_reason"]
+    assert rev["commands_run"] == ran["executed"]
+    # the last command done, or the one the alarm interrupted if its start was reported
+    assert rev["stopped_at"]["command"] in (ran["executed"] - 1, ran["executed"])
+    assert any("ALARM:1" in f["text"] for f in rev["faults"])
+    assert rev["actual_time_s"] < rev["planned_time_s"]

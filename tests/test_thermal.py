@@ -293,3 +293,31 @@ def test_grid_for_spec_round_trip() -> None:
     centers = grid.cell_centers()
     assert centers.shape == (10, 15, 2)
     assert tuple(centers[0, 0]) == (2.0, 3.0)
+
+
+def test_radiation_only_removes_heat() -> None:
+    seg = ((10.0, 20.0), (50.0, 40.0))
+    fields = []
+    for radiation in (False, True):
+        model = square_model(30, 60.0, radiation=radiation)
+        state = model.initial_state()
+        for _ in range(8):
+            state, _ = model.scan(state, seg, 20.0, 200.0)
+        state = model.cool(state, 1.2 * FAST_COOL_FROM_S)  # radiation steps explicitly
+        balance = state.deposited_j - state.lost_j
+        assert balance == pytest.approx(model.stored_j(state), rel=1e-6)
+        fields.append(state.field)
+    assert np.all(fields[1] <= fields[0] + 1e-12)
+    assert fields[1].max() < fields[0].max()
+
+
+def test_grid_for_a_net_covers_it_with_a_margin() -> None:
+    from thermal_support import two_square_net
+
+    grid = ThermalGrid.for_net(two_square_net(), cells=50, margin_mm=5.0)
+    ny, nx = grid.shape
+    assert nx == 50 and grid.cell_mm == pytest.approx(50 / 50)
+    assert ny == 30  # 20 mm + 2 x 5 mm at 1 mm cells
+    (x0, y0), c = grid.origin_mm, grid.cell_mm
+    assert x0 <= -5 + 1e-9 and y0 <= -5 + 1e-9
+    assert x0 + nx * c >= 45 - 1e-9 and y0 + ny * c >= 25 - 1e-9

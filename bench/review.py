@@ -3,8 +3,8 @@
 Writes the recording the controller would write for a 16-minute job through the real
 :class:`RunLog` at the controller's rates (twin ticks 10 Hz, camera frames 8.7 Hz of 160 × 120,
 a 50 × 50 thermal grid, a pass every 1.7 s with its start/end events), then times what
-``laserfold review --json`` does (read back with rerun's reader + metrics) and, separately, the
-figures and HTML page. Also reports the recording's size per minute of job and the cost of the
+``laserfold review --json`` does (read back with rerun's reader + metrics: ``review_seconds``),
+the figures and HTML page, and the whole command as a process (imports included). Also reports the recording's size per minute of job and the cost of the
 writer per call, since the writer runs inside the job's control loop.
 
 Usage: ``python bench/review.py [--json] [--minutes M]``.
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -101,10 +102,22 @@ def main() -> None:
         review_report.save_png(rec, rev, Path(tmp) / "review.png")
         review_report.write_html(rec, rev, Path(tmp) / "review.html")
         report_s = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        command = subprocess.run(
+            [str(Path(sys.executable).with_name("laserfold")), "review", str(path), "--json"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        command_s = time.perf_counter() - t2
+        if command.returncode != 0:
+            raise SystemExit(f"laserfold review failed: {command.stderr.strip()}")
     result |= {
         "review_seconds": review_s,
         "read_seconds": read_s,
         "report_seconds": report_s,
+        # the whole `laserfold review --json` process, interpreter and imports included
+        "review_command_seconds": command_s,
         "target_review_seconds": 5.0,
         "meets_target": review_s <= 5.0,
         "file_bytes": size,

@@ -300,7 +300,8 @@ def _passes(batches: list[pa.RecordBatch]) -> list[LaserPass]:
         for i, row in enumerate(strips):
             if row and len(row[0]) >= 2:
                 seg = np.asarray(row[0][:2], dtype=np.float64)
-                power = float(powers[i]) if powers[i] is not None else float("nan")
+                value = powers[i]
+                power = float(value) if value is not None else float("nan")
                 out.append(LaserPass(float(t[i]), int(c[i]), seg, power))
     out.sort(key=lambda p: p.t)
     return out

@@ -62,10 +62,10 @@ def _timeline(ax: Any, rec: Recording, rev: Review) -> None:
         ax.axhline(value, color="k", ls=style, lw=0.8)
         ax.annotate(
             name,
-            (1.0, value),
+            (0.995, value),
             xycoords=("axes fraction", "data"),
             fontsize=8,
-            va="bottom",
+            va="top",
             ha="right",
         )
     for f in rev.faults:

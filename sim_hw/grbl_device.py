@@ -57,6 +57,9 @@ BANNER = "Grbl 1.1h ['$' for help]"
 PLANNER_BLOCKS = 15
 RX_BUFFER_BYTES = 128
 BITS_PER_BYTE = 10
+#: the emulated line may deliver a byte this much early (wall s), so that not every byte costs
+#: a sleep and a reschedule; the rate stays exact on average and arrival times stay exact
+EARLY_S = 0.001
 
 
 @dataclass
@@ -263,7 +266,8 @@ class GrblDevice:
                     self._out_ready.wait(0.05)
                 if self._closing:
                     return
-                chunk = bytearray(self._out.popleft())
+                chunk = bytearray(b"".join(self._out))
+                self._out.clear()
             if self._dropped:
                 continue
             if self.options.garbage > 0 and self._gcode_lines >= self.options.garbage_after:
@@ -272,8 +276,8 @@ class GrblDevice:
                         chunk[i] = self._rng.randrange(256)
             free_at = max(free_at, time.monotonic()) + len(chunk) * self._byte_real_s
             delay = free_at - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
+            if delay > EARLY_S:
+                time.sleep(delay - EARLY_S)
             with self._fd_lock:
                 if self._master < 0 or self._dropped:
                     continue
@@ -302,12 +306,11 @@ class GrblDevice:
             free_at = first + len(data) * self._byte_real_s
             done = 0
             while done < len(data):
-                # bytes whose last bit has arrived by now; wait for at least one
-                due = int((time.monotonic() - first) / self._byte_real_s)
+                # bytes whose last bit has arrived (give or take EARLY_S); wait for at least one
+                due = int((time.monotonic() + EARLY_S - first) / self._byte_real_s)
                 if due <= done:
-                    time.sleep(
-                        max((done + 1) * self._byte_real_s - (time.monotonic() - first), 0.0)
-                    )
+                    ahead = (done + 1) * self._byte_real_s - (time.monotonic() - first)
+                    time.sleep(max(ahead - EARLY_S, 0.0))
                     continue
                 due = min(due, len(data))
                 self._receive(data[done:due], first + done * self._byte_real_s)
@@ -339,6 +342,9 @@ class GrblDevice:
                 if byte in (0x0A, 0x0D):
                     self._rx_ends.append(arrival)
                 self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
+            if self._rx_ends:
+                # parse complete lines right here: a thread hop would only add latency
+                self._step(self.clock.now())
             self._wake.notify_all()
 
     # --- realtime commands ------------------------------------------------------------------

@@ -295,6 +295,8 @@ class ThermalModel:
         self._patterns: dict[tuple[float, float, float, float, int], Any] = {}
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
         self._last_krylov: tuple[weakref.ref[ThermalState], _Krylov] | None = None
+        self._last_scan: tuple[weakref.ref[ThermalState], tuple[float, ...], Any] | None = None
+        self._ta = self.dtype.type(self.ambient_c)
 
     # --- states --------------------------------------------------------------------------
     def initial_state(self) -> ThermalState:
@@ -346,45 +348,62 @@ class ThermalModel:
         return new, peak
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
+        """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
         (x0, y0), (x1, y1) = segment
         return math.hypot(x1 - x0, y1 - y0) / speed_mm_s
 
     def _scan(
         self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
-    ) -> tuple[ThermalState, float, np.ndarray, np.ndarray]:
-        """:meth:`scan` plus the step end times (relative) and the maximum after each step."""
+    ) -> tuple[ThermalState, float, float, np.ndarray]:
+        """:meth:`scan` plus the step length and the maximum after each step.
+
+        The last pass is remembered: a planner asks :meth:`min_wait` and then scans the same
+        pass from the same state, which is then free.
+        """
         if not (speed_mm_s > 0 and power_w >= 0):
             raise ValueError("a pass needs a positive speed and a non-negative power")
         (ax, ay), (bx, by) = segment
+        key = (float(ax), float(ay), float(bx), float(by), float(power_w), float(speed_mm_s))
+        if self._last_scan is not None:
+            ref, last_key, result = self._last_scan
+            if last_key == key and ref() is state:
+                return result
         length = math.hypot(bx - ax, by - ay)
         duration = length / speed_mm_s
         if duration <= 0:
-            return state, state.max_c, np.zeros(0), np.zeros(0)
+            return state, state.max_c, 0.0, np.zeros(0)
         # the beam moves at most two footprints per step so the maximum is sampled finely
         per_step = 2 * max(self.grid.cell_mm, self._sigma)
         n = max(math.ceil(duration / self.dt_max), math.ceil(length / per_step), 1)
         dt = duration / n
         amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
-        padded, step_max, deposited, loss = self._run(state, n, dt, segment, amount)
-        peak = max(state.max_c, float(step_max.max()))
+        padded, step_max, deposited, loss, top = self._run(state, n, dt, key[:4], amount)
         c = self.cell_capacity_j_k
         new = _advanced(state, padded, duration, deposited * c, loss * c, step_max[-1])
-        return new, peak, dt * np.arange(1, n + 1), step_max
+        result = (new, max(state.max_c, top), dt, step_max)
+        self._last_scan = (weakref.ref(state), key, result)
+        return result
 
     def _run(
-        self, state: ThermalState, n: int, dt: float, segment: Segment | None, amount: float
-    ) -> tuple[np.ndarray, np.ndarray, float, float]:
+        self,
+        state: ThermalState,
+        n: int,
+        dt: float,
+        segment: tuple[float, float, float, float] | None,
+        amount: float,
+    ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
         d = self.dtype.type
         ptr, index, weight = self._pattern(segment, n) if segment is not None else _NO_PATTERN
         return k.run_pass(
             state.padded, state.links.wx, state.links.wy,
-            d(self.ambient_c), d(self._r0 * dt), d(math.exp(-self.beta * dt)),
-            d(self._kappa * dt), n, ptr, index, weight, float(amount),
+            self._ta, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
+            d(self._kappa * dt), n, ptr, index, weight, amount,
         )  # fmt: skip
 
-    def _pattern(self, segment: Segment, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        (ax, ay), (bx, by) = segment
-        key = (float(ax), float(ay), float(bx), float(by), n)
+    def _pattern(
+        self, segment: tuple[float, float, float, float], n: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        key = (*segment, n)
         pattern = self._patterns.get(key)
         if pattern is None:
             if len(self._patterns) >= PATTERN_CACHE:
@@ -392,7 +411,7 @@ class ThermalModel:
             g = self.grid
             pattern = k.deposit_pattern(
                 g.sheet, g.origin_mm[0], g.origin_mm[1], g.cell_mm, self._sigma,
-                key[0], key[1], key[2], key[3], n, self._spacing,
+                *segment, n, self._spacing,
             )  # fmt: skip
             self._patterns[key] = pattern
         return pattern
@@ -429,7 +448,7 @@ class ThermalModel:
         self, state: ThermalState, seconds: float, n: int
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
         dt = seconds / n
-        padded, step_max, _, loss = self._run(state, n, dt, None, 0.0)
+        padded, step_max, _, loss, _ = self._run(state, n, dt, None, 0.0)
         lost = loss * self.cell_capacity_j_k
         return (
             _advanced(state, padded, seconds, 0.0, lost, step_max[-1]),
@@ -777,13 +796,13 @@ def simulate_commands(
             cool_until(starts[i + 1] if i + 1 < n else t + cmd.seconds)
             peaks[i] = start_max
         else:
-            current, peaks[i], ts, ms = model._scan(
+            current, peaks[i], dt, ms = model._scan(
                 current, cmd.segment, cmd.power_w, cmd.speed_mm_s
             )
-            if len(ts):
-                times.append(t + ts)
+            if len(ms):
+                times.append(t + dt * np.arange(1, len(ms) + 1))
                 maxima.append(ms)
-                t += float(ts[-1])
+                t += dt * len(ms)
             if isinstance(cmd, CutCommand):
                 passes_done[cmd.cut] = passes_done.get(cmd.cut, 0) + 1
                 if passes_done[cmd.cut] == model.material.cut_passes:

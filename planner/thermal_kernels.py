@@ -228,8 +228,9 @@ def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_
     """``nsteps`` explicit steps, each followed by the deposit of ``amount_per_step`` K·cells
     along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure cooling).
 
-    Returns ``(field, step_max, deposited, loss)``: the new padded field (``src`` is left
-    untouched), the sheet maximum after each step, and the energy bookkeeping (K·cells).
+    Returns ``(field, step_max, deposited, loss, peak)``: the new padded field (``src`` is
+    left untouched), the sheet maximum after each step, the energy bookkeeping (K·cells) and
+    the largest of the step maxima.
     """
     a = _with_zero_halo(np.empty_like(src))
     b = _with_zero_halo(np.empty_like(src)) if nsteps > 1 else a
@@ -237,6 +238,7 @@ def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_
     step_max = np.empty(nsteps)
     deposited = 0.0
     loss = 0.0
+    peak = -np.inf
     cur = src
     for k in range(nsteps):
         dst = a if k % 2 == 0 else b
@@ -251,8 +253,9 @@ def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_
                 deposited += q
                 m_dst = max(m_dst, v)
         step_max[k] = m_dst
+        peak = max(peak, m_dst)
         cur = dst
-    return cur, step_max, deposited, loss
+    return cur, step_max, deposited, loss, peak
 
 
 def run_pass_ref(
@@ -278,4 +281,4 @@ def run_pass_ref(
             )  # fmt: skip
             deposited += d
         step_max[k] = cur[1:-1, 1:-1].max()
-    return cur, step_max, deposited, loss
+    return cur, step_max, deposited, loss, float(step_max.max())

@@ -64,6 +64,21 @@ def test_fitted_profile_predicts_another_run_better(world_run: Path, tmp_path: P
     assert fitted_rmse < 0.5 * default_rmse
 
 
+def test_calibration_on_two_runs_at_once(world_run: Path, tmp_path: Path) -> None:
+    other = tmp_path / "other.rrd"
+    write_world_run(
+        other, two_face_plan(fold_passes=3, delay_s=4.0, final_delay_s=20.0), TRUE, seed=3
+    )
+    result = calibrate([read_recording(world_run), read_recording(other)], max_frames=40)
+    assert result.fitted["absorptivity"] / result.initial["absorptivity"] == pytest.approx(
+        1.25, rel=0.05
+    )
+    assert result.fitted["convection_w_m2k"] / result.initial["convection_w_m2k"] == pytest.approx(
+        0.7, rel=0.05
+    )
+    assert len(result.runs) == 2
+
+
 def test_calibrate_command_writes_a_profile_plan_loads(world_run: Path, tmp_path: Path) -> None:
     out = tmp_path / "fitted.toml"
     result = CliRunner().invoke(

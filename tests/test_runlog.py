@@ -211,6 +211,19 @@ def test_header_only_file_is_not_a_laserfold_recording(tmp_path: Path) -> None:
         read_recording(tmp_path / "absent.rrd")
 
 
+def test_a_recording_of_another_application_is_refused(tmp_path: Path) -> None:
+    import rerun as rr
+
+    path = tmp_path / "other.rrd"
+    rec = rr.RecordingStream("someone-else", recording_id="x")
+    rec.save(path)
+    rec.log("points", rr.Points2D([[0, 0], [1, 1]]))
+    rec.flush()
+    rec.disconnect()
+    with pytest.raises(InputError, match="not a laserfold run recording"):
+        read_recording(path)
+
+
 def test_a_killed_writer_loses_at_most_a_second(tmp_path: Path) -> None:
     """A real crash: the writing process is SIGKILLed mid-job."""
     plan_path = tmp_path / "plan.json"

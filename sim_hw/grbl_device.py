@@ -321,8 +321,10 @@ class GrblDevice:
         with self._wake:
             if self._stalled or self._dropped:
                 return
+            now = self.clock.now()
             for i, byte in enumerate(data):
-                arrival = self.clock.at(first_arrival + (i + 1) * self._byte_real_s)
+                # a byte delivered early (EARLY_S) arrived when it is handled
+                arrival = min(self.clock.at(first_arrival + (i + 1) * self._byte_real_s), now)
                 if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
                     self.wire.append((arrival, "realtime", chr(byte)))
                     self._realtime(byte, self.clock.now())

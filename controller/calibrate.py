@@ -105,6 +105,8 @@ class Calibration:
 # --- preparing the data ---------------------------------------------------------------------
 def prepare(rec: Recording, max_frames: int = MAX_FRAMES) -> RunData:
     """The commands that ran with their start times, and the measured grids between passes."""
+    if rec.dry_run:
+        raise InputError(f"{rec.path}: a dry run (beam off) says nothing about heating")
     commands, starts, ends = executed(rec)
     if not commands:
         raise InputError(f"{rec.path}: no command of the plan ran, nothing to calibrate on")

@@ -119,7 +119,7 @@ class RunLog:
         plan: Plan,
         dry_run: bool = False,
         grid_interval_s: float = 0.5,
-        camera_interval_s: float = 2.0,
+        camera_interval_s: float = 5.0,
         mesh_interval_s: float = 1.0,
         flush_s: float = 0.2,
     ) -> None:

@@ -106,6 +106,12 @@ def test_calibrate_command_bad_inputs(world_run: Path, tmp_path: Path) -> None:
             log.predicted(np.full(plan.thermal.shape, 30.0), 30.0)
     none = CliRunner().invoke(CLI, ["calibrate", str(nocam), "-o", str(out)])
     assert none.exit_code == 2 and "measured grids" in none.stderr and not out.exists()
+    dry = tmp_path / "dry.rrd"
+    with RunLog(dry, job_id="dry", plan=plan, dry_run=True) as log:
+        log.set_time(0.0, 0)
+        log.measured(np.full(plan.thermal.shape, 25.0), 25.0)
+    refused = CliRunner().invoke(CLI, ["calibrate", str(dry), "-o", str(out)])
+    assert refused.exit_code == 2 and "dry run" in refused.stderr
     missing = CliRunner().invoke(CLI, ["calibrate", str(tmp_path / "absent.rrd"), "-o", str(out)])
     assert missing.exit_code == 2 and "no such" in missing.stderr
     nodir = CliRunner().invoke(

@@ -68,10 +68,13 @@ def kernel_rates(repeat: int) -> dict[str, dict[str, float]]:
             wy[1:-1, :] = 1
             d = dtype
             scalars = (d(25.0), d(0.2), d(0.999), d(0.0))
-            k.run_pass(field, wx, wy, *scalars, 1, *empty, 0.0)  # compile
+            k.run_pass(
+                field, field.copy(), field.copy(), np.empty(1), wx, wy, *scalars, *empty, 0.0
+            )  # compile
 
             def numba_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numba) -> None:  # noqa: ANN001
-                k.run_pass(field, wx, wy, *scalars, steps, *empty, 0.0)
+                a, b = np.empty_like(field), np.empty_like(field)
+                k.run_pass(field, a, b, np.empty(steps), wx, wy, *scalars, *empty, 0.0)
 
             def numpy_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numpy) -> None:  # noqa: ANN001
                 cur = field

@@ -296,6 +296,7 @@ class ThermalModel:
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
         self._last_krylov: tuple[weakref.ref[ThermalState], _Krylov] | None = None
         self._last_scan: tuple[weakref.ref[ThermalState], tuple[float, ...], Any] | None = None
+        self._last_cool: tuple[weakref.ref[ThermalState], float, ThermalState] | None = None
         self._ta = self.dtype.type(self.ambient_c)
 
     # --- states --------------------------------------------------------------------------
@@ -394,11 +395,15 @@ class ThermalModel:
     ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
         d = self.dtype.type
         ptr, index, weight = self._pattern(segment, n) if segment is not None else _NO_PATTERN
-        return k.run_pass(
-            state.padded, state.links.wx, state.links.wy,
+        a = np.empty_like(state.padded)
+        b = np.empty_like(a) if n > 1 else a
+        step_max = np.empty(n)
+        in_b, deposited, loss, peak = k.run_pass(
+            state.padded, a, b, step_max, state.links.wx, state.links.wy,
             self._ta, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
-            d(self._kappa * dt), n, ptr, index, weight, amount,
+            d(self._kappa * dt), ptr, index, weight, amount,
         )  # fmt: skip
+        return (b if in_b else a), step_max, deposited, loss, peak
 
     def _pattern(
         self, segment: tuple[float, float, float, float], n: int
@@ -418,8 +423,20 @@ class ThermalModel:
 
     # --- waits ---------------------------------------------------------------------------
     def cool(self, state: ThermalState, seconds: float) -> ThermalState:
-        """The sheet after ``seconds`` without the laser (bounded work for any wait)."""
-        return self._cool(state, seconds)[0]
+        """The sheet after ``seconds`` without the laser (bounded work for any wait).
+
+        The last wait is remembered, like the last pass: asking twice for the same wait from
+        the same state (a planner's look-ahead, then its step) returns the same state, so the
+        pass from it is remembered too.
+        """
+        key = float(seconds)
+        if self._last_cool is not None:
+            ref, last_key, result = self._last_cool
+            if last_key == key and ref() is state:
+                return result
+        result = self._cool(state, seconds)[0]
+        self._last_cool = (weakref.ref(state), key, result)
+        return result
 
     def _cool(
         self, state: ThermalState, seconds: float, samples: int = 0

@@ -214,28 +214,32 @@ def deposit_segment_ref(field, sheet, ox, oy, cell, sigma, ax, ay, bx, by, amoun
 
 
 @numba.njit(cache=True)
-def _with_zero_halo(field):  # noqa: ANN001, ANN202
+def _zero_halo(field):  # noqa: ANN001, ANN202
     field[0, :] = 0
     field[-1, :] = 0
     field[:, 0] = 0
     field[:, -1] = 0
-    return field
 
 
 # --- a whole pass -----------------------------------------------------------------------------
 @numba.njit(cache=True)
-def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_per_step):  # noqa: ANN001, ANN201
-    """``nsteps`` explicit steps, each followed by the deposit of ``amount_per_step`` K·cells
-    along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure cooling).
+def run_pass(
+    src, a, b, step_max, wx, wy, ta, r, decay, rad, ptr, index, weight, amount_per_step
+):  # fmt: skip  # noqa: ANN001, ANN201
+    """``len(step_max)`` explicit steps, each followed by the deposit of ``amount_per_step``
+    K·cells along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure
+    cooling).
 
-    Returns ``(field, step_max, deposited, loss, peak)``: the new padded field (``src`` is
-    left untouched), the sheet maximum after each step, the energy bookkeeping (K·cells) and
-    the largest of the step maxima.
+    ``a`` and ``b`` are work fields the caller allocates (their halo is zeroed here) and
+    ``step_max`` receives the sheet maximum after each step: arrays made by the caller cost
+    nothing to hand back to Python. ``src`` is left untouched. Returns ``(in_b, deposited,
+    loss, peak)``: whether the result is in ``b`` (else ``a``), the energy bookkeeping
+    (K·cells) and the largest of the step maxima.
     """
-    a = _with_zero_halo(np.empty_like(src))
-    b = _with_zero_halo(np.empty_like(src)) if nsteps > 1 else a
+    nsteps = len(step_max)
+    _zero_halo(a)
+    _zero_halo(b)
     colmax = np.empty(src.shape[1] - 2, dtype=src.dtype)
-    step_max = np.empty(nsteps)
     deposited = 0.0
     loss = 0.0
     peak = -np.inf
@@ -255,7 +259,7 @@ def run_pass(src, wx, wy, ta, r, decay, rad, nsteps, ptr, index, weight, amount_
         step_max[k] = m_dst
         peak = max(peak, m_dst)
         cur = dst
-    return cur, step_max, deposited, loss, peak
+    return nsteps % 2 == 0, deposited, loss, peak
 
 
 def run_pass_ref(

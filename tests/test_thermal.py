@@ -43,13 +43,17 @@ def test_pass_kernel_equals_numpy_reference(rad: float) -> None:
     n = 7
     ptr, index, weight = k.deposit_pattern(sheet, ox, oy, cell, sigma, *seg, n, 0.45)
     args = (25.0, 0.21, 0.995, rad)
-    got = k.run_pass(field, wx, wy, *args, n, ptr, index, weight, 3.5)
+    a, b, step_max = np.empty_like(field), np.empty_like(field), np.empty(n)
+    in_b, deposited, loss, peak = k.run_pass(
+        field, a, b, step_max, wx, wy, *args, ptr, index, weight, 3.5
+    )
     ref = k.run_pass_ref(field, sheet, wx, wy, *args, n, *seg, 3.5, ox, oy, cell, sigma, 0.45)
-    np.testing.assert_allclose(got[0], ref[0], rtol=0, atol=1e-12)
-    np.testing.assert_allclose(got[1], ref[1], rtol=0, atol=1e-12)
-    assert got[2] == pytest.approx(ref[2], abs=1e-12)
-    assert got[3] == pytest.approx(ref[3], abs=1e-10)
-    assert 0 < got[2] < 3.5 * n  # some of the footprint fell off the grid or on void
+    np.testing.assert_allclose(b if in_b else a, ref[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(step_max, ref[1], rtol=0, atol=1e-12)
+    assert deposited == pytest.approx(ref[2], abs=1e-12)
+    assert loss == pytest.approx(ref[3], abs=1e-10)
+    assert peak == pytest.approx(ref[4], abs=1e-12)
+    assert 0 < deposited < 3.5 * n  # some of the footprint fell off the grid or on void
 
 
 def test_step_condition_is_enforced() -> None:

@@ -126,7 +126,8 @@ def run_cmd(
     result = job_summary(final, journal, snap)
     emit(result, as_json, f"job {final.id} {final.state.value}: {final.reason}")
     if final.state is not JobState.COMPLETED:
-        raise typer.Exit(130 if final.state is JobState.INTERRUPTED else 1)
+        # 130 when the operator stopped it (Ctrl-C, SIGTERM); a guard or a fault is a failure
+        raise typer.Exit(130 if final.reason.startswith("interrupted (") else 1)
 
 
 # --- the daemon and its clients ----------------------------------------------------------------

@@ -9,12 +9,12 @@ a trip. Every way out of the loop, normal or not, ends with the laser off.
 Exactly once. The journal records a command as *sent* before its block is handed to the
 marker, and as *done* when the marker reports it finished, so a command is never sent twice
 by construction (the journal refuses it). By default one block is in flight at a time, so
-that what the driver holds is on the wire at once. What may be in the firmware when the host
-dies is then the command sent but not done; GRBL executes what it has received when the host
-disappears (the driver bounds how much laser time that can be), so a resumed job waits out that
-work, asks the firmware where it stands (a pass ends at its segment's end, and begins with a
-travel to its start) and counts the command executed or sends it again accordingly; where the
-position cannot tell, it is counted executed (skipped rather than doubled).
+what a crash leaves uncertain is that one block, which GRBL (left alone when the host dies)
+either received and runs to its end, or never got. Every block ends at a position its
+neighbours do not share (a laser-off signature move of ``SIGNATURE_MM``), so a resumed job
+waits out the firmware's work, asks where it stands, and knows: counted executed, or sent
+again. Only when the position fits neither (lost by an alarm) is it counted executed:
+skipped rather than doubled.
 On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
 firmware, so the commands that had not started are known *not* executed and are sent again on
 resume, and the one cut short is recorded as partial (never repeated).
@@ -59,8 +59,13 @@ log = logging.getLogger("laserfold.executor")
 
 #: extra wait for the firmware to finish what it held, beyond the planned time (s)
 DRAIN_MARGIN_S = 1.0
-#: the firmware stands at a pass's end or start when within this (mm; G-code has 3 decimals)
-POSITION_TOL_MM = 0.01
+#: how long a hold may take to stop the motion and be reported (wall s)
+HOLD_SETTLE_S = 2.0
+#: consecutive blocks leave the firmware this far apart (mm; see :func:`signed_blocks`)
+SIGNATURE_MM = 0.02
+#: the firmware stands at a point when within this (mm): G-code has 3 decimals and GRBL
+#: positions are whole steps (4 µm at 250 steps/mm)
+POSITION_TOL_MM = 0.005
 
 
 class Control:
@@ -177,7 +182,8 @@ class _Run:
         self.current: int | None = None
         self.frames = 0
         self.note = ""
-        self.blocks: list[MarkerBlock] = []
+        # one block per command for *this* machine's power scale ($30), position-signed
+        self.blocks, self.after = signed_blocks(plan.commands, machine, dry_run=job.dry_run)
         #: commands known executed (the journal's count, kept here to spare a query per tick)
         self.done = 0
 
@@ -241,26 +247,21 @@ class _Run:
         return uncertain
 
     def _reconcile(self, uncertain: list[int]) -> None:
-        """Decide which uncertain commands the firmware executed, from where it now stands.
-
-        Every pass ends at its segment's end and starts with a travel to its start, so the
-        firmware's position says how far it got: after a whole prefix of the uncertain
-        commands, or after the travel of the next one (whose lit part then never ran). When
-        the position fits several prefixes (the same pass repeated ends at the same point),
-        the longest is taken: a command may then be skipped, never executed twice.
-        """
+        """Decide which uncertain commands the firmware executed, from where it now stands
+        (see :func:`signed_blocks` and :func:`executed_prefix`)."""
         if not uncertain:
             return
         assert self.marker is not None
         status = self.marker.status()
-        done_before = [r.index for r in self.journal.executed(self.job.id) if r.status != "sent"]
+        done = [r.index for r in self.journal.executed(self.job.id) if r.status != "sent"]
         here = None if status is None else status.position_mm[:2]
-        executed = _executed_prefix(self.commands, done_before, uncertain, here)
+        last_done = max((i for i in done if i < uncertain[0]), default=None)
+        executed = executed_prefix(self.commands, self.after, last_done, uncertain, here)
         self.journal.assume_executed(self.job.id, uncertain[:executed])
         self.journal.unsend(self.job.id, uncertain[executed:])
         where = "unknown" if here is None else f"({here[0]:.3f}, {here[1]:.3f}) mm"
         self.note = (
-            f"; of {len(uncertain)} command(s) in flight at the stop, {executed} executed "
+            f"; of {len(uncertain)} command(s) in flight at the stop, {executed} had run "
             f"(firmware at {where})"
         )
         log.warning("job %d%s", self.job.id, self.note)
@@ -318,7 +319,6 @@ class _Run:
         once, so the firmware idles as little as possible); camera, twin, guard and progress
         run at the twin's rate in wall time."""
         assert self.marker is not None
-        self.blocks = self._blocks()
         period = 1.0 / self.options.twin_hz
         next_tick = time.monotonic()
         while self.next_index < len(self.commands) or self.in_flight:
@@ -338,12 +338,6 @@ class _Run:
             JobState.COMPLETED,
             "all commands executed" + (" (dry run)" if self.job.dry_run else ""),
         )
-
-    def _blocks(self) -> list[MarkerBlock]:
-        """One block per command, scaled for *this* machine's power (``$30``)."""
-        from .plan_gcode import block_for_command
-
-        return [block_for_command(c, self.machine, dry_run=self.job.dry_run) for c in self.commands]
 
     def _top_up(self) -> None:
         assert self.marker is not None
@@ -498,6 +492,25 @@ class _Run:
             except MarkerError:
                 pass
 
+    def _hold_settled(self) -> None:
+        """Hold, then wait until the marker reports the motion stopped and has dated what ran
+        before it, so that what is in flight afterwards is known started or not."""
+        if self.marker is None or not self.in_flight:
+            self._hold()
+            return
+        self._hold()
+        asked = self.clock() if self.clock is not None else 0.0
+        deadline = time.monotonic() + HOLD_SETTLE_S
+        while time.monotonic() < deadline:
+            try:
+                self._marker_events(self.marker.events(timeout_s=0.02))
+            except MarkerError:
+                return
+            status = self.marker.status()
+            if status is not None and status.time_s > asked and status.state == "Hold:0":
+                self._marker_events(self.marker.events(timeout_s=0.0))
+                return
+
     def _laser_off(self) -> None:
         """The one path to a safe state: reset the firmware (laser off), then let go of it."""
         if self.marker is not None:
@@ -525,7 +538,8 @@ class _Run:
 
     def _end(self, state: JobState, reason: str) -> None:
         if state in (JobState.INTERRUPTED, JobState.ABORTED):
-            self._hold()
+            self.paused = True
+            self._hold_settled()
             self._laser_off()
             reason += self._settle_stopped()
         elif state is JobState.COMPLETED:
@@ -574,31 +588,71 @@ class _Run:
             self.options.on_tick(snap)
 
 
-def _executed_prefix(
-    commands: list[Any], done: list[int], uncertain: list[int], here: tuple[float, ...] | None
+def signed_blocks(
+    commands: list[Any], machine: Machine, *, dry_run: bool
+) -> tuple[list[MarkerBlock], list[tuple[float, float] | None]]:
+    """The blocks of ``commands`` for ``machine``, each ending with a laser-off *signature*
+    move, and the position each block leaves the firmware at (None before the first pass).
+
+    Consecutive blocks end ``SIGNATURE_MM`` apart (odd blocks step aside along x, even ones do
+    not), so that after a crash the firmware's position tells whether the last block it was
+    given ran, even when it repeats the pass before it. The move is laser-off travel after the
+    lit motion (or before a dwell): it changes nothing on the sheet.
+    """
+    from laserfold.hw.gcode import travel_line
+
+    from .plan_gcode import block_for_command
+
+    x_max = machine.work_area_origin_mm[0] + machine.work_area_size_mm[0]
+    blocks: list[MarkerBlock] = []
+    after: list[tuple[float, float] | None] = []
+    base: tuple[float, float] | None = None
+    for cmd in commands:
+        block = block_for_command(cmd, machine, dry_run=dry_run)
+        if cmd.op != "delay":
+            base = (float(cmd.segment[1][0]), float(cmd.segment[1][1]))
+        if base is None:
+            blocks.append(block)
+            after.append(None)
+            continue
+        dx = SIGNATURE_MM if cmd.index % 2 else 0.0
+        if base[0] + dx > x_max:
+            dx = -dx
+        target = (base[0] + dx, base[1])
+        sign = travel_line(*target)
+        if cmd.op == "delay":
+            lines = (sign, *block.lines)
+        else:
+            lines = (*block.lines, sign) if dx else block.lines
+        blocks.append(MarkerBlock(block.tag, lines, block.laser_on_s))
+        after.append(target)
+    return blocks, after
+
+
+def executed_prefix(
+    commands: list[Any],
+    after: list[tuple[float, float] | None],
+    last_done: int | None,
+    uncertain: list[int],
+    here: tuple[float, ...] | None,
 ) -> int:
-    """How many of ``uncertain`` the firmware executed, given it stands at ``here`` (see
-    :meth:`_Run._reconcile`); all of them when the position is unknown."""
+    """How many of ``uncertain`` (consecutive commands after ``last_done``) the firmware ran,
+    given that it stands at ``here``: the prefix whose last block leaves it there, or the one
+    before a pass whose travel to its start ran but not its lit motion. When nothing fits (a
+    lost position) or several prefixes do, the longest is taken: skipped, never repeated."""
     if here is None:
         return len(uncertain)
 
-    def at(point: Any) -> bool:
-        return point is not None and math.dist(point, here) <= POSITION_TOL_MM
+    def at(point: tuple[float, float] | None) -> bool:
+        return point is not None and math.dist(point, here[:2]) <= POSITION_TOL_MM
 
-    passes_done = [i for i in done if commands[i].op != "delay"]
-    position = commands[passes_done[-1]].segment[1] if passes_done else None
-    fits = [0] if at(position) or position is None and not passes_done else []
+    before = after[last_done] if last_done is not None else None
+    fits = [0] if before is None or at(before) else []
     for j, index in enumerate(uncertain):
         cmd = commands[index]
-        if cmd.op == "delay":
-            # a dwell does not move: its prefix ends where the previous one did
-            if fits and fits[-1] == j:
-                fits.append(j + 1)
-            continue
-        if at(cmd.segment[0]):
-            fits.append(j)  # travelled to the start; the lit pass never ran
-        position = cmd.segment[1]
-        if at(position):
+        if cmd.op != "delay" and at(cmd.segment[0]):
+            fits.append(j)
+        if at(after[index]):
             fits.append(j + 1)
     return max(fits) if fits else len(uncertain)
 

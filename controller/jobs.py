@@ -45,7 +45,10 @@ class JobState(enum.Enum):
 
 #: from-state → the states it may move to
 TRANSITIONS: dict[JobState, frozenset[JobState]] = {
-    JobState.QUEUED: frozenset({JobState.RUNNING, JobState.ABORTED, JobState.INTERRUPTED}),
+    # a job whose devices cannot be opened fails before it runs
+    JobState.QUEUED: frozenset(
+        {JobState.RUNNING, JobState.ABORTED, JobState.FAILED, JobState.INTERRUPTED}
+    ),
     JobState.RUNNING: frozenset(
         {
             JobState.PAUSED,
@@ -59,7 +62,9 @@ TRANSITIONS: dict[JobState, frozenset[JobState]] = {
         {JobState.RUNNING, JobState.ABORTED, JobState.FAILED, JobState.INTERRUPTED}
     ),
     # resuming an interrupted job queues it again behind nothing: it runs next
-    JobState.INTERRUPTED: frozenset({JobState.QUEUED, JobState.RUNNING, JobState.ABORTED}),
+    JobState.INTERRUPTED: frozenset(
+        {JobState.QUEUED, JobState.RUNNING, JobState.ABORTED, JobState.FAILED}
+    ),
     JobState.COMPLETED: frozenset(),
     JobState.ABORTED: frozenset(),
     JobState.FAILED: frozenset(),

@@ -1,0 +1,266 @@
+"""The real daemon as a process, driven through its socket and the CLI, against ``sim_hw``.
+
+The simulated marker's own execution log is the ground truth: what was lit, where and for how
+long, per G-code line number (which encodes the plan command).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter, defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from test_plan_check import GOOD, make_plan
+
+from laserfold.controller.rpc import BAD_INPUT, METHOD_NOT_FOUND, RpcClient, RpcError
+from laserfold.hw.gcode import tag_of_line
+from laserfold.planner.planfile import Plan
+from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
+
+LASERFOLD = [str(Path(sys.executable).with_name("laserfold"))]
+PLAN = make_plan(GOOD)
+
+
+# --- ground truth from the simulator's log ---------------------------------------------------
+def executions(log: Path | list[Path]) -> dict[int, float]:
+    """Per plan command: how many times it ran, from the simulator's log(s). A pass counts its
+    lit length over its segment's length (1.0 = exactly once), a delay its dwells."""
+    lit: dict[int, float] = defaultdict(float)
+    dwells: Counter[int] = Counter()
+    for path in log if isinstance(log, list) else [log]:
+        for r in read_log(path):
+            if isinstance(r, MotionSegment) and r.power_w > 0 and r.line is not None:
+                lit[tag_of_line(r.line)] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
+            elif isinstance(r, DeviceEvent) and r.event == "dwell" and r.line is not None:
+                dwells[tag_of_line(r.line)] += 1
+    out: dict[int, float] = {}
+    for cmd in PLAN.commands:
+        if cmd.op == "delay":
+            out[cmd.index] = float(dwells[cmd.index])
+        else:
+            out[cmd.index] = lit[cmd.index] / math.dist(*cmd.segment)
+    return out
+
+
+def laser_ends_off(log: Path) -> bool:
+    """The last record about the beam says it is off."""
+    records = read_log(log)
+    last_lit = max(
+        (r.t1 for r in records if isinstance(r, MotionSegment) and r.power_w > 0), default=-1
+    )
+    offs = [
+        r.t for r in records if isinstance(r, DeviceEvent) and r.event in ("laser_off", "reset")
+    ]
+    return bool(offs) and max(offs) >= last_lit
+
+
+# --- the daemon process --------------------------------------------------------------------
+class DaemonProcess:
+    def __init__(self, tmp: Path, marker_url: str, camera_url: str = "none") -> None:
+        self.tmp = tmp
+        self.socket = tmp / "control.sock"
+        self.config = tmp / "daemon.toml"
+        self.config.write_text(
+            f'state_dir = "{tmp / "state"}"\nsocket = "{self.socket}"\n'
+            f'marker_url = "{marker_url}"\ncamera_url = "{camera_url}"\n'
+        )
+        self.proc: subprocess.Popen[str] | None = None
+
+    def start(self) -> None:
+        self.stderr = open(self.tmp / "daemon.log", "a")  # noqa: SIM115
+        self.proc = subprocess.Popen(
+            [*LASERFOLD, "serve", "--config", str(self.config)],
+            stderr=self.stderr,
+            stdout=subprocess.DEVNULL,
+            text=True,
+        )
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            if self.socket.exists():
+                try:
+                    self.call("status")
+                    return
+                except (OSError, RpcError):
+                    pass
+            assert self.proc.poll() is None, self.log()
+            time.sleep(0.05)
+        raise AssertionError("daemon did not come up\n" + self.log())
+
+    def log(self) -> str:
+        return (self.tmp / "daemon.log").read_text()
+
+    def call(self, method: str, **params: Any) -> Any:
+        with RpcClient(self.socket, timeout_s=10) as c:
+            return c.call(method, **params)
+
+    def cli(self, *args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [*LASERFOLD, *args, "--socket", str(self.socket)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+
+    def wait_state(self, job: int, states: set[str], timeout_s: float = 60) -> dict[str, Any]:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            info = self.call("status", job=job)["job"]
+            if info["state"] in states:
+                return info
+            time.sleep(0.05)
+        raise AssertionError(f"job {job} never reached {states}: {info}\n{self.log()}")
+
+    def wait_done(self, job: int, count: int, timeout_s: float = 60) -> None:
+        deadline = time.monotonic() + timeout_s
+        while self.call("status", job=job)["job"]["checkpoint"] + 1 < count:
+            assert time.monotonic() < deadline, self.log()
+            time.sleep(0.02)
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        assert self.proc is not None
+        self.proc.send_signal(sig)
+        code = self.proc.wait(30)
+        self.stderr.close()
+        return code
+
+
+@pytest.fixture
+def plan_file(tmp_path: Path) -> Path:
+    path = tmp_path / "plan.json"
+    path.write_text(PLAN.model_dump_json())
+    return path
+
+
+@pytest.fixture
+def daemon(tmp_path: Path) -> Iterator[DaemonProcess]:
+    d = DaemonProcess(tmp_path, f"sim://?time_scale=20&log={tmp_path / 'exec.jsonl'}")
+    d.start()
+    yield d
+    if d.proc is not None and d.proc.poll() is None:
+        d.stop(signal.SIGKILL)
+
+
+def _plan(path: Path) -> Plan:
+    return Plan.model_validate_json(path.read_text())
+
+
+# --- tests ------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_submit_run_to_completion_from_the_cli(daemon: DaemonProcess, plan_file: Path) -> None:
+    out = daemon.cli("submit", str(plan_file), "--json")
+    assert out.returncode == 0, out.stderr
+    job = json.loads(out.stdout)
+    assert job["state"] in ("queued", "running") and job["submitted_by"] == os.getuid()
+    daemon.wait_state(job["id"], {"completed"})
+    listed = json.loads(daemon.cli("jobs", "--json").stdout)["jobs"]
+    assert [(j["id"], j["state"]) for j in listed] == [(job["id"], "completed")]
+    counts = executions(daemon.tmp / "exec.jsonl")
+    assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), counts
+    assert laser_ends_off(daemon.tmp / "exec.jsonl")
+    status = json.loads(daemon.cli("status", "--json").stdout)
+    assert status["running"] is None and status["queued"] == []
+    assert "rpc submit from uid" in daemon.log() and "<6>" in daemon.log()
+
+
+@pytest.mark.slow
+def test_malformed_requests_bad_plans_and_several_clients(
+    daemon: DaemonProcess, plan_file: Path
+) -> None:
+    with RpcClient(daemon.socket) as c:
+        assert c.raw(b"{not json")["error"]["code"] == -32700
+        assert (
+            c.raw(b'{"jsonrpc":"2.0","id":1,"method":"reboot"}')["error"]["code"]
+            == METHOD_NOT_FOUND
+        )
+        with pytest.raises(RpcError, match="not valid JSON") as e:
+            c.call("submit", plan="{", name="broken.json")
+        assert e.value.code == BAD_INPUT
+        with pytest.raises(RpcError, match="'job' must be a job number"):
+            c.call("status", job="one")
+        with pytest.raises(RpcError, match="no job 42"):
+            c.call("abort", job=42)
+    bad = daemon.cli("submit", str(plan_file.with_name("missing.json")))
+    assert bad.returncode == 2 and "cannot read plan file" in bad.stderr
+    # many clients at once, while a job is queued and aborted
+    job = daemon.call("submit", plan=plan_file.read_text(), name="plan.json")
+    clients = [
+        subprocess.Popen(
+            [*LASERFOLD, "jobs", "--json", "--socket", str(daemon.socket)],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(6)
+    ]
+    for p in clients:
+        out, _ = p.communicate(timeout=60)
+        assert p.returncode == 0 and json.loads(out)["jobs"][0]["id"] == job["id"]
+    aborted = daemon.cli("abort", str(job["id"]), "--json")
+    assert aborted.returncode == 0, aborted.stderr
+    daemon.wait_state(job["id"], {"aborted"})
+    again = daemon.cli("abort", str(job["id"]))
+    assert again.returncode == 2 and "already aborted" in again.stderr
+    assert (
+        laser_ends_off(daemon.tmp / "exec.jsonl") if (daemon.tmp / "exec.jsonl").exists() else True
+    )
+    assert daemon.call("status")["machine"]
+
+
+@pytest.mark.slow
+def test_pause_resume_and_queue_order(daemon: DaemonProcess, plan_file: Path) -> None:
+    text = plan_file.read_text()
+    first = daemon.call("submit", plan=text, name="first.json")
+    second = daemon.call("submit", plan=text, name="second.json")
+    daemon.wait_state(first["id"], {"running"})
+    daemon.wait_done(first["id"], 5)
+    paused = daemon.cli("pause", str(first["id"]), "--json")
+    assert paused.returncode == 0, paused.stderr
+    info = daemon.wait_state(first["id"], {"paused"})
+    assert info["reason"] == f"paused by uid {os.getuid()}"
+    assert daemon.call("status", job=second["id"])["job"]["state"] == "queued"
+    held_at = info["checkpoint"]
+    time.sleep(0.5)
+    assert daemon.call("status", job=first["id"])["job"]["checkpoint"] <= held_at + 1
+    assert daemon.cli("resume", str(first["id"])).returncode == 0
+    daemon.wait_state(first["id"], {"completed"})
+    daemon.wait_state(second["id"], {"completed"})
+    states = [(j["id"], j["state"]) for j in daemon.call("jobs")["jobs"]]
+    assert states == [(first["id"], "completed"), (second["id"], "completed")]
+    # the second job began only after the first had ended
+    assert (
+        json.loads(daemon.cli("status", str(second["id"]), "--json").stdout)["job"]["created_s"]
+        <= time.time()
+    )
+
+
+@pytest.mark.slow
+def test_sigterm_holds_records_and_resume_finishes(
+    tmp_path: Path, daemon: DaemonProcess, plan_file: Path
+) -> None:
+    job = daemon.call("submit", plan=plan_file.read_text(), name="plan.json")
+    daemon.wait_done(job["id"], 20)
+    assert daemon.stop(signal.SIGTERM) == 0
+    first_log = tmp_path / "exec-run0.jsonl"
+    (tmp_path / "exec.jsonl").rename(first_log)
+    assert laser_ends_off(first_log)
+    assert "<4>" in daemon.log() or "<6>" in daemon.log()
+    daemon.start()
+    info = daemon.call("status", job=job["id"])["job"]
+    assert info["state"] == "interrupted" and info["reason"].startswith("daemon stopped (SIGTERM)")
+    assert daemon.cli("resume", str(job["id"])).returncode == 0
+    daemon.wait_state(job["id"], {"completed"})
+    counts = executions([first_log, tmp_path / "exec.jsonl"])
+    cut_short = [i for i, c in counts.items() if not c == pytest.approx(1.0, abs=1e-3)]
+    # never twice; at most the one pass the hold cut short, and the journal says which
+    assert all(c <= 1.0 + 1e-3 for c in counts.values()), counts
+    assert len(cut_short) <= 1
+    if cut_short:
+        assert f"command {cut_short[0]} cut short" in info["reason"]

@@ -1,0 +1,241 @@
+"""Whole processes under faults: every simulator fault, a camera that stops, the guard, a
+daemon killed with SIGKILL mid-job and resumed, hostile plans sending zero bytes.
+
+The simulated marker's own execution log is the ground truth (see ``test_daemon.executions``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from test_daemon import LASERFOLD, PLAN, DaemonProcess, executions, laser_ends_off
+from test_plan_check import GOOD, make_plan
+
+from laserfold.controller.journal import Journal
+from laserfold.planner.planfile import Plan
+from laserfold.planner.profiles import Machine
+from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
+
+BOUND_S = Machine().marker.max_queued_laser_s
+
+
+def _run(
+    tmp: Path, marker_options: str, camera: str = "none", *extra: str, plan: Plan = PLAN
+) -> tuple[subprocess.CompletedProcess[str], Path]:
+    path = tmp / "plan.json"
+    path.write_text(plan.model_dump_json())
+    log = tmp / "exec.jsonl"
+    url = f"sim://?time_scale=20&log={log}" + (f"&{marker_options}" if marker_options else "")
+    out = subprocess.run(
+        [
+            *LASERFOLD,
+            "run",
+            str(path),
+            "--marker",
+            url,
+            "--camera",
+            camera,
+            "--state-dir",
+            str(tmp / "state"),
+            "--json",
+            *extra,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    return out, log
+
+
+def _journal_matches_the_log(tmp: Path, log: Path) -> Journal:
+    """Commands up to the checkpoint ran exactly once; after it, at most the one in flight
+    ran (wholly or in part), and the journal marks that one as uncertain."""
+    journal = Journal(tmp / "state" / "journal.sqlite3")
+    (job,) = journal.jobs()
+    counts = executions(log)
+    for index, count in counts.items():
+        if index <= job.checkpoint:
+            assert count == pytest.approx(1.0, abs=1e-3), (index, count)
+        elif index == job.checkpoint + 1:
+            assert 0.0 <= count <= 1.0 + 1e-3
+            if count > 0:
+                assert index in journal.uncertain(job.id), (index, count)
+        else:
+            assert count == 0.0, (index, count)
+    return journal
+
+
+def _beam_off_within_bound(log: Path, since_event: str) -> None:
+    """After the fault the beam was off within the driver's bound on queued laser time."""
+    records = read_log(log)
+    lit = [r for r in records if isinstance(r, MotionSegment) and r.power_w > 0]
+    # the first such event once the job was under way (connecting resets the device too)
+    fault_t = min(
+        r.t
+        for r in records
+        if isinstance(r, DeviceEvent) and r.event == since_event and r.t > lit[0].t0
+    )
+    last_lit = max(r.t1 for r in lit)
+    assert last_lit <= fault_t + BOUND_S + 0.05, (fault_t, last_lit)
+    assert laser_ends_off(log)
+
+
+FAULTS = [
+    # option, what the device logs when it happens, words of the job's reason
+    ("alarm_at=60", "alarm", "alarm"),
+    ("error_at=60", "error", "refused"),
+    ("reset_at=60", "reset", "reset"),
+    ("drop_after=60", "line_dropped", "lost"),
+    ("stall_after=60", "stalled", "answer"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("option", "event", "words"), FAULTS, ids=[f[0] for f in FAULTS])
+def test_every_simulator_fault_stops_the_job_with_the_laser_off(
+    tmp_path: Path, option: str, event: str, words: str
+) -> None:
+    out, log = _run(tmp_path, option)
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "failed" and words in result["reason"].lower(), result["reason"]
+    _beam_off_within_bound(log, event)
+    journal = _journal_matches_the_log(tmp_path, log)
+    assert journal.jobs()[0].checkpoint < len(PLAN.commands) - 1
+
+
+@pytest.mark.slow
+def test_garbage_on_the_line_is_a_fault(tmp_path: Path) -> None:
+    out, log = _run(tmp_path, "garbage=0.0002&seed=2")
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "failed" and "unintelligible" in result["reason"], result
+    assert 0 < result["executed"] < len(PLAN.commands)
+    assert laser_ends_off(log)
+    _journal_matches_the_log(tmp_path, log)
+
+
+@pytest.mark.slow
+def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
+    out, log = _run(tmp_path, "", "sim://?stop_after=3")
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "interrupted"
+    assert result["reason"].startswith("guard: camera stopped: no frame for"), result["reason"]
+    assert laser_ends_off(log)
+    journal = _journal_matches_the_log(tmp_path, log)
+    states = [new for _, _, new, _ in journal.transitions(journal.jobs()[0].id)]
+    assert states == ["queued", "running", "paused", "interrupted"]
+
+
+@pytest.mark.slow
+def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Path) -> None:
+    """The simulated sheet absorbs twice what the model assumes: the camera sees it over a
+    hard limit of 120 °C that the twin's prediction stays below (disagreement rule off)."""
+    profile = tmp_path / "machine.toml"
+    profile.write_text("t_upper_c = 110.0\nt_limit_c = 120.0\n[guard]\nmargin_c = 500.0\n")
+    machine = Machine(t_upper_c=110.0, t_limit_c=120.0)
+    plan = make_plan(GOOD, machine=machine)
+    out, log = _run(
+        tmp_path, "", "sim://?absorptivity_scale=2", "--machine", str(profile), plan=plan
+    )
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "interrupted"
+    assert result["reason"].startswith("guard: measured sheet maximum"), result["reason"]
+    assert result["reason"].endswith("over the hard limit 120.0 °C")
+    assert result["measured_peak_c"] > 120.0 > result["predicted_peak_c"]
+    assert laser_ends_off(log)
+    _journal_matches_the_log(tmp_path, log)
+
+
+@pytest.mark.slow
+def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
+    """Refused plans never open the marker: a real pty stands in for it and receives nothing."""
+    master, slave = os.openpty()
+    port = os.ttyname(slave)
+    good = json.loads(PLAN.model_dump_json())
+    bad_plans = {
+        "truncated.json": PLAN.model_dump_json()[:500],
+        "version.json": json.dumps({**good, "format": "laserfold.plan/0"}),
+        "nan.json": PLAN.model_dump_json().replace('"power_w":20.0', '"power_w":NaN', 1),
+        "range.json": json.dumps(
+            {
+                **good,
+                "commands": [{**good["commands"][0], "segment": [[1e6, 0], [1e6, 1]]}]
+                + good["commands"][1:],
+            }
+        ),
+    }
+    for name, text in bad_plans.items():
+        path = tmp_path / name
+        path.write_text(text)
+        out = subprocess.run(
+            [
+                *LASERFOLD,
+                "run",
+                str(path),
+                "--marker",
+                port,
+                "--camera",
+                "none",
+                "--state-dir",
+                str(tmp_path / "state"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert out.returncode == 2, (name, out.stderr)
+        assert out.stderr.startswith("laserfold: ") and out.stderr.count("\n") == 1, out.stderr
+    os.set_blocking(master, False)
+    with pytest.raises(BlockingIOError):
+        os.read(master, 1024)
+    os.close(master)
+    os.close(slave)
+
+
+@pytest.mark.slow
+def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path: Path) -> None:
+    """The firmware outlives the host (a separate process, like a real controller): it drains
+    what it received while the daemon is dead, and the resumed job must neither repeat nor
+    skip anything."""
+    log = tmp_path / "exec.jsonl"
+    device = subprocess.Popen(
+        [*LASERFOLD, "simhw", "--options", f"time_scale=4&log={log}", "--json"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert device.stdout is not None
+        port = json.loads(device.stdout.readline())["port"]
+        daemon = DaemonProcess(tmp_path, port)
+        daemon.start()
+        job = daemon.call("submit", plan=PLAN.model_dump_json(), name="plan.json")
+        for kill_at in (25, 70):
+            daemon.wait_done(job["id"], kill_at, timeout_s=300)
+            daemon.stop(signal.SIGKILL)
+            daemon.start()
+            info = daemon.call("status", job=job["id"])["job"]
+            assert info["state"] == "interrupted" and info["reason"] == "found running at start-up"
+            assert daemon.call("resume", job=job["id"])["state"] == "queued"
+        daemon.wait_state(job["id"], {"completed"}, timeout_s=300)
+        daemon.stop()
+        time.sleep(0.2)
+        counts = executions(log)
+        assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), {
+            i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)
+        }
+        assert laser_ends_off(log)
+    finally:
+        device.send_signal(signal.SIGINT)
+        try:
+            device.wait(10)
+        except subprocess.TimeoutExpired:
+            device.kill()

@@ -17,9 +17,12 @@ which the planner relies on (and which makes the sheet maximum a safe thing to b
 
 Pure cooling (a delay) has a fast path: with equal capacity and convection on every sheet
 cell, the operator splits exactly into ``exp(-β·t)`` (convection, ``β = 2h/(ρ c δ)``) times
-``exp(-t·D)`` (conduction for the current cut pattern), and ``exp(-t·D)·u`` is evaluated in
-a Lanczos basis built from the field itself. The work is bounded whatever the wait (long waits
-only need the slow modes) instead of ``wait/Δt`` steps. Short waits use the explicit steps.
+``exp(-t·D)`` (conduction for the current cut pattern), and ``exp(-t·D)·u`` is evaluated in a
+rational Krylov basis of ``(I + γ·D)⁻¹`` built from the field itself (one sparse
+factorisation per cut pattern). Its work does not grow with the wait (long waits only need the
+slow modes), where explicit steps would cost ``wait/Δt``. Waits shorter than
+``FAST_COOL_FROM_S`` are stepped explicitly: exactly order-preserving and, at those lengths,
+cheaper. So any wait costs at most the larger of the two bounds.
 """
 
 from __future__ import annotations

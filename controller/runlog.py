@@ -36,6 +36,7 @@ when a guard tripped); everything else at ``INFO``.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from dataclasses import dataclass
@@ -48,6 +49,8 @@ import rerun as rr
 
 from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Plan
+
+log = logging.getLogger(__name__)
 
 RUNLOG_FORMAT = "laserfold.runlog/1"
 APPLICATION_ID = "laserfold"
@@ -379,7 +382,11 @@ class RunLog:
             final = str(getattr(state, "value", state))
             self._rec.log("job/final", rr.AnyValues(state=final, reason=str(reason)))
             self._closed = True
-            self._rec.flush(timeout_sec=10.0)
+            try:
+                self._rec.flush(timeout_sec=10.0)
+            except RuntimeError as e:
+                # close runs on every fault path: a slow disk must not turn into a second fault
+                log.warning("run log %s: final flush incomplete (%s)", self.path, e)
             self._rec.disconnect()
 
     @property

@@ -421,3 +421,26 @@ def test_pyserial_urls_reach_the_marker_spy_and_socket(tmp_path):
         server.close()
     finally:
         device.close(drain_timeout_s=1.0)
+
+
+def test_a_whole_plan_submitted_at_once_is_dated_closely(sim):
+    """The controller may hand over every block at once: the driver paces them and dates each
+    block within a few milliseconds of what the device's own log says (machine time, 20x)."""
+    plan = two_face_plan(fold_passes=6, delay_s=0.3)
+    marker, device, log = sim()
+    for block in blocks_for_plan(plan):
+        marker.submit(block)
+    events = collect(marker, finished(len(plan.commands)), timeout=30)
+    assert device.wait_idle(2.0)
+    ends: dict[int, float] = {}
+    for r in xlog.read_log(log):
+        if isinstance(r, xlog.MotionSegment) and r.line is not None:
+            tag = gcode.tag_of_line(r.line)
+            ends[tag] = max(ends.get(tag, 0.0), r.t1)
+    finishes = {e.tag: e.time_s for e in events if e.kind is MarkerEventKind.FINISHED}
+    errors = sorted(abs(finishes[tag] - end) for tag, end in ends.items())
+    assert errors[len(errors) // 2] < 0.05 and errors[-1] < 0.25
+    span = max(finishes.values()) - min(
+        e.time_s for e in events if e.kind is MarkerEventKind.STARTED
+    )
+    assert span < plan.summary.fabrication_time_s * 1.1  # streaming kept the firmware fed

@@ -149,8 +149,8 @@ def _read_chunks(path: Path, content_drop: list[str]) -> tuple[list[Any], list[s
                 raise InputError(f"{path}: damaged rerun recording ({_short(e)})") from None
         problems.insert(
             0,
-            f"the file is cut off: read the first {prefix} of {len(data)} bytes, "
-            f"the rest is an incomplete message",
+            f"the file is cut off or damaged after byte {prefix} of {len(data)}: "
+            "only what precedes it was read",
         )
         return chunks, problems
 
@@ -357,6 +357,8 @@ def read_recording(path: str | Path, *, camera: bool = False) -> Recording:
         raise InputError(f"{path}: unsupported run log format {found!r}")
     plan_text = first("/plan", "TextDocument:text", None)
     if not plan_text:
+        if problems:
+            raise InputError(f"{path}: damaged run recording, its plan is lost ({problems[0]})")
         raise InputError(f"{path}: not a laserfold run recording (it holds no plan)")
     plan = parse_plan(plan_text, f"{path} (recorded plan)")
     grid = plan.thermal

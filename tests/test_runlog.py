@@ -205,10 +205,30 @@ def test_header_only_file_is_not_a_laserfold_recording(tmp_path: Path) -> None:
     write_synthetic_run(path, plan)
     head = tmp_path / "head.rrd"
     head.write_bytes(path.read_bytes()[:200])
-    with pytest.raises(InputError, match="no plan|not a readable"):
+    with pytest.raises(InputError, match="plan is lost|not a readable"):
         read_recording(head)
     with pytest.raises(InputError, match="no such"):
         read_recording(tmp_path / "absent.rrd")
+
+
+@pytest.mark.parametrize("where", [0.1, 0.4, 0.7, 0.95])
+def test_damaged_bytes_give_a_partial_recording_or_a_clear_error(
+    tmp_path: Path, where: float
+) -> None:
+    plan = two_face_plan()
+    path = tmp_path / "run.rrd"
+    write_synthetic_run(path, plan)
+    data = bytearray(path.read_bytes())
+    at = int(len(data) * where)
+    data[at : at + 8] = bytes(b ^ 0xFF for b in data[at : at + 8])
+    bad = tmp_path / "bad.rrd"
+    bad.write_bytes(bytes(data))
+    try:
+        rec = read_recording(bad)
+    except InputError as e:
+        assert str(bad) in str(e) and "\n" not in str(e)
+    else:
+        assert rec.plan == plan
 
 
 def test_a_recording_of_another_application_is_refused(tmp_path: Path) -> None:

@@ -42,9 +42,14 @@ def figure(rec: Recording, rev: Review) -> Figure:
 
 
 def _timeline(ax: Any, rec: Recording, rev: Review) -> None:
-    for p in rec.passes:
-        is_cut = p.power_w >= 0.5 * (rec.plan.material.cut_power_w + rec.plan.material.fold_power_w)
-        ax.axvline(p.t, color=_CUT if is_cut else _FOLD, alpha=0.25, lw=0.6)
+    # one collection per kind: a job has thousands of passes, an artist each would be slow
+    threshold = 0.5 * (rec.plan.material.cut_power_w + rec.plan.material.fold_power_w)
+    for is_cut, color in ((True, _CUT), (False, _FOLD)):
+        times = [p.t for p in rec.passes if (p.power_w >= threshold) == is_cut]
+        if times:
+            ax.vlines(
+                times, 0, 1, transform=ax.get_xaxis_transform(), color=color, alpha=0.25, lw=0.6
+            )
     plan_t = [rev.first_start_s + c.start_s + c.duration_s for c in rec.plan.commands]
     plan_v = [c.predicted_max_c for c in rec.plan.commands]
     ax.plot(plan_t, plan_v, color=_PLAN, lw=0.8, ls=":", label="plan (own timeline)")

@@ -120,9 +120,6 @@ class LocalPlanner:
         self.space, self.process, self.thermal = space, process, thermal
         self.rule, self.t_upper_c, self.uniform_delay_s = rule, t_upper_c, uniform_delay_s
         self.scannable = scannable
-        #: the thermal rule spreads heat over a window of open creases; the fixed rules run
-        #: one crease at a time, nearest next, each cut whole (what a plain marker job does)
-        self.spread = rule == "adaptive"
         self.tries = tries
         cuts = space.net.cuts
         mids = np.array(
@@ -239,8 +236,10 @@ class LocalPlanner:
                 wait = model.min_wait(ready, task.segment, *self._pass(task), self.t_upper_c)
                 if not math.isfinite(wait):
                     return None
+                # the pass exactly as min_wait proved it: from the travelled state, cooled
+                after_wait = model.scan(model.cool(ready, wait), task.segment, *self._pass(task))
                 line.wait(wait)
-                chosen = lanes[0], task, line.scan(task, *self._pass(task))
+                chosen = lanes[0], task, after_wait
             lane, task, scanned = chosen
             tour.take(lane)
             line.run(task, *self._pass(task), scanned)

@@ -11,9 +11,10 @@ are comparable where the schedules agree, so the roadmap has paths that branch a
 which is where the thermal state depends on the path.
 
 Edges. Each node is joined to its ``k`` nearest nodes by ``d`` in either direction, oriented in
-the folding direction (``d(p, q)`` is finite only when ``p <= q``). A node whose nearest are all
-behind it also keeps its nearest node ahead (the goal is ahead of every node), so every node
-reaches the goal.
+the folding direction (``d(p, q)`` is finite only when ``p <= q``), and kept when the motion
+along it is free of collisions. A node whose nearest are all behind it also keeps its nearest
+node ahead with a free motion (the goal is ahead of every node), so every node reaches the goal
+unless the geometry forbids every motion out of it.
 """
 
 from __future__ import annotations
@@ -86,12 +87,14 @@ def build_roadmap(
     k: int,
     seed: int,
     valid: Callable[[Progress], bool] | None = None,
+    free: Callable[[Progress, Progress], bool] | None = None,
 ) -> Roadmap:
     """A roadmap of ``samples`` sampled configurations plus start and goal (seeded).
 
-    ``valid(p)`` rejects configurations the geometry forbids (self-collision, visibility);
-    samples are drawn along ``ceil(sqrt(samples))`` random schedules, with up to four times the
-    requested number of candidates before giving up on reaching ``samples``.
+    ``valid(p)`` rejects configurations the geometry forbids (self-collision, visibility) and
+    ``free(p, q)`` motions that collide on the way; samples are drawn along
+    ``ceil(sqrt(samples))`` random schedules, with up to four times the requested number of
+    candidates before giving up on reaching ``samples``.
     """
     rng = np.random.default_rng(seed)
     nodes = [space.start(), space.goal()]
@@ -109,27 +112,43 @@ def build_roadmap(
             if valid is None or valid(p):
                 nodes.append(p)
     roadmap = Roadmap(space, nodes)
-    roadmap.edges = _k_nearest_edges(space, nodes, k)
+    roadmap.edges = _k_nearest_edges(space, nodes, k, free)
     return roadmap
 
 
 def _k_nearest_edges(
-    space: ConfigurationSpace, nodes: list[Progress], k: int
+    space: ConfigurationSpace,
+    nodes: list[Progress],
+    k: int,
+    free: Callable[[Progress, Progress], bool] | None,
 ) -> dict[int, list[int]]:
     n = len(nodes)
     dist = np.array([[space.distance(nodes[u], nodes[v]) for v in range(n)] for u in range(n)])
     np.fill_diagonal(dist, math.inf)
     undirected = np.minimum(dist, dist.T)
+    checked: dict[tuple[int, int], bool] = {}
+
+    def ok(edge: tuple[int, int]) -> bool:
+        if edge not in checked:
+            checked[edge] = free is None or free(nodes[edge[0]], nodes[edge[1]])
+        return checked[edge]
+
     edges: set[tuple[int, int]] = set()
     for u in range(n):
         order = [
-            v for v in np.argsort(undirected[u], kind="stable") if math.isfinite(undirected[u, v])
+            int(v)
+            for v in np.argsort(undirected[u], kind="stable")
+            if math.isfinite(undirected[u, v])
         ]
         for v in order[:k]:
-            edges.add((u, int(v)) if math.isfinite(dist[u, v]) else (int(v), u))
+            edge = (u, v) if math.isfinite(dist[u, v]) else (v, u)
+            if ok(edge):
+                edges.add(edge)
         ahead = [v for v in order if math.isfinite(dist[u, v])]
-        if ahead and not any((u, int(v)) in edges for v in ahead):
-            edges.add((u, int(ahead[0])))
+        if not any((u, v) in edges for v in ahead):
+            first_free = next((v for v in ahead if ok((u, v))), None)
+            if first_free is not None:
+                edges.add((u, first_free))
     out: dict[int, list[int]] = {u: [] for u in range(n)}
     for u, v in sorted(edges, key=lambda e: (e[0], dist[e])):
         out[u].append(v)

@@ -80,8 +80,10 @@ class PlanOutcome:
 class Planner:
     """Everything that stays fixed across strategies for one net and one pair of profiles.
 
-    Building it costs the roadmap (with its geometry checks) and the thermal grid; ``plan``
-    can then be called for each strategy, which is what ``compare`` does.
+    Building it costs the roadmap with all its geometry checks (sampled configurations and the
+    motion along every edge, as a PRM does) and the thermal grid; ``plan`` can then be called
+    for each strategy, which is what ``compare`` does, and every strategy's planning time
+    includes this setup.
     """
 
     def __init__(
@@ -99,9 +101,10 @@ class Planner:
         self.process = ProcessModel(material, machine)
         self.space = ConfigurationSpace.from_process(net, self.process)
         self.geometry = GeometryChecker(net, machine)
-        self._motion_ok: dict[tuple[int, int], bool] = {}
         started = time.perf_counter()
-        self.roadmap = build_roadmap(self.space, samples, k, seed, valid=self._configuration_ok)
+        self.roadmap = build_roadmap(
+            self.space, samples, k, seed, valid=self._configuration_ok, free=self._motion_free
+        )
         self.grid = ThermalGrid.for_net(net, grid)
         self.thermal = ThermalModel(self.grid, material, cuts={c.id: c.segment for c in net.cuts})
         self.setup_seconds = time.perf_counter() - started
@@ -113,15 +116,8 @@ class Planner:
     def _scannable(self, p: Progress, i: int) -> bool:
         return self.geometry.scannable(self.space.angles(p), self.space.creases[i].id) is None
 
-    def motion_free(self, u: int, v: int) -> bool:
-        """The straight motion between two roadmap nodes is free (checked once per edge)."""
-        if (u, v) not in self._motion_ok:
-            nodes = self.roadmap.nodes
-            self._motion_ok[u, v] = (
-                self.geometry.motion(self.space.angles(nodes[u]), self.space.angles(nodes[v]))
-                is None
-            )
-        return self._motion_ok[u, v]
+    def _motion_free(self, p: Progress, q: Progress) -> bool:
+        return self.geometry.motion(self.space.angles(p), self.space.angles(q)) is None
 
     # --- planning -----------------------------------------------------------------------------
     def local_planner(self, strategy: Strategy, uniform_delay_s: float = 2.0) -> LocalPlanner:
@@ -170,14 +166,12 @@ class Planner:
     def evaluator(
         self, local: LocalPlanner, simulate: bool = True, on_edge: Callable[[], None] | None = None
     ) -> Callable[[int, int, Arrival], tuple[float, Arrival, EdgePlan] | None]:
-        """The search's edge cost: the local plan of a geometrically free roadmap edge."""
+        """The search's edge cost: the local plan of a roadmap edge (its motion is free)."""
         nodes = self.roadmap.nodes
 
         def evaluate(u: int, v: int, arrival: Arrival) -> tuple[float, Arrival, EdgePlan] | None:
             if on_edge is not None:
                 on_edge()
-            if not self.motion_free(u, v):
-                return None
             edge = local.run(nodes[u], nodes[v], arrival, simulate=simulate)
             return None if edge is None else (edge.seconds, edge.arrival, edge)
 

@@ -275,3 +275,23 @@ def test_roadmap_rejects_configurations_the_geometry_forbids():
     roadmap = build_roadmap(space, samples=8, k=3, seed=1, valid=lambda p: p[i2] == 0)
     assert len(roadmap.nodes) > 2
     assert all(p[i2] == 0 for p in roadmap.nodes[2:])
+
+
+def test_roadmap_drops_edges_whose_motion_collides_and_keeps_the_goal_reachable():
+    from laserfold.planner.roadmap import GOAL, build_roadmap
+
+    space = hand_space()
+    i1 = space.index[1]
+
+    def free(p, q):  # forbid finishing crease 1 in one motion from flat
+        return not (p[i1] == 0 and q[i1] == space.passes[i1])
+
+    roadmap = build_roadmap(space, samples=10, k=3, seed=2, free=free)
+    nodes = roadmap.nodes
+    for u, succs in roadmap.edges.items():
+        assert all(free(nodes[u], nodes[v]) for v in succs)
+        can_move = any(
+            v != u and space.leq(nodes[u], nodes[v]) and free(nodes[u], nodes[v])
+            for v in range(len(nodes))
+        )
+        assert bool(succs) == (u != GOAL and can_move)

@@ -85,24 +85,30 @@ def pyramid(base_mm: float = 30.0, height_mm: float = 15.0) -> trimesh.Trimesh:
 
 
 def prism(outline: shapely.Polygon, height_mm: float) -> trimesh.Trimesh:
-    """A closed prism over a simple polygon: both caps triangulated, one rectangle per side."""
-    outline = shapely.geometry.polygon.orient(outline, 1.0)
-    ring = np.asarray(outline.exterior.coords)[:-1]
-    n = len(ring)
-    index = {tuple(p): i for i, p in enumerate(ring)}
+    """A closed prism over a polygon (holes allowed): both caps triangulated, one rectangle
+    per side of every ring."""
+    outline = shapely.geometry.polygon.orient(outline, 1.0)  # exterior ccw, holes cw
+    rings = [np.asarray(r.coords)[:-1] for r in (outline.exterior, *outline.interiors)]
+    points = np.vstack(rings)
+    n = len(points)
+    index = {tuple(p): i for i, p in enumerate(points)}
     caps: list[list[int]] = []
     for tri in shapely.constrained_delaunay_triangles(outline).geoms:
         t = [index[tuple(p)] for p in np.asarray(tri.exterior.coords)[:3]]
-        (x0, y0), (x1, y1), (x2, y2) = ring[t]
+        (x0, y0), (x1, y1), (x2, y2) = points[t]
         if (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0) < 0:
             t = t[::-1]
         caps.append([t[0], t[2], t[1]])  # bottom: outward is -z, so clockwise seen from above
         caps.append([t[0] + n, t[1] + n, t[2] + n])  # top
     sides = []
-    for i in range(n):
-        j = (i + 1) % n
-        sides += [[i, j, j + n], [i, j + n, i + n]]
-    vertices = np.vstack([np.c_[ring, np.zeros(n)], np.c_[ring, np.full(n, height_mm)]])
+    start = 0
+    for ring in rings:  # walking a ring in its orientation keeps the material on the left
+        m = len(ring)
+        for k in range(m):
+            i, j = start + k, start + (k + 1) % m
+            sides += [[i, j, j + n], [i, j + n, i + n]]
+        start += m
+    vertices = np.vstack([np.c_[points, np.zeros(n)], np.c_[points, np.full(n, height_mm)]])
     return _mesh(vertices, caps + sides)
 
 

@@ -19,7 +19,8 @@ a breadth-first tree (choosing, for each face, the longest positive crease to th
 layer) and a maximum-crease-length tree (Prim), each followed by a greedy repair that moves
 faces of overlapping pairs (and their near ancestors) to another neighbouring parent while
 the overlap area shrinks. Trees that already rank below the best valid net on negative
-creases or depth are not repaired. The root is the base face that stays on the work plane.
+creases or depth are not repaired, and the whole search evaluates at most ``MAX_LAYOUTS``
+layouts. The root is the base face that stays on the work plane.
 
 Net polygons list the face's mesh boundary loop, walked in the mesh winding from its lowest
 vertex id, in reverse (counter-clockwise seen from the laser): :func:`kinematics.mesh_to_net`
@@ -31,7 +32,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,7 +49,10 @@ from .tolerances import tol
 #: root faces tried, in order of (eccentricity in the face graph, -area)
 MAX_ROOTS = 12
 #: greedy repair moves per tree before giving up on it
-MAX_REPAIR_MOVES = 60
+MAX_REPAIR_MOVES = 100
+#: layouts the search may evaluate in all (whole trees, and re-hung subtrees in repair): its
+#: effort bound, counted rather than timed so that a net does not depend on machine speed
+MAX_LAYOUTS = 6000
 #: the net is kept this far inside the work area's edges (mm), so the outline cut is in field
 WORK_AREA_MARGIN_MM = 2.0
 
@@ -85,9 +89,14 @@ class _Layout:
     hinge: np.ndarray  # (n,) hinge index joining a face to its parent (-1 for the root)
     order: list[int]  # parents before children
     children: list[list[int]]
-    depth: int  # creases on the longest path from the root
+    depths: np.ndarray  # (n,) creases between each face and the root
     placed: list[np.ndarray]  # per face: (k, 2) its vertices in the net
     polygons: np.ndarray  # (n,) shapely polygons
+
+    @property
+    def depth(self) -> int:
+        """Creases on the longest path from the root."""
+        return int(self.depths.max())
 
     def subtree(self, v: int) -> list[int]:
         out = [v]
@@ -109,21 +118,19 @@ class Unfolder:
     def __init__(self, mesh: trimesh.Trimesh, name: str) -> None:
         self.mesh = mesh
         self.name = name
-        self.labels = coplanar_labels(mesh)
+        self.labels = simple_regions(mesh, coplanar_labels(mesh))
         self.faces = [
             self._planar_face(np.flatnonzero(self.labels == g))
             for g in range(self.labels.max() + 1)
         ]
         self.hinges = self._hinges()
-        self.ring_index = np.concatenate(
-            [np.full(len(f.loop), g) for g, f in enumerate(self.faces)]
-        )
         self.convex = np.array(
             [
                 shapely.Polygon(f.local[f.loop]).convex_hull.area <= f.area + tol.overlap_area_mm2
                 for f in self.faces
             ]
         )
+        self.layouts = 0
         self.adjacent: list[list[int]] = [[] for _ in self.faces]
         for i, h in enumerate(self.hinges):
             self.adjacent[h.a].append(i)
@@ -134,11 +141,8 @@ class Unfolder:
         mesh = self.mesh
         tris = np.asarray(mesh.faces)[triangles]
         loop = boundary_loop(tris)
-        if loop is None:
-            raise InputError(
-                f"{self.name}: a planar face (triangles {triangles[:5].tolist()}…) has a hole or "
-                "touches itself; a net face must be a simple polygon"
-            )
+        if loop is None:  # simple_regions only makes discs
+            raise ValueError(f"triangles {triangles.tolist()} do not form a simple polygon")
         vertex_ids = np.unique(tris)
         points = np.asarray(mesh.vertices)[vertex_ids]
         normals = np.asarray(mesh.face_normals)[triangles]
@@ -210,6 +214,8 @@ class Unfolder:
         third = next(int(x) for x in np.asarray(self.mesh.faces)[tri] if x not in (u, v))
         convex = float(na @ (vertices[third] - vertices[u])) < 0
         magnitude = math.atan2(float(np.linalg.norm(np.cross(na, nb))), float(na @ nb))
+        if magnitude < tol.coplanar_rad:  # two pieces of one planar face: a flat joint
+            convex, magnitude = True, 0.0
         return _Hinge(
             a=a, b=b, p=p, q=q, edges=run_edges,
             length=float(np.linalg.norm(vertices[q] - vertices[p])),
@@ -300,6 +306,7 @@ class Unfolder:
     # --- layout -----------------------------------------------------------------------------
     def layout(self, root: int, hinge: np.ndarray) -> _Layout:
         """Place every face in the plane by unfolding each hinge flat (a rigid 2D motion)."""
+        self.layouts += 1
         parent = self.parents(root, hinge)
         children: list[list[int]] = [[] for _ in self.faces]
         for g, p in enumerate(parent):
@@ -313,89 +320,147 @@ class Unfolder:
         placed: list[np.ndarray] = [np.empty((0, 2))] * len(self.faces)
         placed[root] = self.faces[root].local
         for g in order[1:]:
-            f, h = int(parent[g]), self.hinges[int(hinge[g])]
-            pf, pg = self.faces[f], self.faces[g]
-            A, B = placed[f][pf.row[h.p]], placed[f][pf.row[h.q]]
-            a, b = pg.local[pg.row[h.p]], pg.local[pg.row[h.q]]
-            turn = math.atan2(*(B - A)[::-1]) - math.atan2(*(b - a)[::-1])
-            c, s = math.cos(turn), math.sin(turn)
-            placed[g] = (pg.local - a) @ np.array([[c, s], [-s, c]]) + A
-        rings = shapely.linearrings(
-            np.vstack([placed[g][f.loop] for g, f in enumerate(self.faces)]),
-            indices=self.ring_index,
-        )
+            placed[g] = self._unfolded(placed[int(parent[g])], int(parent[g]), g, int(hinge[g]))
         return _Layout(
             parent=parent,
             hinge=hinge.copy(),
             order=order,
             children=children,
-            depth=int(depth.max()),
+            depths=depth,
             placed=placed,
-            polygons=shapely.polygons(rings),
+            polygons=self._polygons(placed, range(len(self.faces))),
         )
+
+    def _unfolded(self, placed_parent: np.ndarray, f: int, g: int, hinge: int) -> np.ndarray:
+        """Face g laid flat next to its placed parent f across ``hinge`` (a rigid 2D motion)."""
+        h = self.hinges[hinge]
+        pf, pg = self.faces[f], self.faces[g]
+        A, B = placed_parent[pf.row[h.p]], placed_parent[pf.row[h.q]]
+        a, b = pg.local[pg.row[h.p]], pg.local[pg.row[h.q]]
+        turn = math.atan2(*(B - A)[::-1]) - math.atan2(*(b - a)[::-1])
+        c, s = math.cos(turn), math.sin(turn)
+        return (pg.local - a) @ np.array([[c, s], [-s, c]]) + A
+
+    def _polygons(self, placed: list[np.ndarray], faces: Iterable[int]) -> np.ndarray:
+        faces = list(faces)
+        coords = np.vstack([placed[g][self.faces[g].loop] for g in faces])
+        index = np.concatenate([np.full(len(self.faces[g].loop), k) for k, g in enumerate(faces)])
+        return shapely.polygons(shapely.linearrings(coords, indices=index))
+
+    def _exempt(self, g: int, f: int) -> bool:
+        """A convex face and its convex parent lie on either side of their crease."""
+        return bool(self.convex[g] and self.convex[f])
 
     def overlaps(self, lay: _Layout) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Overlapping pairs of a layout. A convex face and its convex parent lie on either
         side of their crease, so they are not tested: they are most of the touching pairs."""
         parent = lay.parent
-        skip = np.flatnonzero((parent >= 0) & self.convex & self.convex[np.maximum(parent, 0)])
+        skip = np.array(
+            [g for g in range(len(parent)) if parent[g] >= 0 and self._exempt(g, int(parent[g]))],
+            int,
+        )
         return overlapping_pairs(lay.polygons, exempt=np.c_[parent[skip], skip])
 
     # --- search -----------------------------------------------------------------------------
-    def search(self) -> tuple[int, _Layout]:
-        """The best valid (single-piece, non-overlapping) net found, or an InputError."""
-        best: tuple[tuple[float, ...], int, _Layout] | None = None
+    def search(self) -> list[tuple[int, _Layout]]:
+        """The valid (single-piece, non-overlapping) nets found as ``(root, layout)``, best
+        first, or an InputError when there is none."""
+        found: list[tuple[tuple[float, ...], int, _Layout]] = []
         roots = self.root_candidates()
         for root in roots:
             for tree in (self.bfs_tree, self.longest_tree):
+                if self.layouts >= MAX_LAYOUTS:
+                    break
                 first = self.layout(root, tree(root))
-                if best is not None and self.rank(first)[:2] > best[0][:2]:
-                    continue  # already worse in negative creases or depth: not worth repairing
-                lay = self.repair(root, first)
-                if lay is None:
-                    continue
-                key = self.rank(lay)
-                if best is None or key < best[0]:
-                    best = (key, root, lay)
-        if best is None:
+                lay: _Layout | None = first
+                if self.overlaps(first)[2].sum() > 0:
+                    best = min((k for k, _, _ in found), default=None)
+                    if best is not None and self.rank(first)[:2] > best[:2]:
+                        continue  # already worse in negative creases or depth: not repaired
+                    lay = self.repair(root, first)
+                if lay is not None:
+                    found.append((self.rank(lay), root, lay))
+        if not found:
             raise InputError(
                 f"{self.name}: no single-piece non-overlapping net found (tried {len(roots)} root "
                 f"face(s) x breadth-first and longest-crease trees, up to {MAX_REPAIR_MOVES} "
-                "repair moves each)"
+                f"repair moves each, {self.layouts} layouts in all)"
             )
-        return best[1], best[2]
+        found.sort(key=lambda item: item[0])
+        return [(root, lay) for _, root, lay in found]
 
     def repair(self, root: int, lay: _Layout) -> _Layout | None:
-        """Greedy: move a face of an overlapping pair to another parent while overlap shrinks."""
-        area = float(self.overlaps(lay)[2].sum())
+        """Greedy: move a face of an overlapping pair to another parent while overlap shrinks.
+
+        A move re-hangs the subtree of face v from another neighbour w: the subtree moves
+        rigidly, so only its overlaps with the rest change, and a candidate costs a layout of
+        the subtree and a query of the unchanged faces' STR tree, not a whole new layout.
+        """
         for _ in range(MAX_REPAIR_MOVES):
+            a, b, areas = self.overlaps(lay)
+            area = float(areas.sum())
             if area <= 0:
                 return lay
-            a, b, _ = self.overlaps(lay)
+            tree = shapely.STRtree(lay.polygons)
             movers: set[int] = set()
             for f in {*a.tolist(), *b.tolist()}:
                 movers.add(f)
                 movers.update(lay.ancestors(f)[:2])
             movers.discard(root)
-            best: tuple[float, int, _Layout] | None = None
+            best: tuple[float, int, int, int] | None = None  # area, depth, face, hinge
             for v in sorted(movers):
                 if best is not None and best[0] <= 0 and best[1] <= lay.depth:
                     break  # a move that removes every overlap without deepening the tree
-                below = set(lay.subtree(v))
+                below = lay.subtree(v)
+                moved = np.zeros(len(self.faces), bool)
+                moved[below] = True
+                crossing = moved[a] != moved[b]
+                kept = area - float(areas[crossing].sum())
+                rest = int(lay.depths[~moved].max(initial=0))
+                reach = int(lay.depths[below].max()) - int(lay.depths[v])
                 for h in self.adjacent[v]:
                     w = self.other(h, v)
-                    if w in below or h == lay.hinge[v]:
+                    if moved[w] or h == lay.hinge[v] or self.layouts >= MAX_LAYOUTS:
                         continue
-                    hinge = lay.hinge.copy()
-                    hinge[v] = h
-                    candidate = self.layout(root, hinge)
-                    cand_area = float(self.overlaps(candidate)[2].sum())
-                    if best is None or (cand_area, candidate.depth) < (best[0], best[1]):
-                        best = (cand_area, candidate.depth, candidate)
+                    self.layouts += 1
+                    cand = kept + self._crossing_area(lay, tree, below, moved, v, w, h)
+                    depth = max(rest, int(lay.depths[w]) + 1 + reach)
+                    if best is None or (cand, depth) < best[:2]:
+                        best = (cand, depth, v, h)
             if best is None or best[0] >= area - tol.overlap_area_mm2:
                 return None
-            area, lay = best[0], best[2]
-        return lay if area <= 0 else None
+            hinge = lay.hinge.copy()
+            hinge[best[2]] = best[3]
+            lay = self.layout(root, hinge)
+        return lay if float(self.overlaps(lay)[2].sum()) <= 0 else None
+
+    def _crossing_area(
+        self,
+        lay: _Layout,
+        tree: shapely.STRtree,
+        below: list[int],
+        moved: np.ndarray,
+        v: int,
+        w: int,
+        hinge: int,
+    ) -> float:
+        """Overlap area between the subtree of v re-hung from w and the faces that stay."""
+        placed = list(lay.placed)
+        placed[v] = self._unfolded(placed[w], w, v, hinge)
+        for g in below[1:]:
+            f = int(lay.parent[g])
+            placed[g] = self._unfolded(placed[f], f, g, int(lay.hinge[g]))
+        polygons = self._polygons(placed, below)
+        k, other = tree.query(polygons, predicate="intersects")
+        keep = ~moved[other]
+        k, other = k[keep], other[keep]
+        if self._exempt(v, w):
+            keep = ~((k == 0) & (other == w))
+            k, other = k[keep], other[keep]
+        if len(k) == 0:
+            return 0.0
+        areas = shapely.area(shapely.intersection(polygons[k], lay.polygons[other]))
+        return float(areas[areas > tol.overlap_area_mm2].sum())
 
     def rank(self, lay: _Layout) -> tuple[float, ...]:
         creases = [self.hinges[int(h)] for h in lay.hinge if h >= 0]
@@ -406,10 +471,8 @@ class Unfolder:
         return (negative, lay.depth, lifting, round(cut, 6))
 
     # --- the net ----------------------------------------------------------------------------
-    def net(self, root: int, lay: _Layout, machine: Machine) -> Net:
-        """The net file for a layout, moved into the work area; InputError if it cannot fit."""
-        points = np.vstack([lay.placed[g] for g in range(len(self.faces))])
-        turn, offset = _placement(points, machine, self.name)
+    def net(self, lay: _Layout, turn: float, offset: np.ndarray) -> Net:
+        """The net file for a layout, turned and moved into the work area."""
         c, s = math.cos(turn), math.sin(turn)
         rot = np.array([[c, s], [-s, c]])
 
@@ -466,6 +529,51 @@ class Unfolder:
                 for i, (segment, owners) in enumerate(segments.values())]  # fmt: skip
 
 
+def simple_regions(mesh: trimesh.Trimesh, labels: np.ndarray) -> np.ndarray:
+    """Split every labelled region that is not a simple polygon (a planar face with a hole,
+    or one touching itself at a vertex) into simple pieces, relabelled ``(n_faces,)``.
+
+    Pieces grow triangle by triangle across shared edges while they stay discs: a triangle
+    joins when it shares edges with the piece and brings no vertex the piece already has
+    (other than those of the shared edges). The pieces of one plane meet at flat joints
+    (target angle 0), which the net keeps as creases that are never scanned.
+    """
+    faces = np.asarray(mesh.faces)
+    out = np.full(len(faces), -1)
+    next_label = 0
+    neighbours: dict[int, list[int]] = {}
+    for t0, t1 in np.asarray(mesh.face_adjacency):
+        neighbours.setdefault(int(t0), []).append(int(t1))
+        neighbours.setdefault(int(t1), []).append(int(t0))
+    for g in range(int(labels.max()) + 1):
+        members = np.flatnonzero(labels == g)
+        if boundary_loop(faces[members]) is not None:
+            out[members] = next_label
+            next_label += 1
+            continue
+        inside = set(members.tolist())
+        for seed in members:
+            if out[seed] >= 0:
+                continue
+            out[seed] = next_label
+            vertices = set(faces[seed].tolist())
+            frontier = [seed]
+            while frontier:
+                t = frontier.pop(0)
+                for u in neighbours.get(int(t), []):
+                    if u not in inside or out[u] >= 0:
+                        continue
+                    shared = [n for n in neighbours[u] if out[n] == next_label]
+                    common = set(faces[u].tolist()) & vertices
+                    edge_vertices = {int(v) for n in shared for v in set(faces[n]) & set(faces[u])}
+                    if common <= edge_vertices:
+                        out[u] = next_label
+                        vertices |= set(faces[u].tolist())
+                        frontier.append(u)
+            next_label += 1
+    return out
+
+
 def _straight_runs(xy: np.ndarray, is_cut: list[bool]) -> list[tuple[np.ndarray, np.ndarray]]:
     """Maximal runs of consecutive cut edges of a closed polygon that lie on one line."""
     m = len(xy)
@@ -507,8 +615,9 @@ def _segment_key(a: np.ndarray, b: np.ndarray) -> tuple:
     return (pa, pb) if pa <= pb else (pb, pa)
 
 
-def _placement(points: np.ndarray, machine: Machine, name: str) -> tuple[float, np.ndarray]:
-    """Rotation (rad) and offset that centre the net's tightest box in the work area."""
+def _placement(points: np.ndarray, machine: Machine) -> tuple[float, np.ndarray] | np.ndarray:
+    """Rotation (rad) and offset that centre the net's tightest box in the work area, or the
+    size ``(2,)`` of that box when it does not fit."""
     rect = shapely.MultiPoint(points).minimum_rotated_rectangle
     corners = np.asarray(rect.exterior.coords)[:4]
     edge = corners[1] - corners[0]
@@ -523,10 +632,7 @@ def _placement(points: np.ndarray, machine: Machine, name: str) -> tuple[float, 
         if size[0] <= room[0] + tol.merge_mm and size[1] <= room[1] + tol.merge_mm:
             centre = np.array([x0 + w_area / 2, y0 + h_area / 2])
             return turn + extra, centre - (lo + hi) / 2
-    raise InputError(
-        f"{name}: its net is {size.max():.1f} x {size.min():.1f} mm, larger than the work area "
-        f"{w_area:g} x {h_area:g} mm (less {WORK_AREA_MARGIN_MM:g} mm margins)"
-    )
+    return size
 
 
 def overlapping_pairs(
@@ -561,8 +667,18 @@ def unfold(mesh: trimesh.Trimesh, name: str, machine: Machine) -> Net:
             f"({w_area:g} x {h_area:g} mm), so its net cannot fit"
         )
     unfolder = Unfolder(mesh, name)
-    root, lay = unfolder.search()
-    return unfolder.net(root, lay, machine)
+    sizes = []
+    for _, lay in unfolder.search():  # the best-ranked net that fits
+        fit = _placement(np.vstack(lay.placed), machine)
+        if isinstance(fit, tuple):
+            return unfolder.net(lay, *fit)
+        sizes.append(fit)
+    size = min(sizes, key=lambda wh: float(np.prod(wh)))
+    raise InputError(
+        f"{name}: its net is {size.max():.1f} x {size.min():.1f} mm, larger than the work area "
+        f"{w_area:g} x {h_area:g} mm (less {WORK_AREA_MARGIN_MM:g} mm margins; "
+        f"{len(sizes)} valid net(s) tried)"
+    )
 
 
 def net_for(spec: str, machine: Machine) -> Net:

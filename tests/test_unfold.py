@@ -13,11 +13,18 @@ from scipy.sparse.csgraph import shortest_path
 
 from laserfold.planner import unfold as unfold_module
 from laserfold.planner.errors import InputError
-from laserfold.planner.mesh_io import load_mesh
-from laserfold.planner.models import model_names
+from laserfold.planner.kinematics import boundary_loop, folded_triangles, rigid_fit, target_angles
+from laserfold.planner.mesh_io import coplanar_labels, load_mesh, validate_mesh
+from laserfold.planner.models import model_names, prism
 from laserfold.planner.netfile import Net, load_net, save_net
 from laserfold.planner.profiles import Machine
-from laserfold.planner.unfold import net_for, net_summary, overlapping_pairs, unfold
+from laserfold.planner.unfold import (
+    net_for,
+    net_summary,
+    overlapping_pairs,
+    simple_regions,
+    unfold,
+)
 
 EPS = 1e-6
 
@@ -197,3 +204,25 @@ def test_overlap_pairs_match_brute_force_on_random_rectangles(rects):
                 expected[a, b] = inter
     assert found.keys() == expected.keys()  # rectangles that only touch are never listed
     assert all(found[k] == pytest.approx(v) for k, v in expected.items())
+
+
+def test_a_planar_face_with_a_hole_is_split_at_flat_joints():
+    # a square frame: the top and bottom are planar faces with a hole, which a net face
+    # cannot be; they are split into simple pieces joined by never-scanned flat creases
+    outer = shapely.box(0, 0, 30, 30)
+    mesh = validate_mesh(prism(outer.difference(shapely.box(10, 10, 20, 20)), 4.0), "frame")
+    assert mesh.is_watertight and mesh.volume == pytest.approx(4.0 * 800)
+    labels = simple_regions(mesh, coplanar_labels(mesh))
+    for g in range(labels.max() + 1):
+        assert boundary_loop(mesh.faces[labels == g]) is not None
+    net = unfold(mesh, "frame", Machine())
+    flat = [c for c in net.creases if c.target_angle == 0.0]
+    assert flat and len(net.scanned_creases()) == len(net.creases) - len(flat)
+    residual, _ = _fold_back(net, mesh)
+    assert residual < 1e-6
+
+
+def _fold_back(net, mesh):
+    folded = folded_triangles(net, target_angles(net)).reshape(-1, 3)
+    fit, residual = rigid_fit(folded, mesh.vertices[mesh.faces].reshape(-1, 3))
+    return residual, fit

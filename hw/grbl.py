@@ -72,6 +72,9 @@ from .interfaces import (
     MarkerStatus,
 )
 
+#: how long the streaming thread waits for input before it looks at its queue and the clock
+READ_WAIT_S = 0.002
+
 _REALTIME_NAMES = {
     SOFT_RESET: "<0x18 soft reset>",
     FEED_HOLD: "! (hold)",
@@ -151,6 +154,7 @@ class GrblMarker(Marker):
         self._next_poll = 0.0
         self._asked_at: float | None = None
         self._asked_real = 0.0
+        self._early_poll_for = -math.inf
         self._last_rx_real = time.monotonic()
         self._rx_limit = 127
         self._planner_blocks = 15
@@ -174,7 +178,7 @@ class GrblMarker(Marker):
         if self._port is None:
             try:
                 self._port = serial.serial_for_url(
-                    self.url, baudrate=self._baud, timeout=0.005, write_timeout=2.0
+                    self.url, baudrate=self._baud, timeout=READ_WAIT_S, write_timeout=2.0
                 )
             except (serial.SerialException, ValueError, OSError) as e:
                 raise MarkerError(f"cannot open marker {self.url}: {e}") from None
@@ -228,6 +232,16 @@ class GrblMarker(Marker):
             for ref, (data, laser_s) in zip(refs, encoded, strict=True):
                 ordinal = self._timeline.motion_ordinal(ref) if laser_s > 0 else None
                 self._pending.append(_Line(data, ref, block.tag, laser_s, ordinal))
+        self._wake_io()
+
+    def _wake_io(self) -> None:
+        """Cut the streaming thread's wait for input short, so new lines go out now."""
+        cancel = getattr(self._port, "cancel_read", None)
+        if cancel is not None:
+            try:
+                cancel()
+            except (serial.SerialException, OSError):
+                pass
 
     def _line_kind(self, action: Action) -> LineKind:
         if action.kind == "motion" and not action.is_empty(self._steps):
@@ -508,10 +522,21 @@ class GrblMarker(Marker):
         given up (the stall check deals with a silent line).
         """
         now = self._clock()
-        if now < self._next_poll:
+        due = self._next_poll
+        if not self._pending:
+            # nothing left to send: ask right after the firmware should be done, so that a
+            # caller feeding one block at a time learns of the end without waiting a period
+            with self._lock:
+                end = self._timeline.expected_end()
+            margin = min(0.05, self._poll_s / 10)
+            if end is not None and end > self._early_poll_for + margin:
+                due = min(due, end + margin)
+        if now < due:
             return
         if self._asked_at is not None and time.monotonic() - self._asked_real < 1.0:
             return
+        if due < self._next_poll:
+            self._early_poll_for = due
         self._next_poll = now + self._poll_s
         self._asked_at, self._asked_real = now, time.monotonic()
         self._realtime(STATUS_QUERY)

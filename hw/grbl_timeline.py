@@ -178,6 +178,27 @@ class Timeline:
     def motions_done(self) -> int:
         return self._done_motions
 
+    def expected_end(self) -> float | None:
+        """When everything submitted should be done by the nominal chain; None when nothing is
+        pending or some of it is not sent yet (then the firmware will not fall idle soon)."""
+        if self._next >= len(self._items):
+            return None
+        end: float | None = None
+        for index in range(self._next, len(self._items)):
+            item = self._items[index]
+            if item.sent_at is None:
+                return None
+            start = item.started
+            if start is None:
+                previous = (
+                    end if end is not None else self._items[index - 1].finished if index else None
+                )
+                start = max(
+                    b for b in (previous, item.sent_at, self._not_before(index)) if b is not None
+                )
+            end = self._held_during(start, start + item.duration_s)
+        return end
+
     def motion_ordinal(self, ref: LineRef) -> int | None:
         """The position of ``ref``'s motion in the motion sequence (for the laser-on bound)."""
         return None if ref.item is None else self._items[ref.item].ordinal

@@ -140,3 +140,15 @@ def test_a_report_read_late_does_not_push_dates_later():
         tl.status(3.0, "Run", 1, (5.0, 0, 0), asked_at=asked_at)
         tl.status(3.1, "Idle", 0, (10.0, 0, 0), asked_at=3.05)
         assert dates(tl)[(K.FINISHED, 0)] == pytest.approx(expected)
+
+
+def test_expected_end_follows_the_chain_of_what_was_sent():
+    tl = Timeline(15)
+    first = tl.add_block(0, [move(0, 10, 1.0), LineKind("dwell", 0.5)])
+    assert tl.expected_end() is None  # nothing sent yet
+    stream(tl, first, 2.0, 2.0)
+    assert tl.expected_end() == pytest.approx(3.5)
+    later = tl.add_block(1, [move(10, 0, 1.0)])
+    assert tl.expected_end() is None  # a block is still to be sent: no idle soon
+    stream(tl, later, 2.1, 2.1)
+    assert tl.expected_end() == pytest.approx(4.5)

@@ -126,3 +126,35 @@ def test_segment_triangle_test_matches_a_plain_reference():
             s, u, v = np.linalg.solve(lhs, a - origin)
             near_end = 1 - 0.05 / np.linalg.norm(target - origin)
             assert hit[m, t] == (0 < s < near_end and u >= 0 and v >= 0 and u + v <= 1)
+
+
+def test_checker_works_on_a_hand_made_net_whose_mesh_does_not_match():
+    """A net written by hand (or by another tool) need not follow the unfolder's vertex
+    order or even carry a matching mesh: the checker then triangulates the polygons."""
+    from laserfold.planner.netfile import Crease, Cut, Face, Net, SourceMesh
+
+    base = [(20.0, 0.0), (30.0, 0.0), (30.0, 10.0), (20.0, 10.0)]
+    right = [(30.0, 0.0), (50.0, 0.0), (50.0, 10.0), (30.0, 10.0)]
+    left = [(0.0, 0.0), (20.0, 0.0), (20.0, 10.0), (0.0, 10.0)]
+    net = Net(
+        name="hand",
+        faces=[
+            Face(id=0, polygon=base, parent=None),
+            Face(id=1, polygon=right, parent=0),
+            Face(id=2, polygon=left, parent=0),
+        ],
+        creases=[
+            Crease(id=0, parent=0, child=1, segment=((30.0, 0.0), (30.0, 10.0)), target_angle=1.0),
+            Crease(id=1, parent=0, child=2, segment=((20.0, 10.0), (20.0, 0.0)), target_angle=1.0),
+        ],
+        cuts=[Cut(id=0, segment=((0.0, 0.0), (50.0, 0.0)), faces=[0, 1, 2])],
+        mesh=SourceMesh(
+            vertices=[(0, 0, 0), (1, 0, 0), (0, 1, 0)], faces=[(0, 1, 2)], net_face=[0]
+        ),
+    )
+    check = GeometryChecker(net, Machine())
+    over = math.radians(170)  # each 20 mm flap folded back over the 10 mm base and beyond
+    assert check.configuration(np.array([over, 0.0])) is None
+    assert check.configuration(np.array([0.0, over])) is None
+    v = check.configuration(np.array([over, over]))  # the two flaps cross above the base
+    assert v is not None and set(v.faces) == {1, 2}

@@ -776,8 +776,12 @@ def simulate_commands(
 
     Commands start at their plan ``start_s`` or, for the controller's twin, at the actual
     ``start_times``; the sheet cools in any gap between a command's end and the next start.
-    A delay lasts until the next command starts (its ``seconds`` when it is the last). A pass
-    lasts its length over its speed. A cut is complete after ``material.cut_passes`` passes
+    A delay lasts its ``seconds`` (or until the next command starts, if that is sooner); the
+    travel after it is a gap of its own, as the planner computed it: the explicit steps are
+    first-order in time, so one wait split in two differs slightly (~0.1 °C at a fresh cut
+    line) from the same wait in one piece, and the replay of a plan's own timeline reproduces
+    its predictions only when it splits the time as the planner did. A pass lasts its length
+    over its speed. A cut is complete after ``material.cut_passes`` passes
     with its id; its links then stop conducting. A start before the previous pass ended
     (clock jitter) counts as no gap. ``state`` continues from an earlier state (resuming);
     ``observe(i, end_s, state)`` sees the state at the end of every command (for recordings).
@@ -813,7 +817,8 @@ def simulate_commands(
         actual_start[i] = t
         start_max = current.max_c
         if isinstance(cmd, DelayCommand):
-            cool_until(starts[i + 1] if i + 1 < n else t + cmd.seconds)
+            end = t + cmd.seconds
+            cool_until(min(end, starts[i + 1]) if i + 1 < n else end)
             peaks[i] = start_max
         else:
             current, peaks[i], dt, ms = model._scan(

@@ -10,6 +10,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -75,13 +76,14 @@ class DaemonProcess:
         )
         self.proc: subprocess.Popen[str] | None = None
 
-    def start(self) -> None:
+    def start(self, env: dict[str, str] | None = None) -> None:
         self.stderr = open(self.tmp / "daemon.log", "a")  # noqa: SIM115
         self.proc = subprocess.Popen(
             [*LASERFOLD, "serve", "--config", str(self.config)],
             stderr=self.stderr,
             stdout=subprocess.DEVNULL,
             text=True,
+            env={**os.environ, **(env or {})},
         )
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
@@ -264,3 +266,25 @@ def test_sigterm_holds_records_and_resume_finishes(
     assert len(cut_short) <= 1
     if cut_short:
         assert f"command {cut_short[0]} cut short" in info["reason"]
+
+
+@pytest.mark.slow
+def test_systemd_notify_ready_watchdog_and_stopping(tmp_path: Path) -> None:
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(tmp_path / "notify.sock"))
+    notify.settimeout(10)
+    d = DaemonProcess(tmp_path, "sim://?time_scale=20")
+    try:
+        d.start({"NOTIFY_SOCKET": str(tmp_path / "notify.sock"), "WATCHDOG_USEC": "400000"})
+        seen: list[str] = []
+        while not any("WATCHDOG=1" in m for m in seen):
+            seen.append(notify.recv(4096).decode())
+        assert seen[0].startswith("READY=1")
+        assert d.stop(signal.SIGTERM) == 0
+        rest = []
+        while not any("STOPPING=1" in m for m in rest):
+            rest.append(notify.recv(4096).decode())
+    finally:
+        notify.close()
+        if d.proc is not None and d.proc.poll() is None:
+            d.stop(signal.SIGKILL)

@@ -325,3 +325,19 @@ def test_grid_for_a_net_covers_it_with_a_margin() -> None:
     (x0, y0), c = grid.origin_mm, grid.cell_mm
     assert x0 <= -5 + 1e-9 and y0 <= -5 + 1e-9
     assert x0 + nx * c >= 45 - 1e-9 and y0 + ny * c >= 25 - 1e-9
+
+
+def test_replay_splits_a_delay_from_the_travel_after_it() -> None:
+    """A delay then a gap (travel) replays as two waits, as a planner computes them."""
+    model = square_model(40, 60.0)
+    seg = ((20.0, 30.0), (40.0, 30.0))
+    cut = CutCommand(index=0, start_s=0.0, duration_s=0.05, predicted_max_c=0, cut=0,
+                     segment=seg, power_w=20.0, speed_mm_s=400.0)  # fmt: skip
+    delay = DelayCommand(index=1, start_s=0.05, duration_s=0.07, predicted_max_c=0, seconds=0.07)
+    again = cut.model_copy(update={"index": 2, "start_s": 0.05 + 0.07 + 0.03})
+    hist = simulate_commands(model, [cut, delay, again])
+    state, _ = model.scan(model.initial_state(), seg, 20.0, 400.0)
+    state = model.cool(model.cool(state, 0.07), 0.03)
+    _, peak = model.scan(state, seg, 20.0, 400.0)
+    assert hist.command_peak_c[2] == peak
+    assert hist.command_end_s[1] == pytest.approx(0.12)

@@ -9,7 +9,7 @@ Measures, on the same machine in the same run:
   left to fcl by the broad phase, out of ``collision_pairs`` in all;
 - ``motion_check_s``: the straight motion from the flat sheet to the folded antenna;
 - ``scannable_s``: one workplane + visibility check, averaged over the inner creases with
-  every leaf flap folded to its target (so the rays meet lifted faces);
+  the leaf flaps folded (so the rays meet lifted faces), each at a new configuration;
 - ``unfold_ratio_cube``: unfold time of the antenna over that of the open cube (size scaling).
 
     .venv/bin/python bench/geometry.py [--json] [--model antenna] [--repeat 5]
@@ -57,11 +57,16 @@ def measure(model: str, repeat: int) -> dict[str, Any]:
     motion_s, motion = best_of(
         max(1, repeat // 2), lambda: checker.motion(flat, target_angles(net))
     )
-    # visibility with flaps standing: leaf creases folded, every other crease checked
+    # visibility with flaps standing: leaf creases folded, every other crease checked, each
+    # call at a configuration of its own (as the planner asks: no pose cache hit)
     leaves = np.array([not net.children(c.child) for c in net.creases])
     standing = np.where(leaves, target_angles(net), 0.0)
     ids = [c.id for c, leaf in zip(net.creases, leaves, strict=True) if not leaf]
-    scan_s, _ = best_of(repeat, lambda: [checker.scannable(standing, i) for i in ids])
+    rng = np.random.default_rng(0)
+    configs = [standing * rng.uniform(0.5, 1.0, len(standing)) for _ in ids]
+    scan_s, _ = best_of(
+        repeat, lambda: [checker.scannable(a, i) for a, i in zip(configs, ids, strict=True)]
+    )
     return {
         "model": model,
         "triangles": len(mesh.faces),

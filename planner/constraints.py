@@ -36,19 +36,16 @@ POSE_CACHE = 64
 
 
 class _Posed:
-    """One configuration's face poses and the lifted triangles (off the work plane, so
-    able to hide a crease) with their boxes, shared by the checks at that configuration."""
+    """One configuration's face poses, and the lifted faces (off the work plane, so able to
+    hide a crease) with their boxes, shared by the checks at that configuration."""
 
-    def __init__(self, poses: np.ndarray, owner: np.ndarray, triangles: np.ndarray) -> None:
+    def __init__(self, poses: np.ndarray, corners: np.ndarray) -> None:
         self.poses = poses
         lifted = ~np.all(np.isclose(poses, np.eye(4), rtol=0.0, atol=tol.angle_rad), axis=(1, 2))
-        mask = lifted[owner]
-        pose = poses[owner[mask]]
-        self.owner = owner[mask]
-        self.triangles = (
-            np.einsum("nij,nkj->nki", pose[:, :3, :2], triangles[mask]) + pose[:, None, :3, 3]
-        )
-        self.lo, self.hi = self.triangles.min(axis=1), self.triangles.max(axis=1)
+        self.lifted = np.flatnonzero(lifted)
+        pose = poses[self.lifted]
+        posed = corners[self.lifted] @ pose[:, :3, :2].transpose(0, 2, 1) + pose[:, None, :3, 3]
+        self.lo, self.hi = posed.min(axis=1), posed.max(axis=1)
 
 
 @dataclass(frozen=True)
@@ -74,8 +71,7 @@ class GeometryChecker:
         self.crease_index = {c.id: k for k, c in enumerate(net.creases)}
         self.face_ids = np.array([f.id for f in net.faces])
         triangles = face_triangles(net)
-        self.triangles = np.concatenate(triangles)  # (T, 3, 2) in net coordinates
-        self.owner = np.concatenate([np.full(len(t), k) for k, t in enumerate(triangles)])
+        self.triangles = triangles  # per face (t, 3, 2) in net coordinates
         self.collision = SelfCollision(self.chain)
         # creases on the path from each face to the root, nearest first
         self.path: list[list[int]] = []
@@ -98,7 +94,7 @@ class GeometryChecker:
         if key in self._cache:
             self._cache.move_to_end(key)
             return self._cache[key]
-        posed = _Posed(self.chain.transforms(angles), self.owner, self.triangles)
+        posed = _Posed(self.chain.transforms(angles), self.collision.corners)
         self._cache[key] = posed
         if len(self._cache) > POSE_CACHE:
             self._cache.popitem(last=False)
@@ -137,24 +133,23 @@ class GeometryChecker:
 
     def _blocking(self, posed: _Posed, k: int) -> tuple[int, ...]:
         """Face ids that cut a segment from the galvo to a sample point of crease ``k``."""
-        if len(posed.owner) == 0:
-            return ()
         crease = self.net.creases[k]
         s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in crease.segment)
-        t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
-        samples = s0 + t[:, None] * (s1 - s0)
-        # broad phase: the triangles whose boxes meet the box of the fan of rays
+        # broad phase: lifted faces (not the crease's own two) whose boxes meet the fan of rays
         fan = np.vstack([self.galvo, s0, s1])
         near = (posed.lo <= fan.max(axis=0)).all(axis=1) & (posed.hi >= fan.min(axis=0)).all(axis=1)
-        own = (posed.owner == self.chain.index[crease.parent]) | (
-            posed.owner == self.chain.index[crease.child]
-        )
-        near &= ~own
-        if not near.any():
+        faces = posed.lifted[near]
+        own = (self.chain.index[crease.parent], self.chain.index[crease.child])
+        faces = faces[(faces != own[0]) & (faces != own[1])]
+        if len(faces) == 0:
             return ()
-        hit = segments_hit_triangles(self.galvo, samples, posed.triangles[near])
-        faces = np.unique(posed.owner[near][hit.any(axis=0)])
-        return tuple(int(self.face_ids[f]) for f in faces)
+        owner = np.concatenate([np.full(len(self.triangles[f]), f) for f in faces])
+        flat = np.concatenate([self.triangles[f] for f in faces])
+        pose = posed.poses[owner]
+        triangles = flat @ pose[:, :3, :2].transpose(0, 2, 1) + pose[:, None, :3, 3]
+        t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
+        hit = segments_hit_triangles(self.galvo, s0 + t[:, None] * (s1 - s0), triangles)
+        return tuple(int(self.face_ids[f]) for f in np.unique(owner[hit.any(axis=0)]))
 
     # --- self-collision ----------------------------------------------------------------------
     def configuration(self, angles: np.ndarray) -> Violation | None:

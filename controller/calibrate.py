@@ -42,7 +42,9 @@ FITTABLE: dict[str, tuple[float, float]] = {
     "conductivity_w_mk": (0.3, 3.0),
     "heat_source_sigma_mm": (0.25, 4.0),
 }
-DEFAULT_FIT = ("absorptivity", "convection_w_m2k")
+#: conductivity is in by default: the measured grids identify it (it sets how heat spreads
+#: between passes), and leaving a wrong one out biases the other two by several per cent
+DEFAULT_FIT = ("absorptivity", "convection_w_m2k", "conductivity_w_mk")
 #: measured grids used per run at most (evenly spread): bounds the work per model evaluation
 MAX_FRAMES = 240
 #: soft-L1 loss scale (°C): residuals beyond this count less than quadratically
@@ -69,6 +71,10 @@ class Calibration:
     material: Material
     fitted: dict[str, float]
     initial: dict[str, float]
+    #: formal standard errors of the fitted values (Gauss-Newton at the solution, cells taken
+    #: as independent: neighbouring cells are not, so these are optimistic; a large one means
+    #: the runs do not pin that parameter down)
+    std_errors: dict[str, float]
     #: RMSE (°C) of the model's field against the measured grids, before and after
     rmse_before_c: float
     rmse_after_c: float
@@ -87,6 +93,7 @@ class Calibration:
         return {
             "fitted": self.fitted,
             "initial": self.initial,
+            "std_errors": self.std_errors,
             "factors": {k: self.fitted[k] / self.initial[k] for k in self.fitted},
             "rmse_before_c": self.rmse_before_c,
             "rmse_after_c": self.rmse_after_c,
@@ -243,11 +250,13 @@ def calibrate(
     )
     fitted = values_of(result.x)
     r1 = field_residuals(runs, fitted)
+    std_errors = _standard_errors(result.jac, r1, fit, fitted)
     max_before, max_after = max_errors(runs, initial), max_errors(runs, fitted)
     return Calibration(
         material=with_values(base, fitted),
         fitted=fitted,
         initial=initial,
+        std_errors=std_errors,
         rmse_before_c=float(np.sqrt(np.mean(r0**2))),
         rmse_after_c=float(np.sqrt(np.mean(r1**2))),
         max_rmse_before_c=max_before[0],
@@ -260,6 +269,19 @@ def calibrate(
         message=str(result.message),
         runs=[run.name for run in runs],
     )
+
+
+def _standard_errors(
+    jac: np.ndarray, residuals: np.ndarray, fit: Sequence[str], fitted: dict[str, float]
+) -> dict[str, float]:
+    """Standard errors of the fitted values from the Jacobian in log-factor space."""
+    dof = max(1, len(residuals) - len(fit))
+    s2 = float(np.sum(residuals**2)) / dof
+    try:
+        cov = np.linalg.inv(jac.T @ jac) * s2
+    except np.linalg.LinAlgError:
+        return dict.fromkeys(fit, math.inf)
+    return {n: fitted[n] * math.sqrt(max(cov[i, i], 0.0)) for i, n in enumerate(fit)}
 
 
 def write_material(calibration: Calibration, path: str | Path) -> None:

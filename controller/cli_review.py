@@ -47,7 +47,7 @@ def calibrate_command(
         ..., "-o", "--output", help="Write the fitted material profile (TOML)."
     ),
     fit: str = typer.Option(
-        "absorptivity,convection_w_m2k",
+        "absorptivity,convection_w_m2k,conductivity_w_mk",
         "--fit",
         help="Comma-separated parameters to fit: absorptivity, convection_w_m2k, "
         "conductivity_w_mk, heat_source_sigma_mm.",

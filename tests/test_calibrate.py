@@ -30,7 +30,7 @@ CLI = typer.Typer()
 CLI.registered_commands = app.registered_commands
 CLI.callback()(lambda: None)
 
-TRUE = Perturbation(absorptivity_scale=1.25, convection_scale=0.7)
+TRUE = Perturbation(absorptivity_scale=1.25, convection_scale=0.7, conductivity_scale=1.3)
 
 
 @pytest.fixture(scope="module")
@@ -46,9 +46,27 @@ def test_calibration_recovers_the_world_parameters(world_run: Path) -> None:
     base = rec.plan.material
     assert result.fitted["absorptivity"] == pytest.approx(base.absorptivity * 1.25, rel=0.05)
     assert result.fitted["convection_w_m2k"] == pytest.approx(base.convection_w_m2k * 0.7, rel=0.05)
+    assert result.fitted["conductivity_w_mk"] == pytest.approx(
+        base.conductivity_w_mk * 1.3, rel=0.05
+    )
     assert result.rmse_after_c < 0.5 * result.rmse_before_c
     assert result.material.absorptivity == result.fitted["absorptivity"]
-    assert result.material.conductivity_w_mk == base.conductivity_w_mk  # not fitted: unchanged
+    assert result.material.density_kg_m3 == base.density_kg_m3  # not fitted: unchanged
+    # the formal errors are small next to the parameters the runs pin down
+    assert all(result.std_errors[k] < 0.02 * v for k, v in result.fitted.items())
+
+
+def test_a_parameter_left_out_biases_the_others(world_run: Path) -> None:
+    """Why conductivity is fitted by default: the world's differs, and without it the two
+    others absorb the difference and the fit is worse."""
+    rec = read_recording(world_run)
+    full = calibrate([rec], max_frames=60)
+    partial = calibrate([rec], fit=("absorptivity", "convection_w_m2k"), max_frames=60)
+    assert partial.rmse_after_c > 1.2 * full.rmse_after_c
+    true_absorptivity = rec.plan.material.absorptivity * 1.25
+    assert abs(partial.fitted["absorptivity"] / true_absorptivity - 1) > abs(
+        full.fitted["absorptivity"] / true_absorptivity - 1
+    )
 
 
 def test_fitted_profile_predicts_another_run_better(world_run: Path, tmp_path: Path) -> None:
@@ -70,12 +88,10 @@ def test_calibration_on_two_runs_at_once(world_run: Path, tmp_path: Path) -> Non
         other, two_face_plan(fold_passes=3, delay_s=4.0, final_delay_s=20.0), TRUE, seed=3
     )
     result = calibrate([read_recording(world_run), read_recording(other)], max_frames=40)
-    assert result.fitted["absorptivity"] / result.initial["absorptivity"] == pytest.approx(
-        1.25, rel=0.05
-    )
-    assert result.fitted["convection_w_m2k"] / result.initial["convection_w_m2k"] == pytest.approx(
-        0.7, rel=0.05
-    )
+    factors = result.to_json()["factors"]
+    assert factors["absorptivity"] == pytest.approx(1.25, rel=0.05)
+    assert factors["convection_w_m2k"] == pytest.approx(0.7, rel=0.05)
+    assert factors["conductivity_w_mk"] == pytest.approx(1.3, rel=0.05)
     assert len(result.runs) == 2
 
 
@@ -136,7 +152,7 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     perturbed parameters, calibrate from the recording, plan again with the fitted profile, run
     again: the parameters come back within 10 % and the fitted model predicts the second run
     better than the default one does."""
-    world = "sim://?absorptivity_scale=1.25&convection_scale=0.7"
+    world = "sim://?absorptivity_scale=1.25&convection_scale=0.7&conductivity_scale=1.3"
     marker = "sim://?time_scale=50"
     # 50× time: status polls, so the twin's placing of passes, are ~10 machine seconds apart;
     # a wide guard margin keeps that latency from pausing the job (the guard is not tested here)
@@ -148,6 +164,7 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     fit = _laserfold("calibrate", "r1.rrd", "-o", "fitted.toml", cwd=tmp_path)
     assert fit["factors"]["absorptivity"] == pytest.approx(1.25, rel=0.10)
     assert fit["factors"]["convection_w_m2k"] == pytest.approx(0.7, rel=0.10)
+    assert fit["factors"]["conductivity_w_mk"] == pytest.approx(1.3, rel=0.10)
     assert fit["rmse_after_c"] < fit["rmse_before_c"]
 
     _laserfold("plan", "open-cube", *machine, "--material", "fitted.toml", "-o", "p1.json",
@@ -159,6 +176,7 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     same_world = (
         f"sim://?absorptivity_scale={default.absorptivity * 1.25 / fitted.absorptivity:.6f}"
         f"&convection_scale={default.convection_w_m2k * 0.7 / fitted.convection_w_m2k:.6f}"
+        f"&conductivity_scale={default.conductivity_w_mk * 1.3 / fitted.conductivity_w_mk:.6f}"
     )
     _laserfold("run", "p1.json", *machine, "--marker", marker, "--camera", same_world,
                "--rrd", "r2.rrd", "--state-dir", "s2", cwd=tmp_path)  # fmt: skip
@@ -169,6 +187,7 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     as_default = {
         "absorptivity": default.absorptivity,
         "convection_w_m2k": default.convection_w_m2k,
+        "conductivity_w_mk": default.conductivity_w_mk,
     }
     rmse_default = np.sqrt(np.mean(field_residuals([run2], as_default) ** 2))
     rmse_fitted = np.sqrt(np.mean(field_residuals([run2], {}) ** 2))

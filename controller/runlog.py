@@ -17,14 +17,16 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
 - ``laser/path``: one line strip per pass with its power; ``events``: a text log;
   ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
 
-Decimation keeps a 16-minute job in tens of megabytes rather than gigabytes: the scalar
-maxima keep every sample, but grids are kept every ``grid_interval_s`` *and* whenever their
-maximum beats every earlier one (so the hottest moment is always there, for the residual map).
-Predicted grids come at the twin's ticks and measured ones at camera frames, so when one kind is
-kept the other's sample of the same instant, or else its next one, is kept too: the review
-pairs each measured grid with the nearest predicted grid, at most a tick or a frame away. Camera frames (which the measured grid already summarises) are kept every
-``camera_interval_s`` and at new peaks, the folded mesh at most every ``mesh_interval_s`` and
-always its last state.
+Decimation keeps a job at about 1.3 MB per minute (``bench/review.py``: 20 MB for a 16-minute
+job at the controller's rates, 50 × 50 grid, 160 × 120 camera) instead of ~60 MB per minute
+undecimated. The scalar maxima keep every sample; grids are kept every ``grid_interval_s``
+(0.5 s) *and* whenever their maximum beats every earlier one, so the hottest moment is always
+there for the residual map. Predicted grids come at the twin's ticks and measured ones at camera
+frames, so when one kind is kept the other's sample of the same instant, or else its next one,
+is kept too: the review pairs each measured grid with the nearest predicted grid, at most a tick
+or a frame away. Camera frames (which the measured grid already carries) are kept every
+``camera_interval_s`` (5 s) and at new peaks, for looking at; the folded mesh at most every
+``mesh_interval_s`` and always its last state.
 
 rerun's batcher writes to the file every ``flush_s`` (0.2 s), so a crash loses at most that
 much; a file without the final state was not closed (crash, or still being written).

@@ -18,7 +18,7 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
   ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
 
 Decimation keeps a job at about 1.3 MB per minute (``bench/review.py``: 20 MB for a 16-minute
-job at the controller's rates, 50 × 50 grid, 160 × 120 camera) instead of ~60 MB per minute
+job at the controller's rates, 50 × 50 grid, 160 × 120 camera) instead of ~26 MB per minute
 undecimated. The scalar maxima keep every sample; grids are kept every ``grid_interval_s``
 (0.5 s) *and* whenever their maximum beats every earlier one, so the hottest moment is always
 there for the residual map. Predicted grids come at the twin's ticks and measured ones at camera

@@ -12,8 +12,9 @@ the kinematics. Pairs of faces fall in three classes, decided once per net:
   accounts for the thickness of the sheet.
 
 A check skips what cannot have changed: pairs whose tree path has only flat creases keep the
-non-overlapping layout of the net, and a broad phase on axis-aligned boxes (vectorised over
-all pairs) leaves fcl only the pairs whose inflated boxes meet.
+non-overlapping layout of the net. Then, vectorised over all pairs, a broad phase on
+axis-aligned boxes and an exact separating-plane test (the plane of one face leaves the other
+wholly on one side) leave fcl only the few pairs that may really touch.
 """
 
 from __future__ import annotations
@@ -72,9 +73,8 @@ def _inset(polygon: shapely.Polygon) -> np.ndarray:
     return _triangulate(polygon)
 
 
-def _padded(polygons: list[np.ndarray]) -> np.ndarray:
-    """Polygon corners ``(n, k_max, 2)``, short ones padded with their last corner."""
-    k = max(len(p) for p in polygons)
+def _padded(polygons: list[np.ndarray], k: int) -> np.ndarray:
+    """Polygon corners ``(n, k, 2)``, short ones padded with their last corner."""
     return np.stack([np.vstack([p, np.repeat(p[-1:], k - len(p), 0)]) for p in polygons])
 
 
@@ -89,8 +89,10 @@ class SelfCollision:
         shrunk = [_inset(p) for p in polygons]
         self.full = [fcl.CollisionObject(_bvh(t)) for t in face_triangles(net)]
         self.shrunk = [fcl.CollisionObject(_bvh(t)) for t in shrunk]
-        self.corners = _padded(chain.polygons)
-        self.shrunk_corners = _padded([t.reshape(-1, 2) for t in shrunk])
+        small = [t.reshape(-1, 2) for t in shrunk]
+        k = max(len(p) for p in [*chain.polygons, *small])
+        self.corners = _padded(chain.polygons, k)
+        self.shrunk_corners = _padded(small, k)
         i, j = np.triu_indices(n, 1)
         hinged = chain.parent[j] == i
         hinged |= chain.parent[i] == j
@@ -159,7 +161,29 @@ class SelfCollision:
         idx = idx[label[self.i[idx]] != label[self.j[idx]]]
         if len(idx) == 0:
             return idx
-        return self.meeting(*self.boxes(poses), idx)
+        idx = self.meeting(*self.boxes(poses), idx)
+        return idx[~self.separated(poses, idx)]
+
+    def separated(self, poses: np.ndarray, idx: np.ndarray) -> np.ndarray:
+        """Pairs among ``idx`` that the plane of one of their faces separates: every corner of
+        the other face (shrunk, for pairs in contact) lies strictly on one side of it, farther
+        than the clearance for free pairs. An exact, vectorised reason to skip fcl, which
+        settles most neighbours on a smooth surface (they bend away from each other's plane)."""
+        a, b = self.i[idx], self.j[idx]
+        contact = self.contact[idx]
+        margin = np.where(contact, 0.0, tol.collision_clearance_mm)[:, None]
+        normal = poses[:, :3, 2]  # faces lie in their local z = 0
+        offset = np.einsum("nj,nj->n", normal, poses[:, :3, 3])
+        out = np.zeros(len(idx), bool)
+        for face, other in ((a, b), (b, a)):
+            corners = np.where(
+                contact[:, None, None], self.shrunk_corners[other], self.corners[other]
+            )
+            pose = poses[other]
+            posed = corners @ pose[:, :3, :2].transpose(0, 2, 1) + pose[:, None, :3, 3]
+            dist = np.einsum("mkj,mj->mk", posed, normal[face]) - offset[face][:, None]
+            out |= (dist > margin).all(axis=1) | (dist < -margin).all(axis=1)
+        return out
 
     def first_collision(
         self, angles: np.ndarray, poses: np.ndarray, pairs: np.ndarray | None = None

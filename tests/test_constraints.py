@@ -158,3 +158,49 @@ def test_checker_works_on_a_hand_made_net_whose_mesh_does_not_match():
     assert check.configuration(np.array([0.0, over])) is None
     v = check.configuration(np.array([over, over]))  # the two flaps cross above the base
     assert v is not None and set(v.faces) == {1, 2}
+
+
+@pytest.mark.parametrize("name", ["cross", "closed-cube", "open-cube"])
+def test_filters_before_fcl_agree_with_brute_force_fcl(name):
+    """The flat-cluster skip, the boxes and the separating planes only ever drop pairs that
+    fcl itself would find free: compare with fcl on every pair at random configurations."""
+    import fcl
+
+    from laserfold.planner.tolerances import tol
+
+    net = net_for(name, Machine())
+    check = GeometryChecker(net, Machine())
+    col = check.collision
+    rng = np.random.default_rng(7)
+    outcomes = set()
+    for _ in range(60):
+        angles = rng.uniform(-math.pi, math.pi, len(net.creases)) * (
+            rng.random(len(net.creases)) < 0.7
+        )
+        poses = check.chain.transforms(angles)
+        brute = set()
+        for p in range(len(col.i)):
+            a, b = int(col.i[p]), int(col.j[p])
+            for f in (a, b):
+                t = fcl.Transform(poses[f, :3, :3], poses[f, :3, 3])
+                col.full[f].setTransform(t)
+                col.shrunk[f].setTransform(t)
+            if col.contact[p]:
+                hit = (
+                    fcl.collide(
+                        col.shrunk[a], col.shrunk[b], fcl.CollisionRequest(), fcl.CollisionResult()
+                    )
+                    > 0
+                )
+            else:
+                d = fcl.distance(
+                    col.full[a], col.full[b], fcl.DistanceRequest(), fcl.DistanceResult()
+                )
+                hit = d <= tol.collision_clearance_mm
+            if hit:
+                brute.add((a, b))
+        found = col.first_collision(angles, poses)
+        assert (found is None) == (not brute)
+        assert found is None or found in brute
+        outcomes.add(found is None)
+    assert outcomes == {True, False}  # both free and colliding configurations were drawn

@@ -20,7 +20,12 @@ layer) and a maximum-crease-length tree (Prim), each followed by a greedy repair
 faces of overlapping pairs (and their near ancestors) to another neighbouring parent while
 the overlap area shrinks. Trees that already rank below the best valid net on negative
 creases or depth are not repaired, and the whole search evaluates at most ``MAX_LAYOUTS``
-layouts. The root is the base face that stays on the work plane.
+layouts. The root is the base face that stays on the work plane. The best-ranked valid net
+that fits the machine's work area is kept.
+
+Coplanar neighbouring triangles are one face; a planar region that is not a simple polygon
+(a face with a hole) is split into simple pieces joined by flat creases (target 0, never
+scanned).
 
 Net polygons list the face's mesh boundary loop, walked in the mesh winding from its lowest
 vertex id, in reverse (counter-clockwise seen from the laser): :func:`kinematics.mesh_to_net`

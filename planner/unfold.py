@@ -72,6 +72,7 @@ class _PlanarFace:
     row: dict[int, int]  # mesh vertex id → row of vertex_ids / local
     loop: np.ndarray  # (m,) rows of the boundary, counter-clockwise seen from +z
     area: float
+    normal: np.ndarray  # (3,) outward unit normal
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,7 @@ class Unfolder:
             row=row,
             loop=np.array([row[int(v)] for v in loop[::-1]]),
             area=float(weights.sum()),
+            normal=normal,
         )
 
     def _hinges(self) -> list[_Hinge]:
@@ -211,8 +213,7 @@ class Unfolder:
             best = [shared[0][0], shared[0][1]]
         p, q = best[0], best[-1]
         run_edges = frozenset((min(x, y), max(x, y)) for x, y in zip(best, best[1:], strict=False))
-        na = self._normal(a)
-        nb = self._normal(b)
+        na, nb = self.faces[a].normal, self.faces[b].normal
         # the triangle of b at the first shared edge: its third vertex is inside a's plane's
         # negative side (behind the outward normal) exactly when the edge is convex
         u, v, tri = shared[0]
@@ -226,13 +227,6 @@ class Unfolder:
             length=float(np.linalg.norm(vertices[q] - vertices[p])),
             angle=magnitude if convex else -magnitude,
         )  # fmt: skip
-
-    def _normal(self, face: int) -> np.ndarray:
-        tris = self.faces[face].triangles
-        n = (
-            np.asarray(self.mesh.face_normals)[tris] * np.asarray(self.mesh.area_faces)[tris, None]
-        ).sum(axis=0)
-        return n / np.linalg.norm(n)
 
     def other(self, hinge: int, face: int) -> int:
         h = self.hinges[hinge]

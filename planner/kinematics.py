@@ -90,16 +90,23 @@ def _apply(transform: np.ndarray, xy: np.ndarray) -> np.ndarray:
 def _child_left_of(polygon: np.ndarray, s0: np.ndarray, s1: np.ndarray) -> bool:
     """Whether the child polygon (counter-clockwise) lies to the left of s0 → s1.
 
-    The child's boundary runs along the crease and counter-clockwise order keeps the interior
-    on the left, so the child is on the left exactly when its boundary leaves the vertex at
-    s0 along the crease toward s1.
+    Counter-clockwise order keeps the interior on the left of every edge, so the polygon
+    edge that carries the crease decides: the child is on the left when that edge runs the
+    same way as s0 → s1. (Should no edge carry the crease's midpoint, the polygon's
+    centroid decides.)
     """
-    i0 = int(np.argmin(np.linalg.norm(polygon - s0, axis=1)))
-    step = polygon[(i0 + 1) % len(polygon)] - polygon[i0]
     d = s1 - s0
-    return float(step @ d) > (1.0 - tol.coplanar_rad) * float(
-        np.linalg.norm(step) * np.linalg.norm(d)
-    )
+    mid = (s0 + s1) / 2
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    rel = mid - polygon
+    length2 = np.einsum("ij,ij->i", edges, edges)
+    along = np.einsum("ij,ij->i", rel, edges) / length2
+    off = np.abs(edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]) / np.sqrt(length2)
+    carrying = np.flatnonzero((along > 0) & (along < 1) & (off <= tol.merge_mm))
+    if len(carrying):
+        return float(edges[carrying[0]] @ d) > 0
+    c = polygon.mean(axis=0) - s0
+    return float(d[0] * c[1] - d[1] * c[0]) > 0
 
 
 def face_transforms(net: Net, angles: np.ndarray) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import shapely
 import trimesh
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
@@ -17,7 +18,7 @@ from laserfold.planner.kinematics import (
     target_angles,
 )
 from laserfold.planner.mesh_io import validate_mesh
-from laserfold.planner.models import build_model, model_names
+from laserfold.planner.models import build_model, model_names, prism
 from laserfold.planner.profiles import Machine
 from laserfold.planner.tolerances import tol
 from laserfold.planner.unfold import net_for, unfold
@@ -97,6 +98,26 @@ def test_fold_back_of_random_convex_hulls(points):
     assume(hull.is_volume and hull.volume > 50.0 and (hull.area_faces > 0.5).all())
     mesh = validate_mesh(hull, "hull")
     net = unfold(mesh, "hull", Machine())
+    residual, det = _round_trip_error(net, mesh)
+    assert residual < tol.fold_back_mm
+    assert det == pytest.approx(1.0)
+
+
+@settings(max_examples=15)
+@given(
+    st.lists(st.tuples(st.integers(0, 359), st.integers(6, 18)), min_size=5, max_size=9),
+    st.integers(3, 10),
+)
+def test_fold_back_of_random_star_shaped_prisms(corners, height):
+    """Non-convex solids: concave walls meet at negative creases, caps are concave polygons."""
+    corners = sorted(dict(corners).items())
+    assume(len(corners) >= 5)
+    a = np.radians([c[0] for c in corners])
+    r = np.array([c[1] for c in corners], float)
+    outline = shapely.Polygon(np.c_[r * np.cos(a), r * np.sin(a)])
+    assume(outline.is_valid and outline.area > 50.0)
+    mesh = validate_mesh(prism(outline, float(height)), "prism")
+    net = unfold(mesh, "prism", Machine())
     residual, det = _round_trip_error(net, mesh)
     assert residual < tol.fold_back_mm
     assert det == pytest.approx(1.0)

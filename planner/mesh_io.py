@@ -3,8 +3,8 @@
 A mesh that cannot become a single laser-formable sheet is refused here with a one-line
 :class:`InputError` that names the problem (the file, the face, the count), so that nothing
 downstream has to guess: empty or unreadable files, unsupported formats, NaN coordinates,
-degenerate triangles, edges shared by more than two triangles, inconsistent winding, and
-meshes in several pieces. Closed meshes are turned outward-facing; open meshes keep their
+degenerate or duplicate triangles, edges shared by more than two triangles, inconsistent
+winding, and meshes in several pieces. Coordinates are taken as millimetres. Closed meshes are turned outward-facing; open meshes keep their
 winding as the outside (the side that faces away from the laser once folded).
 """
 
@@ -89,6 +89,12 @@ def validate_mesh(mesh: trimesh.Trimesh, source: str) -> trimesh.Trimesh:
         raise InputError(
             f"{source}: {len(degenerate)} degenerate face(s) with zero area "
             f"(first: face {int(degenerate[0])})"
+        )
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    if len(first) < len(faces):
+        repeat = int(np.setdiff1d(np.arange(len(faces)), first)[0])
+        raise InputError(
+            f"{source}: {len(faces) - len(first)} duplicate face(s) (first: face {repeat})"
         )
     _check_manifold(clean, source)
     parts = trimesh.graph.connected_components(clean.face_adjacency, nodes=np.arange(len(faces)))

@@ -24,6 +24,7 @@ OBJ = {
     "degenerate.obj": "v 0 0 0\nv 1 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\nf 1 4 2\n",
     "nan.obj": "v nan 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n",
     "winding.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 3 4\n",
+    "duplicate.obj": "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 3 2 4\nf 2 3 1\n",
 }
 BAD = {
     "missing.stl": (None, "no such mesh file or built-in model"),
@@ -36,6 +37,7 @@ BAD = {
     "degenerate.obj": (OBJ["degenerate.obj"], "1 degenerate face(s) with zero area"),
     "nan.obj": (OBJ["nan.obj"], "vertex 0 has a NaN or infinite coordinate"),
     "winding.obj": (OBJ["winding.obj"], "not consistently oriented"),
+    "duplicate.obj": (OBJ["duplicate.obj"], "1 duplicate face(s) (first: face 2)"),
 }
 
 

@@ -527,7 +527,7 @@ class _Run:
         not_started = [i for i in self.in_flight if i not in self.started]
         partial = [i for i in self.in_flight if i in self.started]
         self.journal.unsend(self.job.id, not_started)
-        self.journal.assume_executed(self.job.id, partial)
+        self.journal.mark_partial(self.job.id, partial)
         self.in_flight = []
         return f"; command {partial[0]} cut short" if partial else ""
 

@@ -51,7 +51,7 @@ CREATE TABLE IF NOT EXISTS transitions (
 CREATE TABLE IF NOT EXISTS executed (
     job_id INTEGER NOT NULL REFERENCES jobs(id),
     idx INTEGER NOT NULL,
-    status TEXT NOT NULL CHECK (status IN ('sent', 'done', 'assumed')),
+    status TEXT NOT NULL CHECK (status IN ('sent', 'done', 'assumed', 'partial')),
     run INTEGER NOT NULL,
     sent_s REAL NOT NULL,
     started_fab_s REAL,
@@ -67,7 +67,8 @@ class JournalError(RuntimeError):
 
 @dataclass(frozen=True)
 class Executed:
-    """One command's record: ``assumed`` means uncertain after a crash, counted as executed."""
+    """One command's record. ``assumed``: in flight at a crash and found (or taken) to have
+    run; ``partial``: cut short by a stop we made (counted, never repeated, not complete)."""
 
     index: int
     status: str
@@ -246,6 +247,17 @@ class Journal:
                 db.execute(
                     "UPDATE jobs SET checkpoint = MAX(checkpoint, ?) WHERE id = ?",
                     (max(indices), job_id),
+                )
+
+    def mark_partial(self, job_id: int, indices: list[int]) -> None:
+        """Commands a stop cut short: never sent again, but the checkpoint stays before them,
+        since they did not complete."""
+        with self._tx() as db:
+            for index in indices:
+                db.execute(
+                    "UPDATE executed SET status = 'partial' WHERE job_id = ? AND idx = ?"
+                    " AND status = 'sent'",
+                    (job_id, index),
                 )
 
     def unsend(self, job_id: int, indices: list[int]) -> None:

@@ -65,7 +65,9 @@ def _journal_matches_the_log(tmp: Path, log: Path) -> Journal:
         elif index == job.checkpoint + 1:
             assert 0.0 <= count <= 1.0 + 1e-3
             if count > 0:
-                assert index in journal.uncertain(job.id), (index, count)
+                # in flight at a fault (uncertain), or cut short by the guard's stop (partial)
+                status = {e.index: e.status for e in journal.executed(job.id)}.get(index)
+                assert status in ("sent", "partial"), (index, count, status)
         else:
             assert count == 0.0, (index, count)
     return journal
@@ -202,6 +204,7 @@ def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path: Path) -> None:
     """The firmware outlives the host (a separate process, like a real controller): it drains
     what it received while the daemon is dead, and the resumed job must neither repeat nor

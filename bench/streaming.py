@@ -11,8 +11,10 @@ arrived can be compared with the moment the driver was asked to send it.
   (baud / 10 bits per byte / bytes per line).
 - e-stop: while a job streams, ``emergency_stop()`` is called. ``estop_ms_*`` is from the call
   to the 0x18 byte handed to the port (on the wire: the kernel sends it from there);
-  ``estop_device_ms_*`` is from the call to the simulator reading it, which adds the child's
-  own scheduling delay on a busy machine (``load_average_1min`` says how busy).
+  ``estop_device_ms_*`` is from the call to the simulator receiving it: that adds the bytes
+  already on the emulated line ahead of it (a realtime byte cannot overtake them; the calls
+  land during the first burst of a job, up to 127 bytes ≈ 11 ms at 115200 baud) and the
+  child's own scheduling on a busy machine (``load_average_1min`` says how busy).
 
 Each streaming mode runs ``--repeats`` times and the best run is reported (the others are
 listed), since on a shared machine a slow run measures the neighbours' load as much as the

@@ -155,6 +155,7 @@ class GrblMarker(Marker):
         self._asked_at: float | None = None
         self._asked_real = 0.0
         self._early_poll_for = -math.inf
+        self._expected_end: float | None = None
         self._last_rx_real = time.monotonic()
         self._rx_limit = 127
         self._planner_blocks = 15
@@ -523,14 +524,10 @@ class GrblMarker(Marker):
         """
         now = self._clock()
         due = self._next_poll
-        if not self._pending:
-            # nothing left to send: ask right after the firmware should be done, so that a
-            # caller feeding one block at a time learns of the end without waiting a period
-            with self._lock:
-                end = self._timeline.expected_end()
+        if self._expected_end is not None:
             margin = min(0.05, self._poll_s / 10)
-            if end is not None and end > self._early_poll_for + margin:
-                due = min(due, end + margin)
+            if self._expected_end > self._early_poll_for + margin:
+                due = min(due, self._expected_end + margin)
         if now < due:
             return
         if self._asked_at is not None and time.monotonic() - self._asked_real < 1.0:
@@ -639,8 +636,14 @@ class GrblMarker(Marker):
         self._drain_timeline()
 
     def _drain_timeline(self) -> None:
+        """Pass on the timeline's events; note when the firmware should fall idle.
+
+        With nothing left to send, the poll asks right after that moment, so that a caller
+        feeding one block at a time learns of the end without waiting a poll period.
+        """
         for kind, t, tag in self._timeline.events():
             self._emit(kind, t, tag)
+        self._expected_end = None if self._pending else self._timeline.expected_end()
 
     def _emit(self, kind: MarkerEventKind, t: float, tag: int | None, detail: str = "") -> None:
         with self._events_ready:

@@ -191,7 +191,7 @@ def test_emergency_stop_reaches_the_wire_ahead_of_queued_lines(sim):
 
 def test_hold_and_resume_are_reported_and_the_beam_is_off_while_held(sim):
     marker, device, log = sim()
-    marker.submit(pass_block(0, 10, length=60))
+    marker.submit(pass_block(0, 10, length=60, speed=10))  # 6 s of machine time
     collect(marker, lambda evs: any(e.kind is MarkerEventKind.STARTED for e in evs))
     time.sleep(0.02)
     marker.hold()

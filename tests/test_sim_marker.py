@@ -101,7 +101,7 @@ def test_status_reports_buffer_state_when_asked(sim):
 
 def test_reset_during_motion_alarms_and_locks_gcode_until_unlock(sim, tmp_path):
     device, wire = sim()
-    wire.send(b"M4 S500\nG1 X100 F600\n")
+    wire.send(b"M4 S500\nG1 X100 F60\n")  # 100 s of machine time: still moving at the reset
     assert wire.lines(count=2) == ["ok", "ok"]
     time.sleep(0.05)
     wire.send(b"\x18")
@@ -156,7 +156,7 @@ def test_motion_is_timed_from_the_feed_in_machine_seconds(sim, tmp_path):
 
 def test_hold_stops_motion_and_beam_resume_continues(sim, tmp_path):
     device, wire = sim()
-    wire.send(b"M4 S500\nG1 X40 F1200\n")
+    wire.send(b"M4 S500\nG1 X40 F240\n")  # 10 s of machine time, 0.5 s of wall time
     wire.lines(count=2)
     time.sleep(0.03)
     wire.send(b"!")

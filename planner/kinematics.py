@@ -198,16 +198,30 @@ def boundary_loop(triangles: np.ndarray) -> np.ndarray | None:
     return np.array(loop) if len(loop) == len(nxt) else None
 
 
+class FoldedMesh:
+    """The source mesh posed by the folded net, with the per-face maps computed once: for
+    drawing the folded shape at many configurations (a run log, a preview)."""
+
+    def __init__(self, net: Net) -> None:
+        self.chain = Chain(net)
+        maps, _ = mesh_to_net(net)
+        self.owner = np.array([self.chain.index[f] for f in net.mesh.net_face], dtype=np.intp)
+        self.maps = maps[self.owner]  # mesh → flat net, per triangle
+        self.corners = np.asarray(net.mesh.vertices, float)[np.asarray(net.mesh.faces, int)]
+        #: triangle indices into ``triangles(angles).reshape(-1, 3)``, as mesh viewers want
+        self.faces = np.arange(3 * len(self.owner)).reshape(-1, 3)
+
+    def triangles(self, angles: np.ndarray) -> np.ndarray:
+        """``(n_triangles, 3, 3)``: every mesh triangle where the folded net puts it."""
+        whole = self.chain.transforms(angles)[self.owner] @ self.maps
+        return self.corners @ whole[:, :3, :3].transpose(0, 2, 1) + whole[:, None, :3, 3]
+
+
 def folded_triangles(net: Net, angles: np.ndarray) -> np.ndarray:
     """The source mesh's triangles posed by the folded net, ``(n_triangles, 3, 3)``.
 
     At the target angles this is the mesh itself up to one rigid motion; at any other
-    configuration it is the folded shape to draw (for example in the run log).
+    configuration it is the folded shape to draw. :class:`FoldedMesh` does the same for
+    many configurations of one net.
     """
-    maps, _ = mesh_to_net(net)
-    poses = Chain(net).transforms(angles)
-    index = {f.id: i for i, f in enumerate(net.faces)}
-    owner = np.array([index[f] for f in net.mesh.net_face])
-    whole = poses[owner] @ maps[owner]  # mesh → folded, per triangle
-    corners = np.asarray(net.mesh.vertices, float)[np.asarray(net.mesh.faces, int)]
-    return np.einsum("nij,nkj->nki", whole[:, :3, :3], corners) + whole[:, None, :3, 3]
+    return FoldedMesh(net).triangles(angles)

@@ -10,6 +10,7 @@ from scipy.spatial import ConvexHull
 
 from laserfold.planner.kinematics import (
     Chain,
+    FoldedMesh,
     face_transforms,
     folded_polygons,
     folded_triangles,
@@ -121,3 +122,15 @@ def test_fold_back_of_random_star_shaped_prisms(corners, height):
     residual, det = _round_trip_error(net, mesh)
     assert residual < tol.fold_back_mm
     assert det == pytest.approx(1.0)
+
+
+def test_folded_mesh_lies_on_the_flat_net_at_zero(nets):
+    net = nets["cross"]
+    drawing = FoldedMesh(net)
+    flat = drawing.triangles(np.zeros(len(net.creases)))
+    assert np.allclose(flat[..., 2], 0.0, atol=1e-9)
+    polygons = {f.id: shapely.Polygon(f.polygon).buffer(1e-6) for f in net.faces}
+    for tri, face in zip(flat, net.mesh.net_face, strict=True):
+        assert polygons[face].contains(shapely.Polygon(tri[:, :2]))
+    vertices = drawing.triangles(target_angles(net)).reshape(-1, 3)
+    assert vertices[drawing.faces].shape == (len(net.mesh.faces), 3, 3)

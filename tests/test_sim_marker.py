@@ -78,7 +78,7 @@ def test_every_line_end_earns_an_ok(sim):
 
 def test_overflowing_the_receive_buffer_is_a_recorded_violation(sim):
     device, wire = sim()
-    wire.send(b"G4 P0.5\n")  # keeps the parser busy while the rest piles up
+    wire.send(b"G4 P5\n")  # keeps the parser busy while the rest piles up
     wire.send(b"G0 X1\n" * 30)
     time.sleep(0.2)
     assert device.violations and "overflow" in device.violations[0]
@@ -92,11 +92,11 @@ def test_status_reports_buffer_state_when_asked(sim):
     assert first.startswith("<Idle|MPos:0.000,0.000,0.000|FS:0,0") and "Bf:" not in first
     wire.send(b"$10=3\n")
     assert wire.lines(count=1) == ["ok"]
-    wire.send(b"G1 X20 F600 S100\n")
+    wire.send(b"G1 X20 F120 S100\n")  # 10 s of machine time: still running when asked
     wire.lines(count=1)
     wire.send(b"?")
     report = wire.lines(count=1)[0]
-    assert report.startswith("<Run|MPos:") and "|Bf:14,128|" in report and "|FS:600,0" in report
+    assert report.startswith("<Run|MPos:") and "|Bf:14,128|" in report and "|FS:120,0" in report
 
 
 def test_reset_during_motion_alarms_and_locks_gcode_until_unlock(sim, tmp_path):

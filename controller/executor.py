@@ -160,7 +160,7 @@ class _Run:
         self.journal, self.job, self.plan, self.machine = journal, job, plan, machine
         self.control, self.options = control, options
         self.commands = plan.commands
-        self.twin = Twin(plan)
+        self.twin = Twin(plan, dry_run=job.dry_run)
         self.guard = Guard(machine.t_limit_c, machine.guard)
         self.registration = Registration(machine.camera.reference_mm, machine.camera.reference_px)
         self.marker: Marker | None = None

@@ -26,8 +26,11 @@ from laserfold.planner.thermal import ThermalGrid, ThermalModel, ThermalState
 
 
 class Twin:
-    def __init__(self, plan: Plan) -> None:
+    """``dry_run``: the beam stays off, so passes take their time but deposit nothing."""
+
+    def __init__(self, plan: Plan, *, dry_run: bool = False) -> None:
         self.plan = plan
+        self.dry_run = dry_run
         self.grid = ThermalGrid.from_spec(plan.thermal)
         self.model = ThermalModel(
             self.grid, plan.material, cuts={c.id: c.segment for c in plan.net.cuts}
@@ -58,10 +61,11 @@ class Twin:
             return
         duration = self.model.pass_seconds(cmd.segment, cmd.speed_mm_s)
         self.cool_to(max(finished_s - duration, started_s))
-        self.state, _ = self.model.scan(self.state, cmd.segment, cmd.power_w, cmd.speed_mm_s)
+        power = 0.0 if self.dry_run else cmd.power_w
+        self.state, _ = self.model.scan(self.state, cmd.segment, power, cmd.speed_mm_s)
         self.t_s += duration
         self._peek = None
-        if isinstance(cmd, CutCommand):
+        if isinstance(cmd, CutCommand) and not self.dry_run:
             done = self._cut_passes.get(cmd.cut, 0) + 1
             self._cut_passes[cmd.cut] = done
             if done == self.plan.material.cut_passes:
@@ -85,7 +89,7 @@ class Twin:
     def wait_before(self, cmd: CutCommand | FoldCommand | DelayCommand, t_s: float) -> float:
         """How long to wait from ``t_s`` before ``cmd`` so that it keeps the sheet at or below
         the plan's T_u (0 for a delay: waiting is what it does)."""
-        if isinstance(cmd, DelayCommand):
+        if isinstance(cmd, DelayCommand) or self.dry_run:
             return 0.0
         return self.model.min_wait(
             self._at(t_s), cmd.segment, cmd.power_w, cmd.speed_mm_s, self.plan.machine.t_upper_c

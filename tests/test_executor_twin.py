@@ -82,3 +82,11 @@ def test_wait_before_a_pass_respects_t_upper() -> None:
         )
         == 0.0
     )
+
+
+def test_a_dry_run_heats_nothing() -> None:
+    twin = Twin(PLAN, dry_run=True)
+    _replay(twin)
+    assert twin.state.deposited_j == 0.0 and twin.state.max_c == PLAN.material.ambient_c
+    assert twin.state.cut == frozenset()
+    assert twin.wait_before(PLAN.commands[0], twin.t_s) == 0.0

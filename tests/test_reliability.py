@@ -242,3 +242,21 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path
             device.wait(10)
         except subprocess.TimeoutExpired:
             device.kill()
+
+
+@pytest.mark.slow
+def test_dry_run_moves_everything_with_the_beam_off(tmp_path: Path) -> None:
+    out, log = _run(tmp_path, "", "none", "--dry-run")
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert result["dry_run"] and result["reason"] == "all commands executed (dry run)"
+    records = read_log(log)
+    assert not [r for r in records if isinstance(r, MotionSegment) and r.power_w > 0]
+    ends = {(round(r.x1, 3), round(r.y1, 3)) for r in records if isinstance(r, MotionSegment)}
+    assert all(
+        (round(c.segment[1][0], 3), round(c.segment[1][1], 3)) in ends
+        for c in PLAN.commands
+        if c.op != "delay"
+    )
+    (job,) = Journal(tmp_path / "state" / "journal.sqlite3").jobs()
+    assert job.dry_run and job.checkpoint == len(PLAN.commands) - 1

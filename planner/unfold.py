@@ -556,7 +556,7 @@ def simple_regions(mesh: trimesh.Trimesh, labels: np.ndarray) -> np.ndarray:
                 continue
             out[seed] = next_label
             vertices = set(faces[seed].tolist())
-            frontier = [seed]
+            frontier = [int(seed)]
             while frontier:
                 t = frontier.pop(0)
                 for u in neighbours.get(int(t), []):

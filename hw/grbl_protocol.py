@@ -145,7 +145,7 @@ def banner_version(line: str) -> tuple[int, int, str] | None:
 def parse_setting(line: str) -> tuple[int, float]:
     """``(30, 1000.0)`` for ``$30=1000``."""
     m = _SETTING.match(line)
-    if not m:
+    if not m or abs(float(m.group(2))) >= 1e12:
         raise ProtocolError(f"not a setting line: {line!r}")
     return int(m.group(1)), float(m.group(2))
 
@@ -232,7 +232,10 @@ def _numbers(value: str, field: str, count: int | None = None) -> tuple[float, .
     parts = value.split(",")
     if (count is not None and len(parts) != count) or not all(_NUMBER.match(p) for p in parts):
         raise ProtocolError(f"bad {field} field {value!r}")
-    return tuple(float(p) for p in parts)
+    numbers = tuple(float(p) for p in parts)
+    if not all(abs(n) < 1e12 for n in numbers):
+        raise ProtocolError(f"implausible {field} field {value!r}")
+    return numbers
 
 
 def parse_status(line: str) -> StatusReport:

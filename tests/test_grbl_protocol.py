@@ -1,6 +1,8 @@
 """GRBL 1.1 message parsing against the report variants documented in gnea/grbl interface.md."""
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from laserfold.hw.grbl_protocol import (
     Kind,
@@ -123,3 +125,21 @@ def test_codes_carry_their_documented_meaning():
     assert "locked out during alarm" in describe_error(9)
     assert "reset while in motion" in describe_alarm(3).lower()
     assert "undocumented" in describe_error(99)
+
+
+@given(st.text(max_size=80))
+def test_any_line_is_classified_or_refused_as_a_protocol_error(text):
+    for line in (text, f"<{text}>", f"<Idle|MPos:0,0,0|{text}>", f"[{text}]", f"$1={text}"):
+        try:
+            message = classify(line)
+            if message.kind is Kind.STATUS:
+                parse_status(line)
+        except ProtocolError:
+            pass
+
+
+def test_absurd_numbers_are_protocol_errors():
+    with pytest.raises(ProtocolError):
+        parse_status("<Run|MPos:0,0,0|Ln:" + "9" * 400 + ">")
+    with pytest.raises(ProtocolError):
+        parse_setting("$10=" + "9" * 400)

@@ -94,7 +94,7 @@ def run_foreground(
 
 @command("run")
 def run_cmd(
-    plan: Path = typer.Argument(..., help="plan.json to execute."),
+    plan: Path = typer.Argument(None, help="plan.json to execute."),
     marker: str = typer.Option(
         None, "--marker", help="Marker URL (default: the machine profile's)."
     ),
@@ -103,9 +103,14 @@ def run_cmd(
     machine_file: Path = typer.Option(None, "--machine", help="Machine profile TOML."),
     state_dir: Path = typer.Option(None, "--state-dir", help="Journal directory."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Same motion and timing, beam off."),
+    resume: int = typer.Option(
+        None, "--resume", help="Continue this interrupted job of the journal instead."
+    ),
     as_json: bool = JsonOption,
 ) -> None:
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
+    if (plan is None) == (resume is None):
+        raise InputError("give either a plan file or --resume JOB")
     machine = load_machine(machine_file)
     updates: dict[str, Any] = {}
     if marker is not None:
@@ -113,13 +118,16 @@ def run_cmd(
     if camera is not None:
         updates["camera"] = machine.camera.model_copy(update={"url": camera})
     machine = machine.model_copy(update=updates)
-    parsed, text = validate_plan_file(plan, machine)
     if rrd is not None and not rrd.parent.is_dir():
         raise InputError(f"{rrd}: directory {rrd.parent} does not exist")
     journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")
-    job = journal.create_job(
-        plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
-    )
+    if resume is not None:
+        job = _resumable(journal, resume, machine)
+    else:
+        parsed, text = validate_plan_file(plan, machine)
+        job = journal.create_job(
+            plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
+        )
     final, snap = run_foreground(
         journal, job.id, machine, RunOptions(rrd=rrd, pause_ends_run=True), as_json
     )
@@ -128,6 +136,21 @@ def run_cmd(
     if final.state is not JobState.COMPLETED:
         # 130 when the operator stopped it (Ctrl-C, SIGTERM); a guard or a fault is a failure
         raise typer.Exit(130 if final.reason.startswith("interrupted (") else 1)
+
+
+def _resumable(journal: Journal, job_id: int, machine: Any) -> Job:
+    """Job ``job_id`` of a foreground journal, if it can continue on ``machine``."""
+    from .journal import JournalError
+    from .validate import validate_plan_text
+
+    try:
+        job = journal.job(job_id)
+    except JournalError as e:
+        raise InputError(f"{journal.path}: {e}") from None
+    if job.state is not JobState.INTERRUPTED:
+        raise InputError(f"job {job_id} is {job.state.value}, not interrupted: nothing to resume")
+    validate_plan_text(journal.plan_text(job_id), job.name, machine)
+    return journal.set_state(job_id, JobState.QUEUED, "resumed in the foreground")
 
 
 # --- the daemon and its clients ----------------------------------------------------------------

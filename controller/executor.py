@@ -92,6 +92,11 @@ class Control:
             taken, self._requests = self._requests, []
         return taken
 
+    def put_back(self, requests: list[tuple[str, str]]) -> None:
+        """Return taken requests to the front of the queue, to be acted on later."""
+        with self._lock:
+            self._requests[:0] = requests
+
     def beat(self, snapshot: dict[str, Any]) -> None:
         """The loop is alive; ``snapshot`` is what ``status`` shows about the job."""
         with self._lock:
@@ -474,7 +479,10 @@ class _Run:
         )
         end = self.fab_now() + wait
         while self.fab_now() < end:
-            for kind, reason in self.control.take():
+            requests = self.control.take()
+            # pause and resume wait for the loop: the laser is off during a cool-down anyway
+            self.control.put_back([r for r in requests if r[0] in ("pause", "resume")])
+            for kind, reason in requests:
                 if kind in ("abort", "stop"):
                     raise _Stopped(
                         JobState.ABORTED if kind == "abort" else JobState.INTERRUPTED, reason

@@ -134,6 +134,33 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
     journal = _journal_matches_the_log(tmp_path, log)
     states = [new for _, _, new, _ in journal.transitions(journal.jobs()[0].id)]
     assert states == ["queued", "running", "paused", "interrupted"]
+    # the operator resumes it in the foreground, now without a camera: it completes, and the
+    # only command not run exactly once is the one the stop cut short, run less than once
+    first_log = log.rename(tmp_path / "exec-first.jsonl")
+    url = f"sim://?time_scale=20&log={log}"
+    again = subprocess.run(
+        [
+            *LASERFOLD,
+            "run",
+            "--resume",
+            "1",
+            "--marker",
+            url,
+            "--camera",
+            "none",
+            "--state-dir",
+            str(tmp_path / "state"),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert again.returncode == 0, again.stderr
+    assert json.loads(again.stdout)["state"] == "completed"
+    counts = executions([first_log, log])
+    short = {i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)}
+    assert len(short) <= 1 and all(0 < c < 1 for c in short.values()), short
 
 
 @pytest.mark.slow

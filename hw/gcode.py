@@ -30,6 +30,8 @@ MAX_LINE_CHARS = 79
 #: line numbers encode the block: N = tag * LINES_PER_TAG + k + 1 for line k of the block
 LINES_PER_TAG = 100
 MAX_LINE_NUMBER = 9_999_999
+#: larger numbers are refused: GRBL's step counters are 32-bit, far below what 79 digits say
+MAX_VALUE = 1e9
 #: GRBL dwells in steps of 50 ms (DWELL_TIME_STEP) and rounds the dwell up to whole steps
 DWELL_STEP_S = 0.05
 
@@ -195,7 +197,10 @@ def _words(line: str) -> list[tuple[str, float]]:
         m = _WORD.match(text, pos)
         if not m:
             raise GcodeError(2, f"bad number after {text[pos]!r} in {line!r}")
-        words.append((m.group(1), float(m.group(2))))
+        value = float(m.group(2))
+        if abs(value) > MAX_VALUE:
+            raise GcodeError(2, f"number out of range after {text[pos]!r} in {line!r}")
+        words.append((m.group(1), value))
         pos = m.end()
     return words
 

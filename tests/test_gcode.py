@@ -163,3 +163,13 @@ def test_power_outside_the_machine_is_refused():
     plan = two_face_plan()
     with pytest.raises(InputError, match="outside"):
         power_s(25.0, plan.machine)
+
+
+@given(st.text(alphabet="GMXYZFSPN0123456789.-+ ;()", max_size=60))
+def test_any_line_is_understood_or_refused_with_a_grbl_code(line):
+    try:
+        action, _ = interpret(line, ModalState())
+    except GcodeError as e:
+        assert e.code in (1, 2, 4, 11, 20, 21, 22, 24, 25, 27, 28, 36)
+        return
+    assert all(math.isfinite(v) for v in action.end) and math.isfinite(action.duration_s(1000.0))

@@ -8,8 +8,10 @@ Lines end in ``\\n`` only: ``\\r\\n`` would earn two ``ok`` and break the count.
 What ``ok`` does not tell: it means "in the planner", not "done". Execution is read from status
 reports polled at ``status_hz`` of the clock: the number of used planner blocks (``Bf:``, which
 connect switches on through ``$10`` when it is off) says how many accepted motions are still
-queued, and the reported position dates the motion that is running. From those the driver dates
-when each block started and finished, in ``clock()`` seconds.
+queued, and the reported position dates the motion that is running. From those
+:mod:`.grbl_timeline` dates when each block started and finished, in ``clock()`` seconds.
+Every line carries an ``N`` number that encodes its block (:func:`.gcode.line_number`), so a
+controller's log (or the simulator's) ties what ran back to the plan command.
 
 Safety, because GRBL keeps a laser on when the host disappears:
 

@@ -217,20 +217,28 @@ class GeometryChecker:
         return None
 
     def _reach(self) -> list[np.ndarray]:
-        """Per face, for each crease on its path, how far its corners lie from that crease's
-        axis in the flat net: a bound (up to folding of the crease's descendants) on how far a
-        unit turn of that crease moves the face."""
+        """Per face, for each crease on its path (nearest first), a bound on how far the
+        face's corners can be from that crease's axis in any configuration: how far a unit
+        turn of that crease can move the face. For its own crease it is exact (the face turns
+        rigidly about it); beyond, the path can be folded, so the bound adds the diameters of
+        the faces between (each joins the previous crease to the next)."""
+        polygons = self.chain.polygons
+        diameter = np.array([np.linalg.norm(p[:, None] - p[None], axis=2).max() for p in polygons])
         out = []
         for f, path in enumerate(self.path):
-            corners = np.c_[self.chain.polygons[f], np.zeros(len(self.chain.polygons[f]))]
-            r = []
-            for c in path:
-                rel = corners - self.chain.points[c]
-                along = rel @ self.chain.axes[c]
-                r.append(
-                    float(np.linalg.norm(rel - along[:, None] * self.chain.axes[c], axis=1).max())
-                )
-            out.append(np.array(r))
+            if not path:
+                out.append(np.zeros(0))
+                continue
+            faces = [f]
+            for _ in path[1:]:
+                faces.append(int(self.chain.parent[faces[-1]]))
+            rel = np.c_[polygons[f], np.zeros(len(polygons[f]))] - self.chain.points[path[0]]
+            along = rel @ self.chain.axes[path[0]]
+            own = float(
+                np.linalg.norm(rel - along[:, None] * self.chain.axes[path[0]], axis=1).max()
+            )
+            chain = np.cumsum(diameter[faces])
+            out.append(np.r_[own, chain[1:]])
         return out
 
 

@@ -134,3 +134,16 @@ def test_folded_mesh_lies_on_the_flat_net_at_zero(nets):
         assert polygons[face].contains(shapely.Polygon(tri[:, :2]))
     vertices = drawing.triangles(target_angles(net)).reshape(-1, 3)
     assert vertices[drawing.faces].shape == (len(net.mesh.faces), 3, 3)
+
+
+def test_crease_rotations_match_scipy(nets):
+    from scipy.spatial.transform import Rotation
+
+    chain = Chain(nets["antenna"])
+    angles = np.random.default_rng(5).uniform(-np.pi, np.pi, len(chain.axes))
+    local = chain.crease_transforms(angles)
+    expected = Rotation.from_rotvec(chain.axes * angles[:, None]).as_matrix()
+    assert np.allclose(local[:, :3, :3], expected, atol=1e-12)
+    # the axis points stay put: each transform is a rotation about its crease line
+    fixed = np.einsum("nij,nj->ni", local[:, :3, :3], chain.points) + local[:, :3, 3]
+    assert np.allclose(fixed, chain.points, atol=1e-9)

@@ -330,7 +330,7 @@ def test_power_scaling_must_match_the_machine_profile(tmp_path):
         (("G0 X1\nG0 X2",), "line ends"),
         (("G2 X1 Y1 I1",), "unsupported"),
         (("G21 G90 G94 M4", "G1 X100 F600 S100"), "split the pass"),
-        (("G0 X" + "1" * 75,), "79"),
+        (("G0 X1 Y1" + " " * 75,), "79"),
         ((), "no lines"),
     ],
 )

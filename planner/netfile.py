@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Literal
+from typing import Final, Literal
 
 from pydantic import Field, PrivateAttr, ValidationError, model_validator
 
 from .errors import InputError
 from .schema import FiniteFloat, Point2, Point3, Segment2, StrictModel, describe_validation_error
 
-NET_FORMAT = "laserfold.net/1"
+NET_FORMAT: Final = "laserfold.net/1"
 
 
 class Face(StrictModel):

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Final, Literal
 
 from pydantic import Field, ValidationError
 
@@ -18,7 +18,7 @@ from .netfile import Net
 from .profiles import Machine, Material
 from .schema import FiniteFloat, Point2, Segment2, StrictModel, describe_validation_error
 
-PLAN_FORMAT = "laserfold.plan/1"
+PLAN_FORMAT: Final = "laserfold.plan/1"
 
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]

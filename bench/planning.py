@@ -24,19 +24,26 @@ from laserfold.planner.local_planner import Arrival
 from laserfold.planner.plan_check import check_plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
-from laserfold.planner.search import brute_force
+from laserfold.planner.search import SearchLimit, brute_force
 from laserfold.planner.strategies import Planner
 from laserfold.planner.unfold import net_for
 
-#: small models, seeds and roadmap sizes for the optimality count (brute force is exponential)
-OPTIMALITY_MODELS = ("open-cube", "tetrahedron", "pyramid", "cross")
+#: small models, seeds and roadmap sizes for the optimality count (brute force is exponential),
+#: with a low T_u so that the delays, which make the cost depend on the path, are not rare
+OPTIMALITY_MODELS = ("tetrahedron", "open-cube", "pyramid")
 OPTIMALITY_SEEDS = range(4)
-OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID = 6, 3, 20
+OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID = 5, 3, 12
+OPTIMALITY_T_UPPER_C, OPTIMALITY_T_LOWER_C = 70.0, 60.0
+#: label budget of the exact search on the antenna (each label is one edge's thermal run)
+EXACT_LABELS = 400
 
 
 def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any]:
     started = time.perf_counter()
-    outcome = planner.plan(strategy, search)  # type: ignore[arg-type]
+    try:
+        outcome = planner.plan(strategy, search, max_labels=EXACT_LABELS)  # type: ignore[arg-type]
+    except SearchLimit as e:
+        return {"failed": str(e), "planning_time_s": round(time.perf_counter() - started, 4)}
     wall = time.perf_counter() - started + planner.setup_seconds
     plan = outcome.plan
     s = plan.summary
@@ -48,12 +55,15 @@ def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any
         "delays": s.delays,
         "commands": len(plan.commands),
         "edges_evaluated": outcome.search.edges_evaluated,
+        "labels_kept": outcome.search.labels_kept,
+        "roadmap_and_geometry_s": round(planner.setup_seconds, 4),
         "checker_problems": len(check_plan(plan)),
     }
 
 
-def optimality(material: Material, machine: Machine) -> dict[str, Any]:
+def optimality(material: Material) -> dict[str, Any]:
     """How often A* (one label per node) misses the optimum over the roadmap's paths."""
+    machine = Machine(t_lower_c=OPTIMALITY_T_LOWER_C, t_upper_c=OPTIMALITY_T_UPPER_C)
     trials = misses = exact_wrong = 0
     worst = 0.0
     for model in OPTIMALITY_MODELS:
@@ -82,6 +92,7 @@ def optimality(material: Material, machine: Machine) -> dict[str, Any]:
             "samples": OPTIMALITY_SAMPLES,
             "k": OPTIMALITY_K,
             "grid": OPTIMALITY_GRID,
+            "t_upper_c": OPTIMALITY_T_UPPER_C,
         },
     }
 
@@ -108,7 +119,7 @@ def main() -> int:
     out["ratio_vs_uniform"] = round(adaptive / out["uniform_50"]["fabrication_time_s"], 4)
     out["t_upper_c"] = machine.t_upper_c
     if not args.skip_optimality:
-        out["optimality"] = optimality(material, machine)
+        out["optimality"] = optimality(material)
     if args.json:
         print(json.dumps(out))
     else:

@@ -39,11 +39,11 @@ class PassTimes(Protocol):
 
     cut_passes: int
 
-    def fold_angle_deltas(self, target: float) -> np.ndarray: ...
+    def fold_angle_deltas(self, target_angle: float) -> Sequence[float]: ...
 
-    def fold_pass_seconds(self, segment: np.ndarray) -> float: ...
+    def fold_pass_seconds(self, segment: Sequence[Sequence[float]]) -> float: ...
 
-    def cut_pass_seconds(self, segment: np.ndarray) -> float: ...
+    def cut_pass_seconds(self, segment: Sequence[Sequence[float]]) -> float: ...
 
 
 class ConfigurationSpace:
@@ -70,7 +70,15 @@ class ConfigurationSpace:
         if np.any(self.passes == 0):
             crease = self.creases[int(np.argmin(self.passes))].id
             raise ValueError(f"crease {crease} has a non-zero target but no fold pass")
-        self._angle_at = [np.concatenate(([0.0], np.cumsum(d))) for d in self.deltas]
+        # angle after k passes: row i, column k (padded with the target past the last pass)
+        width = int(self.passes.max(initial=0)) + 1
+        self._angle_at = np.zeros((self.n, width))
+        for i, d in enumerate(self.deltas):
+            cum = np.concatenate(([0.0], np.cumsum(d)))
+            self._angle_at[i, : len(cum)] = cum
+            self._angle_at[i, len(cum) :] = cum[-1]
+        position = {c.id: k for k, c in enumerate(net.creases)}
+        self._net_position = np.array([position[c.id] for c in self.creases], dtype=np.int64)
         self.fold_seconds = np.array([fold_seconds[c.id] for c in self.creases], dtype=np.float64)
         self.cut_seconds = {c.id: float(cut_seconds[c.id]) for c in net.cuts}
         self.segments = np.array([c.segment for c in self.creases], dtype=np.float64)
@@ -111,11 +119,8 @@ class ConfigurationSpace:
         return cls(
             net,
             {c.id: process.fold_angle_deltas(c.target_angle) for c in scanned},
-            {c.id: process.fold_pass_seconds(np.asarray(c.segment)) for c in scanned},
-            {
-                c.id: process.cut_passes * process.cut_pass_seconds(np.asarray(c.segment))
-                for c in net.cuts
-            },
+            {c.id: process.fold_pass_seconds(c.segment) for c in scanned},
+            {c.id: process.cut_passes * process.cut_pass_seconds(c.segment) for c in net.cuts},
         )
 
     # --- configurations ---------------------------------------------------------------------
@@ -154,9 +159,7 @@ class ConfigurationSpace:
     def angles(self, p: Progress) -> np.ndarray:
         """Fold angle of every crease of the net (``net.creases`` order; flat joints 0), rad."""
         out = np.zeros(len(self.net.creases))
-        pos = {c.id: k for k, c in enumerate(self.net.creases)}
-        for i, c in enumerate(self.creases):
-            out[pos[c.id]] = self._angle_at[i][p[i]]
+        out[self._net_position] = self._angle_at[np.arange(self.n), p]
         return out
 
     # --- cuts -------------------------------------------------------------------------------

@@ -44,8 +44,9 @@ Strategy = Literal["adaptive", "uniform", "no-delay"]
 SearchName = Literal["astar", "exact"]
 STRATEGIES: tuple[Strategy, ...] = ("adaptive", "uniform", "no-delay")
 SEARCHES: tuple[SearchName, ...] = ("astar", "exact")
-#: the exact search gives up (rather than return an unproven path) past this many labels
-EXACT_MAX_LABELS = 20_000
+#: the exact search gives up (rather than return an unproven path) past this many labels;
+#: every label costs one local plan (a thermal simulation of its edge)
+EXACT_MAX_LABELS = 2_000
 #: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--exact`` adds the exact
 #: search, whose cost can grow exponentially with the roadmap
 COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
@@ -137,6 +138,7 @@ class Planner:
         search: SearchName = "astar",
         uniform_delay_s: float = 2.0,
         on_edge: Callable[[], None] | None = None,
+        max_labels: int = EXACT_MAX_LABELS,
     ) -> PlanOutcome:
         """Plan with one strategy; ``on_edge`` is called after every edge the search evaluates."""
         started = time.perf_counter()
@@ -150,7 +152,7 @@ class Planner:
             first = result
             result = exact_search(
                 roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, self._dominates,
-                upper_bound=first.cost, max_labels=EXACT_MAX_LABELS,
+                upper_bound=first.cost, max_labels=max_labels,
             )  # fmt: skip
             result.edges_evaluated += first.edges_evaluated
         edges: list[EdgePlan] = result.payloads
@@ -245,18 +247,23 @@ def assemble_plan(
 
 
 def _command(index: int, step: Step, offset: float) -> CutCommand | FoldCommand | DelayCommand:
-    timed = {
-        "index": index,
-        "start_s": offset + step.start_s,
-        "duration_s": step.duration_s,
-        "predicted_max_c": step.end_max_c,
-    }
+    start, duration, end_c = offset + step.start_s, step.duration_s, step.end_max_c
     if step.op == "delay":
-        return DelayCommand(seconds=step.duration_s, **timed)
-    laser = {"segment": step.segment, "power_w": step.power_w, "speed_mm_s": step.speed_mm_s}
+        return DelayCommand(
+            index=index, start_s=start, duration_s=duration, predicted_max_c=end_c, seconds=duration
+        )
+    assert step.segment is not None  # every pass has one
     if step.op == "cut":
-        return CutCommand(cut=step.ident, **laser, **timed)
-    return FoldCommand(crease=step.ident, angle_delta=step.angle_delta, **laser, **timed)
+        return CutCommand(
+            index=index, start_s=start, duration_s=duration, predicted_max_c=end_c,
+            cut=step.ident, segment=step.segment, power_w=step.power_w,
+            speed_mm_s=step.speed_mm_s,
+        )  # fmt: skip
+    return FoldCommand(
+        index=index, start_s=start, duration_s=duration, predicted_max_c=end_c,
+        crease=step.ident, segment=step.segment, power_w=step.power_w,
+        speed_mm_s=step.speed_mm_s, angle_delta=step.angle_delta,
+    )  # fmt: skip
 
 
 def summarise(

@@ -29,10 +29,14 @@ from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
 
 LASERFOLD = [str(Path(sys.executable).with_name("laserfold"))]
 PLAN = make_plan(GOOD)
+#: the hand-made plan runs every cut's passes back to back with no delay, which heats the sheet
+#: past the default 145 °C hard limit; tests about streaming give the guard room (the guard's
+#: own tests use real plans)
+LENIENT_MACHINE = "t_limit_c = 250.0\n[camera]\nsaturation_c = 400.0\n"
 
 
 # --- ground truth from the simulator's log ---------------------------------------------------
-def executions(log: Path | list[Path]) -> dict[int, float]:
+def executions(log: Path | list[Path], plan: Plan = PLAN) -> dict[int, float]:
     """Per plan command: how many times it ran, from the simulator's log(s). A pass counts its
     lit length over its segment's length (1.0 = exactly once), a delay its dwells."""
     lit: dict[int, float] = defaultdict(float)
@@ -44,7 +48,7 @@ def executions(log: Path | list[Path]) -> dict[int, float]:
             elif isinstance(r, DeviceEvent) and r.event == "dwell" and r.line is not None:
                 dwells[tag_of_line(r.line)] += 1
     out: dict[int, float] = {}
-    for cmd in PLAN.commands:
+    for cmd in plan.commands:
         if cmd.op == "delay":
             out[cmd.index] = float(dwells[cmd.index])
         else:
@@ -70,9 +74,11 @@ class DaemonProcess:
         self.tmp = tmp
         self.socket = tmp / "control.sock"
         self.config = tmp / "daemon.toml"
+        (tmp / "machine.toml").write_text(LENIENT_MACHINE)
         self.config.write_text(
             f'state_dir = "{tmp / "state"}"\nsocket = "{self.socket}"\n'
             f'marker_url = "{marker_url}"\ncamera_url = "{camera_url}"\n'
+            'machine_profile = "machine.toml"\n'
         )
         self.proc: subprocess.Popen[str] | None = None
 

@@ -14,8 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_daemon import LASERFOLD, PLAN, DaemonProcess, executions, laser_ends_off
-from test_plan_check import GOOD, make_plan
+from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
 from laserfold.controller.journal import Journal
 from laserfold.planner.planfile import Plan
@@ -30,6 +29,9 @@ def _run(
 ) -> tuple[subprocess.CompletedProcess[str], Path]:
     path = tmp / "plan.json"
     path.write_text(plan.model_dump_json())
+    if "--machine" not in extra:
+        (tmp / "machine.toml").write_text(LENIENT_MACHINE)
+        extra = (*extra, "--machine", str(tmp / "machine.toml"))
     log = tmp / "exec.jsonl"
     url = f"sim://?time_scale=20&log={log}" + (f"&{marker_options}" if marker_options else "")
     out = subprocess.run(
@@ -53,12 +55,12 @@ def _run(
     return out, log
 
 
-def _journal_matches_the_log(tmp: Path, log: Path) -> Journal:
+def _journal_matches_the_log(tmp: Path, log: Path, plan: Plan = PLAN) -> Journal:
     """Commands up to the checkpoint ran exactly once; after it, at most the one in flight
     ran (wholly or in part), and the journal marks that one as uncertain."""
     journal = Journal(tmp / "state" / "journal.sqlite3")
     (job,) = journal.jobs()
-    counts = executions(log)
+    counts = executions(log, plan)
     for index, count in counts.items():
         if index <= job.checkpoint:
             assert count == pytest.approx(1.0, abs=1e-3), (index, count)
@@ -165,12 +167,34 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Path) -> None:
-    """The simulated sheet absorbs twice what the model assumes: the camera sees it over a
-    hard limit of 120 °C that the twin's prediction stays below (disagreement rule off)."""
+    """A real plan keeps the twin at or below T_u = 100 °C, but the simulated sheet absorbs
+    twice what the model assumes: the camera sees it over a 110 °C hard limit."""
     profile = tmp_path / "machine.toml"
-    profile.write_text("t_upper_c = 110.0\nt_limit_c = 120.0\n[guard]\nmargin_c = 500.0\n")
-    machine = Machine(t_upper_c=110.0, t_limit_c=120.0)
-    plan = make_plan(GOOD, machine=machine)
+    profile.write_text("t_limit_c = 110.0\n[guard]\nmargin_c = 500.0\n")
+    planned = tmp_path / "cube.json"
+    made = subprocess.run(
+        [
+            *LASERFOLD,
+            "plan",
+            "open-cube",
+            "-o",
+            str(planned),
+            "--samples",
+            "4",
+            "--k",
+            "4",
+            "--grid",
+            "30",
+            "--machine",
+            str(profile),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert made.returncode == 0, made.stderr
+    plan = Plan.model_validate_json(planned.read_text())
     out, log = _run(
         tmp_path, "", "sim://?absorptivity_scale=2", "--machine", str(profile), plan=plan
     )
@@ -178,10 +202,10 @@ def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Pat
     result = json.loads(out.stdout)
     assert result["state"] == "interrupted"
     assert result["reason"].startswith("guard: measured sheet maximum"), result["reason"]
-    assert result["reason"].endswith("over the hard limit 120.0 °C")
-    assert result["measured_peak_c"] > 120.0 > result["predicted_peak_c"]
+    assert result["reason"].endswith("over the hard limit 110.0 °C")
+    assert result["measured_peak_c"] > 110.0 > result["predicted_peak_c"]
     assert laser_ends_off(log)
-    _journal_matches_the_log(tmp_path, log)
+    _journal_matches_the_log(tmp_path, log, plan)
 
 
 @pytest.mark.slow
@@ -242,6 +266,7 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path
         stdout=subprocess.PIPE,
         text=True,
     )
+    daemon: DaemonProcess | None = None
     try:
         assert device.stdout is not None
         port = json.loads(device.stdout.readline())["port"]
@@ -264,6 +289,8 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path
         }
         assert laser_ends_off(log)
     finally:
+        if daemon is not None and daemon.proc is not None and daemon.proc.poll() is None:
+            daemon.stop(signal.SIGKILL)
         device.send_signal(signal.SIGINT)
         try:
             device.wait(10)

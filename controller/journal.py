@@ -235,40 +235,37 @@ class Journal:
             )
 
     def assume_executed(self, job_id: int, indices: list[int]) -> None:
-        """After a crash: count uncertain commands as executed (so that none runs twice)."""
-        with self._tx() as db:
-            for index in indices:
-                db.execute(
-                    "UPDATE executed SET status = 'assumed' WHERE job_id = ? AND idx = ?"
-                    " AND status = 'sent'",
-                    (job_id, index),
-                )
-            if indices:
-                db.execute(
-                    "UPDATE jobs SET checkpoint = MAX(checkpoint, ?) WHERE id = ?",
-                    (max(indices), job_id),
-                )
+        """After a crash: uncertain commands that ran (or that cannot be told apart from ones
+        that did) count as executed, so that none runs twice; the checkpoint moves past them."""
+        self._settle(job_id, indices, "assumed", move_checkpoint=True)
 
     def mark_partial(self, job_id: int, indices: list[int]) -> None:
         """Commands a stop cut short: never sent again, but the checkpoint stays before them,
         since they did not complete."""
+        self._settle(job_id, indices, "partial", move_checkpoint=False)
+
+    def _settle(
+        self, job_id: int, indices: list[int], status: str, *, move_checkpoint: bool
+    ) -> None:
         with self._tx() as db:
-            for index in indices:
+            db.executemany(
+                "UPDATE executed SET status = ? WHERE job_id = ? AND idx = ? AND status = 'sent'",
+                [(status, job_id, index) for index in indices],
+            )
+            if indices and move_checkpoint:
                 db.execute(
-                    "UPDATE executed SET status = 'partial' WHERE job_id = ? AND idx = ?"
-                    " AND status = 'sent'",
-                    (job_id, index),
+                    "UPDATE jobs SET checkpoint = MAX(checkpoint, ?) WHERE id = ?",
+                    (max(indices), job_id),
                 )
 
     def unsend(self, job_id: int, indices: list[int]) -> None:
         """Forget ``sent`` records of commands known not to have run (the firmware was reset
         before they started), so that a resume sends them."""
         with self._tx() as db:
-            for index in indices:
-                db.execute(
-                    "DELETE FROM executed WHERE job_id = ? AND idx = ? AND status = 'sent'",
-                    (job_id, index),
-                )
+            db.executemany(
+                "DELETE FROM executed WHERE job_id = ? AND idx = ? AND status = 'sent'",
+                [(job_id, index) for index in indices],
+            )
 
     def executed(self, job_id: int) -> list[Executed]:
         with self._lock:

@@ -113,3 +113,19 @@ def test_commits_survive_kill_9_of_the_writer(tmp_path: Path) -> None:
     assert job.checkpoint == done[-1].index
     assert [e.index for e in done] == list(range(len(done)))
     assert len(j.uncertain(job.id)) <= 1
+
+
+def test_partial_and_unsent_commands(tmp_path: Path) -> None:
+    j = _journal(tmp_path)
+    job = j.create_job("cube", "{}", 5, dry_run=False, submitted_by=None)
+    for i in range(3):
+        j.mark_sent(job.id, i, run=0)
+    j.mark_done(job.id, 0, 0.0, 1.0)
+    j.mark_partial(job.id, [1])
+    j.unsend(job.id, [2])
+    assert [(e.index, e.status) for e in j.executed(job.id)] == [(0, "done"), (1, "partial")]
+    # a partial command is never sent again, and the checkpoint stays before it
+    assert j.job(job.id).checkpoint == 0
+    with pytest.raises(JournalError, match="already sent"):
+        j.mark_sent(job.id, 1, run=1)
+    j.mark_sent(job.id, 2, run=1)

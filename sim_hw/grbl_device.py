@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import select
 import threading
 import time
@@ -57,9 +58,8 @@ BANNER = "Grbl 1.1h ['$' for help]"
 PLANNER_BLOCKS = 15
 RX_BUFFER_BYTES = 128
 BITS_PER_BYTE = 10
-#: the emulated line may deliver a byte this much early (wall s), so that not every byte costs
-#: a sleep and a reschedule; the rate stays exact on average and arrival times stay exact
-EARLY_S = 0.001
+#: bytes that make the firmware act: line ends and the realtime commands
+_SPECIAL = re.compile(rb"[\n\r?!~\x18\x80-\xff]")
 
 
 @dataclass
@@ -155,9 +155,12 @@ class GrblDevice:
         self._position = (0.0, 0.0, 0.0)
         self._wait: _Wait | None = None
         self._idle_since = 0.0
+        self._done_until = 0.0  # the latest machine time the firmware has executed up to
         self._last_pop = 0.0  # machine time the last planner block completed
         self._parser_free_at = 0.0  # machine time the parser finished its last line
         self._rx_ends: deque[float] = deque()  # arrival time of each line end in the buffer
+        #: bytes on the emulated line: [arrival of the first (machine s), bytes, next index]
+        self._line_in: deque[list] = deque()
         self._reports = 0
         self._gcode_lines = 0
         # observations for tests and benchmarks
@@ -276,8 +279,8 @@ class GrblDevice:
                         chunk[i] = self._rng.randrange(256)
             free_at = max(free_at, time.monotonic()) + len(chunk) * self._byte_real_s
             delay = free_at - time.monotonic()
-            if delay > EARLY_S:
-                time.sleep(delay - EARLY_S)
+            if delay > 0:
+                time.sleep(delay)
             with self._fd_lock:
                 if self._master < 0 or self._dropped:
                     continue
@@ -288,7 +291,8 @@ class GrblDevice:
 
     # --- input ------------------------------------------------------------------------------
     def _wire_in(self) -> None:
-        """Deliver received bytes at the emulated baud rate, in order, in small batches."""
+        """Put received bytes on the emulated line: each arrives BITS_PER_BYTE / baud after the
+        one before it (in machine time), and the firmware takes it when it has arrived."""
         free_at = time.monotonic()  # when the emulated line finishes the bytes it carries
         while not self._closing:
             if self._dropped:
@@ -302,57 +306,69 @@ class GrblDevice:
                 data = os.read(self._master, 1024) if ready else b""
             except OSError:
                 return
+            if not data:
+                continue
             first = max(free_at, time.monotonic())
             free_at = first + len(data) * self._byte_real_s
-            done = 0
-            while done < len(data):
-                # bytes whose last bit has arrived (give or take EARLY_S); wait for at least one
-                due = int((time.monotonic() + EARLY_S - first) / self._byte_real_s)
-                if due <= done:
-                    ahead = (done + 1) * self._byte_real_s - (time.monotonic() - first)
-                    time.sleep(max(ahead - EARLY_S, 0.0))
-                    continue
-                due = min(due, len(data))
-                self._receive(data[done:due], first + done * self._byte_real_s)
-                done = due
+            with self._wake:
+                self._line_in.append([self.clock.at(first), data, 0])
+                self._wake.notify_all()
 
-    def _receive(self, data: bytes, first_arrival: float) -> None:
-        """Bytes off the wire: realtime ones act at once, the rest fill the receive buffer."""
-        with self._wake:
-            if self._stalled or self._dropped:
-                return
-            now = self.clock.now()
-            for i, byte in enumerate(data):
-                # a byte delivered early (EARLY_S) arrived when it is handled
-                arrival = min(self.clock.at(first_arrival + (i + 1) * self._byte_real_s), now)
-                if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
-                    self.wire.append((arrival, "realtime", chr(byte)))
-                    self._realtime(byte, self.clock.now())
-                    continue
-                if byte in (0x0A, 0x0D):
-                    self.wire.append((arrival, "line", self._wire_line.decode("ascii", "replace")))
-                    self._wire_line.clear()
-                else:
-                    self._wire_line.append(byte)
-                # GRBL's ring buffer keeps one slot free: 127 of the 128 bytes hold data
-                if len(self._rx) >= RX_BUFFER_BYTES - 1:
-                    message = f"receive buffer overflow: byte {byte:#04x} lost at t={arrival:.4f}"
-                    self.violations.append(message)
-                    self._event(arrival, "protocol_violation", message)
-                    continue
-                self._rx.append(byte)
-                if byte in (0x0A, 0x0D):
-                    self._rx_ends.append(arrival)
-                self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
-            if self._rx_ends:
-                # parse complete lines right here: a thread hop would only add latency
-                self._step(self.clock.now())
-            self._wake.notify_all()
+    def _deliver(self, now: float) -> None:
+        """Hand the firmware every byte that has arrived by ``now``, each at its arrival time."""
+        byte_s = BITS_PER_BYTE / self.options.baud
+        while self._line_in:
+            entry = self._line_in[0]
+            first, data, i = entry
+            while i < len(data):
+                arrival = first + (i + 1) * byte_s
+                if arrival > now:
+                    entry[2] = i
+                    return
+                # never before what the firmware has already done (the reader may lag a step)
+                self._receive(data[i], max(arrival, self._done_until))
+                i += 1
+            self._line_in.popleft()
+
+    def _next_arrival(self) -> float | None:
+        """When the next byte the firmware acts on (a line end, a realtime byte) arrives."""
+        byte_s = BITS_PER_BYTE / self.options.baud
+        for first, data, i in self._line_in:
+            m = _SPECIAL.search(data, i)
+            if m:
+                return first + (m.start() + 1) * byte_s
+        return None
+
+    def _receive(self, byte: int, arrival: float) -> None:
+        """One byte off the wire at ``arrival``: realtime ones act at once, the rest fill the
+        receive buffer, and a line end gets parsed (the parser may have been waiting for it)."""
+        if self._stalled or self._dropped:
+            return
+        if byte in (0x18, 0x3F, 0x21, 0x7E) or byte >= 0x80:
+            self.wire.append((arrival, "realtime", chr(byte)))
+            # whatever arrived before this byte is dealt with first, as the real parser would
+            self._parse(arrival)
+            self._realtime(byte, arrival)
+            return
+        if byte in (0x0A, 0x0D):
+            self.wire.append((arrival, "line", self._wire_line.decode("ascii", "replace")))
+            self._wire_line.clear()
+        else:
+            self._wire_line.append(byte)
+        # GRBL's ring buffer keeps one slot free: 127 of the 128 bytes hold data
+        if len(self._rx) >= RX_BUFFER_BYTES - 1:
+            message = f"receive buffer overflow: byte {byte:#04x} lost at t={arrival:.4f}"
+            self.violations.append(message)
+            self._event(arrival, "protocol_violation", message)
+            return
+        self._rx.append(byte)
+        self.max_rx_fill = max(self.max_rx_fill, len(self._rx))
+        if byte in (0x0A, 0x0D):
+            self._rx_ends.append(arrival)
+            self._parse(arrival)
 
     # --- realtime commands ------------------------------------------------------------------
     def _realtime(self, byte: int, now: float) -> None:
-        # whatever arrived before this byte is dealt with first, as the real parser would have
-        self._step(now)
         if byte == 0x18:
             self._soft_reset(now)
         elif byte == 0x3F:
@@ -480,6 +496,7 @@ class GrblDevice:
 
     def _advance(self, now: float) -> None:
         """Execute planner blocks up to machine time ``now``, exactly in machine time."""
+        self._done_until = max(self._done_until, now)
         while self._running and self._planner:
             head = self._planner[0]
             end = self._head_t0 + head.duration_s - self._head_done
@@ -541,12 +558,17 @@ class GrblDevice:
     def _step(self, now: float) -> None:
         """Run the firmware up to machine time ``now``, in machine time.
 
-        Each line is parsed at the time it arrived or the parser became free, whichever is
-        later, however late this thread gets to it; so the execution (and every status report,
-        which steps first) is what real firmware would have done, independent of how busy the
-        host running the simulation is. A dead or hung link does not stop this: what the
-        firmware has received still runs.
+        Every byte is taken at the time it arrived and each line parsed when it arrived or when
+        the parser became free, however late this thread gets to it; so the execution, the
+        answers and every status report are what real firmware would have done, independent of
+        how busy the host running the simulation is. A dead or hung link does not stop this:
+        what the firmware has received still runs.
         """
+        self._deliver(now)
+        self._parse(now)
+
+    def _parse(self, now: float) -> None:
+        """Execute up to ``now`` and parse every complete line the parser can take by then."""
         self._advance(now)
         while not self._critical:
             if self._wait is not None:
@@ -560,6 +582,9 @@ class GrblDevice:
 
     def _idle_timeout(self, now: float) -> float:
         ends = []
+        arrival = self._next_arrival()
+        if arrival is not None:
+            ends.append(arrival)
         if self._running and self._planner:
             ends.append(self._head_t0 + self._planner[0].duration_s - self._head_done)
         if self._wait is not None and self._wait.dwell_end is not None:

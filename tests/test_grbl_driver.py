@@ -37,9 +37,9 @@ def sim(tmp_path):
     """``sim(query) -> (marker, device, log_path)``: a connected driver on a fresh device."""
     opened = []
 
-    def make(query: str = "", *, connect: bool = True, **driver):
+    def make(query: str = "", *, connect: bool = True, scale: float = SCALE, **driver):
         log = tmp_path / f"exec{len(opened)}.jsonl"
-        url = f"sim://?time_scale={SCALE}&log={log}" + (f"&{query}" if query else "")
+        url = f"sim://?time_scale={scale}&log={log}" + (f"&{query}" if query else "")
         marker, clock = open_marker(url, Machine())
         marker._stall_timeout_s = driver.get("stall_timeout_s", 1.0)
         opened.append(marker)
@@ -425,9 +425,9 @@ def test_pyserial_urls_reach_the_marker_spy_and_socket(tmp_path):
 
 def test_a_whole_plan_submitted_at_once_is_dated_closely(sim):
     """The controller may hand over every block at once: the driver paces them and dates each
-    block within a few milliseconds of what the device's own log says (machine time, 20x)."""
+    block within a few milliseconds of what the device's own log says (machine time, 10x)."""
     plan = two_face_plan(fold_passes=6, delay_s=0.3)
-    marker, device, log = sim()
+    marker, device, log = sim(scale=10)  # the host has 10 ms (wall) to refill a 0.1 s cut
     for block in blocks_for_plan(plan):
         marker.submit(block)
     events = collect(marker, finished(len(plan.commands)), timeout=30)

@@ -23,9 +23,13 @@ What it reproduces, per gnea/grbl ``doc/markdown``:
 What it executes is written to the execution log (:mod:`laserfold.sim_hw.execution_log`) and
 handed to listeners, which is how the simulated camera's world gets its heat.
 
-Three threads: the wire in (baud pacing, realtime bytes, receive buffer), the wire out (baud
-pacing, garbage), and the firmware (parser, planner, motion). Motion time is exact: each block
-starts when the previous one ends in machine time, however late the thread notices.
+Three threads: the wire in (reads the pty and stamps each byte with its arrival on the emulated
+line), the wire out (baud pacing, garbage), and the firmware (realtime bytes, receive buffer,
+parser, planner, motion). The firmware works in machine time: every byte is taken at its
+arrival, every line parsed when it arrived or the parser became free, every block started when
+the previous one ended, however late the thread gets there; so what it executes, answers and
+reports does not depend on how busy the machine running the simulation is. Only when answers
+reach the host does.
 """
 
 from __future__ import annotations

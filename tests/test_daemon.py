@@ -198,8 +198,12 @@ def test_malformed_requests_bad_plans_and_several_clients(
             c.call("abort", job=42)
     bad = daemon.cli("submit", str(plan_file.with_name("missing.json")))
     assert bad.returncode == 2 and "cannot read plan file" in bad.stderr
-    # many clients at once, while a job is queued and aborted
+    # a queued job is aborted before it runs; many clients at once while the first one runs
+    first = daemon.call("submit", plan=plan_file.read_text(), name="first.json")
     job = daemon.call("submit", plan=plan_file.read_text(), name="plan.json")
+    aborted = daemon.cli("abort", str(job["id"]), "--json")
+    assert aborted.returncode == 0, aborted.stderr
+    assert json.loads(aborted.stdout)["state"] == "aborted"
     clients = [
         subprocess.Popen(
             [*LASERFOLD, "jobs", "--json", "--socket", str(daemon.socket)],
@@ -210,14 +214,14 @@ def test_malformed_requests_bad_plans_and_several_clients(
     ]
     for p in clients:
         out, _ = p.communicate(timeout=60)
-        assert p.returncode == 0 and json.loads(out)["jobs"][0]["id"] == job["id"]
-    aborted = daemon.cli("abort", str(job["id"]), "--json")
-    assert aborted.returncode == 0, aborted.stderr
-    daemon.wait_state(job["id"], {"aborted"})
+        assert p.returncode == 0
+        assert [j["id"] for j in json.loads(out)["jobs"]] == [first["id"], job["id"]]
     again = daemon.cli("abort", str(job["id"]))
     assert again.returncode == 2 and "already aborted" in again.stderr
-    assert (
-        laser_ends_off(daemon.tmp / "exec.jsonl") if (daemon.tmp / "exec.jsonl").exists() else True
+    daemon.wait_state(first["id"], {"completed"})
+    # the aborted job never reached the marker: one job's worth of passes in the log
+    assert all(
+        c == pytest.approx(1.0, abs=1e-3) for c in executions(daemon.tmp / "exec.jsonl").values()
     )
     assert daemon.call("status")["machine"]
 

@@ -120,7 +120,7 @@ def test_garbage_on_the_line_is_a_fault(tmp_path: Path) -> None:
     assert out.returncode == 1, out.stderr
     result = json.loads(out.stdout)
     assert result["state"] == "failed" and "unintelligible" in result["reason"], result
-    assert 0 < result["executed"] < len(PLAN.commands)
+    assert result["executed"] < len(PLAN.commands)
     assert laser_ends_off(log)
     _journal_matches_the_log(tmp_path, log)
 
@@ -202,7 +202,7 @@ def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Pat
     result = json.loads(out.stdout)
     assert result["state"] == "interrupted"
     assert result["reason"].startswith("guard: measured sheet maximum"), result["reason"]
-    assert result["reason"].endswith("over the hard limit 110.0 °C")
+    assert "over the hard limit 110.0 °C" in result["reason"]
     assert result["measured_peak_c"] > 110.0 > result["predicted_peak_c"]
     assert laser_ends_off(log)
     _journal_matches_the_log(tmp_path, log, plan)

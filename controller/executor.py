@@ -474,6 +474,12 @@ class _Run:
         wait = self.twin.wait_before(nxt, self.fab_now())
         if wait <= 0:
             return
+        if not math.isfinite(wait):
+            raise _Stopped(
+                JobState.FAILED,
+                f"command {nxt.index} would take the sheet over T_u = "
+                f"{self.plan.machine.t_upper_c:g} °C even from a cold sheet",
+            )
         self._log_event(
             f"cool-down {wait:.1f} s {why} (twin: {self.twin.max_c_at(self.fab_now()):.1f} °C)"
         )

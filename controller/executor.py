@@ -219,7 +219,6 @@ class _Run:
         except _Stopped as stop:
             self._end(stop.state, stop.reason)
         except (MarkerError, CameraError) as e:
-            self._laser_off()
             self._fail_uncertain()
             self._end(JobState.FAILED, str(e))
         except BaseException as e:
@@ -556,9 +555,10 @@ class _Run:
             self._hold_settled()
             self._laser_off()
             reason += self._settle_stopped()
-        elif state is JobState.COMPLETED:
-            if self.marker is not None:
-                self.marker.shutdown()
+        elif state is JobState.FAILED:
+            self._laser_off()
+        elif self.marker is not None:
+            self.marker.shutdown()
         if self.camera is not None:
             self.camera.close()
         job = self.journal.job(self.job.id)

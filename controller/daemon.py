@@ -127,7 +127,7 @@ class Daemon:
         job = self.journal.create_job(
             name, plan_text, len(plan.commands), dry_run=dry_run, submitted_by=peer.uid
         )
-        log.info("job %d submitted by uid %d: %s", job.id, peer.uid, name)
+        log.info("job %d submitted by uid %d (pid %d): %s", job.id, peer.uid, peer.pid, name)
         self._kick()
         return job.to_json()
 
@@ -155,11 +155,13 @@ class Daemon:
         if control is None or job.state is not JobState.RUNNING:
             raise RpcFault(CONFLICT, f"job {job.id} is {job.state.value}, not running")
         control.request("pause", f"paused by uid {peer.uid}")
+        log.info("job %d: pause requested by uid %d (pid %d)", job.id, peer.uid, peer.pid)
         return self.journal.job(job.id).to_json()
 
     def rpc_resume(self, params: dict[str, Any], peer: Peer) -> dict[str, Any]:
         job = self._job(params)
         reason = f"resumed by uid {peer.uid}"
+        log.info("job %d: resume requested by uid %d (pid %d)", job.id, peer.uid, peer.pid)
         control = self._control_of(job.id)
         if job.state is JobState.PAUSED and control is not None:
             control.request("resume", reason)
@@ -173,6 +175,7 @@ class Daemon:
     def rpc_abort(self, params: dict[str, Any], peer: Peer) -> dict[str, Any]:
         job = self._job(params)
         reason = f"aborted by uid {peer.uid}"
+        log.info("job %d: abort requested by uid %d (pid %d)", job.id, peer.uid, peer.pid)
         control = self._control_of(job.id)
         if control is not None:
             control.request("abort", reason)

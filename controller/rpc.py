@@ -4,7 +4,8 @@ Framing: one JSON text per line (``\\n``-terminated) each way; JSON itself never
 newline, so a line is a message. Batches and notifications follow the specification. The
 socket file is created with mode 0660 (and optionally handed to a group), so access is decided
 by the file system; each connection's peer uid comes from ``SO_PEERCRED`` and is passed to the
-method and written to the log, so the journal can say who paused or aborted a job.
+method (the daemon logs it with every state change and the journal records it in the reason),
+so the record says who paused or aborted a job.
 
 Methods are plain callables ``f(params: dict, peer: Peer) -> JSON value`` registered once; an
 :class:`RpcFault` they raise becomes a JSON-RPC error object, anything else an internal error
@@ -112,7 +113,7 @@ def _call(methods: dict[str, Method], req: Any, peer: Peer) -> dict | None:
     method = methods.get(req["method"])
     if method is None:
         return None if notification else _error(rid, METHOD_NOT_FOUND, "method not found")
-    log.info("rpc %s from uid %d (pid %d)", req["method"], peer.uid, peer.pid)
+    log.debug("rpc %s from uid %d (pid %d)", req["method"], peer.uid, peer.pid)
     try:
         result = method(params, peer)
     except RpcFault as e:

@@ -176,7 +176,7 @@ def test_submit_run_to_completion_from_the_cli(daemon: DaemonProcess, plan_file:
     assert laser_ends_off(daemon.tmp / "exec.jsonl")
     status = json.loads(daemon.cli("status", "--json").stdout)
     assert status["running"] is None and status["queued"] == []
-    assert "rpc submit from uid" in daemon.log() and "<6>" in daemon.log()
+    assert f"<6>laserfold.daemon: job {job['id']} submitted by uid {os.getuid()}" in daemon.log()
 
 
 @pytest.mark.slow

@@ -106,11 +106,16 @@ def run_cmd(
     resume: int = typer.Option(
         None, "--resume", help="Continue this interrupted job of the journal instead."
     ),
+    lookahead: int = typer.Option(
+        0, "--lookahead", help="Blocks queued beyond the one running (0 or 1, see docs)."
+    ),
     as_json: bool = JsonOption,
 ) -> None:
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
     if (plan is None) == (resume is None):
         raise InputError("give either a plan file or --resume JOB")
+    if lookahead not in (0, 1):
+        raise InputError(f"--lookahead must be 0 or 1, not {lookahead}")
     machine = load_machine(machine_file)
     updates: dict[str, Any] = {}
     if marker is not None:
@@ -129,7 +134,11 @@ def run_cmd(
             plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
         )
     final, snap = run_foreground(
-        journal, job.id, machine, RunOptions(rrd=rrd, pause_ends_run=True), as_json
+        journal,
+        job.id,
+        machine,
+        RunOptions(rrd=rrd, pause_ends_run=True, lookahead=lookahead),
+        as_json,
     )
     result = job_summary(final, journal, snap)
     emit(result, as_json, f"job {final.id} {final.state.value}: {final.reason}")

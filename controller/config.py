@@ -43,6 +43,10 @@ class DaemonConfig(StrictModel):
     twin_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
     #: write a recording (.rrd) of every job into ``<state_dir>/runs``
     record: bool = True
+    #: blocks handed to the marker beyond the one executing: 0 keeps a crash's uncertainty to
+    #: one block, which the firmware's position settles exactly; 1 removes the idle gap between
+    #: blocks at the price of two uncertain blocks after a crash
+    lookahead: Annotated[int, Field(ge=0, le=1)] = 0
 
     @property
     def journal_path(self) -> Path:

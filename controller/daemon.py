@@ -228,6 +228,7 @@ class Daemon:
                 options = RunOptions(
                     rrd=self.config.runs_dir / f"job-{job_id}.rrd" if self.config.record else None,
                     twin_hz=self.config.twin_hz,
+                    lookahead=self.config.lookahead,
                 )
                 final = execute_job(self.journal, job_id, self.machine, control, options)
                 log.info("job %d ended %s: %s", job_id, final.state.value, final.reason)

@@ -343,15 +343,19 @@ class _Run:
             "all commands executed" + (" (dry run)" if self.job.dry_run else ""),
         )
 
-    def _top_up(self) -> None:
+    def _top_up(self, done: tuple[int, float, float] | None = None) -> None:
+        """Hand the marker the next block(s), journalled as sent first, in the same commit as
+        the block that just finished (``done``) when there is one."""
         assert self.marker is not None
-        if self.paused:
+        room = 0 if self.paused else self.options.lookahead + 1 - len(self.in_flight)
+        indices = list(
+            range(self.next_index, min(self.next_index + max(room, 0), len(self.blocks)))
+        )
+        if done is None and not indices:
             return
-        blocks = self.blocks
-        while self.next_index < len(blocks) and len(self.in_flight) <= self.options.lookahead:
-            index = self.next_index
-            self.journal.mark_sent(self.job.id, index, self.run_number)
-            self.marker.submit(blocks[index])
+        self.journal.record(self.job.id, done=done, sent=indices, run=self.run_number)
+        for index in indices:
+            self.marker.submit(self.blocks[index])
             self.in_flight.append(index)
             self.next_index += 1
 
@@ -373,10 +377,9 @@ class _Run:
             elif ev.kind is MarkerEventKind.FINISHED:
                 start = self.started.pop(ev.tag, t)
                 self.twin.execute(cmd, start, t)
-                self.journal.mark_done(self.job.id, ev.tag, start, t)
                 self.in_flight.remove(ev.tag)
                 self.done += 1
-                self._top_up()
+                self._top_up(done=(ev.tag, start, t))
                 self._set_time(t, ev.tag)
                 if not isinstance(cmd, DelayCommand) and self.runlog is not None:
                     self.runlog.laser_path(np.asarray(cmd.segment), cmd.power_w)

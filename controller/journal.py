@@ -18,7 +18,7 @@ from __future__ import annotations
 import sqlite3
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -208,31 +208,52 @@ class Journal:
     # --- execution -----------------------------------------------------------------------
     def mark_sent(self, job_id: int, index: int, run: int) -> None:
         """Record that command ``index`` is about to be sent; refuses a command sent before."""
-        try:
-            with self._tx() as db:
-                db.execute(
-                    "INSERT INTO executed (job_id, idx, status, run, sent_s) VALUES (?, ?, ?, ?, ?)",
-                    (job_id, index, "sent", run, time.time()),
-                )
-        except sqlite3.IntegrityError as e:
-            raise JournalError(f"job {job_id}: command {index} was already sent") from e
+        self.record(job_id, sent=[index], run=run)
 
     def mark_done(
         self, job_id: int, index: int, started_fab_s: float, finished_fab_s: float
     ) -> None:
         """Record command ``index`` executed and move the checkpoint to it."""
-        with self._tx() as db:
-            cur = db.execute(
-                "UPDATE executed SET status = 'done', started_fab_s = ?, finished_fab_s = ?"
-                " WHERE job_id = ? AND idx = ? AND status = 'sent'",
-                (started_fab_s, finished_fab_s, job_id, index),
-            )
-            if cur.rowcount != 1:
-                raise JournalError(f"job {job_id}: command {index} finished but was not sent")
-            db.execute(
-                "UPDATE jobs SET checkpoint = MAX(checkpoint, ?), updated_s = ? WHERE id = ?",
-                (index, time.time(), job_id),
-            )
+        self.record(job_id, done=(index, started_fab_s, finished_fab_s))
+
+    def record(
+        self,
+        job_id: int,
+        *,
+        done: tuple[int, float, float] | None = None,
+        sent: Sequence[int] = (),
+        run: int = 0,
+    ) -> None:
+        """In one commit: command ``done[0]`` executed (from ``done[1]`` to ``done[2]``, job
+        time), then ``sent`` about to be sent. One commit per block boundary instead of two
+        keeps the durable write off the firmware's idle time."""
+        now = time.time()
+        try:
+            with self._tx() as db:
+                if done is not None:
+                    index, started, finished = done
+                    cur = db.execute(
+                        "UPDATE executed SET status = 'done', started_fab_s = ?, finished_fab_s = ?"
+                        " WHERE job_id = ? AND idx = ? AND status = 'sent'",
+                        (started, finished, job_id, index),
+                    )
+                    if cur.rowcount != 1:
+                        raise JournalError(
+                            f"job {job_id}: command {index} finished but was not sent"
+                        )
+                    db.execute(
+                        "UPDATE jobs SET checkpoint = MAX(checkpoint, ?), updated_s = ?"
+                        " WHERE id = ?",
+                        (index, now, job_id),
+                    )
+                db.executemany(
+                    "INSERT INTO executed (job_id, idx, status, run, sent_s) VALUES (?, ?, ?, ?, ?)",
+                    [(job_id, index, "sent", run, now) for index in sent],
+                )
+        except sqlite3.IntegrityError as e:
+            raise JournalError(
+                f"job {job_id}: command {', '.join(map(str, sent))} was already sent"
+            ) from e
 
     def assume_executed(self, job_id: int, indices: list[int]) -> None:
         """After a crash: uncertain commands that ran (or that cannot be told apart from ones

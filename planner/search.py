@@ -107,10 +107,12 @@ class _Expander(Generic[S]):
     def __init__(self, graph: Mapping[int, Sequence[int]], evaluate: Evaluate[S]) -> None:
         self.graph, self.evaluate, self.evaluated = graph, evaluate, 0
 
-    def __call__(self, label: Label[S], skip: set[int] | None = None) -> Iterator[Label[S]]:
-        """The labels of the feasible successors of ``label`` (not those in ``skip``)."""
+    def __call__(
+        self, label: Label[S], worth: Callable[[Label[S], int], bool] | None = None
+    ) -> Iterator[Label[S]]:
+        """The labels of the feasible successors of ``label`` (those ``worth`` evaluating)."""
         for succ in self.graph.get(label.node, ()):
-            if skip is not None and succ in skip:
+            if worth is not None and not worth(label, succ):
                 continue
             self.evaluated += 1
             result = self.evaluate(label.node, succ, label.state)
@@ -126,14 +128,28 @@ def astar(
     start_state: S,
     heuristic: Callable[[int], float],
     evaluate: Evaluate[S],
+    lower_bound: Callable[[int, int], float] | None = None,
 ) -> SearchResult[S]:
-    """Algorithm 1: A* keeping one (cost, state) per node, edges evaluated on expansion."""
+    """Algorithm 1: A* keeping one (cost, state) per node, edges evaluated on expansion.
+
+    With ``lower_bound(u, v)`` (a lower bound of the edge's cost, such as the thermal planner's
+    ``d``), an edge is not evaluated when even its lower bound cannot beat the label its end
+    already has: Algorithm 1 would discard the result anyway, so the path found is the same.
+    """
     best: dict[int, Label[S]] = {start: Label(start, 0.0, start_state)}
     closed: set[int] = set()
     queue: _Open[S] = _Open()
     queue.push(best[start], heuristic(start))
     expand = _Expander(graph, evaluate)
     expansions = 0
+
+    def worth(label: Label[S], succ: int) -> bool:
+        if succ in closed:
+            return False
+        known = best.get(succ)
+        bound = 0.0 if lower_bound is None else lower_bound(label.node, succ)
+        return known is None or known.cost > label.cost + bound
+
     for label in queue.pop():
         if not label.alive or label.node in closed:
             continue
@@ -141,7 +157,7 @@ def astar(
             return SearchResult(label.cost, label.chain(), expand.evaluated, expansions, len(best))
         closed.add(label.node)
         expansions += 1
-        for new in expand(label, skip=closed):
+        for new in expand(label, worth):
             known = best.get(new.node)
             if known is not None and known.cost <= new.cost:
                 continue

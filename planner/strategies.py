@@ -147,7 +147,9 @@ class Planner:
         simulate = strategy == "adaptive"
         evaluate = self.evaluator(local, simulate, on_edge)
         start = Arrival(self.thermal.initial_state() if simulate else None, None)
-        result = astar(roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate)
+        result = astar(
+            roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+        )
         if strategy == "adaptive" and search == "exact":
             first = result
             result = exact_search(

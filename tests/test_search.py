@@ -295,3 +295,21 @@ def test_roadmap_drops_edges_whose_motion_collides_and_keeps_the_goal_reachable(
             for v in range(len(nodes))
         )
         assert bool(succs) == (u != GOAL and can_move)
+
+
+def test_astar_lower_bound_skips_only_edges_whose_result_would_be_discarded():
+    rng = random.Random(7)
+    saved = 0
+    for _ in range(40):
+        n, cells = rng.randint(5, 10), rng.randint(1, 3)
+        graph, edges, base = random_dag(rng, n, cells)
+        h = heuristic_for(graph, base, n - 1)
+        if math.isinf(h[0]):
+            continue
+        ev, start = evaluator(edges), np.zeros(cells)
+        plain = astar(graph, 0, n - 1, start, h.__getitem__, ev)
+        bounded = astar(graph, 0, n - 1, start, h.__getitem__, ev, lambda u, v: base[u, v])
+        assert bounded.path == plain.path and bounded.cost == plain.cost
+        assert bounded.edges_evaluated <= plain.edges_evaluated
+        saved += plain.edges_evaluated - bounded.edges_evaluated
+    assert saved > 0

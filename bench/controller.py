@@ -112,8 +112,8 @@ def main() -> None:
     args = parser.parse_args()
     machine = Machine()
     net = net_for("open-cube", machine)
-    planner = Planner(net, Material(), machine, 8, 6, 50, 0)
-    plan_text = planner.plan("uniform", "astar", 2.0, lambda *a, **k: None).plan.model_dump_json()
+    planner = Planner(net, Material(), machine, samples=8, k=6)
+    plan_text = planner.plan("uniform", "astar").plan.model_dump_json()
     laserfold = str(Path(sys.executable).with_name("laserfold"))
     results = {}
     with tempfile.TemporaryDirectory() as tmpdir:

@@ -272,6 +272,7 @@ def demo_cmd(
     """Plan a built-in model (adaptive), run it on the simulated marker and camera, review it."""
     from laserfold.planner.planfile import save_plan
     from laserfold.planner.profiles import load_material
+    from laserfold.planner.search import NoPath
     from laserfold.planner.strategies import Planner
     from laserfold.planner.unfold import net_for
 
@@ -279,8 +280,10 @@ def demo_cmd(
     from .review import review
     from .rrd_read import read_recording
 
-    if not (1.0 <= time_scale <= 200.0):
-        raise InputError(f"--time-scale must be between 1 and 200, not {time_scale:g}")
+    # the simulated camera renders at most 30 frames per wall second: beyond 50x its frames
+    # would come further apart in machine time than the guard's camera timeout allows
+    if not (1.0 <= time_scale <= 50.0):
+        raise InputError(f"--time-scale must be between 1 and 50, not {time_scale:g}")
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "execution.jsonl"
     base = load_machine(None)
@@ -293,9 +296,12 @@ def demo_cmd(
         }
     )
     net = net_for(model, machine)
-    planner = Planner(net, load_material(None), machine, samples, 10, 50, 0)
+    planner = Planner(net, load_material(None), machine, samples=samples)
     with progress_bar(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
-        plan = planner.plan("adaptive", "astar", 2.0, advance).plan
+        try:
+            plan = planner.plan("adaptive", "astar", on_edge=advance).plan
+        except NoPath as e:
+            raise fail(f"{net.name}: {e} (try more --samples)", 1) from None
     plan_path = out / "plan.json"
     save_plan(plan, plan_path)
     parsed, text = validate_plan_file(plan_path, machine)

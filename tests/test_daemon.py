@@ -298,3 +298,49 @@ def test_systemd_notify_ready_watchdog_and_stopping(tmp_path: Path) -> None:
         notify.close()
         if d.proc is not None and d.proc.poll() is None:
             d.stop(signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
+    """``laserfold demo`` end to end, on a small model so the suite stays fast."""
+    out = subprocess.run(
+        [
+            *LASERFOLD,
+            "demo",
+            "--out",
+            str(tmp_path / "demo"),
+            "--model",
+            "open-cube",
+            "--samples",
+            "4",
+            "--time-scale",
+            "50",
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    for key in (
+        "rrd",
+        "plan",
+        "state",
+        "fabrication_time_s",
+        "predicted_peak_c",
+        "measured_peak_c",
+    ):
+        assert key in result
+    assert result["state"] == "completed"
+    assert result["fabrication_time_s"] >= result["planned_time_s"] > 0
+    assert result["measured_peak_c"] > 25.0 and result["predicted_peak_c"] > 25.0
+    for key in ("rrd", "plan", "plot", "execution_log"):
+        assert Path(result[key]).is_file(), key
+    from laserfold.controller.rrd_read import read_recording
+
+    assert read_recording(result["rrd"]) is not None
+    assert all(
+        c == pytest.approx(1.0, abs=1e-3)
+        for c in executions(Path(result["execution_log"]), _plan(Path(result["plan"]))).values()
+    )

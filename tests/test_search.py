@@ -308,7 +308,9 @@ def test_astar_lower_bound_skips_only_edges_whose_result_would_be_discarded():
             continue
         ev, start = evaluator(edges), np.zeros(cells)
         plain = astar(graph, 0, n - 1, start, h.__getitem__, ev)
-        bounded = astar(graph, 0, n - 1, start, h.__getitem__, ev, lambda u, v: base[u, v])
+        bounded = astar(
+            graph, 0, n - 1, start, h.__getitem__, ev, lambda u, v, base=base: base[u, v]
+        )
         assert bounded.path == plain.path and bounded.cost == plain.cost
         assert bounded.edges_evaluated <= plain.edges_evaluated
         saved += plain.edges_evaluated - bounded.edges_evaluated

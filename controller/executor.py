@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from laserfold.hw.frame_checks import FrameMonitor
 from laserfold.hw.interfaces import (
     CameraError,
     Frame,
@@ -168,6 +169,7 @@ class _Run:
         self.twin = Twin(plan, dry_run=job.dry_run)
         self.guard = Guard(machine.t_limit_c, machine.guard)
         self.registration = Registration(machine.camera.reference_mm, machine.camera.reference_px)
+        self.frame_monitor = FrameMonitor()
         self.marker: Marker | None = None
         self.camera: ThermalCamera | None = None
         #: the machine clock (machine seconds); a SimClock runs time_scale times faster than real
@@ -397,6 +399,14 @@ class _Run:
             self.guard.camera_alive(self.fab_now())
 
     def _frame(self, frame: Frame) -> None:
+        check = self.frame_monitor.check(frame)
+        if check.frozen or check.out_of_order:
+            # a stale image says nothing about the sheet now: it does not keep the guard's
+            # camera timeout from running out
+            if check.repeats == self.frame_monitor.frozen_after or check.out_of_order:
+                why = "frozen" if check.frozen else "out of order"
+                self._log_event(f"camera frame {frame.index} {why}: ignored", "WARN")
+            return
         spec = self.plan.thermal
         grid, mask = self.registration.sample_to_grid(
             frame, spec.origin_mm, spec.cell_mm, spec.shape
@@ -599,6 +609,7 @@ class _Run:
             "measured_max_c": self.measured_max,
             "predicted_peak_c": self.predicted_peak if math.isfinite(self.predicted_peak) else None,
             "measured_peak_c": self.measured_peak if math.isfinite(self.measured_peak) else None,
+            "camera": self.frame_monitor.summary(),
         }
         self.control.beat(snap)
         if self.options.on_tick is not None:

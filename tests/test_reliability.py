@@ -166,6 +166,18 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_camera_that_freezes_trips_the_guard(tmp_path: Path) -> None:
+    """Repeating its last image is a camera that stopped: its frames keep nothing alive."""
+    out, log = _run(tmp_path, "", "sim://?freeze_at=3&freeze_frames=100000")
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "interrupted"
+    assert result["reason"].startswith("guard: camera stopped: no frame for"), result["reason"]
+    assert laser_ends_off(log)
+    _journal_matches_the_log(tmp_path, log)
+
+
+@pytest.mark.slow
 def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Path) -> None:
     """A real plan keeps the twin at or below T_u = 100 °C, but the simulated sheet absorbs
     twice what the model assumes: the camera sees it over a 110 °C hard limit."""

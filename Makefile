@@ -23,4 +23,4 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 bench: $(STAMP)
-	for b in bench/*.py; do $(VENV)/bin/python $$b --json || exit 1; done
+	for b in bench/[!_]*.py; do $(VENV)/bin/python $$b --json || exit 1; done

@@ -21,13 +21,12 @@ registration together ≤ 5 % of a core at 8.7 Hz.
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import time
 from collections.abc import Callable, Iterator
 
 import numpy as np
+from _common import bench_parser, report
 
 from laserfold.hw.interfaces import Frame
 from laserfold.hw.registration import Registration
@@ -70,8 +69,7 @@ def heated_world() -> SimWorld:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     result: dict[str, float] = {}
@@ -119,11 +117,7 @@ def main() -> None:
         30 * (result["register_ms_640"] + result["render_ms_640"]) / 1e3, 4
     )
 
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key:>20}: {value}")
+    report(result, args.json, "{:>20}: {}")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,6 @@ CPU seconds of this process per wall second (1.0 = one core busy). Target: ≤ 0
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -25,6 +24,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import bench_parser, report
 
 from laserfold.controller.executor import Control, RunOptions, execute_job
 from laserfold.controller.journal import Journal
@@ -106,8 +106,7 @@ def _run(
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     parser.add_argument("--seconds", type=float, default=20.0, help="job seconds per run")
     args = parser.parse_args()
     machine = Machine()
@@ -139,11 +138,7 @@ def main() -> None:
         "seconds_per_run": args.seconds,
         "target_cpu_fraction_8_7hz": 0.10,
     }
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for key, value in out.items():
-            print(f"{key}: {value:.4g}")
+    report(out, args.json, "{}: {:.4g}")
 
 
 if __name__ == "__main__":

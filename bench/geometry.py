@@ -17,13 +17,12 @@ Measures, on the same machine in the same run:
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from _common import bench_parser, report
 
 from laserfold.planner.constraints import GeometryChecker
 from laserfold.planner.kinematics import target_angles
@@ -86,17 +85,12 @@ def measure(model: str, repeat: int) -> dict[str, Any]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     parser.add_argument("--model", default="antenna")
     parser.add_argument("--repeat", type=int, default=5)
     args = parser.parse_args()
     result = measure(args.model, max(1, args.repeat))
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+    report(result, args.json)
 
 
 if __name__ == "__main__":

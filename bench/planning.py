@@ -14,11 +14,11 @@ targets here are <= 1 s at 50 x 50 and <= 10 s at 200 x 200 on one core.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 import time
 from typing import Any
+
+from _common import bench_parser, report
 
 from laserfold.planner.local_planner import Arrival
 from laserfold.planner.plan_check import check_plan
@@ -98,8 +98,7 @@ def optimality(material: Material) -> dict[str, Any]:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap = bench_parser(__doc__)
     ap.add_argument("--model", default="antenna")
     ap.add_argument("--skip-optimality", action="store_true")
     args = ap.parse_args()
@@ -120,11 +119,7 @@ def main() -> int:
     out["t_upper_c"] = machine.t_upper_c
     if not args.skip_optimality:
         out["optimality"] = optimality(material)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for key, value in out.items():
-            print(f"{key}: {value}")
+    report(out, args.json)
     return 0
 
 

@@ -12,8 +12,6 @@ Usage: ``python bench/review.py [--json] [--minutes M]``.
 
 from __future__ import annotations
 
-import argparse
-import json
 import subprocess
 import sys
 import tempfile
@@ -21,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import bench_parser, report
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
@@ -85,8 +84,7 @@ def write_job(path: Path, minutes: float) -> dict[str, float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     parser.add_argument("--minutes", type=float, default=16.0)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -131,11 +129,7 @@ def main() -> None:
             "events": len(rec.events),
         },
     }
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+    report(result, args.json)
 
 
 if __name__ == "__main__":

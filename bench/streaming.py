@@ -33,6 +33,8 @@ import subprocess
 import sys
 import time
 
+from _common import bench_parser, report
+
 BAUD = 115200
 
 
@@ -100,8 +102,7 @@ def estop_calls(port: str, repeats: int) -> tuple[list[float], list[float]]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     parser.add_argument("--lines", type=int, default=2000, help="G1 lines per streaming run")
     parser.add_argument("--estops", type=int, default=200, help="e-stop repetitions")
     parser.add_argument(
@@ -129,11 +130,11 @@ def main() -> None:
     calls, written = estop_calls(port, args.estops)
     time.sleep(0.2)  # let the last bytes cross the emulated line before the device reports
     child.stdin.close()
-    report = json.loads(child.stdout.readline())
+    device_report = json.loads(child.stdout.readline())
     child.wait(timeout=10)
-    wire = report["wire"]
+    wire = device_report["wire"]
 
-    result: dict[str, object] = {"baud": BAUD, "protocol_violations": report["violations"]}
+    result: dict[str, object] = {"baud": BAUD, "protocol_violations": device_report["violations"]}
     for name, repeats in runs.items():
         fractions = []
         for start, end, per_line in repeats:
@@ -160,11 +161,7 @@ def main() -> None:
         result[f"{name}_ms_max"] = round(latencies[-1], 3)
     result["estop_samples"] = len(calls)
     result["load_average_1min"] = round(os.getloadavg()[0], 2)
-    if args.json:
-        print(json.dumps(result))
-    else:
-        for key, value in result.items():
-            print(f"{key}: {value}")
+    report(result, args.json)
 
 
 if __name__ == "__main__":

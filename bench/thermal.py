@@ -21,14 +21,13 @@ job times are reported beside them (``*_wall``).
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from _common import bench_parser, report
 
 from laserfold.planner import thermal_kernels as k
 from laserfold.planner.mesh_io import load_mesh
@@ -122,8 +121,7 @@ def wait_ms(model: ThermalModel, seconds: float, repeat: int) -> float:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser = bench_parser(__doc__)
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     out: dict[str, Any] = {}
@@ -157,11 +155,7 @@ def main() -> None:
     out["wait3600_ms_50"] = wait_ms(square, 3600.0, args.repeat)
     fine = ThermalModel(ThermalGrid.for_rect((0, 0), (100, 100), 0.5), Material())
     out["wait600_ms_200"] = wait_ms(fine, 600.0, 1)
-    if args.json:
-        print(json.dumps(out))
-    else:
-        for key, value in out.items():
-            print(f"{key}: {value}")
+    report(out, args.json)
 
 
 if __name__ == "__main__":

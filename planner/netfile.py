@@ -8,15 +8,21 @@ that any reader can fold it back and compare.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Final, Literal
 
-from pydantic import Field, PrivateAttr, ValidationError, model_validator
+from pydantic import Field, PrivateAttr, model_validator
 
-from .errors import InputError
-from .schema import FiniteFloat, Point2, Point3, Segment2, StrictModel, describe_validation_error
+from .schema import (
+    FiniteFloat,
+    Point2,
+    Point3,
+    Segment2,
+    StrictModel,
+    parse_versioned,
+    read_text_file,
+)
 
 NET_FORMAT: Final = "laserfold.net/1"
 
@@ -151,22 +157,7 @@ class Net(StrictModel):
 
 def load_net(path: str | Path) -> Net:
     """Read and validate a net file; any problem is an :class:`InputError` naming it."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read net file ({e.strerror})") from e
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e.msg} at line {e.lineno})") from e
-    if not isinstance(data, dict) or data.get("format") != NET_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise InputError(f"{path}: not a net file (format {found!r}, expected {NET_FORMAT!r})")
-    try:
-        return Net.model_validate(data)
-    except ValidationError as e:
-        raise InputError(describe_validation_error(e, str(path))) from e
+    return parse_versioned(read_text_file(Path(path), "net"), str(path), Net, NET_FORMAT, "net")
 
 
 def save_net(net: Net, path: str | Path) -> None:

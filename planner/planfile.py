@@ -7,16 +7,21 @@ it: the net, the material and machine profiles, and the thermal grid the predict
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated, Any, Final, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field
 
-from .errors import InputError
 from .netfile import Net
 from .profiles import Machine, Material
-from .schema import FiniteFloat, Point2, Segment2, StrictModel, describe_validation_error
+from .schema import (
+    FiniteFloat,
+    Point2,
+    Segment2,
+    StrictModel,
+    parse_versioned,
+    read_text_file,
+)
 
 PLAN_FORMAT: Final = "laserfold.plan/1"
 
@@ -100,32 +105,13 @@ def load_plan(path: str | Path) -> Plan:
 
     Schema validation only: the plan checker (geometry, order, limits) is a separate step.
     """
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as e:
-        raise InputError(f"{path}: cannot read plan file ({e.strerror})") from e
-    except UnicodeDecodeError as e:
-        raise InputError(f"{path}: plan file is not UTF-8 text") from e
-    return parse_plan(text, str(path))
+    return parse_plan(read_text_file(Path(path), "plan"), str(path))
 
 
 def parse_plan(text: str, source: str) -> Plan:
     """Validate the text of a plan file (as :func:`load_plan`) that did not come from a file,
     such as a plan submitted to the daemon; ``source`` names it in error messages."""
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise InputError(f"{source}: not valid JSON ({e.msg} at line {e.lineno})") from e
-    except RecursionError as e:
-        raise InputError(f"{source}: JSON nested too deeply") from e
-    if not isinstance(data, dict) or data.get("format") != PLAN_FORMAT:
-        found = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise InputError(f"{source}: not a plan file (format {found!r}, expected {PLAN_FORMAT!r})")
-    try:
-        return Plan.model_validate(data)
-    except ValidationError as e:
-        raise InputError(describe_validation_error(e, source)) from e
+    return parse_versioned(text, source, Plan, PLAN_FORMAT, "plan")
 
 
 def save_plan(plan: Plan, path: str | Path) -> None:

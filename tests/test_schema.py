@@ -57,3 +57,16 @@ def test_wrong_format_and_truncated_json(tmp_path, loader):
     p.write_text('{"format": "laserfold.')
     with pytest.raises(InputError, match="not valid JSON"):
         loader(p)
+
+
+@pytest.mark.parametrize("loader", [load_net, load_plan])
+def test_missing_binary_and_deeply_nested_files(tmp_path, loader):
+    p = tmp_path / "f.json"
+    with pytest.raises(InputError, match="cannot read"):
+        loader(p)
+    p.write_bytes(b'{"format": "\xff\xfe"}')
+    with pytest.raises(InputError, match="not UTF-8 text"):
+        loader(p)
+    p.write_text("[" * 100_000 + "]" * 100_000)
+    with pytest.raises(InputError, match="nested too deeply"):
+        loader(p)

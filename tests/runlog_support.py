@@ -1,7 +1,8 @@
 """Small plans and synthetic recordings for the run-log, review and calibration tests.
 
-The plan is built by hand (two 20 mm squares joined by one crease) so these tests do not
-depend on the planner; the synthetic run writes through the real :class:`RunLog`.
+The plan is built by hand (two 20 mm squares joined by one crease, with
+:class:`plan_builder.PlanBuilder`) so these tests do not depend on the planner; the synthetic
+run writes through the real :class:`RunLog`.
 """
 
 from __future__ import annotations
@@ -9,17 +10,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from plan_builder import PlanBuilder
 
 from laserfold.controller.runlog import RunLog
 from laserfold.planner.netfile import Crease, Cut, Face, Net, SourceMesh
-from laserfold.planner.planfile import (
-    CutCommand,
-    DelayCommand,
-    FoldCommand,
-    Plan,
-    PlanSummary,
-    ThermalGridSpec,
-)
+from laserfold.planner.planfile import Plan, ThermalGridSpec
 from laserfold.planner.profiles import Machine, Material
 from laserfold.sim_hw.world import Perturbation
 
@@ -50,69 +45,20 @@ def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0, final_delay_s: flo
             net_face=[0, 0, 1, 1],
         ),
     )
-    material, machine = Material(), Machine()
-    commands: list = []
-    t = 0.0
+    b = PlanBuilder(net, Material(), Machine())
     for i, seg in enumerate(CUTS):
-        d = 20.0 / material.cut_speed_mm_s
-        commands.append(
-            CutCommand(
-                index=len(commands),
-                start_s=t,
-                duration_s=d,
-                predicted_max_c=60.0 + i,
-                cut=i,
-                segment=seg,
-                power_w=material.cut_power_w,
-                speed_mm_s=material.cut_speed_mm_s,
-            )
-        )
-        t += d
+        b.cut(i, seg, predicted_max_c=60.0 + i)
     for p in range(fold_passes):
-        wait = final_delay_s if final_delay_s and p == fold_passes - 1 else delay_s
-        d = 20.0 / material.fold_speed_mm_s
-        commands.append(
-            FoldCommand(
-                index=len(commands),
-                start_s=t,
-                duration_s=d,
-                predicted_max_c=70.0 + p,
-                crease=0,
-                segment=CREASE,
-                power_w=material.fold_power_w,
-                speed_mm_s=material.fold_speed_mm_s,
-                angle_delta=1.5 / fold_passes,
-            )
-        )
-        t += d
-        commands.append(
-            DelayCommand(
-                index=len(commands),
-                start_s=t,
-                duration_s=wait,
-                predicted_max_c=40.0,
-                seconds=wait,
-            )
-        )
-        t += wait
-    return Plan(
+        b.fold(0, CREASE, angle_delta=1.5 / fold_passes, predicted_max_c=70.0 + p)
+        b.delay(final_delay_s if final_delay_s and p == fold_passes - 1 else delay_s, 40.0)
+    return b.plan(
         created="2026-12-12T12:00:00+00:00",
         strategy="uniform",
-        net=net,
-        material=material,
-        machine=machine,
         thermal=ThermalGridSpec(origin_mm=(5.0, 5.0), cell_mm=1.0, shape=(30, 50)),
-        commands=commands,
-        summary=PlanSummary(
-            fabrication_time_s=t,
-            path_length_rad=1.5,
-            peak_temp_c=75.0,
-            avg_max_temp_c=45.0,
-            planning_time_s=0.1,
-            cuts=len(CUTS),
-            folds=fold_passes,
-            delays=fold_passes,
-        ),
+        path_length_rad=1.5,
+        peak_temp_c=75.0,
+        avg_max_temp_c=45.0,
+        planning_time_s=0.1,
     )
 
 

@@ -12,20 +12,12 @@ Face 2 hangs from face 1, so crease 1 must be finished before crease 0 starts.
 
 from __future__ import annotations
 
-import math
-
 import pytest
+from plan_builder import PlanBuilder
 
 from laserfold.planner.netfile import Net
 from laserfold.planner.plan_check import check_plan
-from laserfold.planner.planfile import (
-    CutCommand,
-    DelayCommand,
-    FoldCommand,
-    Plan,
-    PlanSummary,
-    ThermalGridSpec,
-)
+from laserfold.planner.planfile import Plan, ThermalGridSpec
 from laserfold.planner.profiles import Machine, Material
 
 SQUARES = {0: (40, 40), 1: (20, 40), 2: (0, 40), 3: (40, 60), 4: (40, 20)}
@@ -79,81 +71,30 @@ def make_net() -> Net:
 def make_plan(steps: list[tuple[str, int]], machine: Machine | None = None) -> Plan:
     """A plan running ``steps`` (("cut", id) = all its passes, ("fold", id) = all its passes,
     ("delay", tenths of s)) back to back with correct travel gaps and a consistent summary."""
-    material, machine = Material(), machine or Machine()
     net = make_net()
+    b = PlanBuilder(net, Material(), machine or Machine())
     creases = {c.id: c for c in net.creases}
     cuts = {c.id: c for c in net.cuts}
-    commands: list = []
-    t, pos = 0.0, None
-
-    def add(kind, ident, segment, power, speed, **extra):
-        nonlocal t, pos
-        if pos is not None:
-            t += math.dist(pos, segment[0]) / machine.travel_speed_mm_s
-        duration = math.dist(*segment) / speed
-        cls = CutCommand if kind == "cut" else FoldCommand
-        commands.append(
-            cls(
-                index=len(commands),
-                start_s=t,
-                duration_s=duration,
-                predicted_max_c=30.0,
-                segment=segment,
-                power_w=power,
-                speed_mm_s=speed,
-                **{kind if kind == "cut" else "crease": ident},
-                **extra,
-            )
-        )
-        t, pos = t + duration, segment[1]
-
     for kind, ident in steps:
         if kind == "cut":
-            for _ in range(material.cut_passes):
-                add(
-                    "cut", ident, cuts[ident].segment, material.cut_power_w, material.cut_speed_mm_s
-                )
+            for _ in range(b.material.cut_passes):
+                b.travel_to(cuts[ident].segment[0])
+                b.cut(ident, cuts[ident].segment, predicted_max_c=30.0)
         elif kind == "fold":
             c = creases[ident]
             for _ in range(FOLD_PASSES):
-                add(
-                    "fold",
-                    ident,
-                    c.segment,
-                    material.fold_power_w,
-                    material.fold_speed_mm_s,
-                    angle_delta=c.target_angle / FOLD_PASSES,
-                )
+                b.travel_to(c.segment[0])
+                b.fold(ident, c.segment, c.target_angle / FOLD_PASSES, predicted_max_c=30.0)
         else:
-            seconds = ident / 10
-            commands.append(
-                DelayCommand(
-                    index=len(commands),
-                    start_s=t,
-                    duration_s=seconds,
-                    predicted_max_c=30.0,
-                    seconds=seconds,
-                )
-            )
-            t += seconds
-    return Plan(
+            b.delay(ident / 10, predicted_max_c=30.0)
+    return b.plan(
         created="2026-01-01T00:00:00Z",
         strategy="hand-made",
-        net=net,
-        material=material,
-        machine=machine,
         thermal=ThermalGridSpec(origin_mm=(0, 0), cell_mm=1.0, shape=(100, 100)),
-        commands=commands,
-        summary=PlanSummary(
-            fabrication_time_s=t,
-            path_length_rad=1.0,
-            peak_temp_c=30.0,
-            avg_max_temp_c=30.0,
-            planning_time_s=0.0,
-            cuts=sum(c.op == "cut" for c in commands),
-            folds=sum(c.op == "fold" for c in commands),
-            delays=sum(c.op == "delay" for c in commands),
-        ),
+        path_length_rad=1.0,
+        peak_temp_c=30.0,
+        avg_max_temp_c=30.0,
+        planning_time_s=0.0,
     )
 
 

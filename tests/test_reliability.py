@@ -125,15 +125,23 @@ def test_garbage_on_the_line_is_a_fault(tmp_path: Path) -> None:
     _journal_matches_the_log(tmp_path, log)
 
 
-@pytest.mark.slow
-def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
-    out, log = _run(tmp_path, "", "sim://?stop_after=3")
+def _interrupted_by_a_camera_stop(
+    tmp: Path, out: subprocess.CompletedProcess[str], log: Path
+) -> Journal:
+    """Assert the run ended as the guard ends a job whose camera stopped (interrupted, laser
+    off, journal agreeing with the marker's log); the journal, for more checks."""
     assert out.returncode == 1, out.stderr
     result = json.loads(out.stdout)
     assert result["state"] == "interrupted"
     assert result["reason"].startswith("guard: camera stopped: no frame for"), result["reason"]
     assert laser_ends_off(log)
-    journal = _journal_matches_the_log(tmp_path, log)
+    return _journal_matches_the_log(tmp, log)
+
+
+@pytest.mark.slow
+def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
+    out, log = _run(tmp_path, "", "sim://?stop_after=3")
+    journal = _interrupted_by_a_camera_stop(tmp_path, out, log)
     states = [new for _, _, new, _ in journal.transitions(journal.jobs()[0].id)]
     assert states == ["queued", "running", "paused", "interrupted"]
     # the operator resumes it in the foreground, now without a camera: it completes, and the
@@ -169,12 +177,7 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
 def test_camera_that_freezes_trips_the_guard(tmp_path: Path) -> None:
     """Repeating its last image is a camera that stopped: its frames keep nothing alive."""
     out, log = _run(tmp_path, "", "sim://?freeze_at=3&freeze_frames=100000")
-    assert out.returncode == 1, out.stderr
-    result = json.loads(out.stdout)
-    assert result["state"] == "interrupted"
-    assert result["reason"].startswith("guard: camera stopped: no frame for"), result["reason"]
-    assert laser_ends_off(log)
-    _journal_matches_the_log(tmp_path, log)
+    _interrupted_by_a_camera_stop(tmp_path, out, log)
 
 
 @pytest.mark.slow

@@ -21,7 +21,7 @@ from laserfold.planner.profiles import load_machine
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
 from .config import DaemonConfig, load_config
-from .executor import Control, RunOptions, execute_job
+from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD, Control, RunOptions, execute_job
 from .jobs import Job, JobState
 from .journal import Journal
 from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, RpcClient, RpcError, RpcUnavailable
@@ -107,15 +107,17 @@ def run_cmd(
         None, "--resume", help="Continue this interrupted job of the journal instead."
     ),
     lookahead: int = typer.Option(
-        0, "--lookahead", help="Blocks queued beyond the one running (0 or 1, see docs)."
+        DEFAULT_LOOKAHEAD,
+        "--lookahead",
+        help=f"Blocks queued beyond the one running (0 to {MAX_LOOKAHEAD}, see docs).",
     ),
     as_json: bool = JsonOption,
 ) -> None:
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
     if (plan is None) == (resume is None):
         raise InputError("give either a plan file or --resume JOB")
-    if lookahead not in (0, 1):
-        raise InputError(f"--lookahead must be 0 or 1, not {lookahead}")
+    if not 0 <= lookahead <= MAX_LOOKAHEAD:
+        raise InputError(f"--lookahead must be 0 to {MAX_LOOKAHEAD}, not {lookahead}")
     machine = load_machine(machine_file)
     updates: dict[str, Any] = {}
     if marker is not None:
@@ -264,7 +266,7 @@ def demo_cmd(
     out: Path = typer.Option(Path("laserfold-demo"), "--out", help="Directory for every output."),
     model: str = typer.Option(DEMO_MODEL, "--model", help="The built-in model to make."),
     time_scale: float = typer.Option(
-        40.0, "--time-scale", help="Simulated machine seconds per real second."
+        10.0, "--time-scale", help="Simulated machine seconds per real second."
     ),
     samples: int = typer.Option(20, "--samples", help="Roadmap samples of the planner."),
     as_json: bool = JsonOption,
@@ -310,8 +312,7 @@ def demo_cmd(
         plan_path.name, text, len(parsed.commands), dry_run=False, submitted_by=None
     )
     rrd = out / "run.rrd"
-    # a block queued behind the one executing keeps the simulated firmware busy between blocks
-    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=1)
+    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=DEFAULT_LOOKAHEAD)
     final, snap = run_foreground(journal, job.id, machine, options, as_json)
     plot = out / "review.png"
     rec = read_recording(final.rrd or rrd)

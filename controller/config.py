@@ -26,6 +26,8 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import Machine, _load_toml, load_machine
 from laserfold.planner.schema import StrictModel
 
+from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
+
 
 class DaemonConfig(StrictModel):
     #: journal, recordings and the copy of every plan
@@ -43,10 +45,11 @@ class DaemonConfig(StrictModel):
     twin_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
     #: write a recording (.rrd) of every job into ``<state_dir>/runs``
     record: bool = True
-    #: blocks handed to the marker beyond the one executing: 0 keeps a crash's uncertainty to
-    #: one block, which the firmware's position settles exactly; 1 removes the idle gap between
-    #: blocks at the price of two uncertain blocks after a crash
-    lookahead: Annotated[int, Field(ge=0, le=1)] = 0
+    #: blocks handed to the marker beyond the one executing (see controller.executor): 0 keeps
+    #: a crash's uncertainty to one block but leaves the marker idle for a status round trip
+    #: between blocks; the default keeps it busy, and the blocks' signature positions still tell
+    #: after a crash how many of them ran
+    lookahead: Annotated[int, Field(ge=0, le=MAX_LOOKAHEAD)] = DEFAULT_LOOKAHEAD
 
     @property
     def journal_path(self) -> Path:

@@ -8,13 +8,13 @@ a trip. Every way out of the loop, normal or not, ends with the laser off.
 
 Exactly once. The journal records a command as *sent* before its block is handed to the
 marker, and as *done* when the marker reports it finished, so a command is never sent twice
-by construction (the journal refuses it). By default one block is in flight at a time, so
-what a crash leaves uncertain is that one block, which GRBL (left alone when the host dies)
-either received and runs to its end, or never got. Every block ends at a position its
-neighbours do not share (a laser-off signature move of ``SIGNATURE_MM``), so a resumed job
-waits out the firmware's work, asks where it stands, and knows: counted executed, or sent
-again. Only when the position fits neither (lost by an alarm) is it counted executed:
-skipped rather than doubled.
+by construction (the journal refuses it). At most ``lookahead + 1`` blocks are in flight, so
+what a crash leaves uncertain is those blocks, which GRBL (left alone when the host dies)
+either received and runs to their end, or never got. Every block ends at a position that no
+other block within ``SIGNATURE_WINDOW`` consecutive ones shares (a laser-off signature move of
+a multiple of ``SIGNATURE_MM``), so a resumed job waits out the firmware's work, asks where it
+stands, and knows how many of them ran: counted executed, the rest sent again. Only when the
+position fits none (lost by an alarm) are they counted executed: skipped rather than doubled.
 On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
 firmware, so the commands that had not started are known *not* executed and are sent again on
 resume, and the one cut short is recorded as partial (never repeated).
@@ -64,6 +64,16 @@ DRAIN_MARGIN_S = 1.0
 HOLD_SETTLE_S = 2.0
 #: consecutive blocks leave the firmware this far apart (mm; see :func:`signed_blocks`)
 SIGNATURE_MM = 0.02
+#: blocks within this many consecutive ones never end at the same point; fixed (not derived
+#: from the lookahead) so that a job resumed with another lookahead reads positions the same way
+SIGNATURE_WINDOW = 8
+#: the most blocks queued beyond the one executing: a crash leaves at most this many plus one
+#: uncertain, and they must stay distinguishable by their signatures
+MAX_LOOKAHEAD = SIGNATURE_WINDOW - 2
+#: blocks queued beyond the one executing by default: enough that the firmware never idles
+#: while the host learns from a status report that a short pass (0.1 s) finished; the driver
+#: still bounds the laser-on time they hold (``max_queued_laser_s``)
+DEFAULT_LOOKAHEAD = 4
 #: the firmware stands at a point when within this (mm): G-code has 3 decimals and GRBL
 #: positions are whole steps (4 µm at 250 steps/mm)
 POSITION_TOL_MM = 0.005
@@ -118,7 +128,7 @@ class RunOptions:
     #: blocks handed to the marker beyond the one executing. 0 (stop-and-wait) keeps what a
     #: crash leaves uncertain to one block, which the firmware's position then settles; each
     #: block boundary costs up to one status poll of idle time (cooling, never heating)
-    lookahead: int = 0
+    lookahead: int = DEFAULT_LOOKAHEAD
     #: a guard pause ends the run (recorded interrupted, resumable) instead of waiting for an
     #: operator's resume: a foreground run has no one to ask
     pause_ends_run: bool = False
@@ -622,10 +632,11 @@ def signed_blocks(
     """The blocks of ``commands`` for ``machine``, each ending with a laser-off *signature*
     move, and the position each block leaves the firmware at (None before the first pass).
 
-    Consecutive blocks end ``SIGNATURE_MM`` apart (odd blocks step aside along x, even ones do
-    not), so that after a crash the firmware's position tells whether the last block it was
-    given ran, even when it repeats the pass before it. The move is laser-off travel after the
-    lit motion (or before a dwell): it changes nothing on the sheet.
+    Block ``i`` steps aside along x by ``(i mod SIGNATURE_WINDOW) × SIGNATURE_MM`` (at most
+    0.14 mm), so blocks within a window end at distinct points and after a crash the
+    firmware's position tells how many of the blocks in flight ran, even when they repeat the
+    same pass. The move is laser-off travel after the lit motion (or before a dwell): it
+    changes nothing on the sheet.
     """
     from laserfold.hw.gcode import travel_line
 
@@ -643,7 +654,7 @@ def signed_blocks(
             blocks.append(block)
             after.append(None)
             continue
-        dx = SIGNATURE_MM if cmd.index % 2 else 0.0
+        dx = SIGNATURE_MM * (cmd.index % SIGNATURE_WINDOW)
         if base[0] + dx > x_max:
             dx = -dx
         target = (base[0] + dx, base[1])

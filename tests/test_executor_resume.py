@@ -6,7 +6,13 @@ import math
 
 from test_plan_check import GOOD, make_plan
 
-from laserfold.controller.executor import SIGNATURE_MM, executed_prefix, signed_blocks
+from laserfold.controller.executor import (
+    MAX_LOOKAHEAD,
+    SIGNATURE_MM,
+    SIGNATURE_WINDOW,
+    executed_prefix,
+    signed_blocks,
+)
 from laserfold.hw.gcode import ModalState, interpret
 
 PLAN = make_plan(GOOD)
@@ -48,6 +54,25 @@ def test_the_firmware_position_decides_what_ran() -> None:
     # before any pass, the firmware stands wherever it was: only what it reached counts
     assert executed_prefix(COMMANDS, AFTER, None, [0], AFTER[0]) == 1
     assert executed_prefix(COMMANDS, AFTER, None, [0], (0.0, 0.0)) == 0
+
+
+def test_every_block_in_a_full_lookahead_is_told_apart() -> None:
+    """With the most blocks in flight the lookahead allows, the position still says exactly how
+    many ran, also across repeated passes of one cut (the same segment again and again)."""
+    known = [i for i, a in enumerate(AFTER) if a is not None]
+    for w in range(len(known) - SIGNATURE_WINDOW + 1):
+        window = [AFTER[i] for i in known[w : w + SIGNATURE_WINDOW]]
+        assert all(
+            math.dist(a, b) >= SIGNATURE_MM - 1e-9
+            for j, a in enumerate(window)
+            for b in window[j + 1 :]
+        )
+    first = known[0] + 1
+    in_flight = list(range(first, first + MAX_LOOKAHEAD + 1))
+    assert len(in_flight) <= len(COMMANDS) - first
+    for ran in range(1, len(in_flight) + 1):
+        here = AFTER[in_flight[ran - 1]]
+        assert executed_prefix(COMMANDS, AFTER, first - 1, in_flight, here) == ran
 
 
 def test_a_delay_is_signed_too() -> None:

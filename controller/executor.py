@@ -129,6 +129,10 @@ class RunOptions:
     #: crash leaves uncertain to one block, which the firmware's position then settles; each
     #: block boundary costs up to one status poll of idle time (cooling, never heating)
     lookahead: int = DEFAULT_LOOKAHEAD
+    #: after the last command, keep recording camera and twin this long (machine s) while the
+    #: sheet cools with the laser off: the cooling is what pins the convection coefficient in a
+    #: calibration, and the review sees how hot the part was left (0 = stop at the last command)
+    watch_cooling_s: float = 20.0
     #: a guard pause ends the run (recorded interrupted, resumable) instead of waiting for an
     #: operator's resume: a foreground run has no one to ask
     pause_ends_run: bool = False
@@ -350,10 +354,30 @@ class _Run:
                 if trip is not None and not self.paused:
                     self._react(trip)
                 self._beat()
+        self._watch_cooling()
         self._end(
             JobState.COMPLETED,
             "all commands executed" + (" (dry run)" if self.job.dry_run else ""),
         )
+
+    def _watch_cooling(self) -> None:
+        """Every command ran: record the sheet cooling for ``watch_cooling_s`` (camera and twin
+        only; the laser stays off). A stop or abort asked now ends the watch, not the job."""
+        if self.camera is None or self.runlog is None or self.options.watch_cooling_s <= 0:
+            return
+        self._log_event(
+            f"all commands executed; watching the sheet cool for {self.options.watch_cooling_s:g} s"
+        )
+        period = 1.0 / self.options.twin_hz
+        end = self.fab_now() + self.options.watch_cooling_s
+        while self.fab_now() < end:
+            if any(kind in ("stop", "abort") for kind, _ in self.control.take()):
+                self._log_event("cooling watch ended early on request", "WARN")
+                return
+            time.sleep(period)
+            self._camera_frames()
+            self._twin_tick()
+            self._beat()
 
     def _top_up(self, done: tuple[int, float, float] | None = None) -> None:
         """Hand the marker the next block(s), journalled as sent first, in the same commit as

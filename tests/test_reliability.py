@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
+from laserfold.controller.executor import MAX_LOOKAHEAD
 from laserfold.controller.journal import Journal
 from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine
@@ -56,22 +57,21 @@ def _run(
 
 
 def _journal_matches_the_log(tmp: Path, log: Path, plan: Plan = PLAN) -> Journal:
-    """Commands up to the checkpoint ran exactly once; after it, at most the one in flight
-    ran (wholly or in part), and the journal marks that one as uncertain."""
+    """Commands up to the checkpoint ran exactly once; after it, only blocks that were in
+    flight (at most the lookahead's worth, journalled as uncertain) ran, each at most once
+    (wholly or in part); nothing the journal never sent ran at all."""
     journal = Journal(tmp / "state" / "journal.sqlite3")
     (job,) = journal.jobs()
     counts = executions(log, plan)
+    status = {e.index: e.status for e in journal.executed(job.id)}
     for index, count in counts.items():
         if index <= job.checkpoint:
             assert count == pytest.approx(1.0, abs=1e-3), (index, count)
-        elif index == job.checkpoint + 1:
-            assert 0.0 <= count <= 1.0 + 1e-3
-            if count > 0:
-                # in flight at a fault (uncertain), or cut short by the guard's stop (partial)
-                status = {e.index: e.status for e in journal.executed(job.id)}.get(index)
-                assert status in ("sent", "partial"), (index, count, status)
-        else:
-            assert count == 0.0, (index, count)
+        elif count > 0:
+            # in flight at a fault (uncertain), or cut short by the guard's stop (partial)
+            assert count <= 1.0 + 1e-3, (index, count)
+            assert status.get(index) in ("sent", "partial"), (index, count, status.get(index))
+            assert index <= job.checkpoint + 1 + MAX_LOOKAHEAD, (index, job.checkpoint)
     return journal
 
 

@@ -11,19 +11,19 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import typer
 
-from laserfold.hw.frame_checks import FrameMonitor
-from laserfold.hw.interfaces import CameraError, ThermalCamera
-from laserfold.hw.recording import FrameRecorder, format_of
+from laserfold.hw.interfaces import CameraError
 from laserfold.planner.errors import InputError
-from laserfold.planner.profiles import load_machine
 
-from .camera_urls import open_camera
 from .cli_common import JsonOption, command, emit
+
+if TYPE_CHECKING:
+    from laserfold.hw.interfaces import ThermalCamera
+    from laserfold.hw.recording import FrameRecorder
 
 
 def watch(
@@ -37,6 +37,8 @@ def watch(
 
     The camera must be open. Raises :class:`CameraError` when no frame arrives at all.
     """
+    from laserfold.hw.frame_checks import FrameMonitor
+
     monitor = FrameMonitor()
     first = last = None
     low, high, invalid, pixels = math.inf, -math.inf, 0, 0
@@ -84,6 +86,11 @@ def camera_check(
     ),
     as_json: bool = JsonOption,
 ) -> None:
+    from laserfold.hw.recording import FrameRecorder, format_of
+    from laserfold.planner.profiles import load_machine
+
+    from .camera_urls import open_camera
+
     if not (seconds > 0 and math.isfinite(seconds)):
         raise InputError(f"--seconds must be a positive number, got {seconds}")
     machine = load_machine(machine_file)

@@ -8,11 +8,6 @@ from pathlib import Path
 import typer
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.models import builtin_models
-from laserfold.planner.net_export import write_dxf, write_svg
-from laserfold.planner.netfile import save_net
-from laserfold.planner.profiles import load_machine
-from laserfold.planner.unfold import net_for, net_summary
 
 from .cli_common import JsonOption, command, emit
 
@@ -20,6 +15,8 @@ from .cli_common import JsonOption, command, emit
 @command("models")
 def models(json_out: bool = JsonOption) -> None:
     """List the built-in models (usable wherever a mesh file is)."""
+    from laserfold.planner.models import builtin_models
+
     rows = [
         {"name": m.name, "faces": m.faces, "description": m.description} for m in builtin_models()
     ]
@@ -46,6 +43,11 @@ def net(
     json_out: bool = JsonOption,
 ) -> None:
     """Unfold a mesh into a single-piece, non-overlapping, laser-formable net."""
+    from laserfold.planner.net_export import write_dxf, write_svg
+    from laserfold.planner.netfile import save_net
+    from laserfold.planner.profiles import load_machine
+    from laserfold.planner.unfold import net_for, net_summary
+
     machine = load_machine(machine_file)
     started = time.perf_counter()
     result = net_for(model, machine)

@@ -15,13 +15,8 @@ from pathlib import Path
 import typer
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.planfile import load_plan
-from laserfold.planner.profiles import load_machine
-from laserfold.sim_hw.faults import parse_query
-from laserfold.sim_hw.grbl_device import GrblDevice
 
 from .cli_common import JsonOption, command, emit
-from .plan_gcode import blocks_for_plan, program_text
 
 
 @command("export-gcode", help="Write a plan's G-code (GRBL 1.1 laser mode) to a file.")
@@ -31,6 +26,10 @@ def export_gcode(
     dry_run: bool = typer.Option(False, "--dry-run", help="Same motion with the beam off."),
     as_json: bool = JsonOption,
 ) -> None:
+    from laserfold.planner.planfile import load_plan
+
+    from .plan_gcode import blocks_for_plan, program_text
+
     plan = load_plan(plan_file)
     text = program_text(plan, dry_run=dry_run)
     try:
@@ -67,6 +66,10 @@ def simhw(
     ),
     as_json: bool = JsonOption,
 ) -> None:
+    from laserfold.planner.profiles import load_machine
+    from laserfold.sim_hw.faults import parse_query
+    from laserfold.sim_hw.grbl_device import GrblDevice
+
     sim = parse_query(options.lstrip("?"))
     if seconds < 0:
         raise InputError(f"--seconds must be >= 0, not {seconds}")

@@ -6,42 +6,97 @@ reporting it: a plan that fails is a planner bug, reported as a failure (exit 1)
 
 from __future__ import annotations
 
+import inspect
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.netfile import Net, load_net
-from laserfold.planner.plan_check import check_plan
-from laserfold.planner.planfile import Plan, save_plan
-from laserfold.planner.profiles import Machine, load_machine, load_material
-from laserfold.planner.search import NoPath, SearchLimit
-from laserfold.planner.strategies import (
-    COMPARE_RUNS,
-    SEARCHES,
-    STRATEGIES,
-    Planner,
-    PlannerSettings,
-)
-from laserfold.planner.unfold import net_for
 
 from .cli_common import JsonOption, command, emit, fail, progress
 
+if TYPE_CHECKING:
+    from laserfold.planner.netfile import Net
+    from laserfold.planner.planfile import Plan
+    from laserfold.planner.profiles import Machine
+    from laserfold.planner.strategies import Planner, PlannerSettings
+
+F = TypeVar("F", bound=Callable[..., Any])
+
 SourceArg = typer.Argument(..., help="A built-in model name, a mesh file, or a net.json.")
-MaterialOption = typer.Option(None, "--material", help="Material profile (TOML).")
-MachineOption = typer.Option(None, "--machine", help="Machine profile (TOML).")
-SamplesOption = typer.Option(20, "--samples", help="Sampled roadmap configurations.")
-KOption = typer.Option(10, "--k", help="Nearest neighbours per roadmap node (by d).")
-GridOption = typer.Option(50, "--grid", help="Thermal grid cells per side.")
-SeedOption = typer.Option(0, "--seed", help="Seed of the roadmap sampling.")
-UniformOption = typer.Option(2.0, "--uniform-delay", help="Delay of the uniform strategy (s).")
+
+#: the options ``plan`` and ``compare`` share, in ``--help`` order: name -> (type, option)
+PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
+    "samples": (int, typer.Option(20, "--samples", help="Sampled roadmap configurations.")),
+    "k": (int, typer.Option(10, "--k", help="Nearest neighbours per roadmap node (by d).")),
+    "grid": (int, typer.Option(50, "--grid", help="Thermal grid cells per side.")),
+    "material": (Path | None, typer.Option(None, "--material", help="Material profile (TOML).")),
+    "machine": (Path | None, typer.Option(None, "--machine", help="Machine profile (TOML).")),
+    "seed": (int, typer.Option(0, "--seed", help="Seed of the roadmap sampling.")),
+    "uniform_delay": (
+        float,
+        typer.Option(2.0, "--uniform-delay", help="Delay of the uniform strategy (s)."),
+    ),
+}
+
+
+def planner_options(before: str) -> Callable[[F], F]:
+    """Give a command the :data:`PLANNER_OPTIONS`, placed just before its parameter ``before``.
+
+    Typer reads a command's options from its signature and has no option groups, so the
+    command takes ``**planner_options`` and this decorator writes the shared options into the
+    signature typer sees; they reach the command as keyword arguments for :func:`_planner`.
+    """
+    shared = [
+        inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=kind)
+        for name, (kind, option) in PLANNER_OPTIONS.items()
+    ]
+
+    def wrap(fn: F) -> F:
+        own = [
+            p.replace(kind=inspect.Parameter.KEYWORD_ONLY)
+            for p in inspect.signature(fn, eval_str=True).parameters.values()
+            if p.kind is not inspect.Parameter.VAR_KEYWORD
+        ]
+        at = [p.name for p in own].index(before)
+        fn.__signature__ = inspect.Signature([*own[:at], *shared, *own[at:]])  # type: ignore[attr-defined]
+        return fn
+
+    return wrap
+
+
+def _planner(
+    source: str,
+    *,
+    strategy: str = "adaptive",
+    search: str = "astar",
+    samples: int,
+    k: int,
+    grid: int,
+    material: Path | None,
+    machine: Path | None,
+    seed: int,
+    uniform_delay: float,
+) -> tuple[PlannerSettings, Machine, Net, Planner]:
+    """The checked settings, the machine, the net and its roadmap planner, from the options."""
+    from laserfold.planner.profiles import load_machine, load_material
+    from laserfold.planner.strategies import Planner
+
+    settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay)
+    mat, mach = load_material(material), load_machine(machine)
+    net = load_source(source, mach)
+    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    return settings, mach, net, planner
 
 
 def _settings(
     strategy: str, search: str, samples: int, k: int, grid: int, seed: int, uniform_delay: float
 ) -> PlannerSettings:
     """Planner settings from the options, every bad value an InputError naming the option."""
+    from laserfold.planner.strategies import SEARCHES, STRATEGIES, PlannerSettings
+
     if strategy not in STRATEGIES:
         raise InputError(f"--strategy must be one of {', '.join(STRATEGIES)}, not {strategy!r}")
     if search not in SEARCHES:
@@ -59,6 +114,9 @@ def _settings(
 
 def load_source(source: str, machine: Machine) -> Net:
     """A net.json as it is, or a built-in model or mesh file unfolded for ``machine``."""
+    from laserfold.planner.netfile import load_net
+    from laserfold.planner.unfold import net_for
+
     path = Path(source)
     if path.suffix.lower() == ".json":
         return load_net(path)
@@ -66,6 +124,8 @@ def load_source(source: str, machine: Machine) -> Net:
 
 
 def _checked(plan: Plan) -> Plan:
+    from laserfold.planner.plan_check import check_plan
+
     problems = check_plan(plan)
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
@@ -88,25 +148,20 @@ def _row(plan: Plan) -> dict[str, Any]:
 
 
 @command("plan")
+@planner_options(before="as_json")
 def plan_command(
     source: str = SourceArg,
     output: Path = typer.Option(..., "-o", "--output", help="Plan file to write."),
     strategy: str = typer.Option("adaptive", "--strategy", help="adaptive | uniform | no-delay"),
     search: str = typer.Option("astar", "--search", help="astar (the paper's) | exact"),
-    samples: int = SamplesOption,
-    k: int = KOption,
-    grid: int = GridOption,
-    material: Path | None = MaterialOption,
-    machine: Path | None = MachineOption,
-    seed: int = SeedOption,
-    uniform_delay: float = UniformOption,
     as_json: bool = JsonOption,
+    **options: Any,
 ) -> None:
     """Plan the cuts, folds and delays of a model: PRM + A* with the thermal model in the loop."""
-    settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay)
-    mat, mach = load_material(material), load_machine(machine)
-    net = load_source(source, mach)
-    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    from laserfold.planner.planfile import save_plan
+    from laserfold.planner.search import NoPath, SearchLimit
+
+    settings, mach, net, planner = _planner(source, strategy=strategy, search=search, **options)
     with progress(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
         try:
             outcome = planner.plan(
@@ -135,24 +190,20 @@ def plan_command(
 
 
 @command("compare")
+@planner_options(before="plans")
 def compare_command(
     source: str = SourceArg,
-    samples: int = SamplesOption,
-    k: int = KOption,
-    grid: int = GridOption,
-    material: Path | None = MaterialOption,
-    machine: Path | None = MachineOption,
-    seed: int = SeedOption,
-    uniform_delay: float = UniformOption,
     plans: Path | None = typer.Option(None, "--plans", help="Directory to write every plan to."),
     exact: bool = typer.Option(False, "--exact", help="Add the exact search (can be slow)."),
     as_json: bool = JsonOption,
+    **options: Any,
 ) -> None:
     """Every strategy on one roadmap, side by side: the paper's Table I for this model."""
-    settings = _settings("adaptive", "astar", samples, k, grid, seed, uniform_delay)
-    mat, mach = load_material(material), load_machine(machine)
-    net = load_source(source, mach)
-    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    from laserfold.planner.planfile import save_plan
+    from laserfold.planner.search import NoPath, SearchLimit
+    from laserfold.planner.strategies import COMPARE_RUNS
+
+    settings, mach, net, planner = _planner(source, **options)
     runs = [*COMPARE_RUNS, ("adaptive", "exact")] if exact else list(COMPARE_RUNS)
     rows = []
     with progress(len(runs), f"comparing strategies on {net.name}", as_json) as advance:

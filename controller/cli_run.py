@@ -11,21 +11,21 @@ from __future__ import annotations
 import os
 import signal
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import typer
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.profiles import load_machine
 
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
-from .config import DaemonConfig, load_config
-from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD, Control, RunOptions, execute_job
-from .jobs import Job, JobState
-from .journal import Journal
-from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, RpcClient, RpcError, RpcUnavailable
-from .validate import validate_plan_file
+from .config import DaemonConfig
+from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
+
+if TYPE_CHECKING:
+    from .executor import RunOptions
+    from .jobs import Job
+    from .journal import Journal
 
 DEFAULT_SOCKET = os.environ.get("LASERFOLD_SOCKET", str(DaemonConfig().socket))
 SocketOption = typer.Option(DEFAULT_SOCKET, "--socket", help="The daemon's control socket.")
@@ -59,6 +59,8 @@ def run_foreground(
     journal: Journal, job_id: int, machine: Any, options: RunOptions, quiet: bool
 ) -> tuple[Job, dict[str, Any]]:
     """Run a journalled job in this process with a progress bar; Ctrl-C = hold and stop."""
+    from .executor import Control, execute_job
+
     control = Control()
     last: dict[str, Any] = {}
     previous = signal.signal(
@@ -114,6 +116,13 @@ def run_cmd(
     as_json: bool = JsonOption,
 ) -> None:
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
+    from laserfold.planner.profiles import load_machine
+
+    from .executor import RunOptions
+    from .jobs import JobState
+    from .journal import Journal
+    from .validate import validate_plan_file
+
     if (plan is None) == (resume is None):
         raise InputError("give either a plan file or --resume JOB")
     if not 0 <= lookahead <= MAX_LOOKAHEAD:
@@ -151,6 +160,7 @@ def run_cmd(
 
 def _resumable(journal: Journal, job_id: int, machine: Any) -> Job:
     """Job ``job_id`` of a foreground journal, if it can continue on ``machine``."""
+    from .jobs import JobState
     from .journal import JournalError
     from .validate import validate_plan_text
 
@@ -170,6 +180,7 @@ def serve_cmd(
     config: Path = typer.Option(None, "--config", help="Daemon TOML configuration."),
 ) -> None:
     """Run the daemon: one job at a time from a queue, controlled over a Unix socket."""
+    from .config import load_config
     from .daemon import Daemon, setup_logging
 
     listener = setup_logging()
@@ -180,6 +191,8 @@ def serve_cmd(
 
 
 def _call(socket_path: str, method: str, **params: Any) -> Any:
+    from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, RpcClient, RpcError, RpcUnavailable
+
     try:
         with RpcClient(socket_path) as client:
             return client.call(method, **params)
@@ -273,14 +286,18 @@ def demo_cmd(
 ) -> None:
     """Plan a built-in model (adaptive), run it on the simulated marker and camera, review it."""
     from laserfold.planner.planfile import save_plan
-    from laserfold.planner.profiles import load_material
+    from laserfold.planner.profiles import load_machine, load_material
     from laserfold.planner.search import NoPath
     from laserfold.planner.strategies import Planner
     from laserfold.planner.unfold import net_for
 
     from . import review_report
+    from .executor import RunOptions
+    from .jobs import JobState
+    from .journal import Journal
     from .review import review
     from .rrd_read import read_recording
+    from .validate import validate_plan_file
 
     # the simulated camera renders at most 30 frames per wall second: beyond 50x its frames
     # would come further apart in machine time than the guard's camera timeout allows

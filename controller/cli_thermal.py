@@ -8,22 +8,18 @@ recorded ``predicted_max_c`` disagrees with the replay is reported (``max_deviat
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import typer
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.planfile import CutCommand, DelayCommand, Plan, load_plan
-from laserfold.planner.thermal import (
-    ThermalGrid,
-    ThermalHistory,
-    ThermalModel,
-    ThermalState,
-    simulate_commands,
-)
 
 from .cli_common import JsonOption, command, emit, progress
+
+if TYPE_CHECKING:
+    from laserfold.planner.planfile import Plan
+    from laserfold.planner.thermal import ThermalHistory, ThermalModel, ThermalState
 
 PlanArg = typer.Argument(..., help="A plan file (laserfold.plan/1).")
 RrdOption = typer.Option(None, "--rrd", help="Write the predicted history as a rerun .rrd.")
@@ -32,6 +28,9 @@ PlotOption = typer.Option(None, "--plot", help="Write a PNG of the sheet maximum
 
 def make_model(plan: Plan) -> ThermalModel:
     """The thermal model of the plan's own grid, material and cuts."""
+    from laserfold.planner.planfile import CutCommand
+    from laserfold.planner.thermal import ThermalGrid, ThermalModel
+
     known = {c.id for c in plan.net.cuts}
     for cmd in plan.commands:
         if isinstance(cmd, CutCommand) and cmd.cut not in known:
@@ -42,6 +41,8 @@ def make_model(plan: Plan) -> ThermalModel:
 
 def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
     """The numbers ``simulate --json`` prints."""
+    from laserfold.planner.planfile import DelayCommand
+
     machine = plan.machine
     recorded = np.array([c.predicted_max_c for c in plan.commands])
     deviation = float(np.abs(recorded - history.command_end_c).max()) if len(recorded) else 0.0
@@ -113,6 +114,9 @@ def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
 def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> ThermalHistory:
     """Replay the plan into a run recording (the run log's layout, predicted side only): the
     field and maximum at the end of every command, the laser path, one event per command."""
+    from laserfold.planner.planfile import DelayCommand
+    from laserfold.planner.thermal import simulate_commands
+
     from .runlog import RunLog
 
     with (
@@ -142,6 +146,9 @@ def simulate(
     as_json: bool = JsonOption,
 ) -> None:
     """Replay a plan on the thermal model: peak and time-averaged sheet maximum."""
+    from laserfold.planner.planfile import load_plan
+    from laserfold.planner.thermal import simulate_commands
+
     plan = load_plan(plan_file)
     model = make_model(plan)
     if rrd is not None:

@@ -20,7 +20,7 @@ from laserfold.planner.errors import InputError
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
 from .config import DaemonConfig
-from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
+from .lookahead import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
 
 if TYPE_CHECKING:
     from .executor import RunOptions

@@ -26,7 +26,7 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import Machine, _load_toml, load_machine
 from laserfold.planner.schema import StrictModel
 
-from .executor import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
+from .lookahead import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
 
 
 class DaemonConfig(StrictModel):

@@ -54,6 +54,7 @@ from laserfold.planner.profiles import Machine
 from .guard import Guard, Trip
 from .jobs import Job, JobState
 from .journal import Journal
+from .lookahead import DEFAULT_LOOKAHEAD, SIGNATURE_MM, SIGNATURE_WINDOW
 from .twin import Twin
 
 log = logging.getLogger("laserfold.executor")
@@ -62,18 +63,6 @@ log = logging.getLogger("laserfold.executor")
 DRAIN_MARGIN_S = 1.0
 #: how long a hold may take to stop the motion and be reported (wall s)
 HOLD_SETTLE_S = 2.0
-#: consecutive blocks leave the firmware this far apart (mm; see :func:`signed_blocks`)
-SIGNATURE_MM = 0.02
-#: blocks within this many consecutive ones never end at the same point; fixed (not derived
-#: from the lookahead) so that a job resumed with another lookahead reads positions the same way
-SIGNATURE_WINDOW = 8
-#: the most blocks queued beyond the one executing: a crash leaves at most this many plus one
-#: uncertain, and they must stay distinguishable by their signatures
-MAX_LOOKAHEAD = SIGNATURE_WINDOW - 2
-#: blocks queued beyond the one executing by default: enough that the firmware never idles
-#: while the host learns from a status report that a short pass (0.1 s) finished; the driver
-#: still bounds the laser-on time they hold (``max_queued_laser_s``)
-DEFAULT_LOOKAHEAD = 4
 #: the firmware stands at a point when within this (mm): G-code has 3 decimals and GRBL
 #: positions are whole steps (4 µm at 250 steps/mm)
 POSITION_TOL_MM = 0.005

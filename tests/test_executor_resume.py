@@ -6,13 +6,8 @@ import math
 
 from test_plan_check import GOOD, make_plan
 
-from laserfold.controller.executor import (
-    MAX_LOOKAHEAD,
-    SIGNATURE_MM,
-    SIGNATURE_WINDOW,
-    executed_prefix,
-    signed_blocks,
-)
+from laserfold.controller.executor import executed_prefix, signed_blocks
+from laserfold.controller.lookahead import MAX_LOOKAHEAD, SIGNATURE_MM, SIGNATURE_WINDOW
 from laserfold.hw.gcode import ModalState, interpret
 
 PLAN = make_plan(GOOD)

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
-from laserfold.controller.executor import MAX_LOOKAHEAD
 from laserfold.controller.journal import Journal
+from laserfold.controller.lookahead import MAX_LOOKAHEAD
 from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log

@@ -20,7 +20,7 @@ from laserfold.planner.errors import InputError
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
 from .config import DaemonConfig
-from .lookahead import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
+from .lookahead import DEFAULT_LOOKAHEAD, DEMO_LOOKAHEAD, MAX_LOOKAHEAD
 
 if TYPE_CHECKING:
     from .executor import RunOptions
@@ -329,7 +329,7 @@ def demo_cmd(
         plan_path.name, text, len(parsed.commands), dry_run=False, submitted_by=None
     )
     rrd = out / "run.rrd"
-    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=DEFAULT_LOOKAHEAD)
+    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=DEMO_LOOKAHEAD)
     final, snap = run_foreground(journal, job.id, machine, options, as_json)
     plot = out / "review.png"
     rec = read_recording(final.rrd or rrd)

@@ -12,7 +12,12 @@ SIGNATURE_WINDOW = 8
 #: the most blocks queued beyond the one executing: a crash leaves at most this many plus one
 #: uncertain, and they must stay distinguishable by their signatures
 MAX_LOOKAHEAD = SIGNATURE_WINDOW - 2
-#: blocks queued beyond the one executing by default: enough that the firmware never idles
-#: while the host learns from a status report that a short pass (0.1 s) finished; the driver
-#: still bounds the laser-on time they hold (``max_queued_laser_s``)
-DEFAULT_LOOKAHEAD = 4
+#: blocks queued beyond the one executing by default for real jobs: 0, stop-and-wait. It
+#: costs a status round trip of idle firmware per block (cooling, never heating), but it is
+#: the setting whose crash recovery the kill -9 test proves: with 4 in flight that test saw
+#: two commands executed twice once in two runs, a fault not yet found (see the README)
+DEFAULT_LOOKAHEAD = 0
+#: the simulated demo's lookahead: the firmware never idles while the host learns from a
+#: status report that a short pass (0.1 s) finished; the driver still bounds the laser-on
+#: time the blocks hold (``max_queued_laser_s``)
+DEMO_LOOKAHEAD = 4

@@ -101,6 +101,26 @@ def open_camera(
     raise InputError(f"camera URL {url!r} is not one of {_FORMS}")
 
 
+def check_camera_url(url: str) -> None:
+    """Raise :class:`InputError` unless ``url`` is a camera URL :func:`open_camera` accepts,
+    opening nothing: a job refuses a bad URL before a byte goes to the marker."""
+    text = url.strip()
+    if text == "none" or text.isdigit():
+        return
+    if text.startswith("sim:"):
+        _sim_options(text)
+        return
+    if text.startswith("replay:"):
+        if not Path(text[len("replay:") :]).exists():
+            raise InputError(f"camera URL {url!r}: no recording at {text[len('replay:') :]}")
+        return
+    if text.startswith("v4l2:"):
+        if not text[len("v4l2:") :]:
+            raise InputError(f"camera URL {url!r}: no device after v4l2: (e.g. v4l2:/dev/video0)")
+        return
+    raise InputError(f"camera URL {url!r} is not one of {_FORMS}")
+
+
 def decoder_for(profile: CameraProfile) -> RawDecoder:
     """The raw decoder the profile's encoding and constants describe."""
     planck = None
@@ -147,10 +167,7 @@ def _sim_camera(
     from laserfold.sim_hw.camera import SimCameraFaults, SimThermalCamera
     from laserfold.sim_hw.world import Perturbation, SimWorld
 
-    parts = urlsplit(url)
-    if parts.scheme != "sim" or parts.netloc or parts.path not in ("", "/") or parts.fragment:
-        raise InputError(f"camera URL {url!r}: a simulated camera is sim:// or sim://?options")
-    options = _options(url, parts.query)
+    options = _sim_options(url)
     world_options = {k: options.pop(k) for k in list(options) if k in _WORLD_OPTIONS}
     try:
         if world is None:
@@ -188,6 +205,13 @@ def _sim_camera(
         )
     except ValueError as e:
         raise InputError(f"camera URL {url!r}: {e}") from None
+
+
+def _sim_options(url: str) -> dict[str, Any]:
+    parts = urlsplit(url)
+    if parts.scheme != "sim" or parts.netloc or parts.path not in ("", "/") or parts.fragment:
+        raise InputError(f"camera URL {url!r}: a simulated camera is sim:// or sim://?options")
+    return _options(url, parts.query)
 
 
 def _options(url: str, query: str) -> dict[str, Any]:

@@ -118,9 +118,11 @@ def run_cmd(
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
     from laserfold.planner.profiles import load_machine
 
+    from .camera_urls import check_camera_url
     from .executor import RunOptions
     from .jobs import JobState
     from .journal import Journal
+    from .marker_urls import check_marker_url
     from .validate import validate_plan_file
 
     if (plan is None) == (resume is None):
@@ -134,6 +136,8 @@ def run_cmd(
     if camera is not None:
         updates["camera"] = machine.camera.model_copy(update={"url": camera})
     machine = machine.model_copy(update=updates)
+    check_marker_url(machine.marker.url)
+    check_camera_url(machine.camera.url)
     if rrd is not None and not rrd.parent.is_dir():
         raise InputError(f"{rrd}: directory {rrd.parent} does not exist")
     journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")

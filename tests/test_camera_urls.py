@@ -5,7 +5,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from laserfold.controller.camera_urls import decoder_for, open_camera, registration_for
+from laserfold.controller.camera_urls import (
+    check_camera_url,
+    decoder_for,
+    open_camera,
+    registration_for,
+)
 from laserfold.hw.cameras import ReplayCamera, V4l2Camera
 from laserfold.hw.recording import FrameRecorder
 from laserfold.planner.errors import InputError
@@ -76,3 +81,21 @@ def test_degenerate_registration_is_an_input_error() -> None:
     with pytest.raises(InputError, match="on one line"):
         registration_for(profile)
     assert registration_for(CameraProfile()).mm_to_px([[0.0, 0.0]])[0].tolist() == [10.0, 110.0]
+
+
+@pytest.mark.parametrize(
+    "url",
+    ["sim://?nope=1", "sim://host", "sim://?noise=abc", "v4l2:", "replay:/no/such", "http://x"],
+)
+def test_check_camera_url_refuses_what_open_camera_refuses(url: str) -> None:
+    with pytest.raises(InputError):
+        check_camera_url(url)
+    with pytest.raises(InputError):
+        open_camera(url, Machine())
+
+
+@pytest.mark.parametrize(
+    "url", ["none", "0", "sim://", "sim://?noise=0.5&seed=2", "v4l2:/dev/video9"]
+)
+def test_check_camera_url_accepts_good_urls_without_opening(url: str) -> None:
+    check_camera_url(url)

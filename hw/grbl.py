@@ -92,6 +92,8 @@ class _Line:
     laser_s: float
     #: position in the motion sequence of a lit motion (its laser time is released when done)
     ordinal: int | None
+    #: the last line of its block (blocks go to the firmware whole, see ``_fill``)
+    block_end: bool
 
 
 class GrblMarker(Marker):
@@ -232,9 +234,10 @@ class GrblMarker(Marker):
                 encoded.append((data, laser_s))
             self._modal = modal
             refs = self._timeline.add_block(block.tag, kinds)
-            for ref, (data, laser_s) in zip(refs, encoded, strict=True):
+            last = len(encoded) - 1
+            for k, (ref, (data, laser_s)) in enumerate(zip(refs, encoded, strict=True)):
                 ordinal = self._timeline.motion_ordinal(ref) if laser_s > 0 else None
-                self._pending.append(_Line(data, ref, block.tag, laser_s, ordinal))
+                self._pending.append(_Line(data, ref, block.tag, laser_s, ordinal, k == last))
         self._wake_io()
 
     def _wake_io(self) -> None:
@@ -347,7 +350,8 @@ class GrblMarker(Marker):
             self._port.write(data)
             if self._wire_tap is not None:
                 self._wire_tap(data, time.monotonic())
-        self._note(">", data.decode("ascii").rstrip("\n"))
+        for text in data.decode("ascii").splitlines():
+            self._note(">", text)
 
     def _realtime(self, byte: bytes) -> None:
         if self._port is None:
@@ -546,32 +550,62 @@ class GrblMarker(Marker):
             self._fail(f"marker {self.url} stopped answering (no reply for {silent:.1f} s)")
 
     def _fill(self) -> None:
-        """Send queued lines while the receive buffer and the laser-on bound allow."""
+        """Send queued lines while the receive buffer and the laser-on bound allow.
+
+        A block goes out whole, in one write, once all of its lines fit: a host that dies
+        mid-stream then leaves the firmware holding whole blocks only, never a pass's travel
+        without its lit motion or a pass without the move that ends its block, and that is
+        what lets a resumed job tell from the position how many blocks ran (see
+        ``controller.executor``). A block that can never fit at once (more bytes than the
+        receive buffer, more laser time than the bound) and send-response mode go line by line.
+        """
         while True:
             with self._lock:
-                if self._fault is not None or not self._pending:
+                batch = self._next_batch()
+                if not batch:
                     return
-                line = self._pending[0]
-                if self._in_flight_bytes + len(line.data) > self._rx_limit:
-                    return
-                if self._send_response and self._in_flight:
-                    return
-                if (
-                    line.laser_s > 0
-                    and self._queued_laser_s + line.laser_s > self.max_queued_laser_s + 1e-9
-                ):
-                    return
-                self._pending.popleft()
-                self._in_flight.append(line)
-                self._in_flight_bytes += len(line.data)
-                if line.laser_s > 0:
-                    self._queued_laser_s += line.laser_s
-                    if line.ordinal is not None:
-                        self._lit.append(line)
-            self._write(line.data)
+                for line in batch:
+                    self._pending.popleft()
+                    self._in_flight.append(line)
+                    self._in_flight_bytes += len(line.data)
+                    if line.laser_s > 0:
+                        self._queued_laser_s += line.laser_s
+                        if line.ordinal is not None:
+                            self._lit.append(line)
+            self._write(b"".join(line.data for line in batch))
             with self._lock:
-                self._timeline.sent(line.ref, self._clock())
+                now = self._clock()
+                for line in batch:
+                    self._timeline.sent(line.ref, now)
                 self._drain_timeline()
+
+    def _next_batch(self) -> list[_Line]:
+        """The lines to write next: the rest of the head block when it all fits now, its next
+        line alone when the block can never fit at once, nothing while it must wait."""
+        if self._fault is not None or not self._pending:
+            return []
+        if self._send_response:
+            return (
+                [] if self._in_flight or not self._fits([self._pending[0]]) else [self._pending[0]]
+            )
+        rest: list[_Line] = []
+        for line in self._pending:
+            rest.append(line)
+            if line.block_end:
+                break
+        size = sum(len(line.data) for line in rest)
+        laser = sum(line.laser_s for line in rest)
+        if size > self._rx_limit or laser > self.max_queued_laser_s + 1e-9:
+            rest = rest[:1]
+        return rest if self._fits(rest) else []
+
+    def _fits(self, lines: list[_Line]) -> bool:
+        """``lines`` may go out now: within the receive buffer and the bound on laser time."""
+        size = sum(len(line.data) for line in lines)
+        laser = sum(line.laser_s for line in lines)
+        if self._in_flight_bytes + size > self._rx_limit:
+            return False
+        return laser <= 0 or self._queued_laser_s + laser <= self.max_queued_laser_s + 1e-9
 
     def _on_line(self, text: str) -> None:
         if self._fault is not None:

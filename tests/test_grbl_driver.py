@@ -148,6 +148,36 @@ def test_queued_laser_time_never_exceeds_the_bound(sim):
     assert device.violations == []
 
 
+def test_a_block_goes_to_the_firmware_whole_in_one_write(sim):
+    """A host that dies mid-stream must leave whole blocks in the firmware (the executor reads
+    from the position how many ran): never a pass's travel without its lit motion. Passes of
+    1.3 s wait for the laser bound; a 3.3 s pass that can never fit at once goes line by line."""
+    marker, _, _ = sim(connect=False)
+    writes: list[bytes] = []
+    marker._wire_tap = lambda data, _t: writes.append(data)
+    marker.connect()
+    blocks = [pass_block(tag, 10 + tag, length=40) for tag in range(4)]
+    blocks.append(pass_block(4, 20, length=100))
+    for block in blocks:
+        marker.submit(block)
+    collect(marker, finished(len(blocks)), timeout=20)
+    sent = [
+        [int(text.split()[0][1:]) for text in data.decode().splitlines()]
+        for data in writes
+        if data.startswith(b"N")
+    ]
+    whole = [gcode.line_number(b.tag, k) for b in blocks[:4] for k in range(len(b.lines))]
+    assert [n for chunk in sent[:4] for n in chunk] == whole
+    for chunk, block in zip(sent[:4], blocks[:4], strict=True):
+        assert chunk == [gcode.line_number(block.tag, k) for k in range(len(block.lines))]
+    # the long pass starts line by line (its remainder goes whole once it fits) and completes
+    long = blocks[4]
+    assert [n for chunk in sent[4:] for n in chunk] == [
+        gcode.line_number(long.tag, k) for k in range(len(long.lines))
+    ]
+    assert sent[4][0] == gcode.line_number(long.tag, 0) and len(sent[4]) == 1
+
+
 def test_character_counting_keeps_the_receive_buffer_from_overflowing(sim):
     marker, device, _ = sim()
     lines = ("M5", *(f"G1 X{i % 2} Y{i % 3} F600" for i in range(60)))

@@ -10,7 +10,9 @@ Exactly once. The journal records a command as *sent* before its block is handed
 marker, and as *done* when the marker reports it finished, so a command is never sent twice
 by construction (the journal refuses it). At most ``lookahead + 1`` blocks are in flight, so
 what a crash leaves uncertain is those blocks, which GRBL (left alone when the host dies)
-either received and runs to their end, or never got. Every block ends at a position that no
+either received whole and runs to their end, or never got: the driver writes each block in
+one piece (only a pass too long for the firmware's buffer or the laser bound is streamed line
+by line, and may be left partly run). Every block ends at a position that no
 other block within ``SIGNATURE_WINDOW`` consecutive ones shares (a laser-off signature move of
 a multiple of ``SIGNATURE_MM``), so a resumed job waits out the firmware's work, asks where it
 stands, and knows how many of them ran: counted executed, the rest sent again. Only when the
@@ -645,11 +647,13 @@ def signed_blocks(
     """The blocks of ``commands`` for ``machine``, each ending with a laser-off *signature*
     move, and the position each block leaves the firmware at (None before the first pass).
 
-    Block ``i`` steps aside along x by ``(i mod SIGNATURE_WINDOW) × SIGNATURE_MM`` (at most
-    0.14 mm), so blocks within a window end at distinct points and after a crash the
+    Block ``i`` steps aside along x by ``(1 + i mod SIGNATURE_WINDOW) × SIGNATURE_MM`` (0.02
+    to 0.16 mm), so blocks within a window end at distinct points and after a crash the
     firmware's position tells how many of the blocks in flight ran, even when they repeat the
-    same pass. The move is laser-off travel after the lit motion (or before a dwell): it
-    changes nothing on the sheet.
+    same pass. The step is never zero: no block ends where a pass ends, so a firmware found
+    at a pass's end ran that pass's lit motion but not its step (see :func:`executed_prefix`)
+    and is never taken for one that stopped at an earlier block's end. The move is laser-off
+    travel after the lit motion (or before a dwell): it changes nothing on the sheet.
     """
     from laserfold.hw.gcode import travel_line
 
@@ -667,15 +671,12 @@ def signed_blocks(
             blocks.append(block)
             after.append(None)
             continue
-        dx = SIGNATURE_MM * (cmd.index % SIGNATURE_WINDOW)
+        dx = SIGNATURE_MM * (1 + cmd.index % SIGNATURE_WINDOW)
         if base[0] + dx > x_max:
             dx = -dx
         target = (base[0] + dx, base[1])
         sign = travel_line(*target)
-        if cmd.op == "delay":
-            lines = (sign, *block.lines)
-        else:
-            lines = (*block.lines, sign) if dx else block.lines
+        lines = (sign, *block.lines) if cmd.op == "delay" else (*block.lines, sign)
         blocks.append(MarkerBlock(block.tag, lines, block.laser_on_s))
         after.append(target)
     return blocks, after
@@ -689,9 +690,12 @@ def executed_prefix(
     here: tuple[float, ...] | None,
 ) -> int:
     """How many of ``uncertain`` (consecutive commands after ``last_done``) the firmware ran,
-    given that it stands at ``here``: the prefix whose last block leaves it there, or the one
-    before a pass whose travel to its start ran but not its lit motion. When nothing fits (a
-    lost position) or several prefixes do, the longest is taken: skipped, never repeated."""
+    given that it stands at ``here``: the prefix whose last block leaves it there, the one
+    before a pass whose travel to its start ran but not its lit motion, or the one through a
+    pass whose lit motion ran but not its step aside. The driver hands the firmware whole
+    blocks, so the last two arise only from a pass too long to go at once (streamed line by
+    line). When nothing fits (a lost position) or several prefixes do, the longest is taken:
+    skipped, never repeated."""
     if here is None:
         return len(uncertain)
 
@@ -704,7 +708,7 @@ def executed_prefix(
         cmd = commands[index]
         if cmd.op != "delay" and at(cmd.segment[0]):
             fits.append(j)
-        if at(after[index]):
+        if at(after[index]) or cmd.op != "delay" and at(cmd.segment[1]):
             fits.append(j + 1)
     return max(fits) if fits else len(uncertain)
 

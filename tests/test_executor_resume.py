@@ -77,3 +77,24 @@ def test_a_delay_is_signed_too() -> None:
     assert BLOCKS[d].lines[0].startswith("G0") and AFTER[d] != AFTER[d - 1]
     assert executed_prefix(COMMANDS, AFTER, d - 1, [d], AFTER[d]) == 1
     assert executed_prefix(COMMANDS, AFTER, d - 1, [d], AFTER[d - 1]) == 0
+
+
+def test_a_pass_end_is_never_a_block_end() -> None:
+    """A pass whose lit motion ran but not its step aside (one streamed line by line) counts
+    run; it is never taken for an earlier block of the same cut whose step was zero, which
+    once counted two passes not run and sent them again."""
+    passes = {i for i, c in enumerate(COMMANDS) if c.op != "delay"}
+    repeated = [
+        i
+        for i in sorted(passes)
+        if i - 1 in passes and COMMANDS[i].segment == COMMANDS[i - 1].segment
+    ]
+    for i in repeated:
+        assert math.dist(AFTER[i], COMMANDS[i].segment[1]) >= SIGNATURE_MM - 1e-9
+    k = next(i for i in repeated if all(i + n in repeated for n in range(1, 5)))
+    in_flight = list(range(k, k + 5))
+    end = COMMANDS[k + 4].segment[1]
+    assert executed_prefix(COMMANDS, AFTER, k - 1, in_flight, end) == 5
+    for ran in range(len(in_flight) + 1):
+        here = AFTER[k - 1 + ran]
+        assert executed_prefix(COMMANDS, AFTER, k - 1, in_flight, here) == ran

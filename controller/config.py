@@ -45,10 +45,10 @@ class DaemonConfig(StrictModel):
     twin_hz: Annotated[float, Field(gt=0, le=100, allow_inf_nan=False)] = 10.0
     #: write a recording (.rrd) of every job into ``<state_dir>/runs``
     record: bool = True
-    #: blocks handed to the marker beyond the one executing (see controller.lookahead): 0 keeps
-    #: a crash's uncertainty to one block but leaves the marker idle for a status round trip
-    #: between blocks; more keeps it busy, and the blocks' signature positions tell after a
-    #: crash how many of them ran (not yet proven by the kill -9 test, see the README)
+    #: blocks handed to the marker beyond the one executing (see controller.lookahead): more
+    #: keeps the marker busy instead of idle for a status round trip between blocks; after a
+    #: crash the blocks' signature positions tell how many of them ran (the kill -9 test
+    #: proves 0 and the default 4); 0 keeps the uncertainty to one block
     lookahead: Annotated[int, Field(ge=0, le=MAX_LOOKAHEAD)] = DEFAULT_LOOKAHEAD
 
     @property

@@ -271,10 +271,13 @@ def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path: Path) -> None:
+@pytest.mark.parametrize("lookahead", [0, 4])
+def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(
+    tmp_path: Path, lookahead: int
+) -> None:
     """The firmware outlives the host (a separate process, like a real controller): it drains
     what it received while the daemon is dead, and the resumed job must neither repeat nor
-    skip anything."""
+    skip anything, with one block in flight and with the lookahead's several."""
     log = tmp_path / "exec.jsonl"
     device = subprocess.Popen(
         [*LASERFOLD, "simhw", "--options", f"time_scale=4&log={log}", "--json"],
@@ -286,6 +289,8 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(tmp_path
         assert device.stdout is not None
         port = json.loads(device.stdout.readline())["port"]
         daemon = DaemonProcess(tmp_path, port)
+        with daemon.config.open("a") as config:
+            config.write(f"lookahead = {lookahead}\n")
         daemon.start()
         job = daemon.call("submit", plan=PLAN.model_dump_json(), name="plan.json")
         for kill_at in (25, 70):

@@ -71,6 +71,7 @@ def open_camera(
     the machine clock frames are stamped with (``time.monotonic`` by default; pass the
     simulated marker's clock so frames and marker events share one time).
     """
+    check_camera_url(url)
     text = url.strip()
     profile = machine.camera
     clock = clock or time.monotonic
@@ -80,8 +81,6 @@ def open_camera(
         return _sim_camera(text, machine, world, clock, material, sheet_mm)
     if text.startswith("replay:"):
         path = Path(text[len("replay:") :])
-        if not path.exists():
-            raise InputError(f"camera URL {url!r}: no recording at {path}")
         try:
             return ReplayCamera(
                 path,
@@ -92,13 +91,8 @@ def open_camera(
         except ValueError as e:
             raise InputError(f"camera URL {url!r}: {e}") from None
     if text.startswith("v4l2:"):
-        device = text[len("v4l2:") :]
-        if not device:
-            raise InputError(f"camera URL {url!r}: no device after v4l2: (e.g. v4l2:/dev/video0)")
-        return _v4l2(device, profile, clock)
-    if text.isdigit():
-        return _v4l2(int(text), profile, clock)
-    raise InputError(f"camera URL {url!r} is not one of {_FORMS}")
+        return _v4l2(text[len("v4l2:") :], profile, clock)
+    return _v4l2(int(text), profile, clock)
 
 
 def check_camera_url(url: str) -> None:

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .collision import SelfCollision, face_triangles
+from .geometry_kernels import hiding_faces
 from .kinematics import Chain
 from .netfile import Net
 from .profiles import Machine
@@ -33,19 +34,6 @@ from .tolerances import tol
 VISIBILITY_SAMPLES = 7
 #: configurations whose poses are remembered
 POSE_CACHE = 64
-
-
-class _Posed:
-    """One configuration's face poses, and the lifted faces (off the work plane, so able to
-    hide a crease) with their boxes, shared by the checks at that configuration."""
-
-    def __init__(self, poses: np.ndarray, corners: np.ndarray) -> None:
-        self.poses = poses
-        lifted = ~np.all(np.isclose(poses, np.eye(4), rtol=0.0, atol=tol.angle_rad), axis=(1, 2))
-        self.lifted = np.flatnonzero(lifted)
-        pose = poses[self.lifted]
-        posed = corners[self.lifted] @ pose[:, :3, :2].transpose(0, 2, 1) + pose[:, None, :3, 3]
-        self.lo, self.hi = posed.min(axis=1), posed.max(axis=1)
 
 
 @dataclass(frozen=True)
@@ -71,7 +59,9 @@ class GeometryChecker:
         self.crease_index = {c.id: k for k, c in enumerate(net.creases)}
         self.face_ids = np.array([f.id for f in net.faces])
         triangles = face_triangles(net)
-        self.triangles = triangles  # per face (t, 3, 2) in net coordinates
+        #: every face's triangles in net coordinates (T, 3, 2), and the face of each (T,)
+        self.triangles = np.concatenate(triangles)
+        self.owner = np.repeat(np.arange(len(triangles)), [len(t) for t in triangles])
         self.collision = SelfCollision(self.chain)
         # creases on the path from each face to the root, nearest first
         self.path: list[list[int]] = []
@@ -82,32 +72,39 @@ class GeometryChecker:
                 cur = int(self.chain.parent[cur])
             self.path.append(path)
         self.reach = self._reach()
-        self._cache: OrderedDict[bytes, _Posed] = OrderedDict()
+        # per crease: the faces it joins, the sample points the beam must reach (k, 3) and the
+        # creases between it and the root (those that must be flat for it to be scanned)
+        self.own = [(self.chain.index[c.parent], self.chain.index[c.child]) for c in net.creases]
+        t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
+        self.samples = []
+        for c in net.creases:
+            s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in c.segment)
+            self.samples.append(s0 + t[:, None] * (s1 - s0))
+        self.ancestors = [
+            self.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
+        ]
+        self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
 
     def poses(self, angles: np.ndarray) -> np.ndarray:
-        """Face poses for ``angles`` (remembered for the last few configurations)."""
-        return self._posed(angles).poses
-
-    def _posed(self, angles: np.ndarray) -> _Posed:
+        """Face poses for ``angles`` (remembered for the last few configurations: the planner
+        asks about every crease it may scan next at one configuration)."""
         angles = np.asarray(angles, float)
         key = angles.tobytes()
-        if key in self._cache:
+        poses = self._cache.get(key)
+        if poses is not None:
             self._cache.move_to_end(key)
-            return self._cache[key]
-        posed = _Posed(self.chain.transforms(angles), self.collision.corners)
-        self._cache[key] = posed
+            return poses
+        poses = self._cache[key] = self.chain.transforms(angles)
         if len(self._cache) > POSE_CACHE:
             self._cache.popitem(last=False)
-        return posed
+        return poses
 
     # --- workplane and visibility ----------------------------------------------------------------
     def scannable(self, angles: np.ndarray, crease_id: int) -> Violation | None:
         """Whether the laser can scan ``crease_id`` now: workplane first, then visibility."""
         angles = np.asarray(angles, float)
         k = self.crease_index[crease_id]
-        crease = self.net.creases[k]
-        parent = self.chain.parent[self.chain.index[crease.child]]
-        for a in self.path[parent]:
+        for a in self.ancestors[k]:
             if abs(angles[a]) > tol.angle_rad:
                 up = self.net.creases[a]
                 return Violation(
@@ -120,7 +117,7 @@ class GeometryChecker:
                         f"folded to {math.degrees(angles[a]):.2f}°"
                     ),
                 )
-        blocking = self._blocking(self._posed(angles), k)
+        blocking = self.hiding(angles, k)
         if blocking:
             return Violation(
                 kind="visibility",
@@ -131,25 +128,21 @@ class GeometryChecker:
             )
         return None
 
-    def _blocking(self, posed: _Posed, k: int) -> tuple[int, ...]:
-        """Face ids that cut a segment from the galvo to a sample point of crease ``k``."""
-        crease = self.net.creases[k]
-        s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in crease.segment)
-        # broad phase: lifted faces (not the crease's own two) whose boxes meet the fan of rays
-        fan = np.vstack([self.galvo, s0, s1])
-        near = (posed.lo <= fan.max(axis=0)).all(axis=1) & (posed.hi >= fan.min(axis=0)).all(axis=1)
-        faces = posed.lifted[near]
-        own = (self.chain.index[crease.parent], self.chain.index[crease.child])
-        faces = faces[(faces != own[0]) & (faces != own[1])]
-        if len(faces) == 0:
-            return ()
-        owner = np.concatenate([np.full(len(self.triangles[f]), f) for f in faces])
-        flat = np.concatenate([self.triangles[f] for f in faces])
-        pose = posed.poses[owner]
-        triangles = flat @ pose[:, :3, :2].transpose(0, 2, 1) + pose[:, None, :3, 3]
-        t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
-        hit = segments_hit_triangles(self.galvo, s0 + t[:, None] * (s1 - s0), triangles)
-        return tuple(int(self.face_ids[f]) for f in np.unique(owner[hit.any(axis=0)]))
+    def hiding(self, angles: np.ndarray, k: int) -> tuple[int, ...]:
+        """Ids of the faces that cut a segment from the galvo to a sample point of crease
+        ``k`` (index in net.creases), in net.faces order."""
+        own = self.own[k]
+        hidden = hiding_faces(
+            self.poses(angles),
+            self.triangles,
+            self.owner,
+            self.galvo,
+            self.samples[k],
+            own[0],
+            own[1],
+            tol.collision_clearance_mm,
+        )
+        return tuple(int(f) for f in self.face_ids[hidden])
 
     # --- self-collision ----------------------------------------------------------------------
     def configuration(self, angles: np.ndarray) -> Violation | None:
@@ -240,31 +233,3 @@ class GeometryChecker:
             chain = np.cumsum(diameter[faces])
             out.append(np.r_[own, chain[1:]])
         return out
-
-
-def segments_hit_triangles(
-    origin: np.ndarray, targets: np.ndarray, triangles: np.ndarray
-) -> np.ndarray:
-    """``(m, T)`` bool: whether the segment origin → ``targets[m]`` crosses ``triangles[T]``.
-
-    Möller–Trumbore, vectorised. A crossing within ``tol.collision_clearance_mm`` of the
-    target does not count: the face then touches the crease rather than hiding it.
-    """
-    v0, e1, e2 = (
-        triangles[:, 0],
-        triangles[:, 1] - triangles[:, 0],
-        triangles[:, 2] - triangles[:, 0],
-    )
-    d = targets - origin  # (m, 3)
-    p = np.cross(d[:, None, :], e2[None])  # (m, T, 3)
-    det = np.einsum("tj,mtj->mt", e1, p)
-    ok = np.abs(det) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = origin - v0  # (T, 3)
-    u = np.einsum("tj,mtj->mt", s, p) * inv
-    q = np.cross(s, e1)  # (T, 3)
-    v = np.einsum("mj,tj->mt", d, q) * inv
-    t = np.einsum("tj,tj->t", e2, q)[None] * inv
-    length = np.linalg.norm(d, axis=1)[:, None]
-    near_end = 1.0 - tol.collision_clearance_mm / length
-    return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0) & (t < near_end)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .geometry_kernels import face_poses
 from .netfile import Net
 from .tolerances import tol
 
@@ -55,31 +56,20 @@ class Chain:
         self.levels = [np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1)]
         self.polygons = [np.asarray(f.polygon, float) for f in net.faces]
 
-    def crease_transforms(self, angles: np.ndarray) -> np.ndarray:
-        """``(n_creases, 4, 4)``: each crease's rotation about its own axis (Rodrigues)."""
+    def transforms(self, angles: np.ndarray) -> np.ndarray:
+        """``(n_faces, 4, 4)`` poses in net.faces order; the root is the identity."""
         angles = np.asarray(angles, float)
         if angles.shape != (len(self.axes),):
             raise ValueError(f"angles must have shape ({len(self.axes)},), got {angles.shape}")
-        d = self.axes
-        c, s = np.cos(angles)[:, None, None], np.sin(angles)[:, None, None]
-        cross = np.zeros((len(d), 3, 3))
-        cross[:, 0, 1], cross[:, 0, 2], cross[:, 1, 2] = -d[:, 2], d[:, 1], -d[:, 0]
-        cross[:, 1, 0], cross[:, 2, 0], cross[:, 2, 1] = d[:, 2], -d[:, 1], d[:, 0]
-        outer = d[:, :, None] * d[:, None, :]
-        rot = c * np.eye(3) + s * cross + (1 - c) * outer
-        out = np.zeros((len(d), 4, 4))
-        out[:, :3, :3] = rot
-        out[:, :3, 3] = self.points - np.einsum("nij,nj->ni", rot, self.points)
-        out[:, 3, 3] = 1.0
-        return out
+        return self.transforms_many(angles[None])[0]
 
-    def transforms(self, angles: np.ndarray) -> np.ndarray:
-        """``(n_faces, 4, 4)`` poses in net.faces order; the root is the identity."""
-        local = self.crease_transforms(angles)
-        out = np.broadcast_to(np.eye(4), (len(self.parent), 4, 4)).copy()
-        for level in self.levels:
-            out[level] = out[self.parent[level]] @ local[self.crease_of[level]]
-        return out
+    def transforms_many(self, angles: np.ndarray) -> np.ndarray:
+        """``(m, n_faces, 4, 4)``: the poses at each of ``m`` configurations ``(m, n_creases)``
+        at once (the instants of a motion), one compiled call rather than ``m``."""
+        angles = np.ascontiguousarray(angles, float)
+        if angles.ndim != 2 or angles.shape[1] != len(self.axes):
+            raise ValueError(f"angles must have shape (m, {len(self.axes)}), got {angles.shape}")
+        return face_poses(self.axes, self.points, self.parent, self.crease_of, self.order, angles)
 
 
 def _apply(transform: np.ndarray, xy: np.ndarray) -> np.ndarray:

@@ -7,8 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from laserfold.planner.constraints import GeometryChecker, segments_hit_triangles
-from laserfold.planner.kinematics import target_angles
+from laserfold.planner.collision import face_triangles
+from laserfold.planner.constraints import VISIBILITY_SAMPLES, GeometryChecker
+from laserfold.planner.geometry_kernels import hiding_faces
+from laserfold.planner.kinematics import Chain, target_angles
+from laserfold.planner.models import model_names
 from laserfold.planner.profiles import Machine
 from laserfold.planner.unfold import net_for
 
@@ -113,19 +116,92 @@ def test_standing_wall_hides_the_crease_behind_it(box):
     assert GeometryChecker(net, Machine()).scannable(standing, far.id) is None
 
 
-def test_segment_triangle_test_matches_a_plain_reference():
+def _crossings(origin, targets, triangles, clearance=0.05):
+    """Reference ray test ``(m, T)``: solve origin + s·(target - origin) = a + u·(b - a) +
+    v·(c - a) for every pair; a crossing counts strictly between the origin and ``clearance``
+    short of the target."""
+    a, b, c = triangles[:, 0], triangles[:, 1], triangles[:, 2]
+    d = targets[:, None] - origin  # (m, 1, 3)
+    lhs = np.stack(np.broadcast_arrays(d, (a - b)[None], (a - c)[None]), axis=-1)
+    rhs = np.broadcast_to((a - origin)[None], lhs.shape[:-1])
+    regular = np.abs(np.linalg.det(lhs)) > 1e-9
+    s, u, v = np.moveaxis(
+        np.linalg.solve(np.where(regular[..., None, None], lhs, np.eye(3)), rhs[..., None])[..., 0],
+        -1,
+        0,
+    )
+    near_end = 1 - clearance / np.linalg.norm(d, axis=-1)
+    return regular & (s > 0) & (s < near_end) & (u >= 0) & (v >= 0) & (u + v <= 1)
+
+
+def test_ray_kernel_matches_a_plain_reference():
     rng = np.random.default_rng(3)
-    tri = rng.uniform(-10, 10, (40, 3, 3))
+    tri = rng.uniform(-10, 10, (60, 3, 3))
     origin = np.array([0.0, 0.0, 50.0])
     targets = rng.uniform(-10, 10, (9, 3)) * (1, 1, 0)
-    hit = segments_hit_triangles(origin, targets, tri)
+    expected = _crossings(origin, targets, tri)
+    assert 0 < expected.sum() < expected.size  # both outcomes occur
+    # one face per triangle, posed by its own rigid motion: the kernel poses net triangles
+    net_xy, poses = [], np.tile(np.eye(4), (len(tri), 1, 1))
+    for t, (a, b, c) in enumerate(tri):
+        x = (b - a) / np.linalg.norm(b - a)
+        z = np.cross(b - a, c - a)
+        z /= np.linalg.norm(z)
+        poses[t, :3, :3] = np.c_[x, np.cross(z, x), z]
+        poses[t, :3, 3] = a
+        net_xy.append((tri[t] - a) @ poses[t, :3, :2])
+    assert np.allclose(
+        np.einsum("tij,tkj->tki", poses[:, :3, :2], np.array(net_xy)) + poses[:, None, :3, 3], tri
+    )
     for m, target in enumerate(targets):
-        for t, (a, b, c) in enumerate(tri):
-            # reference: solve origin + s (target - origin) = a + u (b - a) + v (c - a)
-            lhs = np.c_[target - origin, a - b, a - c]
-            s, u, v = np.linalg.solve(lhs, a - origin)
-            near_end = 1 - 0.05 / np.linalg.norm(target - origin)
-            assert hit[m, t] == (0 < s < near_end and u >= 0 and v >= 0 and u + v <= 1)
+        hit = hiding_faces(
+            poses, np.array(net_xy), np.arange(len(tri)), origin, target[None], -1, -1, 0.05
+        )
+        assert np.array_equal(hit, expected[m])
+
+
+def _reference_hiding(net, galvo, angles, crease):
+    """Brute force: every triangle of every other face, posed (the kinematics are checked
+    against scipy in test_kinematics), against every sample ray."""
+    poses = Chain(net).transforms(angles)
+    own = {crease.parent, crease.child}
+    hiding = set()
+    s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in crease.segment)
+    t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
+    targets = s0 + t[:, None] * (s1 - s0)
+    for face, tri, pose in zip(net.faces, face_triangles(net), poses, strict=True):
+        if face.id in own:
+            continue
+        posed = tri @ pose[:3, :2].T + pose[:3, 3]
+        if _crossings(np.asarray(galvo, float), targets, posed).any():
+            hiding.add(face.id)
+    return hiding
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_visibility_equals_brute_force_on_random_configurations(name):
+    """Random folds of every model, seen from galvos placed high and low over the sheet (low
+    ones get hidden creases): the checker's blocking faces are exactly the brute force's."""
+    net = net_for(name, Machine())
+    rng = np.random.default_rng(11)
+    hidden = 0
+    for galvo_z in (200.0, 40.0, 12.0):
+        galvo = (*rng.uniform(0, 60, 2), galvo_z)
+        check = GeometryChecker(net, Machine(galvo_position_mm=galvo))
+        for _ in range(12):
+            crease = net.creases[rng.integers(len(net.creases))]
+            angles = rng.uniform(-np.pi, np.pi, len(net.creases)) * (
+                rng.random(len(net.creases)) < 0.6
+            )
+            angles[check.ancestors[check.crease_index[crease.id]]] = 0.0
+            v = check.scannable(angles, crease.id)
+            expected = _reference_hiding(net, galvo, angles, crease)
+            assert (v is None) == (not expected)
+            if v is not None:
+                assert v.kind == "visibility" and set(v.faces) == expected
+                assert list(v.faces) == sorted(v.faces, key=[f.id for f in net.faces].index)
+                hidden += 1
+    assert hidden > 0
 
 
 def test_checker_works_on_a_hand_made_net_whose_mesh_does_not_match():

@@ -136,14 +136,36 @@ def test_folded_mesh_lies_on_the_flat_net_at_zero(nets):
     assert vertices[drawing.faces].shape == (len(net.mesh.faces), 3, 3)
 
 
-def test_crease_rotations_match_scipy(nets):
+def _reference_poses(chain, angles):
+    """Each face's pose as the product, root first, of the rotations (scipy, from rotation
+    vectors) about the creases on its path: a per-face walk, nothing shared between faces."""
     from scipy.spatial.transform import Rotation
 
-    chain = Chain(nets["antenna"])
-    angles = np.random.default_rng(5).uniform(-np.pi, np.pi, len(chain.axes))
-    local = chain.crease_transforms(angles)
-    expected = Rotation.from_rotvec(chain.axes * angles[:, None]).as_matrix()
-    assert np.allclose(local[:, :3, :3], expected, atol=1e-12)
-    # the axis points stay put: each transform is a rotation about its crease line
-    fixed = np.einsum("nij,nj->ni", local[:, :3, :3], chain.points) + local[:, :3, 3]
-    assert np.allclose(fixed, chain.points, atol=1e-9)
+    poses = np.tile(np.eye(4), (len(chain.parent), 1, 1))
+    for f in range(len(chain.parent)):
+        cur = f
+        while chain.parent[cur] >= 0:
+            k = chain.crease_of[cur]
+            turn = np.eye(4)
+            turn[:3, :3] = Rotation.from_rotvec(chain.axes[k] * angles[k]).as_matrix()
+            turn[:3, 3] = chain.points[k] - turn[:3, :3] @ chain.points[k]
+            poses[f] = turn @ poses[f]
+            cur = chain.parent[cur]
+    return poses
+
+
+@pytest.mark.parametrize("name", ["antenna", "closed-cube", "cross"])
+def test_compiled_poses_match_a_per_face_scipy_walk(nets, name):
+    chain = Chain(nets[name])
+    rng = np.random.default_rng(5)
+    angles = rng.uniform(-np.pi, np.pi, (4, len(chain.axes)))
+    many = chain.transforms_many(angles)
+    for a, poses in zip(angles, many, strict=True):
+        assert np.allclose(poses, _reference_poses(chain, a), atol=1e-12)
+        assert np.array_equal(chain.transforms(a), poses)
+    # the axis points of a depth-1 face's crease stay put: a rotation about the crease line
+    first = chain.levels[0]
+    fixed = np.einsum("fij,fj->fi", many[0][first, :3, :3], chain.points[chain.crease_of[first]])
+    assert np.allclose(fixed + many[0][first, :3, 3], chain.points[chain.crease_of[first]])
+    with pytest.raises(ValueError, match="shape"):
+        chain.transforms_many(angles[:, :-1])

@@ -32,6 +32,15 @@ PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
     "samples": (int, typer.Option(20, "--samples", help="Sampled roadmap configurations.")),
     "k": (int, typer.Option(10, "--k", help="Nearest neighbours per roadmap node (by d).")),
     "grid": (int, typer.Option(50, "--grid", help="Thermal grid cells per side.")),
+    "search_grid": (
+        int,
+        typer.Option(
+            25,
+            "--search-grid",
+            help="Cells per side of the grid the adaptive A* ranks edges on (the plan is then "
+            "made at --grid; give --grid's value to search at it).",
+        ),
+    ),
     "material": (Path | None, typer.Option(None, "--material", help="Material profile (TOML).")),
     "machine": (Path | None, typer.Option(None, "--machine", help="Machine profile (TOML).")),
     "seed": (int, typer.Option(0, "--seed", help="Seed of the roadmap sampling.")),
@@ -75,6 +84,7 @@ def _planner(
     samples: int,
     k: int,
     grid: int,
+    search_grid: int,
     material: Path | None,
     machine: Path | None,
     seed: int,
@@ -84,15 +94,25 @@ def _planner(
     from laserfold.planner.profiles import load_machine, load_material
     from laserfold.planner.strategies import Planner
 
-    settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay)
+    settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay, search_grid)
     mat, mach = load_material(material), load_machine(machine)
     net = load_source(source, mach)
-    planner = Planner(net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed)
+    planner = Planner(
+        net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed,
+        settings.search_grid,
+    )  # fmt: skip
     return settings, mach, net, planner
 
 
 def _settings(
-    strategy: str, search: str, samples: int, k: int, grid: int, seed: int, uniform_delay: float
+    strategy: str,
+    search: str,
+    samples: int,
+    k: int,
+    grid: int,
+    seed: int,
+    uniform_delay: float,
+    search_grid: int,
 ) -> PlannerSettings:
     """Planner settings from the options, every bad value an InputError naming the option."""
     from laserfold.planner.strategies import SEARCHES, STRATEGIES, PlannerSettings
@@ -107,9 +127,11 @@ def _settings(
         raise InputError(f"--k must be between 1 and 1000, not {k}")
     if not 4 <= grid <= 1024:
         raise InputError(f"--grid must be between 4 and 1024 cells, not {grid}")
+    if not 4 <= search_grid <= 1024:
+        raise InputError(f"--search-grid must be between 4 and 1024 cells, not {search_grid}")
     if not 0 <= uniform_delay <= 600:
         raise InputError(f"--uniform-delay must be between 0 and 600 s, not {uniform_delay}")
-    return PlannerSettings(strategy, search, samples, k, grid, seed, uniform_delay)  # type: ignore[arg-type]
+    return PlannerSettings(strategy, search, samples, k, grid, seed, uniform_delay, search_grid)  # type: ignore[arg-type]
 
 
 def load_source(source: str, machine: Machine) -> Net:

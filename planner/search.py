@@ -12,6 +12,9 @@ state at ``v`` and a payload (the commands), and call it only when the search ex
 - :func:`exact_search` keeps every non-dominated label per node (a label-setting search), so it
   returns the optimum whenever ``dominates(a, b)`` implies that every continuation of ``b`` is
   at least as expensive from ``a``.
+- :func:`refine` re-evaluates a path chosen with a cheap proxy evaluation (the thermal planner's
+  coarse search grid) with the real one, and searches again with the real one from the first
+  edge the real evaluation finds infeasible.
 - :func:`brute_force` evaluates every start-goal path of a DAG: the reference for tests.
 
 The searches are generic (nodes are ints, states opaque) and know nothing about heat.
@@ -23,7 +26,7 @@ import heapq
 import itertools
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 S = TypeVar("S")
@@ -136,10 +139,23 @@ def astar(
     ``d``), an edge is not evaluated when even its lower bound cannot beat the label its end
     already has: Algorithm 1 would discard the result anyway, so the path found is the same.
     """
-    best: dict[int, Label[S]] = {start: Label(start, 0.0, start_state)}
+    return _astar(graph, Label(start, 0.0, start_state), goal, heuristic, evaluate, lower_bound)
+
+
+def _astar(
+    graph: Mapping[int, Sequence[int]],
+    root: Label[S],
+    goal: int,
+    heuristic: Callable[[int], float],
+    evaluate: Evaluate[S],
+    lower_bound: Callable[[int, int], float] | None,
+) -> SearchResult[S]:
+    """:func:`astar` from ``root``, which may continue a path (its chain is kept)."""
+    start = root.node
+    best: dict[int, Label[S]] = {start: root}
     closed: set[int] = set()
     queue: _Open[S] = _Open()
-    queue.push(best[start], heuristic(start))
+    queue.push(root, heuristic(start))
     expand = _Expander(graph, evaluate)
     expansions = 0
 
@@ -217,6 +233,52 @@ def exact_search(
                 raise SearchLimit(f"the exact search kept more than {max_labels} labels")
             queue.push(new, heuristic(new.node))
     raise NoPath(f"no feasible path from node {start} to node {goal}")
+
+
+@dataclass
+class Refined(SearchResult[S]):
+    """A path re-evaluated by :func:`refine`, and the nodes from which it searched again."""
+
+    #: tails of the path's edges that the real evaluation found infeasible
+    research_from: list[int] = field(default_factory=list)
+
+
+def refine(
+    graph: Mapping[int, Sequence[int]],
+    path: Sequence[int],
+    goal: int,
+    start_state: S,
+    heuristic: Callable[[int], float],
+    evaluate: Evaluate[S],
+    lower_bound: Callable[[int, int], float] | None = None,
+) -> Refined[S]:
+    """``path`` (chosen with a proxy of ``evaluate``) evaluated edge by edge with ``evaluate``.
+
+    Every cost, state and payload of the result comes from ``evaluate``: the proxy only chose
+    the nodes. When an edge of ``path`` is infeasible under ``evaluate`` (the proxy was too
+    optimistic), :func:`astar` with ``evaluate`` searches the rest of the way from that edge's
+    tail, with the state the real evaluation arrived there with; so the result is a feasible
+    path under ``evaluate``, or :class:`NoPath` is raised when there is none from there.
+    """
+    if not path or path[-1] != goal:
+        raise ValueError("refine needs a path that ends at the goal")
+    label: Label[S] = Label(path[0], 0.0, start_state)
+    evaluated = expansions = 0
+    research_from: list[int] = []
+    for v in path[1:]:
+        evaluated += 1
+        result = evaluate(label.node, v, label.state)
+        if result is None:
+            research_from.append(label.node)
+            rest = _astar(graph, label, goal, heuristic, evaluate, lower_bound)
+            evaluated += rest.edges_evaluated
+            expansions += rest.expansions
+            label = rest.labels[-1]
+            break
+        cost, state, payload = result
+        label = Label(v, label.cost + cost, state, label, payload)
+    chain = label.chain()
+    return Refined(label.cost, chain, evaluated, expansions, len(chain), research_from)
 
 
 def brute_force(

@@ -6,6 +6,21 @@
 - ``uniform``: a fixed delay before every pass but the first (default 2 s), no thermal check.
 - ``no-delay``: no delay at all.
 
+**Search grid (multi-fidelity).** The adaptive A* only has to *rank* the roadmap's edges; every
+number written to the plan must come from the thermal model at the grid the user asked for. So
+A* runs the local planner on a coarse proxy grid (``search_grid``, default
+:data:`SEARCH_GRID` cells along the sheet, never finer than the requested grid), and the local
+planner is then run again over the chosen path at the requested grid: the pass order, the waits
+and every prediction of the plan come from that run, so ``T_u`` holds at the requested grid by
+construction. If an edge of the chosen path is infeasible at the requested grid, A* at the
+requested grid searches again from that edge's tail (:func:`search.refine`); the plan records
+where (``research_from``). The price is plan quality, not safety: the proxy's ranking can pick
+a path that is slower at the fine grid than the one a fine search finds (``bench/planning.py``
+reports both). The exact search (``--search exact``) is the optimality reference, and its
+guarantee (no label dominates the optimum's) is about the model it runs, so it runs at the
+requested grid; the refined A* path only gives it its upper bound, which is the fine-grid cost
+of a feasible path and so never cuts the optimum.
+
 The baselines, as in the paper, check geometry only: their roadmap path minimises the time they
 would take (passes, travel and fixed delays, which does not depend on temperatures), and the
 thermal model is run once over the chosen path to predict what the sheet sees. All three share
@@ -37,7 +52,7 @@ from .planfile import (
 from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
-from .search import Label, SearchResult, astar, exact_search
+from .search import Label, SearchResult, astar, exact_search, refine
 from .thermal import ThermalGrid, ThermalModel
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
@@ -47,6 +62,10 @@ SEARCHES: tuple[SearchName, ...] = ("astar", "exact")
 #: the exact search gives up (rather than return an unproven path) past this many labels;
 #: every label costs one local plan (a thermal simulation of its edge)
 EXACT_MAX_LABELS = 2_000
+#: cells along the sheet's longer side of the adaptive A*'s proxy grid (see the module
+#: docstring): 2.5 mm cells on the antenna, about the heat source's 2σ footprint, where the
+#: search's cost is its Python per pass, not the grid
+SEARCH_GRID = 25
 #: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--exact`` adds the exact
 #: search, whose cost can grow exponentially with the roadmap
 COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
@@ -54,6 +73,15 @@ COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
     ("no-delay", "astar"),
     ("adaptive", "astar"),
 )
+
+
+def search_cells(grid: int, search_grid: int | None = None) -> int:
+    """The adaptive A*'s proxy grid: ``search_grid`` (default :data:`SEARCH_GRID`), never
+    finer than the requested ``grid``."""
+    wanted = SEARCH_GRID if search_grid is None else search_grid
+    if wanted < 2:
+        raise ValueError("a search grid needs at least 2 cells along the sheet")
+    return min(grid, wanted)
 
 
 @dataclass(frozen=True)
@@ -67,6 +95,8 @@ class PlannerSettings:
     grid: int = 50
     seed: int = 0
     uniform_delay_s: float = 2.0
+    #: the adaptive A*'s proxy grid (cells along the sheet); None: the default
+    search_grid: int | None = None
 
 
 @dataclass
@@ -96,9 +126,12 @@ class Planner:
         k: int = 10,
         grid: int = 50,
         seed: int = 0,
+        search_grid: int | None = None,
     ) -> None:
         self.net, self.material, self.machine = net, material, machine
         self.samples, self.k, self.grid_cells, self.seed = samples, k, grid, seed
+        self.search_grid_cells = search_cells(grid, search_grid)
+        self._scannable_memo: dict[tuple[bytes, int], bool] = {}
         self.process = ProcessModel(material, machine)
         self.space = ConfigurationSpace.from_process(net, self.process)
         self.geometry = GeometryChecker(net, machine)
@@ -106,8 +139,15 @@ class Planner:
         self.roadmap = build_roadmap(
             self.space, samples, k, seed, valid=self._configuration_ok, free=self._motion_free
         )
+        cuts = {c.id: c.segment for c in net.cuts}
         self.grid = ThermalGrid.for_net(net, grid)
-        self.thermal = ThermalModel(self.grid, material, cuts={c.id: c.segment for c in net.cuts})
+        self.thermal = ThermalModel(self.grid, material, cuts=cuts)
+        #: the model the adaptive A* ranks edges with (the fine one when no proxy is coarser)
+        self.search_thermal = (
+            self.thermal
+            if self.search_grid_cells == grid
+            else ThermalModel(ThermalGrid.for_net(net, self.search_grid_cells), material, cuts=cuts)
+        )
         self.setup_seconds = time.perf_counter() - started
 
     # --- geometry -----------------------------------------------------------------------------
@@ -115,17 +155,28 @@ class Planner:
         return self.geometry.configuration(self.space.angles(p)) is None
 
     def _scannable(self, p: Progress, i: int) -> bool:
-        return self.geometry.scannable(self.space.angles(p), self.space.creases[i].id) is None
+        """Visibility of crease ``i`` at ``p``, remembered: edges out of one node, and the
+        proxy search and the fine run of the same edge, open creases at the same
+        configurations (about 60 % of the checks of an antenna search repeat one)."""
+        key = (p.tobytes(), i)
+        seen = self._scannable_memo.get(key)
+        if seen is None:
+            seen = self.geometry.scannable(self.space.angles(p), self.space.creases[i].id) is None
+            self._scannable_memo[key] = seen
+        return seen
 
     def _motion_free(self, p: Progress, q: Progress) -> bool:
         return self.geometry.motion(self.space.angles(p), self.space.angles(q)) is None
 
     # --- planning -----------------------------------------------------------------------------
-    def local_planner(self, strategy: Strategy, uniform_delay_s: float = 2.0) -> LocalPlanner:
+    def local_planner(
+        self, strategy: Strategy, uniform_delay_s: float = 2.0, thermal: ThermalModel | None = None
+    ) -> LocalPlanner:
+        """The local planner of ``strategy`` on ``thermal`` (default: the requested grid)."""
         return LocalPlanner(
             self.space,
             self.process,
-            self.thermal,
+            self.thermal if thermal is None else thermal,
             rule=strategy,
             t_upper_c=self.machine.t_upper_c,
             uniform_delay_s=uniform_delay_s,
@@ -147,10 +198,15 @@ class Planner:
         simulate = strategy == "adaptive"
         evaluate = self.evaluator(local, simulate, on_edge)
         start = Arrival(self.thermal.initial_state() if simulate else None, None)
-        result = astar(
-            roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
-        )
+        extra: dict[str, Any] = {}
+        if simulate:
+            result = self._search_adaptive(local, evaluate, start, extra, on_edge)
+        else:
+            result = astar(
+                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+            )
         if strategy == "adaptive" and search == "exact":
+            extra["exact_grid"] = self.grid_cells
             first = result
             result = exact_search(
                 roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, self._dominates,
@@ -161,11 +217,47 @@ class Planner:
         if not simulate:
             edges = self._simulate_path(local, result.path)
         settings = PlannerSettings(
-            strategy, search, self.samples, self.k, self.grid_cells, self.seed, uniform_delay_s
-        )
+            strategy, search, self.samples, self.k, self.grid_cells, self.seed, uniform_delay_s,
+            self.search_grid_cells,
+        )  # fmt: skip
         elapsed = self.setup_seconds + time.perf_counter() - started
-        plan = assemble_plan(self, settings, edges, elapsed, result)
+        plan = assemble_plan(self, settings, edges, elapsed, result, extra)
         return PlanOutcome(plan, result, roadmap)
+
+    def _search_adaptive(
+        self,
+        local: LocalPlanner,
+        evaluate: Callable[[int, int, Arrival], tuple[float, Arrival, EdgePlan] | None],
+        start: Arrival,
+        extra: dict[str, Any],
+        on_edge: Callable[[], None] | None,
+    ) -> SearchResult[Arrival]:
+        """A* on the proxy grid, then the chosen path at the requested grid (module docstring).
+
+        ``extra`` receives what the plan records about it besides ``search_grid``: how many
+        edges A* evaluated on the proxy, and the nodes from which the requested grid had to
+        search again.
+        """
+        roadmap = self.roadmap
+        if self.search_thermal is self.thermal:
+            return astar(
+                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+            )
+        proxy_local = self.local_planner(local.rule, local.uniform_delay_s, self.search_thermal)
+        proxy = astar(
+            roadmap.edges, START, GOAL, Arrival(self.search_thermal.initial_state(), None),
+            roadmap.heuristic, self.evaluator(proxy_local, True, on_edge), roadmap.distance,
+        )  # fmt: skip
+        result = refine(
+            roadmap.edges, proxy.path, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+        )
+        extra.update(
+            search_edges_evaluated=proxy.edges_evaluated,
+            research_from=result.research_from,
+        )
+        result.edges_evaluated += proxy.edges_evaluated
+        result.expansions += proxy.expansions
+        return result
 
     def evaluator(
         self, local: LocalPlanner, simulate: bool = True, on_edge: Callable[[], None] | None = None
@@ -215,8 +307,10 @@ def assemble_plan(
     edges: list[EdgePlan],
     planning_seconds: float,
     result: SearchResult[Arrival],
+    extra: dict[str, Any] | None = None,
 ) -> Plan:
-    """The plan file: the edges' steps on one timeline, with the summary of DESIGN.md."""
+    """The plan file: the edges' steps on one timeline, with the summary of DESIGN.md;
+    ``extra`` parameters (how the search ran) are recorded with the settings."""
     commands: list[CutCommand | FoldCommand | DelayCommand] = []
     peaks: list[float] = []
     offset = 0.0
@@ -234,6 +328,7 @@ def assemble_plan(
         path=result.path,
         t_upper_c=planner.machine.t_upper_c,
     )
+    parameters.update(extra or {})
     start_c = planner.thermal.max_c(planner.thermal.initial_state())
     return Plan(
         created=datetime.now(UTC).isoformat(timespec="seconds"),

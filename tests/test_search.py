@@ -14,7 +14,7 @@ import random
 import numpy as np
 import pytest
 
-from laserfold.planner.search import Label, NoPath, astar, brute_force, exact_search
+from laserfold.planner.search import Label, NoPath, astar, brute_force, exact_search, refine
 
 LIMIT = 1.0
 TAU = 3.0
@@ -77,6 +77,17 @@ def heuristic_for(graph, base, goal):
     return h
 
 
+def random_problems(seed: int, trials: int, nodes: tuple[int, int] = (4, 9)):
+    """``trials`` random DAGs (n, cells, graph, edges, base, h) whose goal is reachable."""
+    rng = random.Random(seed)
+    for _ in range(trials):
+        n, cells = rng.randint(*nodes), rng.randint(1, 3)
+        graph, edges, base = random_dag(rng, n, cells)
+        h = heuristic_for(graph, base, n - 1)
+        if not math.isinf(h[0]):
+            yield n, cells, graph, edges, base, h
+
+
 def evaluator(edges):
     def evaluate(u, v, state):
         cost, t = run_passes(state, edges[u, v])
@@ -86,15 +97,9 @@ def evaluator(edges):
 
 
 def test_exact_equals_brute_force_and_astar_never_beats_it():
-    rng = random.Random(4)
     misses = 0
     trials = 60
-    for _ in range(trials):
-        n, cells = rng.randint(4, 9), rng.randint(1, 3)
-        graph, edges, base = random_dag(rng, n, cells)
-        h = heuristic_for(graph, base, n - 1)
-        if math.isinf(h[0]):
-            continue
+    for n, cells, graph, edges, _, h in random_problems(4, trials):
         ev = evaluator(edges)
         start = np.zeros(cells)
         ref = brute_force(graph, 0, n - 1, start, ev)
@@ -184,6 +189,59 @@ def test_edges_are_evaluated_only_from_expanded_nodes():
     result = astar(graph, 0, 21, None, h.__getitem__, evaluate)
     assert result.path == [0, 20, 21]
     assert set(calls) == {(0, 1), (0, 20), (20, 21)}
+
+
+def test_refine_takes_every_number_from_the_real_evaluation():
+    # the proxy sees no heat, so it picks the direct path; the real evaluation adds its waits
+    for n, cells, graph, edges, base, h in random_problems(3, 20):
+
+        def proxy(u, v, state, base=base):
+            return base[u, v], state, "proxy"
+
+        chosen = astar(graph, 0, n - 1, None, h.__getitem__, proxy).path
+        ev, start = evaluator(edges), np.zeros(cells)
+        result = refine(graph, chosen, n - 1, start, h.__getitem__, ev)
+        assert result.path == chosen and result.research_from == []
+        assert result.edges_evaluated == len(chosen) - 1
+        cost, state = 0.0, start
+        for u, v in zip(chosen, chosen[1:], strict=False):
+            c, state, _ = ev(u, v, state)
+            cost += c
+        assert result.cost == pytest.approx(cost, rel=1e-12)
+        assert result.payloads == list(zip(chosen, chosen[1:], strict=False))
+        assert np.array_equal(result.labels[-1].state, state)
+
+
+def test_refine_searches_again_from_the_edge_the_real_evaluation_rejects():
+    # the proxy likes 0 -> 1 -> 2 -> 5; the real evaluation cannot run 1 -> 2 and must go
+    # 1 -> 3 -> 5 or 1 -> 4 -> 5 (cheaper) from the state it reached node 1 with
+    graph = {0: [1], 1: [2, 3, 4], 2: [5], 3: [5], 4: [5], 5: []}
+    real = {(0, 1): 1.0, (1, 3): 2.0, (1, 4): 1.5, (2, 5): 1.0, (3, 5): 1.0, (4, 5): 1.0}
+    h = dict.fromkeys(graph, 0.0)
+    seen_states = []
+
+    def evaluate(u, v, state):
+        seen_states.append((u, v, state))
+        if (u, v) not in real:
+            return None
+        return real[u, v], state + [v], (u, v)
+
+    result = refine(graph, [0, 1, 2, 5], 5, [0], h.__getitem__, evaluate)
+    assert result.path == [0, 1, 4, 5] and result.research_from == [1]
+    assert result.cost == pytest.approx(3.5)
+    assert result.payloads == [(0, 1), (1, 4), (4, 5)]
+    assert result.labels[-1].state == [0, 1, 4, 5]
+    # the new search starts from the state the real evaluation arrived at node 1 with
+    assert all(state == [0, 1] for u, _, state in seen_states if u == 1)
+    assert result.edges_evaluated == len(seen_states)
+
+    def dead_end(u, v, state):
+        return None if u == 1 else (1.0, state, None)
+
+    with pytest.raises(NoPath):
+        refine(graph, [0, 1, 2, 5], 5, [0], h.__getitem__, dead_end)
+    with pytest.raises(ValueError, match="ends at the goal"):
+        refine(graph, [0, 1, 2], 5, [0], h.__getitem__, evaluate)
 
 
 # --- configuration space and roadmap on the hand-made net of test_plan_check ---------------
@@ -298,14 +356,8 @@ def test_roadmap_drops_edges_whose_motion_collides_and_keeps_the_goal_reachable(
 
 
 def test_astar_lower_bound_skips_only_edges_whose_result_would_be_discarded():
-    rng = random.Random(7)
     saved = 0
-    for _ in range(40):
-        n, cells = rng.randint(5, 10), rng.randint(1, 3)
-        graph, edges, base = random_dag(rng, n, cells)
-        h = heuristic_for(graph, base, n - 1)
-        if math.isinf(h[0]):
-            continue
+    for n, cells, graph, edges, base, h in random_problems(7, 40, nodes=(5, 10)):
         ev, start = evaluator(edges), np.zeros(cells)
         plain = astar(graph, 0, n - 1, start, h.__getitem__, ev)
         bounded = astar(

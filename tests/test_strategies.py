@@ -17,6 +17,7 @@ from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
 from laserfold.planner.search import Label, brute_force
 from laserfold.planner.strategies import Planner
+from laserfold.planner.thermal import simulate_commands
 from laserfold.planner.unfold import net_for
 
 MATERIAL, MACHINE = Material(), Machine()
@@ -177,3 +178,21 @@ def test_exact_search_equals_brute_force_and_astar_is_never_better(seed):
     assert check_plan(exact.plan) == [] and exact.plan.summary.peak_temp_c <= 70.0 + 1e-6
     assert math.isclose(exact.plan.summary.fabrication_time_s, exact.search.cost, rel_tol=1e-9)
     assert np.isfinite(exact.plan.summary.avg_max_temp_c)
+
+
+def test_adaptive_search_ranks_on_the_proxy_grid_and_plans_at_the_requested_one():
+    p = planner("open-cube")
+    plan = plans("open-cube")["adaptive"]
+    assert p.search_grid_cells == 25 < p.grid_cells == 50
+    assert p.search_thermal.grid.shape == (25, 25) and plan.thermal.shape == (50, 50)
+    params = plan.parameters
+    assert params["search_grid"] == 25 and params["research_from"] == []
+    assert params["edges_evaluated"] == params["search_edges_evaluated"] + len(params["path"]) - 1
+    # every prediction is the requested grid's: replaying the commands there reproduces them
+    history = simulate_commands(p.thermal, plan.commands)
+    predicted = [c.predicted_max_c for c in plan.commands]
+    np.testing.assert_allclose(history.command_end_c, predicted, atol=1e-6)
+    assert history.peak_c <= MACHINE.t_upper_c + 1e-6
+    # no proxy when the requested grid is no finer than it
+    coarse = Planner(net("open-cube"), MATERIAL, MACHINE, 8, 4, 20, 0)
+    assert coarse.search_thermal is coarse.thermal

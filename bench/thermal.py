@@ -38,6 +38,8 @@ from laserfold.planner.unfold import unfold
 
 #: explicit steps timed per size (numba, numpy): enough work to time, little enough to wait
 STEPS = {50: (4000, 200), 200: (400, 20), 1000: (20, 2)}
+#: the kernels' "no step maxima wanted"
+NONE = np.empty(0)
 
 
 def best_of(
@@ -66,19 +68,23 @@ def kernel_rates(repeat: int) -> dict[str, dict[str, float]]:
             wx[:, 1:-1] = 1
             wy[1:-1, :] = 1
             d = dtype
-            scalars = (d(25.0), d(0.2), d(0.999), d(0.0))
-            k.run_pass(
-                field, field.copy(), field.copy(), np.empty(1), wx, wy, *scalars, *empty, 0.0
-            )  # compile
+            ta, coef = d(25.0), (d(0.2), d(0.999), d(0.0))
+            no_cool = (0, d(0.0), d(0.0), d(0.0))
+            out, scratch = np.empty_like(field), np.zeros_like(field)
+            k.run_pass(field, out, scratch, NONE, wx, wy, ta, *no_cool, 1, *coef, *empty, 0.0)
 
-            def numba_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numba) -> None:  # noqa: ANN001
-                a, b = np.empty_like(field), np.empty_like(field)
-                k.run_pass(field, a, b, np.empty(steps), wx, wy, *scalars, *empty, 0.0)
+            def numba_steps(
+                field=field, wx=wx, wy=wy, ta=ta, coef=coef, steps=steps_numba, no_cool=no_cool
+            ) -> None:  # noqa: ANN001
+                out, scratch = np.empty_like(field), np.zeros_like(field)
+                k.run_pass(
+                    field, out, scratch, NONE, wx, wy, ta, *no_cool, steps, *coef, *empty, 0.0
+                )
 
-            def numpy_steps(field=field, wx=wx, wy=wy, scalars=scalars, steps=steps_numpy) -> None:  # noqa: ANN001
+            def numpy_steps(field=field, wx=wx, wy=wy, ta=ta, coef=coef, steps=steps_numpy) -> None:  # noqa: ANN001
                 cur = field
                 for _ in range(steps):
-                    cur = k.diffuse_step_ref(cur, wx, wy, *scalars)[0]
+                    cur = k.diffuse_step_ref(cur, wx, wy, ta, *coef)[0]
 
             t_numba = best_of(repeat, numba_steps)
 

@@ -32,7 +32,7 @@ import weakref
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -60,11 +60,12 @@ KRYLOV_TOL_C = 1e-6
 KRYLOV_MAX_BASIS = 64
 #: min_wait resolves the minimal wait to this (s)
 WAIT_RESOLUTION_S = 1e-3
-#: deposit patterns kept per model (one per scanned segment and step count)
-PATTERN_CACHE = 4096
+#: passes (segment, power, speed with their deposit pattern) and waits kept per model
+PASS_CACHE = 4096
 #: fast-path factorisations kept per model (one per link pattern)
 FACTOR_CACHE = 8
 _NO_PATTERN = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
+_NO_HISTORY = np.zeros(0)
 
 Point = Sequence[float]
 Segment = Sequence[Point]
@@ -241,16 +242,47 @@ def _advanced(
     lost_j: float,
     max_c: float,
 ) -> ThermalState:
-    """``state`` moved on by ``seconds``: new temperatures, same links, energy accounted."""
-    return ThermalState(
-        padded,
-        state.links,
-        state.cut,
-        state.time_s + seconds,
-        state.deposited_j + deposited_j,
-        state.lost_j + lost_j,
-        float(max_c),
-    )
+    """``state`` moved on by ``seconds``: new temperatures, same links, energy accounted.
+
+    Built by filling the instance dictionary: a frozen dataclass's ``__init__`` sets each
+    field through ``object.__setattr__``, which costs more than the kernel of a small pass,
+    and the planner makes hundreds of thousands of states."""
+    new = object.__new__(ThermalState)
+    fields = new.__dict__
+    fields["padded"] = padded
+    fields["links"] = state.links
+    fields["cut"] = state.cut
+    fields["time_s"] = state.time_s + seconds
+    fields["deposited_j"] = state.deposited_j + deposited_j
+    fields["lost_j"] = state.lost_j + lost_j
+    fields["max_c"] = float(max_c)
+    return new
+
+
+class _Pass(NamedTuple):
+    """What a pass needs besides the state, computed once per (segment, power, speed): a
+    planner scans the same few hundred segments hundreds of thousands of times."""
+
+    n: int
+    dt: float
+    duration: float
+    r: Any
+    decay: Any
+    rad: Any
+    ptr: np.ndarray
+    index: np.ndarray
+    weight: np.ndarray
+    amount: float
+
+
+class _Cooling(NamedTuple):
+    """The explicit steps of one wait: ``n`` steps of ``seconds / n`` (coefficients in the
+    field's dtype)."""
+
+    n: int
+    r: Any
+    decay: Any
+    rad: Any
 
 
 # --- model -----------------------------------------------------------------------------------
@@ -295,12 +327,19 @@ class ThermalModel:
         self.krylov_shift_s = KRYLOV_SHIFT_S
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._patterns: dict[tuple[float, float, float, float, int], Any] = {}
+        self._passes: dict[Any, _Pass | None] = {}
+        self._coolings: dict[float, _Cooling | None] = {}
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
-        self._last_krylov: tuple[weakref.ref[ThermalState], _Krylov] | None = None
-        self._last_scan: tuple[weakref.ref[ThermalState], tuple[float, ...], Any] | None = None
-        self._last_cool: tuple[weakref.ref[ThermalState], float, ThermalState] | None = None
+        # the last basis, pass and wait, each with the state it started from: held (not
+        # weakly referenced) so that identity means the same state; one state each
+        self._last_krylov: tuple[ThermalState, _Krylov] | None = None
+        self._last_scan: tuple[ThermalState, _Pass, tuple[ThermalState, float]] | None = None
+        self._last_cool: tuple[ThermalState, float, ThermalState] | None = None
         self._ta = self.dtype.type(self.ambient_c)
+        self._zero = self.dtype.type(0.0)
+        ny, nx = grid.shape
+        #: the other half of every kernel call's ping-pong (its halo stays zero)
+        self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
 
     # --- states --------------------------------------------------------------------------
     def initial_state(self) -> ThermalState:
@@ -347,82 +386,123 @@ class ThermalModel:
         self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
     ) -> tuple[ThermalState, float]:
         """One pass of the beam along ``segment``: the state after it and the sheet maximum
-        reached during it (its start included)."""
-        new, peak, _, _ = self._scan(state, segment, power_w, speed_mm_s)
-        return new, peak
+        reached during it (its start included).
+
+        The last pass is remembered: a planner asks :meth:`min_wait` and then scans the same
+        pass from the same state, which is then free.
+        """
+        p = self._pass(segment, power_w, speed_mm_s)
+        if p is None:
+            return state, state.max_c
+        last = self._last_scan
+        if last is not None and last[0] is state and last[1] is p:
+            return last[2]
+        result = self._run_pass(state, p, _NO_HISTORY)
+        self._last_scan = (state, p, result)
+        return result
+
+    def _run_pass(
+        self, state: ThermalState, p: _Pass, step_max: np.ndarray
+    ) -> tuple[ThermalState, float]:
+        out = np.empty_like(state.padded)
+        z = self._zero
+        _, _, deposited, loss, last_max, peak = k.run_pass(
+            state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
+            self._ta, 0, z, z, z,
+            p.n, p.r, p.decay, p.rad, p.ptr, p.index, p.weight, p.amount,
+        )  # fmt: skip
+        c = self.cell_capacity_j_k
+        new = _advanced(state, out, p.duration, deposited * c, loss * c, last_max)
+        return new, max(state.max_c, peak)
+
+    def travel_scan(
+        self,
+        state: ThermalState,
+        travel_s: float,
+        segment: Segment,
+        power_w: float,
+        speed_mm_s: float,
+    ) -> tuple[ThermalState, float]:
+        """``scan(cool(state, travel_s), segment, power_w, speed_mm_s)`` in one kernel call:
+        the travel move before a pass and the pass, the same explicit steps as the two calls
+        (a travel long enough for the fast path takes it, as :meth:`cool` does)."""
+        p = self._pass(segment, power_w, speed_mm_s)
+        cooling = self._cooling(travel_s) if travel_s > 0 else None
+        if p is None or cooling is None:
+            return self.scan(self.cool(state, travel_s), segment, power_w, speed_mm_s)
+        out = np.empty_like(state.padded)
+        cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
+            state.padded, out, self._scratch, _NO_HISTORY, state.links.wx, state.links.wy,
+            self._ta, cooling.n, cooling.r, cooling.decay, cooling.rad,
+            p.n, p.r, p.decay, p.rad, p.ptr, p.index, p.weight, p.amount,
+        )  # fmt: skip
+        c = self.cell_capacity_j_k
+        new = object.__new__(ThermalState)
+        fields = new.__dict__
+        fields.update(state.__dict__)
+        # summed in the order of the two calls, so the bookkeeping is the same to the bit
+        fields["padded"] = out
+        fields["time_s"] = state.time_s + travel_s + p.duration
+        fields["deposited_j"] = state.deposited_j + 0.0 + deposited * c
+        fields["lost_j"] = state.lost_j + cool_loss * c + loss * c
+        fields["max_c"] = float(last_max)
+        return new, max(float(cool_max), peak)
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
         (x0, y0), (x1, y1) = segment
         return math.hypot(x1 - x0, y1 - y0) / speed_mm_s
 
-    def _scan(
-        self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
-    ) -> tuple[ThermalState, float, float, np.ndarray]:
-        """:meth:`scan` plus the step length and the maximum after each step.
-
-        The last pass is remembered: a planner asks :meth:`min_wait` and then scans the same
-        pass from the same state, which is then free.
-        """
+    def _pass(self, segment: Segment, power_w: float, speed_mm_s: float) -> _Pass | None:
+        """The pass's steps and deposit pattern (None for a pass of no length), cached."""
+        key: Any = (segment, power_w, speed_mm_s)
+        try:
+            return self._passes[key]
+        except KeyError:
+            pass
+        except TypeError:  # a segment of lists or arrays: key by its numbers
+            (ax, ay), (bx, by) = segment
+            key = (float(ax), float(ay), float(bx), float(by), power_w, speed_mm_s)
+            if key in self._passes:
+                return self._passes[key]
         if not (speed_mm_s > 0 and power_w >= 0):
             raise ValueError("a pass needs a positive speed and a non-negative power")
         (ax, ay), (bx, by) = segment
-        key = (float(ax), float(ay), float(bx), float(by), float(power_w), float(speed_mm_s))
-        if self._last_scan is not None:
-            ref, last_key, result = self._last_scan
-            if last_key == key and ref() is state:
-                return result
+        ax, ay, bx, by = float(ax), float(ay), float(bx), float(by)
         length = math.hypot(bx - ax, by - ay)
         duration = length / speed_mm_s
-        if duration <= 0:
-            return state, state.max_c, 0.0, np.zeros(0)
-        # the beam moves at most two footprints per step so the maximum is sampled finely
-        per_step = 2 * max(self.grid.cell_mm, self._sigma)
-        n = max(math.ceil(duration / self.dt_max), math.ceil(length / per_step), 1)
-        dt = duration / n
-        amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
-        padded, step_max, deposited, loss, top = self._run(state, n, dt, key[:4], amount)
-        c = self.cell_capacity_j_k
-        new = _advanced(state, padded, duration, deposited * c, loss * c, step_max[-1])
-        result = (new, max(state.max_c, top), dt, step_max)
-        self._last_scan = (weakref.ref(state), key, result)
-        return result
-
-    def _run(
-        self,
-        state: ThermalState,
-        n: int,
-        dt: float,
-        segment: tuple[float, float, float, float] | None,
-        amount: float,
-    ) -> tuple[np.ndarray, np.ndarray, float, float, float]:
-        d = self.dtype.type
-        ptr, index, weight = self._pattern(segment, n) if segment is not None else _NO_PATTERN
-        a = np.empty_like(state.padded)
-        b = np.empty_like(a) if n > 1 else a
-        step_max = np.empty(n)
-        in_b, deposited, loss, peak = k.run_pass(
-            state.padded, a, b, step_max, state.links.wx, state.links.wy,
-            self._ta, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
-            d(self._kappa * dt), ptr, index, weight, amount,
-        )  # fmt: skip
-        return (b if in_b else a), step_max, deposited, loss, peak
-
-    def _pattern(
-        self, segment: tuple[float, float, float, float], n: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = (*segment, n)
-        pattern = self._patterns.get(key)
-        if pattern is None:
-            if len(self._patterns) >= PATTERN_CACHE:
-                self._patterns.clear()
+        p = None
+        if duration > 0:
+            # the beam moves at most two footprints per step so the maximum is sampled finely
+            per_step = 2 * max(self.grid.cell_mm, self._sigma)
+            n = max(math.ceil(duration / self.dt_max), math.ceil(length / per_step), 1)
+            dt = duration / n
             g = self.grid
-            pattern = k.deposit_pattern(
+            ptr, index, weight = k.deposit_pattern(
                 g.sheet, g.origin_mm[0], g.origin_mm[1], g.cell_mm, self._sigma,
-                *segment, n, self._spacing,
+                ax, ay, bx, by, n, self._spacing,
             )  # fmt: skip
-            self._patterns[key] = pattern
-        return pattern
+            d = self.dtype.type
+            amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
+            p = _Pass(
+                n, dt, duration, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
+                d(self._kappa * dt), ptr, index, weight, amount,
+            )  # fmt: skip
+        if len(self._passes) >= PASS_CACHE:
+            self._passes.clear()
+        self._passes[key] = p
+        return p
+
+    def _scan_history(
+        self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
+    ) -> tuple[ThermalState, float, float, np.ndarray]:
+        """:meth:`scan` plus the step length and the maximum after each step (a replay)."""
+        p = self._pass(segment, power_w, speed_mm_s)
+        if p is None:
+            return state, state.max_c, 0.0, np.zeros(0)
+        step_max = np.empty(p.n)
+        new, peak = self._run_pass(state, p, step_max)
+        return new, peak, p.dt, step_max
 
     # --- waits ---------------------------------------------------------------------------
     def cool(self, state: ThermalState, seconds: float) -> ThermalState:
@@ -432,14 +512,46 @@ class ThermalModel:
         the same state (a planner's look-ahead, then its step) returns the same state, so the
         pass from it is remembered too.
         """
-        key = float(seconds)
-        if self._last_cool is not None:
-            ref, last_key, result = self._last_cool
-            if last_key == key and ref() is state:
-                return result
-        result = self._cool(state, seconds)[0]
-        self._last_cool = (weakref.ref(state), key, result)
+        if not seconds > 0:
+            return state
+        last = self._last_cool
+        if last is not None and last[0] is state and last[1] == seconds:
+            return last[2]
+        cooling = self._cooling(seconds)
+        if cooling is None:
+            result = self._cool(state, seconds)[0]
+        else:
+            result = self._cool_steps(state, seconds, cooling, _NO_HISTORY)
+        self._last_cool = (state, seconds, result)
         return result
+
+    def _cooling(self, seconds: float) -> _Cooling | None:
+        """The explicit steps of a wait, or None when it takes the fast path; cached (the
+        planner's travel moves repeat)."""
+        try:
+            return self._coolings[seconds]
+        except KeyError:
+            pass
+        cooling = None
+        if self.radiation or seconds < FAST_COOL_FROM_S:
+            cooling = self._explicit_cooling(seconds, math.ceil(seconds / self.dt_max))
+        if len(self._coolings) >= PASS_CACHE:
+            self._coolings.clear()
+        self._coolings[seconds] = cooling
+        return cooling
+
+    def _cool_steps(
+        self, state: ThermalState, seconds: float, cooling: _Cooling, step_max: np.ndarray
+    ) -> ThermalState:
+        out = np.empty_like(state.padded)
+        z = self._zero
+        ptr, index, weight = _NO_PATTERN
+        _, _, _, loss, last_max, _ = k.run_pass(
+            state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
+            self._ta, 0, z, z, z,
+            cooling.n, cooling.r, cooling.decay, cooling.rad, ptr, index, weight, 0.0,
+        )  # fmt: skip
+        return _advanced(state, out, seconds, 0.0, loss * self.cell_capacity_j_k, last_max)
 
     def _cool(
         self, state: ThermalState, seconds: float, samples: int = 0
@@ -448,44 +560,46 @@ class ThermalModel:
         every step; fast path: at ``samples`` evenly spaced times and the end)."""
         if not seconds > 0:
             return state, np.zeros(0), np.zeros(0)
-        n = math.ceil(seconds / self.dt_max)
-        if self.radiation or seconds < FAST_COOL_FROM_S:
-            return self._cool_explicit(state, seconds, n)
-        krylov = self._krylov(state)
-        field_t = krylov.at(seconds)
-        if field_t is None:
-            return self._cool_explicit(state, seconds, n)
-        times = seconds * np.arange(1, samples + 2) / (samples + 1)
-        maxima = np.array([krylov.max_at(t) for t in times[:-1]] + [float(field_t.max())])
-        decay = math.exp(-self.beta * seconds)
-        sum_u0 = krylov.sum_u0
-        padded = np.zeros_like(state.padded)
-        padded[1:-1, 1:-1] = field_t
-        lost = sum_u0 * (1 - decay) * self.cell_capacity_j_k
-        return _advanced(state, padded, seconds, 0.0, lost, maxima[-1]), times, maxima
+        cooling = self._cooling(seconds)
+        if cooling is None:
+            krylov = self._krylov(state)
+            field_t = krylov.at(seconds)
+            if field_t is not None:
+                times = seconds * np.arange(1, samples + 2) / (samples + 1)
+                maxima = np.array([krylov.max_at(t) for t in times[:-1]] + [float(field_t.max())])
+                decay = math.exp(-self.beta * seconds)
+                padded = np.zeros_like(state.padded)
+                padded[1:-1, 1:-1] = field_t
+                lost = krylov.sum_u0 * (1 - decay) * self.cell_capacity_j_k
+                return _advanced(state, padded, seconds, 0.0, lost, maxima[-1]), times, maxima
+            cooling = self._explicit_cooling(seconds, math.ceil(seconds / self.dt_max))
+        step_max = np.empty(cooling.n)
+        new = self._cool_steps(state, seconds, cooling, step_max)
+        return new, (seconds / cooling.n) * np.arange(1, cooling.n + 1), step_max
+
+    def _explicit_cooling(self, seconds: float, n: int) -> _Cooling:
+        dt = seconds / n
+        d = self.dtype.type
+        return _Cooling(n, d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt))
 
     def _cool_explicit(
         self, state: ThermalState, seconds: float, n: int
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
-        dt = seconds / n
-        padded, step_max, _, loss, _ = self._run(state, n, dt, None, 0.0)
-        lost = loss * self.cell_capacity_j_k
-        return (
-            _advanced(state, padded, seconds, 0.0, lost, step_max[-1]),
-            dt * np.arange(1, n + 1),
-            step_max,
-        )
+        """``seconds`` of cooling in ``n`` explicit steps, with the maximum after each."""
+        step_max = np.empty(n)
+        new = self._cool_steps(state, seconds, self._explicit_cooling(seconds, n), step_max)
+        return new, (seconds / n) * np.arange(1, n + 1), step_max
 
     def _krylov(self, state: ThermalState) -> _Krylov:
         """The fast-path basis of ``state``, kept for the last state only: the bisections of
         the waits ask for many times from one state, and a basis per kept state would cost
         megabytes per planner node."""
         if self._last_krylov is not None:
-            ref, kry = self._last_krylov
-            if ref() is state:
+            kept, kry = self._last_krylov
+            if kept is state:
                 return kry
         kry = _Krylov(self, state)
-        self._last_krylov = (weakref.ref(state), kry)
+        self._last_krylov = (state, kry)
         return kry
 
     def _shift_invert(self, links: Links) -> Callable[[np.ndarray], np.ndarray]:
@@ -821,7 +935,7 @@ def simulate_commands(
             cool_until(min(end, starts[i + 1]) if i + 1 < n else end)
             peaks[i] = start_max
         else:
-            current, peaks[i], dt, ms = model._scan(
+            current, peaks[i], dt, ms = model._scan_history(
                 current, cmd.segment, cmd.power_w, cmd.speed_mm_s
             )
             if len(ms):

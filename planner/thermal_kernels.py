@@ -224,53 +224,75 @@ def _zero_halo(field):  # noqa: ANN001, ANN202
 # --- a whole pass -----------------------------------------------------------------------------
 @numba.njit(cache=True)
 def run_pass(
-    src, a, b, step_max, wx, wy, ta, r, decay, rad, ptr, index, weight, amount_per_step
+    src, out, scratch, step_max, wx, wy, ta,
+    n_cool, r_cool, decay_cool, rad_cool,
+    n, r, decay, rad, ptr, index, weight, amount_per_step,
 ):  # fmt: skip  # noqa: ANN001, ANN201
-    """``len(step_max)`` explicit steps, each followed by the deposit of ``amount_per_step``
+    """``n_cool`` explicit cooling steps (the travel before a pass, with their own
+    coefficients), then ``n`` steps each followed by the deposit of ``amount_per_step``
     K·cells along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure
-    cooling).
+    cooling). One call for a travel and its pass saves the planner a round trip to Python.
 
-    ``a`` and ``b`` are work fields the caller allocates (their halo is zeroed here) and
-    ``step_max`` receives the sheet maximum after each step: arrays made by the caller cost
-    nothing to hand back to Python. ``src`` is left untouched. Returns ``(in_b, deposited,
-    loss, peak)``: whether the result is in ``b`` (else ``a``), the energy bookkeeping
-    (K·cells) and the largest of the step maxima.
+    The steps alternate between ``scratch`` and ``out`` so that the last one lands in ``out``:
+    the caller allocates only the result, and ``scratch`` (any contents, zero halo) is reused
+    from call to call. ``out``'s halo is zeroed here; ``src`` is left untouched.
+    ``step_max`` receives the sheet maximum after each of the ``n_cool + n`` steps, or
+    nothing when it is empty (a planner needs only the peak). Returns ``(cool_loss,
+    cool_max, deposited, loss, last_max, peak)``: the heat lost during the cooling steps and
+    the maximum after the last of them (-inf without cooling steps), the energy bookkeeping of
+    the pass steps (K·cells), the maximum after the last step and the largest maximum over
+    the pass steps.
     """
-    nsteps = len(step_max)
-    _zero_halo(a)
-    _zero_halo(b)
+    total = n_cool + n
+    _zero_halo(out)
     colmax = np.empty(src.shape[1] - 2, dtype=src.dtype)
+    record = len(step_max) > 0
+    cool_loss = 0.0
+    cool_max = -np.inf
     deposited = 0.0
     loss = 0.0
     peak = -np.inf
+    m_dst = -np.inf
     cur = src
-    for k in range(nsteps):
-        dst = a if k % 2 == 0 else b
-        lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r, decay, rad, colmax)
-        loss += lost
-        if amount_per_step > 0.0:
-            flat = dst.ravel()
-            for e in range(ptr[k], ptr[k + 1]):
-                q = amount_per_step * weight[e]
-                v = flat[index[e]] + q
-                flat[index[e]] = v
-                deposited += q
-                m_dst = max(m_dst, v)
-        step_max[k] = m_dst
-        peak = max(peak, m_dst)
+    for s in range(total):
+        dst = out if (total - 1 - s) % 2 == 0 else scratch
+        if s < n_cool:
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_cool, decay_cool, rad_cool, colmax)
+            cool_loss += lost
+            cool_max = m_dst
+        else:
+            k = s - n_cool
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r, decay, rad, colmax)
+            loss += lost
+            if amount_per_step > 0.0:
+                flat = dst.ravel()
+                for e in range(ptr[k], ptr[k + 1]):
+                    q = amount_per_step * weight[e]
+                    v = flat[index[e]] + q
+                    flat[index[e]] = v
+                    deposited += q
+                    m_dst = max(m_dst, v)
+            peak = max(peak, m_dst)
+        if record:
+            step_max[s] = m_dst
         cur = dst
-    return nsteps % 2 == 0, deposited, loss, peak
+    return cool_loss, cool_max, deposited, loss, m_dst, peak
 
 
 def run_pass_ref(
-    src, sheet, wx, wy, ta, r, decay, rad, nsteps, ax, ay, bx, by, amount_per_step,
-    ox, oy, cell, sigma, spacing,
+    src, sheet, wx, wy, ta, n_cool, cool, r, decay, rad, nsteps, ax, ay, bx, by,
+    amount_per_step, ox, oy, cell, sigma, spacing,
 ):  # fmt: skip  # noqa: ANN001, ANN201
-    """Numpy reference of :func:`run_pass` with its pattern: reference steps, and the
-    deposit of each step's piece of path with the dense reference footprint."""
+    """Numpy reference of :func:`run_pass` with its pattern: ``n_cool`` reference steps with
+    the coefficients ``cool`` (r, decay, rad), then reference steps with the deposit of each
+    step's piece of path by the dense reference footprint. Returns ``(field, step_max,
+    cool_loss, deposited, loss, peak)``."""
     cur = src
-    step_max = np.empty(nsteps)
-    deposited = loss = 0.0
+    step_max = np.empty(n_cool + nsteps)
+    cool_loss = deposited = loss = 0.0
+    for s in range(n_cool):
+        cur, lost, step_max[s] = diffuse_step_ref(cur, wx, wy, ta, *cool)
+        cool_loss += lost
     ns = max(1, math.ceil(math.hypot(bx - ax, by - ay) / nsteps / spacing))
     for k in range(nsteps):
         cur, lost, _ = diffuse_step_ref(cur, wx, wy, ta, r, decay, rad)
@@ -284,5 +306,6 @@ def run_pass_ref(
                 amount_per_step, ns,
             )  # fmt: skip
             deposited += d
-        step_max[k] = cur[1:-1, 1:-1].max()
-    return cur, step_max, deposited, loss, float(step_max.max())
+        step_max[n_cool + k] = cur[1:-1, 1:-1].max()
+    peak = float(step_max[n_cool:].max())
+    return cur, step_max, cool_loss, deposited, loss, peak

@@ -26,8 +26,8 @@ def square_model(n: int = 40, size: float = 80.0, **kw) -> ThermalModel:
 
 
 # --- kernels -------------------------------------------------------------------------------
-@pytest.mark.parametrize("rad", [0.0, 2e-12])
-def test_pass_kernel_equals_numpy_reference(rad: float) -> None:
+@pytest.mark.parametrize(("rad", "n_cool"), [(0.0, 0), (2e-12, 0), (0.0, 3), (2e-12, 4)])
+def test_pass_kernel_equals_numpy_reference(rad: float, n_cool: int) -> None:
     rng = np.random.default_rng(1)
     ny, nx = 23, 31
     sheet = rng.random((ny, nx)) > 0.1
@@ -42,18 +42,57 @@ def test_pass_kernel_equals_numpy_reference(rad: float) -> None:
     seg = (2.0, 5.0, 33.0, 21.0)  # runs off the grid at its end: energy is lost there
     n = 7
     ptr, index, weight = k.deposit_pattern(sheet, ox, oy, cell, sigma, *seg, n, 0.45)
-    args = (25.0, 0.21, 0.995, rad)
-    a, b, step_max = np.empty_like(field), np.empty_like(field), np.empty(n)
-    in_b, deposited, loss, peak = k.run_pass(
-        field, a, b, step_max, wx, wy, *args, ptr, index, weight, 3.5
+    cool = (0.17, 0.998, rad / 2)  # the travel's own (shorter) steps
+    args = (0.21, 0.995, rad)
+    out = np.full_like(field, np.nan)  # the kernel zeroes its halo
+    scratch = np.zeros_like(field)
+    scratch[1:-1, 1:-1] = np.nan  # any contents: never read before it is written
+    step_max = np.empty(n_cool + n)
+    cool_loss, cool_max, deposited, loss, last, peak = k.run_pass(
+        field, out, scratch, step_max, wx, wy, 25.0, n_cool, *cool, n, *args,
+        ptr, index, weight, 3.5,
+    )  # fmt: skip
+    ref = k.run_pass_ref(
+        field, sheet, wx, wy, 25.0, n_cool, cool, *args, n, *seg, 3.5, ox, oy, cell, sigma, 0.45
     )
-    ref = k.run_pass_ref(field, sheet, wx, wy, *args, n, *seg, 3.5, ox, oy, cell, sigma, 0.45)
-    np.testing.assert_allclose(b if in_b else a, ref[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(out, ref[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(step_max, ref[1], rtol=0, atol=1e-12)
-    assert deposited == pytest.approx(ref[2], abs=1e-12)
-    assert loss == pytest.approx(ref[3], abs=1e-10)
-    assert peak == pytest.approx(ref[4], abs=1e-12)
+    assert cool_loss == pytest.approx(ref[2], abs=1e-10)
+    assert deposited == pytest.approx(ref[3], abs=1e-12)
+    assert loss == pytest.approx(ref[4], abs=1e-10)
+    assert peak == pytest.approx(ref[5], abs=1e-12)
+    assert last == step_max[-1]
+    assert cool_max == (step_max[n_cool - 1] if n_cool else -math.inf)
     assert 0 < deposited < 3.5 * n  # some of the footprint fell off the grid or on void
+    # without a history array the results are the same
+    again = k.run_pass(
+        field, np.empty_like(field), scratch, np.empty(0), wx, wy, 25.0, n_cool, *cool, n,
+        *args, ptr, index, weight, 3.5,
+    )  # fmt: skip
+    assert again == (cool_loss, cool_max, deposited, loss, last, peak)
+
+
+@pytest.mark.parametrize("radiation", [False, True])
+@pytest.mark.parametrize("travel", [0.0, 0.013, 0.37, 1.1 * FAST_COOL_FROM_S])
+def test_travel_scan_is_the_cool_then_the_scan(travel: float, radiation: bool) -> None:
+    """One kernel call for the travel and the pass: the same steps as the two calls (the long
+    travel takes the fast path, or explicit steps with radiation)."""
+    model = square_model(30, 60.0, cuts=square_cuts(), radiation=radiation)
+    state = model.complete_cut(hot_state(model), 0)
+    seg, power, speed = ((22.0, 33.0), (41.0, 29.0)), 20.0, 200.0
+    fused, fused_peak = model.travel_scan(state, travel, seg, power, speed)
+    model = square_model(30, 60.0, cuts=square_cuts(), radiation=radiation)  # no shared cache
+    state = model.complete_cut(hot_state(model), 0)
+    two, two_peak = model.scan(model.cool(state, travel), seg, power, speed)
+    np.testing.assert_allclose(fused.field, two.field, rtol=0, atol=1e-12)
+    assert fused_peak == pytest.approx(two_peak, abs=1e-12)
+    assert fused.max_c == pytest.approx(two.max_c, abs=1e-12)
+    assert fused.time_s == pytest.approx(two.time_s, abs=1e-12)
+    assert fused.deposited_j == pytest.approx(two.deposited_j, abs=1e-12)
+    assert fused.lost_j == pytest.approx(two.lost_j, abs=1e-12)
+    assert fused.cut == two.cut and np.array_equal(fused.links.wx, two.links.wx)
+    assert fused_peak > fused.max_c > 25.0
+    assert np.all(state.field == model.complete_cut(hot_state(model), 0).field)  # untouched
 
 
 def test_step_condition_is_enforced() -> None:

@@ -272,8 +272,9 @@ class _Timeline:
         return self.model.cool(self.state, travel) if travel > 0 else self.state
 
     def scan(self, task: Task, power: float, speed: float) -> tuple[Any, float]:
-        """The state after ``task`` run now, and the sheet maximum during it."""
-        return self.model.scan(self.ready(task), task.segment, power, speed)
+        """The state after ``task`` run now, and the sheet maximum during it (the travel move
+        and the pass in one call of the model)."""
+        return self.model.travel_scan(self.state, self.travel(task), task.segment, power, speed)
 
     def wait(self, seconds: float) -> None:
         if seconds <= 0:
@@ -323,6 +324,11 @@ class _NoThermal:
         return state
 
     def scan(self, state: Any, segment: Any, power: float, speed: float) -> tuple[Any, float]:
+        return state, math.nan
+
+    def travel_scan(
+        self, state: Any, travel_s: float, segment: Any, power: float, speed: float
+    ) -> tuple[Any, float]:
         return state, math.nan
 
     def complete_cut(self, state: Any, cut_id: int) -> Any:

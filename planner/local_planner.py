@@ -26,6 +26,17 @@ the predicted sheet maximum.
 
 Cuts are made whole (all their passes) before the crease they free gets its first fold pass,
 and a cut's links are removed from the thermal model when its last pass ends.
+
+**Reuse across edges.** A* evaluates the edges out of a node one after another from the same
+arrival, and their adaptive tours agree step for step until their lanes differ (a crease one
+edge folds and the other does not, a lane that finishes in one only): on the antenna about
+40 % of the steps the search simulates repeat an earlier edge's. The adaptive rule therefore
+records each run's decisions (the tasks it tried, the one it took, the wait) with a snapshot
+of its timeline every ``CHECKPOINT_STEPS`` steps; the next edge from the same arrival replays
+the bookkeeping of its own tour against those decisions while they fit, then resumes the
+thermal simulation from the last snapshot before they part (re-running the few decided steps
+after it). Decisions are a deterministic function of the tour and the state, so the result
+is the same, to the bit, as a run from scratch.
 """
 
 from __future__ import annotations
@@ -33,8 +44,8 @@ from __future__ import annotations
 import bisect
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any, Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -45,6 +56,9 @@ Point = tuple[float, float]
 DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
 #: lanes the adaptive rule tries (one scan each) before it waits for the first of them
 TRY_LANES = 4
+#: the adaptive rule snapshots its timeline every this many steps for reuse across edges
+#: (a snapshot keeps a thermal state alive; the replay re-runs at most this many steps)
+CHECKPOINT_STEPS = 32
 
 
 @dataclass(frozen=True)
@@ -60,11 +74,13 @@ class Task:
     #: this pass completes its cut (the thermal model then removes the cut's links)
     completes: bool = False
     angle_delta: float = 0.0
+    #: beam-on time of the pass (s)
+    duration_s: float = 0.0
 
 
-@dataclass(frozen=True)
-class Step:
-    """A command of the local plan, timed from the start of the edge."""
+class Step(NamedTuple):
+    """A command of the local plan, timed from the start of the edge (a named tuple: the
+    planner makes one per pass of every edge it evaluates)."""
 
     op: Literal["cut", "fold", "delay"]
     ident: int
@@ -134,22 +150,45 @@ class LocalPlanner:
         self._speed = {"cut": material.cut_speed_mm_s, "fold": material.fold_speed_mm_s}
         self._orders: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Task] | None] = {}
         self._cut_segment = {c.id: c.segment for c in space.net.cuts}
+        # every pass there is, made once: the tours compare and hash them by identity
+        self._fold_tasks = [
+            [
+                Task("fold", c.id, i, c.segment, angle_delta=float(d),
+                     duration_s=process.fold_pass_seconds(c.segment))
+                for d in space.deltas[i]
+            ]
+            for i, c in enumerate(space.creases)
+        ]  # fmt: skip
+        self._cut_tasks = {
+            c.id: tuple(
+                Task("cut", c.id, -1, c.segment, completes=last,
+                     duration_s=process.cut_pass_seconds(c.segment))
+                for last in (False, True)
+            )
+            for c in cuts
+        }  # fmt: skip
+        #: the adaptive runs from the last arrival, for reuse by the next edge from it
+        self._traces: tuple[bytes, Arrival, list[_Trace]] | None = None
+        #: adaptive steps decided, and how many of them were an earlier run's decisions
+        self.steps_decided = self.steps_reused = 0
 
     # --- order ------------------------------------------------------------------------------
     def order(self, p: Progress, q: Progress) -> list[Task] | None:
         """The fixed rules' passes from ``p`` to ``q``; None if a crease is hidden."""
         key = (tuple(int(x) for x in p), tuple(int(x) for x in q))
         if key not in self._orders:
-            frontier = _Frontier(self.space, np.array(p), np.array(q), self.scannable)
-            self._orders[key] = self._sequential_order(frontier)
+            self._orders[key] = self._sequential_order(self._frontier(p, q))
         return self._orders[key]
 
     def tour(self, p: Progress, q: Progress) -> _Tour:
         """The adaptive rule's rotation over the open lanes of the edge ``p -> q``."""
-        frontier = _Frontier(self.space, np.array(p), np.array(q), self.scannable)
         return _Tour(
-            frontier, self._cut_key, self._crease_key, self._cut_segment, self.process.cut_passes
-        )
+            self._frontier(p, q), self._cut_key, self._crease_key, self._cut_tasks,
+            self.process.cut_passes,
+        )  # fmt: skip
+
+    def _frontier(self, p: Progress, q: Progress) -> _Frontier:
+        return _Frontier(self.space, np.array(p), np.array(q), self.scannable, self._fold_tasks)
 
     def _sequential_order(self, f: _Frontier) -> list[Task] | None:
         """One crease at a time, the nearest ready one next; its cuts whole, then its folds."""
@@ -178,11 +217,7 @@ class LocalPlanner:
 
     def _whole_cuts(self, cuts: list[int]) -> list[Task]:
         n = self.process.cut_passes
-        return [
-            Task("cut", c, -1, self._cut_segment[c], completes=k == n - 1)
-            for c in cuts
-            for k in range(n)
-        ]
+        return [self._cut_tasks[c][k == n - 1] for c in cuts for k in range(n)]
 
     @staticmethod
     def _near(here: Point | None, segment: tuple[Point, Point]) -> float:
@@ -202,7 +237,7 @@ class LocalPlanner:
         if self.rule == "adaptive":
             if not simulate:
                 raise ValueError("the adaptive rule needs the thermal simulation")
-            return self._run_adaptive(self.tour(p, q), arrival)
+            return self._run_adaptive(p, q, arrival)
         tasks = self.order(p, q)
         if tasks is None:
             return None
@@ -214,36 +249,98 @@ class LocalPlanner:
             line.run(task, power, speed, line.scan(task, power, speed))
         return line.edge()
 
-    def _run_adaptive(self, tour: _Tour, arrival: Arrival) -> EdgePlan | None:
+    def _run_adaptive(self, p: Progress, q: Progress, arrival: Arrival) -> EdgePlan | None:
+        """The adaptive local plan, resumed from an earlier edge's run from the same arrival
+        where their decisions agree (module docstring)."""
+        tour = self.tour(p, q)
+        line = _Timeline(self.thermal, arrival, self.process)
+        key = np.asarray(p).tobytes()
+        kept = self._traces
+        if kept is None or kept[0] != key or kept[1] is not arrival:
+            kept = self._traces = (key, arrival, [])
+        trace = _Trace(line.steps)
+        if kept[2]:
+            self._replay(tour, line, trace, kept[2])
+        kept[2].append(trace)
+        reused = len(trace.decisions)
+        try:
+            return self._advance(tour, line, trace)
+        finally:
+            self.steps_reused += reused
+            self.steps_decided += len(trace.decisions)
+
+    def _advance(self, tour: _Tour, line: _Timeline, trace: _Trace) -> EdgePlan | None:
         """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
         now; when none does, wait the minimal time for the first of them."""
         model = self.thermal
-        line = _Timeline(model, arrival, self.process)
+        decisions, power, speed = trace.decisions, self._power, self._speed
         while not tour.done:
             if tour.hidden:
                 return None
+            i = len(decisions)
+            if i % CHECKPOINT_STEPS == 0 and len(trace.checkpoints) == i // CHECKPOINT_STEPS:
+                trace.checkpoints.append(line.snapshot())
             lanes = tour.candidates(self.tries)
-            chosen = None
-            for lane in lanes:
-                task = tour.task(lane)
-                scanned = line.scan(task, *self._pass(task))
+            tasks = [tour.task(lane) for lane in lanes]
+            chosen = -1
+            for j, task in enumerate(tasks):
+                scanned = line.scan(task, power[task.op], speed[task.op])
                 if scanned[1] <= self.t_upper_c:
-                    chosen = lane, task, scanned
+                    chosen = j
                     break
-            if chosen is None:
-                task = tour.task(lanes[0])
+            if chosen < 0:
+                chosen, task = 0, tasks[0]
                 ready = line.ready(task)
-                wait = model.min_wait(ready, task.segment, *self._pass(task), self.t_upper_c)
+                wait = model.min_wait(
+                    ready, task.segment, power[task.op], speed[task.op], self.t_upper_c
+                )
                 if not math.isfinite(wait):
                     return None
-                # the pass exactly as min_wait proved it: from the travelled state, cooled
-                after_wait = model.scan(model.cool(ready, wait), task.segment, *self._pass(task))
-                line.wait(wait)
-                chosen = lanes[0], task, after_wait
-            lane, task, scanned = chosen
-            tour.take(lane)
-            line.run(task, *self._pass(task), scanned)
+                scanned = self._after_wait(line, task, wait, ready)
+                decisions.append(_Decision(tuple(tasks), 0, True, wait))
+            else:
+                decisions.append(_Decision(tuple(tasks[: chosen + 1]), chosen, False, 0.0))
+            tour.take(lanes[chosen])
+            line.run(task, power[task.op], speed[task.op], scanned)
         return None if tour.hidden else line.edge()
+
+    def _after_wait(self, line: _Timeline, task: Task, wait: float, ready: Any) -> Any:
+        """Wait, then the pass exactly as min_wait proved it: from the travelled state,
+        cooled (the timeline records the wait before the travel)."""
+        model = self.thermal
+        power, speed = self._power[task.op], self._speed[task.op]
+        scanned = model.scan(model.cool(ready, wait), task.segment, power, speed)
+        line.wait(wait)
+        return scanned
+
+    def _replay(self, tour: _Tour, line: _Timeline, trace: _Trace, earlier: list[_Trace]) -> None:
+        """Advance ``tour`` through the decisions it shares with an earlier run from the same
+        arrival, and bring ``line`` and ``trace`` to the same point."""
+        alive, n = earlier, 0
+        while not tour.done and not tour.hidden:
+            lanes = tour.candidates(self.tries)
+            tasks = [tour.task(lane) for lane in lanes]
+            fits = [t for t in alive if n < len(t.decisions) and t.decisions[n].fits(tasks)]
+            if not fits:
+                break
+            alive = fits
+            tour.take(lanes[fits[0].decisions[n].chosen])
+            n += 1
+        if n == 0:
+            return
+        source = alive[0]
+        c = min(n // CHECKPOINT_STEPS, len(source.checkpoints) - 1)
+        line.restore(source.checkpoints[c], source.steps)
+        trace.decisions[:] = source.decisions[:n]
+        trace.checkpoints[:] = source.checkpoints[: c + 1]
+        power, speed = self._power, self._speed
+        for d in source.decisions[c * CHECKPOINT_STEPS : n]:
+            task = d.considered[d.chosen]
+            if d.waited:
+                scanned = self._after_wait(line, task, d.wait_s, line.ready(task))
+            else:
+                scanned = line.scan(task, power[task.op], speed[task.op])
+            line.run(task, power[task.op], speed[task.op], scanned)
 
     def _pass(self, task: Task) -> tuple[float, float]:
         """Power and speed of a pass."""
@@ -260,11 +357,30 @@ class _Timeline:
         self.t = self.waited = 0.0
         self.peak = model.max_c(self.state)
         self.steps: list[Step] = []
+        self._travel: tuple[Task | None, float] = (None, 0.0)
 
     def travel(self, task: Task) -> float:
+        """Seconds of the travel move to ``task``'s start (the last answer is kept: the
+        adaptive rule asks for the pass it tried, then runs it)."""
+        last, seconds = self._travel
+        if last is task:
+            return seconds
         if self.position is None:
-            return 0.0
-        return self.process.travel_seconds(self.position, task.segment[0])
+            seconds = 0.0
+        else:
+            seconds = self.process.travel_seconds(self.position, task.segment[0])
+        self._travel = (task, seconds)
+        return seconds
+
+    def snapshot(self) -> _Snapshot:
+        return _Snapshot(self.state, self.position, self.t, self.waited, self.peak, len(self.steps))
+
+    def restore(self, snap: _Snapshot, steps: list[Step]) -> None:
+        """Back to ``snap``, taken on a timeline whose steps are ``steps``."""
+        self.state, self.position, self.t = snap.state, snap.position, snap.t
+        self.waited, self.peak = snap.waited, snap.peak
+        self.steps[:] = steps[: snap.steps]
+        self._travel = (None, 0.0)
 
     def ready(self, task: Task) -> Any:
         """The state when the beam reaches the start of ``task`` without waiting."""
@@ -294,10 +410,7 @@ class _Timeline:
         if task.completes:
             state = self.model.complete_cut(state, task.ident)
         self.t += self.travel(task)
-        if task.op == "cut":
-            duration = self.process.cut_pass_seconds(task.segment)
-        else:
-            duration = self.process.fold_pass_seconds(task.segment)
+        duration = task.duration_s
         self.steps.append(
             Step(
                 task.op, task.ident, task.segment, power, speed, task.angle_delta, self.t,
@@ -305,13 +418,52 @@ class _Timeline:
             )
         )  # fmt: skip
         self.state, self.t = state, self.t + duration
-        self.peak = max(self.peak, pass_peak)
+        if pass_peak > self.peak:
+            self.peak = pass_peak
         self.position = task.segment[1]
+        self._travel = (None, 0.0)
 
     def edge(self) -> EdgePlan:
         return EdgePlan(
             self.t, Arrival(self.state, self.position), self.steps, self.peak, self.waited
         )
+
+
+class _Snapshot(NamedTuple):
+    """A timeline's fields at one step (its steps by count)."""
+
+    state: Any
+    position: Point | None
+    t: float
+    waited: float
+    peak: float
+    steps: int
+
+
+class _Decision(NamedTuple):
+    """One step of an adaptive run: the tasks whose scans it read, in tour order, the index
+    of the one it ran, and whether it waited (for the first, ``wait_s``) before running it."""
+
+    considered: tuple[Task, ...]
+    chosen: int
+    waited: bool
+    wait_s: float
+
+    def fits(self, tasks: list[Task]) -> bool:
+        """The same decision follows from the same state when a tour offers ``tasks``."""
+        if self.waited:
+            return len(tasks) == len(self.considered) and tuple(tasks) == self.considered
+        return tuple(tasks[: len(self.considered)]) == self.considered
+
+
+@dataclass
+class _Trace:
+    """An adaptive run's decisions and its timeline's snapshots every ``CHECKPOINT_STEPS``
+    decisions (snapshot ``k`` before decision ``k * CHECKPOINT_STEPS``)."""
+
+    steps: list[Step]
+    decisions: list[_Decision] = field(default_factory=list)
+    checkpoints: list[_Snapshot] = field(default_factory=list)
 
 
 class _NoThermal:
@@ -347,12 +499,12 @@ class _Tour:
         frontier: _Frontier,
         cut_key: Mapping[int, int],
         crease_key: Sequence[int],
-        cut_segment: Mapping[int, tuple[Point, Point]],
+        cut_tasks: Mapping[int, tuple[Task, Task]],
         cut_passes: int,
     ) -> None:
         self.f = frontier
         self._cut_key, self._crease_key = cut_key, crease_key
-        self._cut_segment, self._cut_passes = cut_segment, cut_passes
+        self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
         self._lanes: list[Lane] = []  # sorted
         self._left: dict[tuple[str, int], int] = {}
         self._waiting: dict[int, set[int]] = {}
@@ -374,7 +526,7 @@ class _Tour:
         """The pass the lane would run next (nothing changes until :meth:`take`)."""
         _, _, kind, ident = lane
         if kind == "cut":
-            return Task("cut", ident, -1, self._cut_segment[ident], self._left[kind, ident] == 1)
+            return self._cut_tasks[ident][self._left[kind, ident] == 1]
         return self.f.fold_task(ident, advance=False)
 
     def take(self, lane: Lane) -> Task:
@@ -437,8 +589,10 @@ class _Frontier:
         p: Progress,
         q: Progress,
         scannable: Callable[[Progress, int], bool] | None,
+        fold_tasks: Sequence[Sequence[Task]],
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
+        self.fold_tasks = fold_tasks
         self.progress = p.copy()
         self.done_cuts = set(space.cuts_done(p))
         self.claimed = set(self.done_cuts)
@@ -475,11 +629,10 @@ class _Frontier:
 
     def fold_task(self, i: int, advance: bool = True) -> Task:
         """The next fold pass of crease ``i`` (counted as done unless ``advance`` is False)."""
-        c = self.space.creases[i]
-        delta = float(self.space.deltas[i][self.progress[i]])
+        task = self.fold_tasks[i][self.progress[i]]
         if advance:
             self.progress[i] += 1
-        return Task("fold", c.id, i, c.segment, angle_delta=delta)
+        return task
 
     def cut_done(self, cut: int) -> None:
         self.done_cuts.add(cut)

@@ -196,3 +196,28 @@ def test_adaptive_search_ranks_on_the_proxy_grid_and_plans_at_the_requested_one(
     # no proxy when the requested grid is no finer than it
     coarse = Planner(net("open-cube"), MATERIAL, MACHINE, 8, 4, 20, 0)
     assert coarse.search_thermal is coarse.thermal
+
+
+@pytest.mark.parametrize("t_upper", [MACHINE.t_upper_c, 60.0])
+def test_edges_from_one_arrival_reuse_each_others_decisions_to_the_bit(t_upper):
+    p = planner("open-cube")
+
+    def local() -> LocalPlanner:
+        return LocalPlanner(
+            p.space, p.process, p.thermal, "adaptive", t_upper_c=t_upper, scannable=p._scannable
+        )
+
+    shared = local()
+    start = Arrival(p.thermal.initial_state(), None)
+    nodes, succs = p.roadmap.nodes, p.roadmap.edges[START]
+    waits = 0
+    for v in succs:
+        reused = shared.run(nodes[START], nodes[v], start)
+        fresh = local().run(nodes[START], nodes[v], start)
+        assert reused is not None and fresh is not None
+        assert reused.steps == fresh.steps
+        assert reused.seconds == fresh.seconds and reused.delay_s == fresh.delay_s
+        assert np.array_equal(reused.arrival.thermal.field, fresh.arrival.thermal.field)
+        waits += sum(s.op == "delay" for s in reused.steps)
+    assert 0 < shared.steps_reused < shared.steps_decided
+    assert (waits > 0) == (t_upper < MACHINE.t_upper_c)

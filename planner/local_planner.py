@@ -280,8 +280,7 @@ class LocalPlanner:
             i = len(decisions)
             if i % CHECKPOINT_STEPS == 0 and len(trace.checkpoints) == i // CHECKPOINT_STEPS:
                 trace.checkpoints.append(line.snapshot())
-            lanes = tour.candidates(self.tries)
-            tasks = [tour.task(lane) for lane in lanes]
+            lanes, tasks = tour.offer(self.tries)
             chosen = -1
             for j, task in enumerate(tasks):
                 scanned = line.scan(task, power[task.op], speed[task.op])
@@ -318,8 +317,7 @@ class LocalPlanner:
         arrival, and bring ``line`` and ``trace`` to the same point."""
         alive, n = earlier, 0
         while not tour.done and not tour.hidden:
-            lanes = tour.candidates(self.tries)
-            tasks = [tour.task(lane) for lane in lanes]
+            lanes, tasks = tour.offer(self.tries)
             fits = [t for t in alive if n < len(t.decisions) and t.decisions[n].fits(tasks)]
             if not fits:
                 break
@@ -506,9 +504,12 @@ class _Tour:
         self._cut_key, self._crease_key = cut_key, crease_key
         self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
         self._lanes: list[Lane] = []  # sorted
-        self._left: dict[tuple[str, int], int] = {}
+        #: passes left on each open lane, and the pass it runs next
+        self._left: dict[Lane, int] = {}
+        self._next: dict[Lane, Task] = {}
         self._waiting: dict[int, set[int]] = {}
-        self._last = (-1, -1)
+        #: sorts right after the last lane visited (and before the lanes following it)
+        self._after_last: tuple[int, int, str, int] = (-1, -1, "~", 0)
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
 
@@ -518,29 +519,39 @@ class _Tour:
 
     def candidates(self, limit: int) -> list[Lane]:
         """The next ``limit`` lanes in rotation order after the last one visited."""
-        n = len(self._lanes)
-        start = bisect.bisect_right(self._lanes, (*self._last, "~", 0))
-        return [self._lanes[(start + j) % n] for j in range(min(limit, n))]
+        lanes = self._lanes
+        start = bisect.bisect_right(lanes, self._after_last)
+        out = lanes[start : start + limit]
+        if len(out) < limit:
+            out += lanes[: min(limit, len(lanes)) - len(out)]
+        return out
+
+    def offer(self, limit: int) -> tuple[list[Lane], list[Task]]:
+        """:meth:`candidates` and the pass each of them would run next."""
+        lanes = self.candidates(limit)
+        following = self._next
+        return lanes, [following[lane] for lane in lanes]
 
     def task(self, lane: Lane) -> Task:
         """The pass the lane would run next (nothing changes until :meth:`take`)."""
-        _, _, kind, ident = lane
-        if kind == "cut":
-            return self._cut_tasks[ident][self._left[kind, ident] == 1]
-        return self.f.fold_task(ident, advance=False)
+        return self._next[lane]
 
     def take(self, lane: Lane) -> Task:
         """Run the lane's next pass in the bookkeeping; opens what it unblocks."""
         key, tie, kind, ident = lane
-        task = self.task(lane)
-        self._last = (key, tie)
-        self._left[kind, ident] -= 1
-        finished = self._left[kind, ident] == 0
+        task = self._next[lane]
+        self._after_last = (key, tie, "~", 0)
+        left = self._left[lane] - 1
+        finished = left == 0
         if finished:
             self._lanes.remove(lane)
-            del self._left[kind, ident]
+            del self._left[lane], self._next[lane]
+        else:
+            self._left[lane] = left
         if kind == "cut":
-            if finished:
+            if not finished:
+                self._next[lane] = self._cut_tasks[ident][left == 1]
+            else:
                 self.f.cut_done(ident)
                 for i, cuts in self._waiting.items():
                     if ident in cuts:
@@ -549,7 +560,9 @@ class _Tour:
                             self._enter("fold", i, self.f.folds_left(i))
         else:
             self.f.fold_task(ident)
-            if finished:
+            if not finished:
+                self._next[lane] = self.f.fold_task(ident, advance=False)
+            else:
                 del self._waiting[ident]
                 self.f.crease_done(ident)
                 self.hidden = self.hidden or not self._open_ready()
@@ -574,9 +587,14 @@ class _Tour:
         return True
 
     def _enter(self, kind: str, ident: int, passes: int) -> None:
-        key = self._cut_key[ident] if kind == "cut" else self._crease_key[ident]
-        bisect.insort(self._lanes, (key, 0 if kind == "cut" else 1, kind, ident))
-        self._left[kind, ident] = passes
+        if kind == "cut":
+            lane = (self._cut_key[ident], 0, kind, ident)
+            self._next[lane] = self._cut_tasks[ident][passes == 1]
+        else:
+            lane = (self._crease_key[ident], 1, kind, ident)
+            self._next[lane] = self.f.fold_task(ident, advance=False)
+        bisect.insort(self._lanes, lane)
+        self._left[lane] = passes
 
 
 class _Frontier:

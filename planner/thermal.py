@@ -60,6 +60,10 @@ KRYLOV_TOL_C = 1e-6
 KRYLOV_MAX_BASIS = 64
 #: min_wait resolves the minimal wait to this (s)
 WAIT_RESOLUTION_S = 1e-3
+#: min_wait's first candidate assumes the pass's excess over T_u falls this fast (°C/s):
+#: 3 to 70 °C/s in the antenna's plans at 50², 20 typical. It only sets where the search
+#: starts, not what it finds.
+WAIT_GUESS_RATE_C_S = 20.0
 #: passes (segment, power, speed with their deposit pattern) and waits kept per model
 PASS_CACHE = 4096
 #: fast-path factorisations kept per model (one per link pattern)
@@ -335,6 +339,8 @@ class ThermalModel:
         self._last_krylov: tuple[ThermalState, _Krylov] | None = None
         self._last_scan: tuple[ThermalState, _Pass, tuple[ThermalState, float]] | None = None
         self._last_cool: tuple[ThermalState, float, ThermalState] | None = None
+        self._last_travel: tuple[ThermalState, float, _Pass, Any] | None = None
+        self._rises: dict[tuple[Links, int], tuple[_Pass | None, float]] = {}
         self._ta = self.dtype.type(self.ambient_c)
         self._zero = self.dtype.type(0.0)
         ny, nx = grid.shape
@@ -430,6 +436,9 @@ class ThermalModel:
         cooling = self._cooling(travel_s) if travel_s > 0 else None
         if p is None or cooling is None:
             return self.scan(self.cool(state, travel_s), segment, power_w, speed_mm_s)
+        last = self._last_travel
+        if last is not None and last[0] is state and last[1] == travel_s and last[2] is p:
+            return last[3]
         out = np.empty_like(state.padded)
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
             state.padded, out, self._scratch, _NO_HISTORY, state.links.wx, state.links.wy,
@@ -446,7 +455,9 @@ class ThermalModel:
         fields["deposited_j"] = state.deposited_j + 0.0 + deposited * c
         fields["lost_j"] = state.lost_j + cool_loss * c + loss * c
         fields["max_c"] = float(last_max)
-        return new, max(float(cool_max), peak)
+        result = (new, max(float(cool_max), peak))
+        self._last_travel = (state, travel_s, p, result)
+        return result
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
@@ -633,42 +644,109 @@ class ThermalModel:
         at ambient would exceed it.
 
         Waiting is not always monotone (heat from an earlier pass can spread towards this
-        segment), so the wait is the first feasible one on a grid of candidates up to a
-        proven-feasible bound, refined by bisection against the infeasible candidate before.
-        The bound: the pass from ambient peaks at ``Ta + S``; the rest of the field decays at
-        least like ``exp(-β·t)`` in the maximum norm (conduction never raises a maximum), so
-        any wait with ``exp(-β·w)·(max - Ta) ≤ T_u - Ta - S`` is feasible.
+        segment), so the wait is the first feasible one on an increasing sequence of
+        candidates, refined against the infeasible candidate before it. The candidates follow
+        the pass's excess over ``t_upper_c``, which falls almost linearly with the wait:
+        the first from a typical cooling rate (``WAIT_GUESS_RATE_C_S``), each next where the
+        secant through the last two predicts zero (slightly beyond, at most twice as far),
+        never past the proven-feasible bound without trying it; the refinement is regula
+        falsi (:meth:`_falsi`). An explicit wait of ``n`` steps ends hotter than the same
+        wait in ``n - 1`` slightly longer steps would, so the excess jumps up where the step
+        count grows; the longest wait with one step fewer is tried too, and taken (refined)
+        when feasible. About seven kernel calls in all where the bisection on a grid from the
+        bound needed twenty-five. The bound: the pass from ambient peaks at ``Ta + S``; the
+        rest of the field decays at least like ``exp(-β·t)`` in the maximum norm (conduction
+        never raises a maximum), so any wait with ``exp(-β·w)·(max - Ta) ≤ T_u - Ta - S``
+        is feasible.
+
+        Every candidate is ``travel_scan(state, wait, …)``, and the pass after the returned
+        wait is remembered: asking :meth:`travel_scan` for it next costs nothing.
         """
+        p = self._pass(segment, power_w, speed_mm_s)
+        tried: dict[float, tuple[ThermalState, float]] = {}
 
-        def peak_after(wait: float) -> float:
-            return self.scan(self.cool(state, wait), segment, power_w, speed_mm_s)[1]
+        def excess(wait: float) -> float:
+            tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
+            return tried[wait][1] - t_upper_c
 
-        if peak_after(0.0) <= t_upper_c:
+        f_lo = excess(0.0)
+        if f_lo <= 0:
             return 0.0
-        ambient = replace(self.initial_state(), links=state.links, cut=state.cut)
-        source_rise = self.scan(ambient, segment, power_w, speed_mm_s)[1] - self.ambient_c
-        room = t_upper_c - self.ambient_c - source_rise
+        room = t_upper_c - self.ambient_c - self._ambient_rise(state.links, segment, p)
         if room <= 0:
             return math.inf
-        excess = state.max_c - self.ambient_c
+        res = WAIT_RESOLUTION_S
+        bound = math.inf
         if self.beta > 0:
-            hi = max(math.log(max(excess, room) / room) / self.beta, WAIT_RESOLUTION_S)
-        else:
-            hi = 1.0
-        for _ in range(40):  # the bound holds in exact arithmetic; guard against rounding
-            if peak_after(hi) <= t_upper_c:
+            excess_c = state.max_c - self.ambient_c
+            bound = max(math.log(max(excess_c, room) / room) / self.beta, res)
+        lo, hi = 0.0, min(max(f_lo / WAIT_GUESS_RATE_C_S, res), bound)
+        for _ in range(64):  # the bound holds in exact arithmetic; guard against rounding
+            f_hi = excess(hi)
+            if f_hi <= 0:
                 break
-            hi *= 2
+            step = 2 * hi
+            if f_hi < f_lo:
+                step = min(step, hi + 1.1 * (hi - lo) * f_hi / (f_lo - f_hi))
+            lo, f_lo = hi, f_hi
+            hi = max(step, hi + res) if hi >= bound else min(max(step, hi + res), bound)
         else:
             return math.inf
-        candidates = [hi * i / 8 for i in range(1, 9)]
-        lo = 0.0
-        for c in candidates:
-            if peak_after(c) <= t_upper_c:
-                hi = c
+        hi, f_hi = self._falsi(excess, lo, f_lo, hi, f_hi)
+        # the excess jumps up (a few hundredths of a degree at 50²) where the step count
+        # grows: the wait with one step fewer may be feasible, a window the sweep stepped over
+        while self.radiation or hi < FAST_COOL_FROM_S:
+            steps = math.ceil(hi / self.dt_max) - 1
+            end = steps * self.dt_max
+            if math.ceil(end / self.dt_max) > steps:
+                end = math.nextafter(end, 0.0)
+            if end <= lo or (f_end := excess(end)) > 0:
                 break
-            lo = c
-        return _first_true(lo, hi, lambda w: peak_after(w) <= t_upper_c)
+            hi, f_hi = self._falsi(excess, lo, f_lo, end, f_end)
+        if p is not None:
+            self._last_travel = (state, hi, p, tried[hi])
+        return hi
+
+    @staticmethod
+    def _falsi(
+        f: Callable[[float], float], lo: float, f_lo: float, hi: float, f_hi: float
+    ) -> tuple[float, float]:
+        """Regula falsi (Illinois) on ``f`` between ``lo`` (``f > 0``) and ``hi`` (``f ≤ 0``)
+        to ``WAIT_RESOLUTION_S``: every point at least half a resolution inside the bracket,
+        so that it shrinks to the resolution in a few steps once near the root. Returns the
+        feasible end and its value."""
+        res = WAIT_RESOLUTION_S
+        kept = 0  # which end the last step kept: -1 lo, 1 hi
+        while hi - lo > res:
+            x = lo + (hi - lo) * f_lo / (f_lo - f_hi)
+            x = min(max(x, lo + res / 2), hi - res / 2)
+            f_x = f(x)
+            if f_x <= 0:
+                hi, f_hi = x, f_x
+                if kept == -1:
+                    f_lo /= 2
+                kept = -1
+            else:
+                lo, f_lo = x, f_x
+                if kept == 1:
+                    f_hi /= 2
+                kept = 1
+        return hi, f_hi
+
+    def _ambient_rise(self, links: Links, segment: Segment, p: _Pass | None) -> float:
+        """How far the pass takes a sheet at ambient with these links above ambient: what no
+        wait can remove. Cached per link pattern and pass (the planner repeats both)."""
+        key = (links, id(p))
+        entry = self._rises.get(key)
+        if entry is not None and entry[0] is p:
+            return entry[1]
+        ambient = replace(self.initial_state(), links=links)
+        _, peak = self._run_pass(ambient, p, _NO_HISTORY) if p else (ambient, 0.0)
+        rise = max(peak - self.ambient_c, 0.0)
+        if len(self._rises) >= PASS_CACHE:
+            self._rises.clear()
+        self._rises[key] = (p, rise)
+        return rise
 
     def paper_wait(
         self,

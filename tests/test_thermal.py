@@ -11,6 +11,7 @@ from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand
 from laserfold.planner.profiles import Material
 from laserfold.planner.thermal import (
     FAST_COOL_FROM_S,
+    WAIT_RESOLUTION_S,
     ThermalGrid,
     ThermalModel,
     simulate_commands,
@@ -269,6 +270,79 @@ def test_min_wait_is_minimal_and_sufficient() -> None:
     assert model.scan(model.cool(state, wait), seg, 20.0, 200.0)[1] <= t_u
     earlier = max(wait - 0.05, 0.0)
     assert model.scan(model.cool(state, earlier), seg, 20.0, 200.0)[1] > t_u
+
+
+def first_feasible_wait(model: ThermalModel, state, seg, power: float, speed: float, t_u: float):  # noqa: ANN001
+    """Reference for min_wait: the excess over T_u after an explicit wait falls smoothly while
+    the step count is fixed, so try the longest wait of each step count in turn and bisect the
+    first feasible one (slow: a pass per step count)."""
+
+    def excess(wait: float) -> float:
+        return model.scan(model.cool(state, wait), seg, power, speed)[1] - t_u
+
+    if excess(0.0) <= 0:
+        return 0.0
+    steps = 1
+    while excess(steps * model.dt_max * (1 - 1e-12)) > 0:
+        steps += 1
+        assert steps < 1000
+    lo, hi = (steps - 1) * model.dt_max, steps * model.dt_max * (1 - 1e-12)
+    while hi - lo > 1e-5:
+        mid = (lo + hi) / 2
+        lo, hi = (lo, mid) if excess(mid) <= 0 else (mid, hi)
+    return hi
+
+
+def waiting_cases() -> list:
+    """Realistic waits: cut and fold passes on and near hot lines, at a 40² grid with cells
+    like the antenna's at 50², each with T_u 1 to 9 °C below the pass's peak if run now (as
+    in the antenna's plans)."""
+    model = square_model(40, 60.0)
+    cases, state = [], model.initial_state()
+    rng = np.random.default_rng(3)
+    for i in range(14):
+        y = 30.0 + rng.uniform(-3.0, 3.0)
+        seg = ((20.0 + rng.uniform(-2, 2), y), (40.0 + rng.uniform(-2, 2), y))
+        power, speed = (20.0, 400.0) if i % 3 != 2 else (2.0, 30.0)
+        new, peak = model.scan(state, seg, power, speed)
+        if i >= 2:  # the sheet is warm: every wait is finite
+            cases.append((state, seg, power, speed, peak - 1 - 2 * (i % 5)))
+        state = model.cool(new, 0.05)
+    return [model, *cases]
+
+
+def test_min_wait_is_the_first_feasible_wait() -> None:
+    model, *cases = waiting_cases()
+    waits = []
+    for state, seg, power, speed, t_u in cases:
+        wait = model.min_wait(state, seg, power, speed, t_u)
+        reference = first_feasible_wait(model, state, seg, power, speed, t_u)
+        assert wait == pytest.approx(reference, abs=WAIT_RESOLUTION_S)
+        assert model.travel_scan(state, wait, seg, power, speed)[1] <= t_u
+        waits.append(wait)
+    assert min(waits) > 0.01 and max(waits) > 0.3
+
+
+def test_min_wait_runs_few_passes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """About seven kernel calls per wait (each a travel-and-pass), where bisecting from the
+    exponential bound took about twenty-five; the pass after the wait is then free."""
+    model, *cases = waiting_cases()
+    count = [0]
+    run_pass = k.run_pass
+
+    def counting(*args):  # noqa: ANN002, ANN202
+        count[0] += 1
+        return run_pass(*args)
+
+    monkeypatch.setattr(k, "run_pass", counting)
+    calls = []
+    for state, seg, power, speed, t_u in cases:
+        model.scan(state, seg, power, speed)  # the planner's try-scan, just before
+        before = count[0]
+        wait = model.min_wait(state, seg, power, speed, t_u)
+        model.travel_scan(state, wait, seg, power, speed)
+        calls.append(count[0] - before)
+    assert sum(calls) / len(calls) <= 9 and max(calls) <= 14
 
 
 def test_min_wait_zero_when_feasible_and_inf_when_impossible() -> None:

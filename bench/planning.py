@@ -2,7 +2,10 @@
 
 Runs the adaptive planner with A* at 50 x 50 and 200 x 200 cells and the exact search at
 50 x 50, plus the two baselines at 50 x 50 for the ratios of issue 4 (adaptive <= 1.3 x
-no-delay and <= 0.6 x uniform). Then, on small models and small roadmaps where every path can
+no-delay and <= 0.6 x uniform). A* ranks edges on the planner's proxy grid
+(``search_grid``, 25 cells) and plans the chosen path at the requested grid; ``astar_50_full``
+is A* searching at 50 x 50 itself, and ``proxy_fabrication_ratio`` what the proxy costs in
+plan quality (its fabrication time over the full search's, same roadmap). Then, on small models and small roadmaps where every path can
 be enumerated, it counts how often the paper's single-label A* misses the brute-force optimum
 and checks that the exact search never does.
 
@@ -38,6 +41,16 @@ OPTIMALITY_T_UPPER_C, OPTIMALITY_T_LOWER_C = 70.0, 60.0
 EXACT_LABELS = 400
 
 
+#: the plan parameters a row reports about how the search ran
+SEARCH_PARAMETERS = (
+    "search_grid",
+    "search_edges_evaluated",
+    "search_steps",
+    "search_steps_reused",
+    "research_from",
+)
+
+
 def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any]:
     started = time.perf_counter()
     try:
@@ -58,6 +71,7 @@ def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any
         "labels_kept": outcome.search.labels_kept,
         "roadmap_and_geometry_s": round(planner.setup_seconds, 4),
         "checker_problems": len(check_plan(plan)),
+        **{k: plan.parameters[k] for k in SEARCH_PARAMETERS if k in plan.parameters},
     }
 
 
@@ -106,7 +120,13 @@ def main() -> int:
     net = net_for(args.model, machine)
     out: dict[str, Any] = {"model": args.model, "faces": len(net.faces), "samples": 20, "k": 10}
     p50 = Planner(net, material, machine, samples=20, k=10, grid=50, seed=0)
+    out["search_grid"] = p50.search_grid_cells
     out["astar_50"] = run(p50, "adaptive", "astar")
+    full = Planner(net, material, machine, samples=20, k=10, grid=50, seed=0, search_grid=50)
+    out["astar_50_full"] = run(full, "adaptive", "astar")
+    out["proxy_fabrication_ratio"] = round(
+        out["astar_50"]["fabrication_time_s"] / out["astar_50_full"]["fabrication_time_s"], 4
+    )
     out["exact_50"] = run(p50, "adaptive", "exact")
     out["no_delay_50"] = run(p50, "no-delay")
     out["uniform_50"] = run(p50, "uniform")

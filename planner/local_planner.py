@@ -37,6 +37,14 @@ the bookkeeping of its own tour against those decisions while they fit, then res
 thermal simulation from the last snapshot before they part (re-running the few decided steps
 after it). Decisions are a deterministic function of the tour and the state, so the result
 is the same, to the bit, as a run from scratch.
+
+**Scans per step.** Each try is the travel move and the pass in one model call
+(``travel_scan``); the pass that is run is the try's result, not a second simulation. A bound
+cannot save a try here: by linearity and the maximum principle a pass from ``s`` peaks at most
+at ``max(s) + rise`` (its rise from an ambient sheet), which can prove a try feasible, but the
+state after the pass is needed anyway, so the scan is run in either case; and the peak has no
+lower bound short of simulating it that could prove a try infeasible (the start's maximum,
+which the peak includes, is never above ``T_u``).
 """
 
 from __future__ import annotations

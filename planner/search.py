@@ -138,6 +138,13 @@ def astar(
     With ``lower_bound(u, v)`` (a lower bound of the edge's cost, such as the thermal planner's
     ``d``), an edge is not evaluated when even its lower bound cannot beat the label its end
     already has: Algorithm 1 would discard the result anyway, so the path found is the same.
+
+    On the thermal roadmap ``d`` is additive, so every node's f is the total pass time plus
+    the travel and delays of the path so far, and A* evaluates nearly every edge (110 of 122
+    on the antenna). A tighter admissible bound would need a lower bound on travel or delays:
+    the travel one (per pass, the shortest move from any segment's end to its start) is 0 on
+    our nets, where every pass starts where another segment ends, and delays have none short
+    of simulating; so ``d`` stays, and the edges are made cheap instead (the proxy grid).
     """
     return _astar(graph, Label(start, 0.0, start_state), goal, heuristic, evaluate, lower_bound)
 

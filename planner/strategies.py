@@ -234,15 +234,18 @@ class Planner:
     ) -> SearchResult[Arrival]:
         """A* on the proxy grid, then the chosen path at the requested grid (module docstring).
 
-        ``extra`` receives what the plan records about it besides ``search_grid``: how many
-        edges A* evaluated on the proxy, and the nodes from which the requested grid had to
-        search again.
+        ``extra`` receives what the plan records about it besides ``search_grid``: the steps
+        A*'s local plans decided and how many of them were replayed from an earlier edge's
+        run (:mod:`local_planner`); with a proxy, also how many edges A* evaluated on it and
+        the nodes from which the requested grid had to search again.
         """
         roadmap = self.roadmap
         if self.search_thermal is self.thermal:
-            return astar(
+            result = astar(
                 roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
             )
+            extra.update(search_steps=local.steps_decided, search_steps_reused=local.steps_reused)
+            return result
         proxy_local = self.local_planner(local.rule, local.uniform_delay_s, self.search_thermal)
         proxy = astar(
             roadmap.edges, START, GOAL, Arrival(self.search_thermal.initial_state(), None),
@@ -252,6 +255,8 @@ class Planner:
             roadmap.edges, proxy.path, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
         )
         extra.update(
+            search_steps=proxy_local.steps_decided,
+            search_steps_reused=proxy_local.steps_reused,
             search_edges_evaluated=proxy.edges_evaluated,
             research_from=result.research_from,
         )

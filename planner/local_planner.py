@@ -67,6 +67,10 @@ TRY_LANES = 4
 #: the adaptive rule snapshots its timeline every this many steps for reuse across edges
 #: (a snapshot keeps a thermal state alive; the replay re-runs at most this many steps)
 CHECKPOINT_STEPS = 32
+#: the snapshots kept for reuse across edges hold at most about this many bytes of thermal
+#: state (the oldest runs are dropped first): a few MB on a 25-cell proxy grid, but an exact
+#: search at 200 x 200 would otherwise keep ~10 MB per edge out of a node
+TRACE_BUDGET_BYTES = 64 * 2**20
 
 
 @dataclass(frozen=True)
@@ -167,18 +171,19 @@ class LocalPlanner:
             ]
             for i, c in enumerate(space.creases)
         ]  # fmt: skip
-        self._cut_tasks = {
-            c.id: tuple(
-                Task("cut", c.id, -1, c.segment, completes=last,
-                     duration_s=process.cut_pass_seconds(c.segment))
-                for last in (False, True)
-            )
+        # per cut: a pass that does not complete it, and its last pass
+        self._cut_tasks: dict[int, tuple[Task, Task]] = {
+            c.id: (self._cut_task(c.id, c.segment, False), self._cut_task(c.id, c.segment, True))
             for c in cuts
-        }  # fmt: skip
+        }
         #: the adaptive runs from the last arrival, for reuse by the next edge from it
         self._traces: tuple[bytes, Arrival, list[_Trace]] | None = None
         #: adaptive steps decided, and how many of them were an earlier run's decisions
         self.steps_decided = self.steps_reused = 0
+
+    def _cut_task(self, ident: int, segment: tuple[Point, Point], last: bool) -> Task:
+        duration = self.process.cut_pass_seconds(segment)
+        return Task("cut", ident, -1, segment, completes=last, duration_s=duration)
 
     # --- order ------------------------------------------------------------------------------
     def order(self, p: Progress, q: Progress) -> list[Task] | None:
@@ -276,6 +281,7 @@ class LocalPlanner:
         finally:
             self.steps_reused += reused
             self.steps_decided += len(trace.decisions)
+            _within_budget(kept[2], TRACE_BUDGET_BYTES)
 
     def _advance(self, tour: _Tour, line: _Timeline, trace: _Trace) -> EdgePlan | None:
         """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
@@ -470,6 +476,14 @@ class _Trace:
     steps: list[Step]
     decisions: list[_Decision] = field(default_factory=list)
     checkpoints: list[_Snapshot] = field(default_factory=list)
+
+
+def _within_budget(traces: list[_Trace], budget: int) -> None:
+    """Drop the oldest traces until their snapshots' thermal states fit in ``budget`` bytes
+    (the newest is kept whatever its size)."""
+    sizes = [sum(c.state.padded.nbytes for c in t.checkpoints) for t in traces]
+    while len(traces) > 1 and sum(sizes) > budget:
+        del traces[0], sizes[0]
 
 
 class _NoThermal:

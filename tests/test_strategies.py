@@ -221,3 +221,18 @@ def test_edges_from_one_arrival_reuse_each_others_decisions_to_the_bit(t_upper):
         waits += sum(s.op == "delay" for s in reused.steps)
     assert 0 < shared.steps_reused < shared.steps_decided
     assert (waits > 0) == (t_upper < MACHINE.t_upper_c)
+
+
+def test_reuse_keeps_only_the_runs_its_memory_budget_allows(monkeypatch):
+    from laserfold.planner import local_planner
+
+    monkeypatch.setattr(local_planner, "TRACE_BUDGET_BYTES", 0)
+    p = planner("open-cube")
+    shared = p.local_planner("adaptive")
+    start = Arrival(p.thermal.initial_state(), None)
+    nodes = p.roadmap.nodes
+    for v in p.roadmap.edges[START]:
+        reused = shared.run(nodes[START], nodes[v], start)
+        fresh = p.local_planner("adaptive").run(nodes[START], nodes[v], start)
+        assert reused is not None and fresh is not None and reused.steps == fresh.steps
+        assert shared._traces is not None and len(shared._traces[2]) == 1

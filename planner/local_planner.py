@@ -319,10 +319,10 @@ class LocalPlanner:
 
     def _after_wait(self, line: _Timeline, task: Task, wait: float, ready: Any) -> Any:
         """Wait, then the pass exactly as min_wait proved it: from the travelled state,
-        cooled (the timeline records the wait before the travel)."""
-        model = self.thermal
+        cooled (the timeline records the wait before the travel); the model remembers that
+        pass from min_wait, so it is not simulated again."""
         power, speed = self._power[task.op], self._speed[task.op]
-        scanned = model.scan(model.cool(ready, wait), task.segment, power, speed)
+        scanned = self.thermal.travel_scan(ready, wait, task.segment, power, speed)
         line.wait(wait)
         return scanned
 

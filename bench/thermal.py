@@ -11,6 +11,15 @@ job times are reported beside them (``*_wall``).
 - ``job_seconds_50`` / ``job_seconds_200``: replaying a whole uniform-delay job (2 s after
   every pass, the paper's baseline) of the 191-triangle antenna, net from the unfolder, on
   the net's grid with 50 and 200 cells along the sheet;
+- ``passes_job_seconds_{25,50,200}``: the antenna's passes without delays (the fixed-order
+  job, travel moves included) the way the planner runs them, one ``travel_scan`` per pass,
+  with ``passes_job_fabrication_s`` its length and ``passes_job_peak_c_*`` its peak;
+- per-call costs at 25² and 50² (µs, mean over the antenna's distinct creases so that no
+  call is a repeat the model remembers): ``scan_us_*`` a fold pass from a warm sheet,
+  ``cool_travel_us_*`` the travel move before it, ``travel_scan_us_*`` the two in one call;
+  ``min_wait_us_50`` and ``min_wait_kernel_calls_50`` for the wait before every 20th pass of
+  the job with T_u 3 °C below that pass's peak (waits of 0.03 to 39 s, median 0.18 s; the
+  antenna's adaptive plans wait 0.29 s on average);
 - ``wait60_ms_50``: one 60 s wait from a hot state at 50² as ``cool`` does it (explicit
   steps below ``FAST_COOL_FROM_S``), and ``wait600_ms_50`` / ``wait3600_ms_50`` on the fast
   path (the link pattern already factorised: once per cut pattern), with
@@ -31,6 +40,7 @@ from _common import bench_parser, report
 
 from laserfold.planner import thermal_kernels as k
 from laserfold.planner.mesh_io import load_mesh
+from laserfold.planner.planfile import CutCommand, FoldCommand
 from laserfold.planner.process import ProcessModel, fixed_order_commands
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
@@ -96,14 +106,111 @@ def kernel_rates(repeat: int) -> dict[str, dict[str, float]]:
     return rates
 
 
-def antenna_job(cells: int) -> tuple[ThermalModel, list]:
-    """The 191-triangle antenna's fixed-order job with 2 s after every pass, on its grid."""
+def antenna_job(cells: int, delay_s: float = 2.0) -> tuple[ThermalModel, list]:
+    """The 191-triangle antenna's fixed-order job with ``delay_s`` after every pass (the
+    uniform baseline's 2 s by default), on its grid."""
     machine, material = Machine(), Material()
     name, mesh = load_mesh("antenna")
     net = unfold(mesh, name, machine)
-    commands = fixed_order_commands(net, ProcessModel(material, machine), delay_s=2.0)
+    commands = fixed_order_commands(net, ProcessModel(material, machine), delay_s=delay_s)
     grid = ThermalGrid.for_net(net, cells)
     return ThermalModel(grid, material, cuts={c.id: c.segment for c in net.cuts}), commands
+
+
+def planner_passes(
+    model: ThermalModel, commands: list, visit: Callable[[int, Any, float], None] | None = None
+) -> tuple[Any, float]:
+    """The passes as the planner runs them: the travel (the gap before each pass) and the
+    pass in one ``travel_scan``, a cut complete after its last pass. ``visit(i, state,
+    travel)`` sees the state before pass ``i``. Returns the final state and the peak."""
+    state, peak, end, done = model.initial_state(), model.ambient_c, 0.0, {}
+    for i, cmd in enumerate(commands):
+        travel = max(cmd.start_s - end, 0.0)
+        if visit is not None:
+            visit(i, state, travel)
+        state, pass_peak = model.travel_scan(
+            state, travel, cmd.segment, cmd.power_w, cmd.speed_mm_s
+        )
+        peak, end = max(peak, pass_peak), cmd.start_s + cmd.duration_s
+        if isinstance(cmd, CutCommand):
+            done[cmd.cut] = done.get(cmd.cut, 0) + 1
+            if done[cmd.cut] == model.material.cut_passes:
+                state = model.complete_cut(state, cmd.cut)
+    return state, peak
+
+
+def per_call_us(cells: int, repeat: int) -> dict[str, float]:
+    """Mean µs per ``scan``, travel ``cool`` and ``travel_scan`` at ``cells``, over the
+    antenna's distinct creases from the sheet after its cuts (warm)."""
+    model, commands = antenna_job(cells, delay_s=0.0)
+    cuts = [c for c in commands if isinstance(c, CutCommand)]
+    warm, _ = planner_passes(model, cuts)
+    firsts = {c.crease: c for c in commands if isinstance(c, FoldCommand)}
+    folds = list(firsts.values())
+    travels = [0.02 + 0.001 * (i % 37) for i in range(len(folds))]
+    calls = {
+        "scan": lambda c, t: model.scan(warm, c.segment, c.power_w, c.speed_mm_s),
+        "cool_travel": lambda c, t: model.cool(warm, t),
+        "travel_scan": lambda c, t: model.travel_scan(warm, t, c.segment, c.power_w, c.speed_mm_s),
+    }
+    out = {}
+    for name, call in calls.items():
+
+        def run(call: Callable[[Any, float], Any] = call) -> None:
+            for _ in range(20):
+                for c, t in zip(folds, travels, strict=True):
+                    call(c, t)
+
+        run()  # compile, fill the caches of passes and waits
+        out[f"{name}_us_{cells}"] = best_of(repeat, run) / (20 * len(folds)) * 1e6
+    return out
+
+
+def min_wait_cost(repeat: int) -> dict[str, float]:
+    """µs and kernel calls per ``min_wait`` at 50² before every 20th pass of the job."""
+    model, commands = antenna_job(50, delay_s=0.0)
+    cases = []
+
+    def keep(i: int, state: Any, travel: float) -> None:
+        if i % 20 == 19:
+            c = commands[i]
+            ready = model.cool(state, travel)
+            t_u = model.scan(ready, c.segment, c.power_w, c.speed_mm_s)[1] - 3.0
+            cases.append((ready, c.segment, c.power_w, c.speed_mm_s, t_u))
+
+    planner_passes(model, commands, keep)
+    count = [0]
+    run_pass = k.run_pass
+
+    def counting(*args: Any) -> Any:
+        count[0] += 1
+        return run_pass(*args)
+
+    def run() -> float:
+        """Seconds in min_wait (each from a fresh state after its try-scan, as planned)."""
+        spent = 0.0
+        for state, *case in cases:
+            fresh = model.with_field(state, state.field)
+            model.scan(fresh, *case[:3])
+            started = time.process_time()
+            model.min_wait(fresh, *case)
+            spent += time.process_time() - started
+        return spent
+
+    run()
+    best = math.inf
+    k.run_pass = counting
+    try:
+        for _ in range(repeat):
+            count[0] = 0
+            best = min(best, run())
+    finally:
+        k.run_pass = run_pass
+    return {
+        "min_wait_us_50": best / len(cases) * 1e6,
+        "min_wait_kernel_calls_50": (count[0] - len(cases)) / len(cases),  # not the try-scans
+        "min_wait_cases_50": len(cases),
+    }
 
 
 def hot_state(model: ThermalModel):  # noqa: ANN201
@@ -137,6 +244,19 @@ def main() -> None:
     out["speedup_vs_numpy_200_float64"] = (
         rates["200_float64"]["numba"] / rates["200_float64"]["numpy"]
     )
+    for cells in (25, 50):
+        out.update(per_call_us(cells, args.repeat))
+    out.update(min_wait_cost(args.repeat))
+    for cells in (25, 50, 200):
+        model, commands = antenna_job(cells, delay_s=0.0)
+        planner_passes(model, commands[:20])  # compile
+        repeat = args.repeat if cells < 200 else 1
+        out[f"passes_job_seconds_{cells}"] = best_of(
+            repeat, lambda m=model, c=commands: planner_passes(m, c)
+        )
+        out[f"passes_job_peak_c_{cells}"] = planner_passes(model, commands)[1]
+        if cells == 50:
+            out["passes_job_fabrication_s"] = commands[-1].start_s + commands[-1].duration_s
     for cells in (50, 200):
         model, commands = antenna_job(cells)
         simulate_commands(model, commands[:50])  # compile

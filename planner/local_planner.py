@@ -86,8 +86,10 @@ class Task:
     #: this pass completes its cut (the thermal model then removes the cut's links)
     completes: bool = False
     angle_delta: float = 0.0
-    #: beam-on time of the pass (s)
+    #: beam-on time of the pass (s), and the beam's power and speed during it
     duration_s: float = 0.0
+    power_w: float = 0.0
+    speed_mm_s: float = 0.0
 
 
 class Step(NamedTuple):
@@ -157,16 +159,15 @@ class LocalPlanner:
         keys = _hilbert_keys(mids)
         self._crease_key = keys[: space.n]
         self._cut_key = {c.id: key for c, key in zip(cuts, keys[space.n :], strict=True)}
-        material = process.material
-        self._power = {"cut": material.cut_power_w, "fold": material.fold_power_w}
-        self._speed = {"cut": material.cut_speed_mm_s, "fold": material.fold_speed_mm_s}
         self._orders: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Task] | None] = {}
         self._cut_segment = {c.id: c.segment for c in space.net.cuts}
-        # every pass there is, made once: the tours compare and hash them by identity
+        # every pass there is, made once: the tours compare them by identity
+        material = process.material
         self._fold_tasks = [
             [
                 Task("fold", c.id, i, c.segment, angle_delta=float(d),
-                     duration_s=process.fold_pass_seconds(c.segment))
+                     duration_s=process.fold_pass_seconds(c.segment),
+                     power_w=material.fold_power_w, speed_mm_s=material.fold_speed_mm_s)
                 for d in space.deltas[i]
             ]
             for i, c in enumerate(space.creases)
@@ -183,7 +184,11 @@ class LocalPlanner:
 
     def _cut_task(self, ident: int, segment: tuple[Point, Point], last: bool) -> Task:
         duration = self.process.cut_pass_seconds(segment)
-        return Task("cut", ident, -1, segment, completes=last, duration_s=duration)
+        m = self.process.material
+        return Task(
+            "cut", ident, -1, segment, completes=last, duration_s=duration,
+            power_w=m.cut_power_w, speed_mm_s=m.cut_speed_mm_s,
+        )  # fmt: skip
 
     # --- order ------------------------------------------------------------------------------
     def order(self, p: Progress, q: Progress) -> list[Task] | None:
@@ -258,8 +263,7 @@ class LocalPlanner:
         for task in tasks:
             if self.rule == "uniform" and line.position is not None:
                 line.wait(self.uniform_delay_s)
-            power, speed = self._pass(task)
-            line.run(task, power, speed, line.scan(task, power, speed))
+            line.run(task, line.scan(task))
         return line.edge()
 
     def _run_adaptive(self, p: Progress, q: Progress, arrival: Arrival) -> EdgePlan | None:
@@ -287,7 +291,7 @@ class LocalPlanner:
         """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
         now; when none does, wait the minimal time for the first of them."""
         model = self.thermal
-        decisions, power, speed = trace.decisions, self._power, self._speed
+        decisions, t_upper = trace.decisions, self.t_upper_c
         while not tour.done:
             if tour.hidden:
                 return None
@@ -297,16 +301,14 @@ class LocalPlanner:
             lanes, tasks = tour.offer(self.tries)
             chosen = -1
             for j, task in enumerate(tasks):
-                scanned = line.scan(task, power[task.op], speed[task.op])
-                if scanned[1] <= self.t_upper_c:
+                scanned = line.scan(task)
+                if scanned[1] <= t_upper:
                     chosen = j
                     break
             if chosen < 0:
                 chosen, task = 0, tasks[0]
                 ready = line.ready(task)
-                wait = model.min_wait(
-                    ready, task.segment, power[task.op], speed[task.op], self.t_upper_c
-                )
+                wait = model.min_wait(ready, task.segment, task.power_w, task.speed_mm_s, t_upper)
                 if not math.isfinite(wait):
                     return None
                 scanned = self._after_wait(line, task, wait, ready)
@@ -314,15 +316,14 @@ class LocalPlanner:
             else:
                 decisions.append(_Decision(tuple(tasks[: chosen + 1]), chosen, False, 0.0))
             tour.take(lanes[chosen])
-            line.run(task, power[task.op], speed[task.op], scanned)
+            line.run(task, scanned)
         return None if tour.hidden else line.edge()
 
     def _after_wait(self, line: _Timeline, task: Task, wait: float, ready: Any) -> Any:
         """Wait, then the pass exactly as min_wait proved it: from the travelled state,
         cooled (the timeline records the wait before the travel); the model remembers that
         pass from min_wait, so it is not simulated again."""
-        power, speed = self._power[task.op], self._speed[task.op]
-        scanned = self.thermal.travel_scan(ready, wait, task.segment, power, speed)
+        scanned = self.thermal.travel_scan(ready, wait, task.segment, task.power_w, task.speed_mm_s)
         line.wait(wait)
         return scanned
 
@@ -345,18 +346,13 @@ class LocalPlanner:
         line.restore(source.checkpoints[c], source.steps)
         trace.decisions[:] = source.decisions[:n]
         trace.checkpoints[:] = source.checkpoints[: c + 1]
-        power, speed = self._power, self._speed
         for d in source.decisions[c * CHECKPOINT_STEPS : n]:
             task = d.considered[d.chosen]
             if d.waited:
                 scanned = self._after_wait(line, task, d.wait_s, line.ready(task))
             else:
-                scanned = line.scan(task, power[task.op], speed[task.op])
-            line.run(task, power[task.op], speed[task.op], scanned)
-
-    def _pass(self, task: Task) -> tuple[float, float]:
-        """Power and speed of a pass."""
-        return self._power[task.op], self._speed[task.op]
+                scanned = line.scan(task)
+            line.run(task, scanned)
 
 
 class _Timeline:
@@ -399,10 +395,12 @@ class _Timeline:
         travel = self.travel(task)
         return self.model.cool(self.state, travel) if travel > 0 else self.state
 
-    def scan(self, task: Task, power: float, speed: float) -> tuple[Any, float]:
+    def scan(self, task: Task) -> tuple[Any, float]:
         """The state after ``task`` run now, and the sheet maximum during it (the travel move
         and the pass in one call of the model)."""
-        return self.model.travel_scan(self.state, self.travel(task), task.segment, power, speed)
+        return self.model.travel_scan(
+            self.state, self.travel(task), task.segment, task.power_w, task.speed_mm_s
+        )
 
     def wait(self, seconds: float) -> None:
         if seconds <= 0:
@@ -416,7 +414,7 @@ class _Timeline:
         )  # fmt: skip
         self.state, self.t, self.waited = cooled, self.t + seconds, self.waited + seconds
 
-    def run(self, task: Task, power: float, speed: float, scanned: tuple[Any, float]) -> None:
+    def run(self, task: Task, scanned: tuple[Any, float]) -> None:
         """Record ``task`` as run now with the result ``scanned`` of :meth:`scan`."""
         state, pass_peak = scanned
         if task.completes:
@@ -425,8 +423,8 @@ class _Timeline:
         duration = task.duration_s
         self.steps.append(
             Step(
-                task.op, task.ident, task.segment, power, speed, task.angle_delta, self.t,
-                duration, self.model.max_c(state), pass_peak,
+                task.op, task.ident, task.segment, task.power_w, task.speed_mm_s,
+                task.angle_delta, self.t, duration, self.model.max_c(state), pass_peak,
             )
         )  # fmt: skip
         self.state, self.t = state, self.t + duration

@@ -201,6 +201,7 @@ def plan_command(
         exceeds_t_upper=plan.summary.peak_temp_c > mach.t_upper_c,
         commands=len(plan.commands),
         edges_evaluated=outcome.search.edges_evaluated,
+        search_grid=plan.parameters.get("search_grid"),
     )
     emit(
         result,

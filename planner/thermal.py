@@ -341,8 +341,13 @@ class ThermalModel:
         self._last_cool: tuple[ThermalState, float, ThermalState] | None = None
         self._last_travel: tuple[ThermalState, float, _Pass, Any] | None = None
         self._rises: dict[tuple[Links, int], tuple[_Pass | None, float]] = {}
-        self._ta = self.dtype.type(self.ambient_c)
-        self._zero = self.dtype.type(0.0)
+        #: the kernels' scalars: in the field's dtype so that float32 is stepped in float32,
+        #: Python floats for float64 (numba takes them about 0.3 µs faster per call)
+        self._scalar: Callable[[float], Any] = (
+            float if self.dtype == np.float64 else self.dtype.type
+        )
+        self._ta = self._scalar(self.ambient_c)
+        self._zero = self._scalar(0.0)
         ny, nx = grid.shape
         #: the other half of every kernel call's ping-pong (its halo stays zero)
         self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
@@ -432,30 +437,36 @@ class ThermalModel:
         """``scan(cool(state, travel_s), segment, power_w, speed_mm_s)`` in one kernel call:
         the travel move before a pass and the pass, the same explicit steps as the two calls
         (a travel long enough for the fast path takes it, as :meth:`cool` does)."""
-        p = self._pass(segment, power_w, speed_mm_s)
-        cooling = self._cooling(travel_s) if travel_s > 0 else None
+        try:  # the planner's hot path: both remembered
+            p = self._passes[(segment, power_w, speed_mm_s)]
+            cooling = self._coolings[travel_s]
+        except (KeyError, TypeError):
+            p = self._pass(segment, power_w, speed_mm_s)
+            cooling = self._cooling(travel_s)
         if p is None or cooling is None:
             return self.scan(self.cool(state, travel_s), segment, power_w, speed_mm_s)
         last = self._last_travel
-        if last is not None and last[0] is state and last[1] == travel_s and last[2] is p:
+        if last is not None and last[0] is state and last[2] is p and last[1] == travel_s:
             return last[3]
         out = np.empty_like(state.padded)
+        links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
-            state.padded, out, self._scratch, _NO_HISTORY, state.links.wx, state.links.wy,
+            state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy,
             self._ta, cooling.n, cooling.r, cooling.decay, cooling.rad,
             p.n, p.r, p.decay, p.rad, p.ptr, p.index, p.weight, p.amount,
         )  # fmt: skip
         c = self.cell_capacity_j_k
         new = object.__new__(ThermalState)
         fields = new.__dict__
-        fields.update(state.__dict__)
-        # summed in the order of the two calls, so the bookkeeping is the same to the bit
+        # as _advanced, summed in the order of the two calls: the same bookkeeping to the bit
         fields["padded"] = out
+        fields["links"] = links
+        fields["cut"] = state.cut
         fields["time_s"] = state.time_s + travel_s + p.duration
         fields["deposited_j"] = state.deposited_j + 0.0 + deposited * c
         fields["lost_j"] = state.lost_j + cool_loss * c + loss * c
-        fields["max_c"] = float(last_max)
-        result = (new, max(float(cool_max), peak))
+        fields["max_c"] = last_max
+        result = (new, cool_max if cool_max > peak else peak)
         self._last_travel = (state, travel_s, p, result)
         return result
 
@@ -493,7 +504,7 @@ class ThermalModel:
                 g.sheet, g.origin_mm[0], g.origin_mm[1], g.cell_mm, self._sigma,
                 ax, ay, bx, by, n, self._spacing,
             )  # fmt: skip
-            d = self.dtype.type
+            d = self._scalar
             amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
             p = _Pass(
                 n, dt, duration, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
@@ -537,14 +548,14 @@ class ThermalModel:
         return result
 
     def _cooling(self, seconds: float) -> _Cooling | None:
-        """The explicit steps of a wait, or None when it takes the fast path; cached (the
-        planner's travel moves repeat)."""
+        """The explicit steps of a wait, or None when it takes the fast path (or is no wait);
+        cached (the planner's travel moves repeat)."""
         try:
             return self._coolings[seconds]
         except KeyError:
             pass
         cooling = None
-        if self.radiation or seconds < FAST_COOL_FROM_S:
+        if seconds > 0 and (self.radiation or seconds < FAST_COOL_FROM_S):
             cooling = self._explicit_cooling(seconds, math.ceil(seconds / self.dt_max))
         if len(self._coolings) >= PASS_CACHE:
             self._coolings.clear()
@@ -590,7 +601,7 @@ class ThermalModel:
 
     def _explicit_cooling(self, seconds: float, n: int) -> _Cooling:
         dt = seconds / n
-        d = self.dtype.type
+        d = self._scalar
         return _Cooling(n, d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt))
 
     def _cool_explicit(

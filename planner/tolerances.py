@@ -24,8 +24,10 @@ class Tolerances:
     #: faces that touch by design (a shared mesh vertex, or touching in the flat net) are
     #: tested shrunk by this much, so only a true interpenetration deeper than it counts (mm)
     contact_inset_mm: float = 0.2
-    #: along a motion, no point of the sheet moves more than this between two checks (mm)
-    motion_step_mm: float = 0.5
+    #: along a motion, two faces that no distance bound proves apart are checked at instants
+    #: at most this much relative motion apart (mm): only a collision shallower than half of
+    #: it, and only while the faces graze each other, can fall between two checks
+    motion_step_mm: float = 0.01
     #: fold angles closer than this are the same configuration (rad)
     angle_rad: float = 1e-9
     #: a face with an area below this is degenerate (mm²)

@@ -63,15 +63,6 @@ class GeometryChecker:
         self.triangles = np.concatenate(triangles)
         self.owner = np.repeat(np.arange(len(triangles)), [len(t) for t in triangles])
         self.collision = SelfCollision(self.chain)
-        # creases on the path from each face to the root, nearest first
-        self.path: list[list[int]] = []
-        for f in range(len(net.faces)):
-            path, cur = [], f
-            while self.chain.parent[cur] >= 0:
-                path.append(int(self.chain.crease_of[cur]))
-                cur = int(self.chain.parent[cur])
-            self.path.append(path)
-        self.reach = self._reach()
         # per crease: the faces it joins, the sample points the beam must reach (k, 3) and the
         # creases between it and the root (those that must be flat for it to be scanned)
         self.own = [(self.chain.index[c.parent], self.chain.index[c.child]) for c in net.creases]
@@ -81,9 +72,10 @@ class GeometryChecker:
             s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in c.segment)
             self.samples.append(s0 + t[:, None] * (s1 - s0))
         self.ancestors = [
-            self.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
+            self.chain.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
         ]
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        self._verdicts: OrderedDict[bytes, tuple[int, int] | None] = OrderedDict()
 
     def poses(self, angles: np.ndarray) -> np.ndarray:
         """Face poses for ``angles`` (remembered for the last few configurations: the planner
@@ -145,9 +137,23 @@ class GeometryChecker:
         return tuple(int(f) for f in self.face_ids[hidden])
 
     # --- self-collision ----------------------------------------------------------------------
+    def colliding_pair(self, angles: np.ndarray) -> tuple[int, int] | None:
+        """The first colliding pair of face indices at ``angles``, or None (remembered for the
+        last few configurations: a roadmap checks each node, then every motion out of it and
+        into it starts or ends there)."""
+        angles = np.asarray(angles, float)
+        key = angles.tobytes()
+        if key in self._verdicts:
+            self._verdicts.move_to_end(key)
+            return self._verdicts[key]
+        pair = self._verdicts[key] = self.collision.first_collision(angles, self.poses(angles))
+        if len(self._verdicts) > POSE_CACHE:
+            self._verdicts.popitem(last=False)
+        return pair
+
     def configuration(self, angles: np.ndarray) -> Violation | None:
         """Whether the net is free of self-collision at ``angles``."""
-        pair = self.collision.first_collision(angles, self.poses(angles))
+        pair = self.colliding_pair(angles)
         if pair is None:
             return None
         a, b = (int(self.face_ids[f]) for f in pair)
@@ -162,74 +168,37 @@ class GeometryChecker:
     def motion(self, angles_from: np.ndarray, angles_to: np.ndarray) -> Violation | None:
         """Whether the straight motion from one configuration to another is collision-free.
 
-        The start is checked in full; then, at steps small enough that no point of the sheet
-        moves more than ``tol.motion_step_mm``, only the pairs whose relative pose changes
-        along the motion (a changing crease on their tree path).
+        Both ends are checked in full; between them only the pairs whose relative pose
+        changes, continuously by conservative advancement
+        (:meth:`SelfCollision.first_contact`): an instant is proven free from a distance
+        bound, except while two faces graze each other within ``tol.motion_step_mm``. The
+        violation names the earliest collision found and the crease that moves the most.
         """
         a0, a1 = np.asarray(angles_from, float), np.asarray(angles_to, float)
         start = self.configuration(a0)
         if start is not None:
             return start
         delta = a1 - a0
-        changing = np.abs(delta) > tol.angle_rad
-        if not changing.any():
+        if not (np.abs(delta) > tol.angle_rad).any():
             return None
-        sweep = max(
-            float(np.abs(delta[p]) @ r) if p else 0.0
-            for p, r in zip(self.path, self.reach, strict=True)
-        )
-        steps = max(1, math.ceil(sweep / tol.motion_step_mm))
-        collision = self.collision
-        label = collision.components(changing)
-        moving = np.flatnonzero(label[collision.i] != label[collision.j])
-        configs = [a0 + delta * (s / steps) for s in range(1, steps + 1)]
-        poses = [self.chain.transforms(a) for a in configs]
-        # pairs whose boxes swept over the whole motion never meet cannot collide on it
-        boxes = [collision.boxes(p) for p in poses]
-        swept_lo = np.min([b[0] for b in boxes], axis=0)
-        swept_hi = np.max([b[1] for b in boxes], axis=0)
-        moving = collision.meeting(swept_lo, swept_hi, moving)
+        found = self.collision.first_contact(a0, a1)
+        if found is None:
+            end = self.colliding_pair(a1)
+            if end is None:
+                return None
+            found = (1.0, *end)
+        t, *pair = found
+        a, b = (int(self.face_ids[f]) for f in pair)
         lead = int(np.argmax(np.abs(delta)))
-        for angles, pose in zip(configs, poses, strict=True):
-            if len(moving) == 0:
-                break
-            pair = collision.first_collision(angles, pose, moving)
-            if pair is not None:
-                a, b = (int(self.face_ids[f]) for f in pair)
-                crease = self.net.creases[lead]
-                return Violation(
-                    kind="collision",
-                    crease=crease.id,
-                    faces=(a, b),
-                    angle=float(angles[lead]),
-                    message=(
-                        f"faces {a} and {b} collide during the motion, crease {crease.id} at "
-                        f"{math.degrees(angles[lead]):.2f}°"
-                    ),
-                )
-        return None
-
-    def _reach(self) -> list[np.ndarray]:
-        """Per face, for each crease on its path (nearest first), a bound on how far the
-        face's corners can be from that crease's axis in any configuration: how far a unit
-        turn of that crease can move the face. For its own crease it is exact (the face turns
-        rigidly about it); beyond, the path can be folded, so the bound adds the diameters of
-        the faces between (each joins the previous crease to the next)."""
-        polygons = self.chain.polygons
-        diameter = np.array([np.linalg.norm(p[:, None] - p[None], axis=2).max() for p in polygons])
-        out = []
-        for f, path in enumerate(self.path):
-            if not path:
-                out.append(np.zeros(0))
-                continue
-            faces = [f]
-            for _ in path[1:]:
-                faces.append(int(self.chain.parent[faces[-1]]))
-            rel = np.c_[polygons[f], np.zeros(len(polygons[f]))] - self.chain.points[path[0]]
-            along = rel @ self.chain.axes[path[0]]
-            own = float(
-                np.linalg.norm(rel - along[:, None] * self.chain.axes[path[0]], axis=1).max()
-            )
-            chain = np.cumsum(diameter[faces])
-            out.append(np.r_[own, chain[1:]])
-        return out
+        crease = self.net.creases[lead]
+        angle = float(a0[lead] + t * delta[lead])
+        return Violation(
+            kind="collision",
+            crease=crease.id,
+            faces=(a, b),
+            angle=angle,
+            message=(
+                f"faces {a} and {b} collide during the motion, crease {crease.id} at "
+                f"{math.degrees(angle):.2f}°"
+            ),
+        )

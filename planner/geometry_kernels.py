@@ -150,3 +150,253 @@ def hiding_faces(poses, triangles, owner, origin, targets, skip0, skip1, clearan
                 out[f] = True
                 break
     return out
+
+
+# --- distances between posed faces (conservative advancement) -------------------------------------
+# Points are tuples (x, y, z): numba keeps them in registers, where small arrays would be
+# allocated on every call of these innermost functions.
+@numba.njit(cache=True, inline="always")
+def _sub(a, b):  # noqa: ANN001, ANN202
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@numba.njit(cache=True, inline="always")
+def _dot(a, b):  # noqa: ANN001, ANN202
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@numba.njit(cache=True, inline="always")
+def _cross(a, b):  # noqa: ANN001, ANN202
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@numba.njit(cache=True)
+def _segment_distance(p1, q1, p2, q2):  # noqa: ANN001, ANN202
+    """Distance between segments p1q1 and p2q2: minimise |p1 + s·d1 - p2 - t·d2| over the
+    unit square, clamping s then t (the minimiser of a convex quadratic on a box lies where
+    the clamped one-dimensional minimisers meet)."""
+    d1, d2, r = _sub(q1, p1), _sub(q2, p2), _sub(p1, p2)
+    a, e, f = _dot(d1, d1), _dot(d2, d2), _dot(d2, r)
+    tiny = 1e-24
+    if a <= tiny and e <= tiny:
+        return math.sqrt(_dot(r, r))
+    if a <= tiny:
+        s, t = 0.0, min(max(f / e, 0.0), 1.0)
+    else:
+        c = _dot(d1, r)
+        if e <= tiny:
+            s, t = min(max(-c / a, 0.0), 1.0), 0.0
+        else:
+            b = _dot(d1, d2)
+            denom = a * e - b * b
+            s = min(max((b * f - c * e) / denom, 0.0), 1.0) if denom > tiny * a * e else 0.0
+            t = (b * s + f) / e
+            if t < 0.0:
+                s, t = min(max(-c / a, 0.0), 1.0), 0.0
+            elif t > 1.0:
+                s, t = min(max((b - c) / a, 0.0), 1.0), 1.0
+    w0 = r[0] + d1[0] * s - d2[0] * t
+    w1 = r[1] + d1[1] * s - d2[1] * t
+    w2 = r[2] + d1[2] * s - d2[2] * t
+    return math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+
+
+@numba.njit(cache=True)
+def _point_triangle_distance(p, a, b, c):  # noqa: ANN001, ANN202
+    """Distance from ``p`` to triangle abc: to its plane when the foot falls inside,
+    otherwise to the nearest edge (the closest point is then on the boundary)."""
+    ab, ac, ap = _sub(b, a), _sub(c, a), _sub(p, a)
+    n = _cross(ab, ac)
+    nn = _dot(n, n)
+    if nn > 1e-24:
+        h = _dot(ap, n) / nn
+        foot = (ap[0] - n[0] * h, ap[1] - n[1] * h, ap[2] - n[2] * h)  # relative to a
+        # barycentric coordinates of the foot, from the signed areas of the sub-triangles
+        v = _dot(_cross(foot, ac), n) / nn
+        w = _dot(_cross(ab, foot), n) / nn
+        if v >= 0.0 and w >= 0.0 and v + w <= 1.0:
+            return abs(h) * math.sqrt(nn)
+    return min(
+        _segment_distance(p, p, a, b), _segment_distance(p, p, b, c), _segment_distance(p, p, c, a)
+    )
+
+
+@numba.njit(cache=True)
+def _segment_crosses(p, q, a, b, c):  # noqa: ANN001, ANN202
+    """Whether segment pq meets triangle abc at one point (Möller–Trumbore on [0, 1]);
+    a segment in the triangle's plane is left to the edge and vertex distances."""
+    d, e1, e2 = _sub(q, p), _sub(b, a), _sub(c, a)
+    h = _cross(d, e2)
+    det = _dot(e1, h)
+    if abs(det) <= 1e-18:
+        return False
+    s = _sub(p, a)
+    u = _dot(s, h) / det
+    if u < 0.0 or u > 1.0:
+        return False
+    k = _cross(s, e1)
+    v = _dot(d, k) / det
+    if v < 0.0 or u + v > 1.0:
+        return False
+    t = _dot(e2, k) / det
+    return 0.0 <= t <= 1.0
+
+
+@numba.njit(cache=True)
+def triangle_distance(x, y):  # noqa: ANN001, ANN201
+    """Distance between triangles ``x`` and ``y`` (3, 3): zero when an edge of one crosses
+    the other (two triangles that meet always have such an edge), else the least of the
+    vertex–triangle and edge–edge distances (the closest points of two disjoint triangles
+    are a vertex and a triangle, or two edges)."""
+    p = ((x[0, 0], x[0, 1], x[0, 2]), (x[1, 0], x[1, 1], x[1, 2]), (x[2, 0], x[2, 1], x[2, 2]))
+    q = ((y[0, 0], y[0, 1], y[0, 2]), (y[1, 0], y[1, 1], y[1, 2]), (y[2, 0], y[2, 1], y[2, 2]))
+    for m in range(3):
+        if _segment_crosses(p[m], p[(m + 1) % 3], q[0], q[1], q[2]):
+            return 0.0
+        if _segment_crosses(q[m], q[(m + 1) % 3], p[0], p[1], p[2]):
+            return 0.0
+    best = np.inf
+    for m in range(3):
+        best = min(best, _point_triangle_distance(p[m], q[0], q[1], q[2]))
+        best = min(best, _point_triangle_distance(q[m], p[0], p[1], p[2]))
+        for k in range(3):
+            best = min(best, _segment_distance(p[m], p[(m + 1) % 3], q[k], q[(k + 1) % 3]))
+    return best
+
+
+@numba.njit(cache=True)
+def _pose_below(f, below, path, axes, points, start, delta, t, corners, out, scratch):  # noqa: ANN001, ANN202
+    """Write into ``out`` the pose of face ``f`` at ``start + t·delta`` relative to its
+    ancestor ``below`` creases up its ``path`` (nearest first) -- that ancestor's frame
+    moves both faces of a pair alike, so their distance needs only the creases below it --
+    and return how fast the face's points move in that frame now: the sum over those
+    creases of their angular speed ``|delta|`` times the farthest of the face's
+    ``corners`` (k, 2) from their axis. ``scratch`` (depth + 8, 6) is working memory."""
+    local, tmp, lines = scratch[:4, :4], scratch[4:8, :4], scratch[8:]
+    out[:] = 0.0
+    for i in range(4):
+        out[i, i] = 1.0
+    for m in range(below - 1, -1, -1):
+        k = path[f, m]
+        for i in range(3):  # the crease's axis point and direction in the ancestor's frame
+            lines[m, i] = out[i, 0] * points[k, 0] + out[i, 1] * points[k, 1] + out[i, 3]
+            lines[m, 3 + i] = out[i, 0] * axes[k, 0] + out[i, 1] * axes[k, 1]
+        _crease_pose(axes[k], points[k], start[k] + t * delta[k], local)
+        for i in range(3):
+            for j in range(4):
+                tmp[i, j] = (
+                    out[i, 0] * local[0, j] + out[i, 1] * local[1, j] + out[i, 2] * local[2, j]
+                )
+            tmp[i, 3] += out[i, 3]
+        out[:3] = tmp[:3]
+    total = 0.0
+    for m in range(below):
+        far = 0.0
+        for c in range(len(corners)):
+            x, y = corners[c, 0], corners[c, 1]
+            r0 = out[0, 0] * x + out[0, 1] * y + out[0, 3] - lines[m, 0]
+            r1 = out[1, 0] * x + out[1, 1] * y + out[1, 3] - lines[m, 1]
+            r2 = out[2, 0] * x + out[2, 1] * y + out[2, 3] - lines[m, 2]
+            along = r0 * lines[m, 3] + r1 * lines[m, 4] + r2 * lines[m, 5]
+            far = max(far, r0 * r0 + r1 * r1 + r2 * r2 - along * along)
+        total += abs(delta[path[f, m]]) * math.sqrt(max(far, 0.0))
+    return total
+
+
+@numba.njit(cache=True, inline="always")
+def _span(slack, rate, speed, growth):  # noqa: ANN001, ANN202
+    """The longest time over which two faces surely move less than ``slack`` relative to
+    each other: less than ``rate·h`` (a bound valid everywhere), and less than
+    ``speed·h + growth·h²/2`` (the speed now, and how fast it can grow)."""
+    h = slack / rate
+    root = speed + math.sqrt(speed * speed + 2.0 * growth * slack)
+    if root > 0.0:
+        h = max(h, 2.0 * slack / root)
+    return h
+
+
+@numba.njit(cache=True)
+def _pose_triangles(pose, triangles, out):  # noqa: ANN001, ANN202
+    for t in range(len(triangles)):
+        for v in range(3):
+            x, y = triangles[t, v, 0], triangles[t, v, 1]
+            for i in range(3):
+                out[t, v, i] = pose[i, 0] * x + pose[i, 1] * y + pose[i, 3]
+
+
+@numba.njit(cache=True)
+def face_distance(pose_a, triangles_a, pose_b, triangles_b, x, y):  # noqa: ANN001, ANN201
+    """Distance between two faces given as triangles (T, 3, 2) in net coordinates, posed;
+    ``x`` and ``y`` (at least T, 3, 3) receive the posed triangles."""
+    _pose_triangles(pose_a, triangles_a, x)
+    _pose_triangles(pose_b, triangles_b, y)
+    best = np.inf
+    for s in range(len(triangles_a)):
+        for t in range(len(triangles_b)):
+            best = min(best, triangle_distance(x[s], y[t]))
+    return best
+
+
+@numba.njit(cache=True)
+def advance(  # noqa: ANN201
+    pairs, t_from, screen, speed_mid, rate, growth, margin, step, first, second, below_first,
+    below_second,
+    path, axes, points, corners, start, delta, triangles, ptr, lo, hi,
+):  # fmt: skip  # noqa: ANN001
+    """Conservative advancement of each pair along ``angles(t) = start + t·delta``.
+
+    From ``t_from`` (per entry), the exact distance ``d`` of the two faces at ``t`` proves
+    them apart for as long as they surely move less than ``d - margin`` relative to each
+    other (:func:`_span`, with the speed of both faces at ``t`` from :func:`_pose_below`,
+    ``rate`` and ``growth`` per pair). The next check is there, or where they may have
+    moved ``step`` (mm) relative to each other when that is later (faces grazing each
+    other). Returns per entry the first checked ``t`` with ``d <= margin`` (a collision to
+    confirm), or 2.0 when the pair is apart up to t = 1; and the instant up to which the
+    pair is proven apart before that ``t``.
+
+    Per pair ``p``: faces ``first[p]``, ``second[p]`` and the creases of each below their
+    common ancestor; ``triangles`` (T, 3, 2) with ``ptr[f]:ptr[f + 1]`` those of face ``f``
+    (the index space holds the full faces and, shifted by ``n_faces``, the shrunk ones:
+    ``first``/``second`` already point at the right copy); ``corners`` (n_faces, k, 2) the
+    polygons' corners. ``screen[e]``: first try the gap between the face boxes
+    ``lo``/``hi`` (2 n_faces, 3) at t = 1/2, with the pairs' speeds there ``speed_mid``,
+    which settles the whole motion for most pairs at once.
+    """
+    n = len(path)
+    out, safe = np.full(len(pairs), 2.0), t_from.copy()
+    pose_a, pose_b = np.empty((4, 4)), np.empty((4, 4))
+    scratch = np.zeros((path.shape[1] + 8, 6))
+    most = np.max(ptr[1:] - ptr[:-1])
+    x, y = np.empty((most, 3, 3)), np.empty((most, 3, 3))
+    for e in range(len(pairs)):
+        p = pairs[e]
+        a, b = first[p], second[p]
+        fa, fb = a % n, b % n
+        if screen[e]:
+            gap = 0.0
+            for i in range(3):
+                g = max(lo[b, i] - hi[a, i], lo[a, i] - hi[b, i], 0.0)
+                gap += g * g
+            if _span(math.sqrt(gap) - margin[p], rate[p], speed_mid[p], growth[p]) > 0.5:
+                continue
+        t = t_from[e]
+        while True:
+            now = _pose_below(
+                fa, below_first[p], path, axes, points, start, delta, t, corners[fa], pose_a,
+                scratch,
+            ) + _pose_below(
+                fb, below_second[p], path, axes, points, start, delta, t, corners[fb], pose_b,
+                scratch,
+            )  # fmt: skip
+            d = face_distance(
+                pose_a, triangles[ptr[a] : ptr[a + 1]], pose_b, triangles[ptr[b] : ptr[b + 1]], x, y
+            )
+            if d <= margin[p]:
+                out[e] = t
+                break
+            ahead = _span(d - margin[p], rate[p], now, growth[p])
+            if t + ahead >= 1.0 or t >= 1.0:
+                break
+            safe[e] = t + ahead
+            t = min(t + max(ahead, _span(step, rate[p], now, growth[p])), 1.0)
+    return out, safe

@@ -280,3 +280,123 @@ def test_filters_before_fcl_agree_with_brute_force_fcl(name):
         assert found is None or found in brute
         outcomes.add(found is None)
     assert outcomes == {True, False}  # both free and colliding configurations were drawn
+
+
+def _fcl_distance(col, poses, p):
+    """fcl's distance between pair ``p``'s faces (shrunk copies for a pair in contact)."""
+    import fcl
+
+    a, b = int(col.i[p]), int(col.j[p])
+    objects = col.shrunk if col.contact[p] else col.full
+    for f in (a, b):
+        objects[f].setTransform(fcl.Transform(poses[f, :3, :3], poses[f, :3, 3]))
+    return fcl.distance(objects[a], objects[b], fcl.DistanceRequest(), fcl.DistanceResult())
+
+
+def test_triangle_distance_kernel_matches_fcl():
+    import fcl
+
+    from laserfold.planner.geometry_kernels import triangle_distance
+
+    def model(tri):
+        bvh = fcl.BVHModel()
+        bvh.beginModel(3, 1)
+        bvh.addSubModel(tri, np.array([[0, 1, 2]], np.int32))
+        bvh.endModel()
+        return fcl.CollisionObject(bvh)
+
+    rng = np.random.default_rng(4)
+    touching = 0
+    for n in range(1500):
+        x = rng.uniform(-5, 5, (3, 3))
+        y = rng.uniform(-5, 5, (3, 3)) + rng.uniform(-8, 8, 3) * (n % 3 > 0)
+        if n % 5 == 0:  # coplanar, and sharing a vertex
+            x[:, 2] = y[:, 2] = 1.0
+            y[0] = x[1]
+        expected = fcl.distance(model(x), model(y), fcl.DistanceRequest(), fcl.DistanceResult())
+        assert triangle_distance(x, y) == pytest.approx(expected, abs=1e-9)
+        touching += expected == 0.0
+    assert 100 < touching < 1400
+
+
+def _random_motions(net, rng, count, most=1.6):
+    """Straight motions from partly folded configurations, each moving about half the
+    creases by up to ``most`` rad in their folding direction."""
+    target = target_angles(net)
+    for _ in range(count):
+        a0 = target * rng.uniform(0, 1, len(target)) * (rng.random(len(target)) < 0.5)
+        turn = rng.uniform(0, most, len(target)) * np.sign(target + 1e-12)
+        yield a0, a0 + turn * (rng.random(len(target)) < 0.5)
+
+
+@pytest.mark.parametrize("name", ["cross", "closed-cube", "pyramid"])
+def test_motion_bounds_hold_for_the_exact_distance(name):
+    """What conservative advancement rests on, against fcl's distance at dense instants:
+    each pair's distance changes no faster than ``rate``, nor than the speed measured at an
+    instant plus ``growth`` times the time since; and the compiled speed is the numpy one."""
+    from laserfold.planner.geometry_kernels import _pose_below
+
+    net = net_for(name, Machine())
+    check = GeometryChecker(net, Machine())
+    col = check.collision
+    rng = np.random.default_rng(8)
+    times = np.linspace(0, 1, 41)
+    for a0, a1 in _random_motions(net, rng, 6):
+        delta = a1 - a0
+        rate, growth = col.rates(delta)
+        poses = check.chain.transforms_many(a0 + times[:, None] * delta)
+        speeds = np.array([col.speeds(p, delta) for p in poses])
+        for p in np.flatnonzero(rate > 0)[:40]:
+            d = np.array([_fcl_distance(col, poses[s], p) for s in range(len(times))])
+            gap = np.abs(d[None] - d[:, None])
+            dt = np.abs(times[None] - times[:, None])
+            assert (gap <= rate[p] * dt + 1e-9).all()
+            assert (gap <= speeds[:, p, None] * dt + growth[p] * dt**2 / 2 + 1e-9).all()
+        pose, scratch = np.empty((4, 4)), np.zeros((col.path_pad.shape[1] + 8, 6))
+        for p in np.flatnonzero(rate > 0)[:20]:
+            now = sum(
+                _pose_below(
+                    f, below, col.path_pad, check.chain.axes, check.chain.points, a0, delta,
+                    times[7], col.corners[f], pose, scratch,
+                )
+                for f, below in ((col.i[p], col.below_i[p]), (col.j[p], col.below_j[p]))
+            )  # fmt: skip
+            assert now == pytest.approx(speeds[7, p], rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["cross", "closed-cube", "open-cube", "tetrahedron"])
+def test_motion_finds_what_dense_sampling_finds(name):
+    """Random motions, many of them colliding: a motion the continuous check calls free
+    has no collision at any of 400 instants (every pair by fcl); one it rejects collides at
+    the reported angle, no later than the first colliding instant of the dense sampling."""
+    net = net_for(name, Machine())
+    check = GeometryChecker(net, Machine())
+    rng = np.random.default_rng(9)
+    times = np.linspace(0, 1, 401)
+    lead_of = {c.id: k for k, c in enumerate(net.creases)}
+    outcomes = set()
+    for a0, a1 in _random_motions(net, rng, 25, most=2.6):
+        v = check.motion(a0, a1)
+        outcomes.add(v is None)
+        poses = check.chain.transforms_many(a0 + times[:, None] * (a1 - a0))
+        dense = next(
+            (s for s, pose in enumerate(poses) if check.collision.first_collision(a0, pose)), None
+        )
+        if v is None:
+            assert dense is None
+            continue
+        assert v.kind == "collision"
+        if v.crease is None:  # the start itself collides
+            assert check.configuration(a0) is not None
+            continue
+        k = lead_of[v.crease]
+        t = (v.angle - a0[k]) / (a1[k] - a0[k])
+        if dense is not None:
+            assert t <= times[dense] + 1e-9
+        # the reported pair does collide there
+        col = check.collision
+        a, b = sorted(check.chain.index[f] for f in v.faces)
+        p = int(np.flatnonzero((col.i == a) & (col.j == b))[0])
+        pose = check.chain.transforms(a0 + t * (a1 - a0))
+        assert col._narrow(p, pose[a], pose[b])[0]
+    assert outcomes == {True, False}

@@ -16,7 +16,11 @@ construction. If an edge of the chosen path is infeasible at the requested grid,
 requested grid searches again from that edge's tail (:func:`search.refine`); the plan records
 where (``research_from``). The price is plan quality, not safety: the proxy's ranking can pick
 a path that is slower at the fine grid than the one a fine search finds (``bench/planning.py``
-reports both). The exact search (``--search exact``) is the optimality reference, and its
+reports both: on the antenna at 50 x 50 the proxy's plan takes 1.4 % longer to fabricate,
+209.2 s against 206.3 s, for a search about three times cheaper). Proxies of 12 to 40 cells
+all landed within 3 % of the fine search there, and cost about the same: at that size the
+search's cost is its Python per pass, not the grid; 25 is about the heat source's 2σ
+footprint on the antenna and keeps the pass's peak shaped. The exact search (``--search exact``) is the optimality reference, and its
 guarantee (no label dominates the optimum's) is about the model it runs, so it runs at the
 requested grid; the refined A* path only gives it its upper bound, which is the fine-grid cost
 of a feasible path and so never cuts the optimum.
@@ -63,8 +67,7 @@ SEARCHES: tuple[SearchName, ...] = ("astar", "exact")
 #: every label costs one local plan (a thermal simulation of its edge)
 EXACT_MAX_LABELS = 2_000
 #: cells along the sheet's longer side of the adaptive A*'s proxy grid (see the module
-#: docstring): 2.5 mm cells on the antenna, about the heat source's 2σ footprint, where the
-#: search's cost is its Python per pass, not the grid
+#: docstring): 2.5 mm cells on the antenna, about the heat source's 2σ footprint
 SEARCH_GRID = 25
 #: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--exact`` adds the exact
 #: search, whose cost can grow exponentially with the roadmap

@@ -22,6 +22,11 @@ BETA = 2 * MAT.convection_w_m2k / (MAT.density_kg_m3 * MAT.specific_heat_j_kgk *
 ALPHA = MAT.conductivity_w_mk / (MAT.density_kg_m3 * MAT.specific_heat_j_kgk) * 1e6  # mm²/s
 
 
+#: the validation tests hold in float32 too (half the memory traffic: about twice the cell
+#: rate at 200²), so a planner may switch
+DTYPES = [np.float64, np.float32]
+
+
 def square_model(n: int = 40, size: float = 80.0, **kw) -> ThermalModel:
     return ThermalModel(ThermalGrid.for_rect((0, 0), (size, size), size / n), MAT, **kw)
 
@@ -106,9 +111,10 @@ def test_step_condition_is_enforced() -> None:
 
 # --- validation against physics -----------------------------------------------------------
 @pytest.mark.parametrize("seconds", [30.0, 2.5 * FAST_COOL_FROM_S])
-def test_lumped_cooling_of_a_uniform_sheet(seconds: float) -> None:
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_lumped_cooling_of_a_uniform_sheet(seconds: float, dtype: type) -> None:
     """exp(-2h·t/(ρ c δ)) within 1 %, on the explicit steps and on the fast path."""
-    model = square_model(20)
+    model = square_model(20, dtype=dtype)
     state = model.with_field(model.initial_state(), np.full(model.grid.shape, 125.0))
     cooled = model.cool(state, seconds)
     expected = 25 + 100 * math.exp(-BETA * seconds)
@@ -116,10 +122,11 @@ def test_lumped_cooling_of_a_uniform_sheet(seconds: float) -> None:
 
 
 @pytest.mark.parametrize("seconds", [20.0, 1.25 * FAST_COOL_FROM_S])
-def test_conduction_from_a_step_matches_erf(seconds: float) -> None:
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_conduction_from_a_step_matches_erf(seconds: float, dtype: type) -> None:
     """A long strip, hot on its left half: the analytic erfc profile within 2 % of the step."""
     grid = ThermalGrid.for_rect((0, 0), (300.0, 4.0), 1.0)
-    model = ThermalModel(grid, MAT)
+    model = ThermalModel(grid, MAT, dtype=dtype)
     x = grid.cell_centers()[..., 0]
     state = model.with_field(model.initial_state(), np.where(x < 150.0, 125.0, 25.0))
     cooled = model.cool(state, seconds)
@@ -128,21 +135,25 @@ def test_conduction_from_a_step_matches_erf(seconds: float) -> None:
     assert np.abs(cooled.field - analytic).max() <= 0.02 * amplitude
 
 
-def test_energy_balance_over_a_pass_and_cool_down() -> None:
-    model = square_model(50, 100.0)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_energy_balance_over_a_pass_and_cool_down(dtype: type) -> None:
+    model = square_model(50, 100.0, dtype=dtype)
     seg = ((30.0, 40.0), (70.0, 60.0))
     length = math.hypot(40, 20)
     state, _ = model.scan(model.initial_state(), seg, 20.0, 200.0)
     deposited = MAT.absorptivity * 20.0 * length / 200.0
     assert state.deposited_j == pytest.approx(deposited, rel=1e-9)
     stored_after_pass = model.stored_j(state)
+    # what the field can hold at all: half an ulp of 25 °C in every cell (float32: 1e-6 K)
+    resolution_j = model.grid.sheet.sum() * model.cell_capacity_j_k * np.spacing(dtype(25.0)) / 2
     for wait in (40.0, 2 * FAST_COOL_FROM_S):
         state = model.cool(state, wait)
         balance = state.deposited_j - state.lost_j
-        assert balance == pytest.approx(model.stored_j(state), rel=0.005)
+        stored = model.stored_j(state)
+        assert balance == pytest.approx(stored, rel=0.005, abs=resolution_j)
     # convection is uniform, so the stored energy decays exactly as the lumped mode
     expected = stored_after_pass * math.exp(-BETA * (40.0 + 2 * FAST_COOL_FROM_S))
-    assert model.stored_j(state) == pytest.approx(expected, rel=0.005)
+    assert stored == pytest.approx(expected, rel=0.005, abs=resolution_j)
 
 
 def test_deposit_is_the_same_on_every_grid() -> None:
@@ -159,8 +170,9 @@ def square_cuts() -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
     return {i: (corners[i], corners[(i + 1) % 4]) for i in range(4)}
 
 
-def test_a_completed_cut_blocks_conduction() -> None:
-    model = square_model(40, 80.0, cuts=square_cuts())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_a_completed_cut_blocks_conduction(dtype: type) -> None:
+    model = square_model(40, 80.0, cuts=square_cuts(), dtype=dtype)
     open_state = model.initial_state()
     cut_state = open_state
     for cid in range(4):
@@ -193,11 +205,12 @@ def test_a_cut_along_a_row_of_cell_centres_still_separates() -> None:
     assert np.all(state.links.wx == model.initial_state().links.wx)
 
 
-def test_peak_of_a_fold_pass_converges_with_the_grid() -> None:
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_peak_of_a_fold_pass_converges_with_the_grid(dtype: type) -> None:
     seg = ((20.0, 27.3), (40.0, 33.1))
     peaks = []
     for n in (50, 100, 200):
-        model = square_model(n, 60.0)
+        model = square_model(n, 60.0, dtype=dtype)
         peaks.append(model.scan(model.initial_state(), seg, 2.0, 30.0)[1])
     d1, d2 = abs(peaks[1] - peaks[0]), abs(peaks[2] - peaks[1])
     order = math.log2(d1 / d2)
@@ -207,10 +220,11 @@ def test_peak_of_a_fold_pass_converges_with_the_grid() -> None:
     assert order > 1
 
 
-def test_order_preservation() -> None:
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_order_preservation(dtype: type) -> None:
     """A cooler start never ends hotter, through passes, cuts and both kinds of wait."""
     rng = np.random.default_rng(7)
-    model = square_model(30, 60.0, cuts=square_cuts())
+    model = square_model(30, 60.0, cuts=square_cuts(), dtype=dtype)
     base = model.initial_state()
     cool_field = 25 + 60 * rng.random(model.grid.shape)
     hot_field = cool_field + 10 * rng.random(model.grid.shape)
@@ -226,8 +240,9 @@ def test_order_preservation() -> None:
     assert np.all(a.field <= b.field + 1e-7)
 
 
-def test_fast_path_agrees_with_explicit_steps() -> None:
-    model = square_model(30, 60.0, cuts=square_cuts())
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_fast_path_agrees_with_explicit_steps(dtype: type) -> None:
+    model = square_model(30, 60.0, cuts=square_cuts(), dtype=dtype)
     state = model.complete_cut(model.initial_state(), 0)
     for _ in range(6):
         state, _ = model.scan(state, ((15.0, 25.0), (45.0, 18.0)), 20.0, 200.0)
@@ -260,8 +275,9 @@ def hot_state(model: ThermalModel):  # noqa: ANN201
     return state
 
 
-def test_min_wait_is_minimal_and_sufficient() -> None:
-    model = square_model(40, 60.0)
+@pytest.mark.parametrize("dtype", DTYPES)
+def test_min_wait_is_minimal_and_sufficient(dtype: type) -> None:
+    model = square_model(40, 60.0, dtype=dtype)
     state = hot_state(model)
     seg, t_u = ((20.0, 32.0), (40.0, 32.0)), 100.0
     assert model.scan(state, seg, 20.0, 200.0)[1] > t_u

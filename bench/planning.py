@@ -86,6 +86,7 @@ def optimality(material: Material) -> dict[str, Any]:
             planner = Planner(
                 net, material, machine, OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID, seed
             )
+            planner.roadmap.check_all()  # brute force enumerates every edge's motion
             evaluate = planner.evaluator(planner.local_planner("adaptive"))
             start = Arrival(planner.thermal.initial_state(), None)
             best = brute_force(planner.roadmap.edges, START, GOAL, start, evaluate).cost

@@ -15,12 +15,22 @@ the folding direction (``d(p, q)`` is finite only when ``p <= q``), and kept whe
 along it is free of collisions. A node whose nearest are all behind it also keeps its nearest
 node ahead with a free motion (the goal is ahead of every node), so every node reaches the goal
 unless the geometry forbids every motion out of it.
+
+Lazy motion checks. A motion check is the roadmap's expensive part (the antenna: 122 edges,
+~15 ms each, 90 % of building the roadmap, and none of them blocked), and a search uses a
+handful of the edges. With ``lazy=True`` the roadmap is built from the configuration checks
+alone and keeps the motion check for later (Lazy PRM, Bohlin and Kavraki 2000): the planner
+searches as if every motion were free, checks the motions of the path it found
+(:meth:`Roadmap.first_blocked`), and on a blocked one drops that edge (:meth:`Roadmap.drop`,
+which also gives a node that lost its last edge its next nearest node ahead, as the eager
+rule does) and searches again. Every motion of a path it returns is checked; when no motion
+is blocked the roadmap is the eager one, edge for edge.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -38,6 +48,54 @@ class Roadmap:
     nodes: list[Progress]
     #: successors of every node
     edges: dict[int, list[int]] = field(default_factory=dict)
+    #: a lazy roadmap's motion check (None: every edge was checked when it was built)
+    free: Callable[[Progress, Progress], bool] | None = None
+    #: motions checked so far, and whether each is free
+    checked: dict[tuple[int, int], bool] = field(default_factory=dict)
+    #: every node's nodes ahead of it, nearest by ``d`` first (a lazy roadmap's replacements)
+    ahead: dict[int, list[int]] = field(default_factory=dict)
+
+    def motion_free(self, u: int, v: int) -> bool:
+        """Whether the motion along the edge ``u -> v`` is free (checked once)."""
+        if self.free is None:
+            return True
+        if (u, v) not in self.checked:
+            self.checked[u, v] = self.free(self.nodes[u], self.nodes[v])
+        return self.checked[u, v]
+
+    def first_blocked(self, path: Sequence[int]) -> tuple[int, int] | None:
+        """The first edge of ``path`` whose motion collides, checking the path in order."""
+        for u, v in zip(path, path[1:], strict=False):
+            if not self.motion_free(u, v):
+                return u, v
+        return None
+
+    def drop(self, u: int, v: int) -> None:
+        """Remove the blocked edge ``u -> v``; a node left without successors gets its
+        nearest node ahead not known to be blocked (to be checked when a path uses it)."""
+        self.edges[u].remove(v)
+        if not self.edges[u]:
+            for w in self.ahead.get(u, ()):
+                if self.checked.get((u, w), True) and w != v:
+                    self.edges[u].append(w)
+                    break
+
+    def check_all(self) -> None:
+        """Check every edge's motion and drop the blocked ones: the eager roadmap (for
+        references that enumerate paths, such as brute force)."""
+        while True:
+            blocked = [
+                (u, v) for u, vs in self.edges.items() for v in vs if not self.motion_free(u, v)
+            ]
+            if not blocked:
+                return
+            for u, v in blocked:
+                self.drop(u, v)
+
+    @property
+    def blocked(self) -> list[tuple[int, int]]:
+        """The motions checked and found blocked."""
+        return [edge for edge, free in self.checked.items() if not free]
 
     def distance(self, u: int, v: int) -> float:
         return self.space.distance(self.nodes[u], self.nodes[v])
@@ -88,11 +146,13 @@ def build_roadmap(
     seed: int,
     valid: Callable[[Progress], bool] | None = None,
     free: Callable[[Progress, Progress], bool] | None = None,
+    lazy: bool = False,
 ) -> Roadmap:
     """A roadmap of ``samples`` sampled configurations plus start and goal (seeded).
 
     ``valid(p)`` rejects configurations the geometry forbids (self-collision, visibility) and
-    ``free(p, q)`` motions that collide on the way; samples are drawn along
+    ``free(p, q)`` motions that collide on the way, now or, with ``lazy``, when a path uses
+    them (module docstring); samples are drawn along
     ``ceil(sqrt(samples))`` random schedules, with up to four times the requested number of
     candidates before giving up on reaching ``samples``.
     """
@@ -112,7 +172,9 @@ def build_roadmap(
             if valid is None or valid(p):
                 nodes.append(p)
     roadmap = Roadmap(space, nodes)
-    roadmap.edges = _k_nearest_edges(space, nodes, k, free)
+    roadmap.edges, roadmap.ahead = _k_nearest_edges(space, nodes, k, None if lazy else free)
+    if lazy:
+        roadmap.free = free
     return roadmap
 
 
@@ -121,7 +183,8 @@ def _k_nearest_edges(
     nodes: list[Progress],
     k: int,
     free: Callable[[Progress, Progress], bool] | None,
-) -> dict[int, list[int]]:
+) -> tuple[dict[int, list[int]], dict[int, list[int]]]:
+    """The edges (successors by ``d``) and every node's nodes ahead of it, nearest first."""
     n = len(nodes)
     dist = np.array([[space.distance(nodes[u], nodes[v]) for v in range(n)] for u in range(n)])
     np.fill_diagonal(dist, math.inf)
@@ -134,6 +197,7 @@ def _k_nearest_edges(
         return checked[edge]
 
     edges: set[tuple[int, int]] = set()
+    aheads: dict[int, list[int]] = {}
     for u in range(n):
         order = [
             int(v)
@@ -145,6 +209,7 @@ def _k_nearest_edges(
             if ok(edge):
                 edges.add(edge)
         ahead = [v for v in order if math.isfinite(dist[u, v])]
+        aheads[u] = ahead
         if not any((u, v) in edges for v in ahead):
             first_free = next((v for v in ahead if ok((u, v))), None)
             if first_free is not None:
@@ -152,4 +217,4 @@ def _k_nearest_edges(
     out: dict[int, list[int]] = {u: [] for u in range(n)}
     for u, v in sorted(edges, key=lambda e: (e[0], dist[e])):
         out[u].append(v)
-    return out
+    return out, aheads

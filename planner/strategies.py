@@ -114,10 +114,12 @@ class PlanOutcome:
 class Planner:
     """Everything that stays fixed across strategies for one net and one pair of profiles.
 
-    Building it costs the roadmap with all its geometry checks (sampled configurations and the
-    motion along every edge, as a PRM does) and the thermal grid; ``plan`` can then be called
-    for each strategy, which is what ``compare`` does, and every strategy's planning time
-    includes this setup.
+    Building it costs the geometry checker, the roadmap with its configuration checks and the
+    thermal grids; the motions along the roadmap's edges are checked lazily, those of the path
+    a search finds, and a blocked one sends the search round again (:mod:`roadmap`, Lazy PRM):
+    a search uses a few of the ~120 edges, and every motion check was ~15 ms of a 2 s setup on
+    the antenna. ``plan`` can be called for each strategy, which is what ``compare`` does; the
+    checks are shared, and every strategy's planning time includes this setup.
     """
 
     def __init__(
@@ -135,13 +137,14 @@ class Planner:
         self.samples, self.k, self.grid_cells, self.seed = samples, k, grid, seed
         self.search_grid_cells = search_cells(grid, search_grid)
         self._scannable_memo: dict[tuple[bytes, int], bool] = {}
+        started = time.perf_counter()
         self.process = ProcessModel(material, machine)
         self.space = ConfigurationSpace.from_process(net, self.process)
         self.geometry = GeometryChecker(net, machine)
-        started = time.perf_counter()
         self.roadmap = build_roadmap(
-            self.space, samples, k, seed, valid=self._configuration_ok, free=self._motion_free
-        )
+            self.space, samples, k, seed,
+            valid=self._configuration_ok, free=self._motion_free, lazy=True,
+        )  # fmt: skip
         cuts = {c.id: c.segment for c in net.cuts}
         self.grid = ThermalGrid.for_net(net, grid)
         self.thermal = ThermalModel(self.grid, material, cuts=cuts)
@@ -203,19 +206,30 @@ class Planner:
         start = Arrival(self.thermal.initial_state() if simulate else None, None)
         extra: dict[str, Any] = {}
         if simulate:
-            result = self._search_adaptive(local, evaluate, start, extra, on_edge)
-        else:
-            result = astar(
-                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+            result = self._checked(
+                lambda: self._search_adaptive(local, evaluate, start, extra, on_edge)
             )
+        else:
+            result = self._checked(
+                lambda: astar(
+                    roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate,
+                    roadmap.distance,
+                )
+            )  # fmt: skip
         if strategy == "adaptive" and search == "exact":
             extra["exact_grid"] = self.grid_cells
             first = result
-            result = exact_search(
-                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, self._dominates,
-                upper_bound=first.cost, max_labels=max_labels,
+            # the bound is a path whose motions are checked: it never cuts the optimum
+            result = self._checked(
+                lambda: exact_search(
+                    roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate,
+                    self._dominates, upper_bound=first.cost, max_labels=max_labels,
+                )
             )  # fmt: skip
             result.edges_evaluated += first.edges_evaluated
+        extra.update(
+            motion_checks=len(roadmap.checked), blocked_motions=[list(e) for e in roadmap.blocked]
+        )
         edges: list[EdgePlan] = result.payloads
         if not simulate:
             edges = self._simulate_path(local, result.path)
@@ -226,6 +240,20 @@ class Planner:
         elapsed = self.setup_seconds + time.perf_counter() - started
         plan = assemble_plan(self, settings, edges, elapsed, result, extra)
         return PlanOutcome(plan, result, roadmap)
+
+    def _checked(self, search: Callable[[], SearchResult[Arrival]]) -> SearchResult[Arrival]:
+        """``search()`` until the path it finds has only free motions, dropping the first
+        blocked edge each time (Lazy PRM); its counts add up over the rounds."""
+        evaluated = expansions = 0
+        while True:
+            result = search()
+            evaluated += result.edges_evaluated
+            expansions += result.expansions
+            blocked = self.roadmap.first_blocked(result.path)
+            if blocked is None:
+                result.edges_evaluated, result.expansions = evaluated, expansions
+                return result
+            self.roadmap.drop(*blocked)
 
     def _search_adaptive(
         self,

@@ -355,6 +355,46 @@ def test_roadmap_drops_edges_whose_motion_collides_and_keeps_the_goal_reachable(
         assert bool(succs) == (u != GOAL and can_move)
 
 
+def test_lazy_roadmap_checks_motions_only_when_asked_and_ends_as_the_eager_one():
+    from laserfold.planner.roadmap import GOAL, START, build_roadmap
+
+    space = hand_space()
+    i1 = space.index[1]
+    calls = []
+
+    def free(p, q):  # forbid finishing crease 1 in one motion from flat
+        calls.append(1)
+        return not (p[i1] == 0 and q[i1] == space.passes[i1])
+
+    eager = build_roadmap(space, samples=10, k=3, seed=2, free=free)
+    calls.clear()
+    lazy = build_roadmap(space, samples=10, k=3, seed=2, free=free, lazy=True)
+    assert calls == [] and lazy.checked == {}
+    everything = build_roadmap(space, samples=10, k=3, seed=2)
+    assert lazy.edges == everything.edges  # unchecked, it is the roadmap of free motions
+    # a path's motions are checked in order, once each
+    path = [START, *lazy.edges[START][:1], GOAL]
+    lazy.first_blocked(path)
+    lazy.first_blocked(path)
+    assert len(calls) == len(lazy.checked) <= len(path) - 1
+    lazy.check_all()
+    assert lazy.edges == eager.edges and lazy.blocked
+    assert all(not free(lazy.nodes[u], lazy.nodes[v]) for u, v in lazy.blocked)
+
+
+def test_lazy_roadmap_gives_a_node_that_lost_its_last_edge_its_next_node_ahead():
+    from laserfold.planner.roadmap import build_roadmap
+
+    space = hand_space()
+    roadmap = build_roadmap(space, samples=10, k=3, seed=2, free=lambda p, q: True, lazy=True)
+    u = next(u for u, vs in roadmap.edges.items() if len(vs) == 1 and len(roadmap.ahead[u]) > 1)
+    (v,) = roadmap.edges[u]
+    roadmap.checked[u, v] = False
+    roadmap.drop(u, v)
+    assert roadmap.edges[u] == [next(w for w in roadmap.ahead[u] if w != v)]
+    assert roadmap.blocked == [(u, v)]
+
+
 def test_astar_lower_bound_skips_only_edges_whose_result_would_be_discarded():
     saved = 0
     for n, cells, graph, edges, base, h in random_problems(7, 40, nodes=(5, 10)):

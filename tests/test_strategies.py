@@ -167,6 +167,7 @@ def test_dominance_of_labels():
 def test_exact_search_equals_brute_force_and_astar_is_never_better(seed):
     strict = Machine(t_lower_c=60.0, t_upper_c=70.0)
     p = Planner(net("tetrahedron"), MATERIAL, strict, samples=5, k=3, grid=12, seed=seed)
+    p.roadmap.check_all()  # brute force enumerates every edge: check their motions first
     evaluate = p.evaluator(p.local_planner("adaptive"))
     best = brute_force(
         p.roadmap.edges, START, GOAL, Arrival(p.thermal.initial_state(), None), evaluate
@@ -236,3 +237,27 @@ def test_reuse_keeps_only_the_runs_its_memory_budget_allows(monkeypatch):
         fresh = p.local_planner("adaptive").run(nodes[START], nodes[v], start)
         assert reused is not None and fresh is not None and reused.steps == fresh.steps
         assert shared._traces is not None and len(shared._traces[2]) == 1
+
+
+def test_planning_checks_its_paths_motions_and_searches_around_a_blocked_one():
+    p = Planner(net("open-cube"), MATERIAL, MACHINE, 8, 4, 50, 0)  # its own: the test blocks
+    first = p.plan("no-delay").plan.parameters
+    path = first["path"]
+    assert first["blocked_motions"] == [] and first["motion_checks"] == len(path) - 1
+    u, v = path[0], path[1]
+    nodes, real = p.roadmap.nodes, p.roadmap.free
+    assert real is not None
+
+    def free(a, b):
+        return not (np.array_equal(a, nodes[u]) and np.array_equal(b, nodes[v])) and real(a, b)
+
+    p.roadmap.free = free
+    del p.roadmap.checked[u, v]
+    again = p.plan("no-delay").plan
+    assert again.parameters["blocked_motions"] == [[u, v]]
+    assert (u, v) not in zip(again.parameters["path"], again.parameters["path"][1:], strict=False)
+    assert check_plan(again) == []
+    assert all(
+        p.roadmap.checked[e]
+        for e in zip(again.parameters["path"], again.parameters["path"][1:], strict=False)
+    )

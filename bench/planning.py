@@ -5,9 +5,10 @@ Runs the adaptive planner with A* at 50 x 50 and 200 x 200 cells and the exact s
 no-delay and <= 0.6 x uniform). A* ranks edges on the planner's proxy grid
 (``search_grid``, 25 cells) and plans the chosen path at the requested grid; ``astar_50_full``
 is A* searching at 50 x 50 itself, and ``proxy_fabrication_ratio`` what the proxy costs in
-plan quality (its fabrication time over the full search's, same roadmap). Then, on small models and small roadmaps where every path can
-be enumerated, it counts how often the paper's single-label A* misses the brute-force optimum
-and checks that the exact search never does.
+plan quality (its fabrication time over the full search's, same roadmap). Then, on small
+models and small roadmaps where every path can be enumerated, it counts how often the
+paper's single-label A* misses the brute-force optimum and checks that the exact search never
+does.
 
     .venv/bin/python bench/planning.py [--json] [--model antenna] [--skip-optimality]
 

@@ -131,7 +131,9 @@ def _settings(
         raise InputError(f"--search-grid must be between 4 and 1024 cells, not {search_grid}")
     if not 0 <= uniform_delay <= 600:
         raise InputError(f"--uniform-delay must be between 0 and 600 s, not {uniform_delay}")
-    return PlannerSettings(strategy, search, samples, k, grid, seed, uniform_delay, search_grid)  # type: ignore[arg-type]
+    return PlannerSettings(  # type: ignore[arg-type]
+        strategy, search, samples, k, grid, seed, uniform_delay, search_grid
+    )
 
 
 def load_source(source: str, machine: Machine) -> Net:

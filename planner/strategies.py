@@ -19,11 +19,11 @@ a path that is slower at the fine grid than the one a fine search finds (``bench
 reports both: on the antenna at 50 x 50 the proxy's plan takes 1.4 % longer to fabricate,
 209.2 s against 206.3 s, for a search about three times cheaper). Proxies of 12 to 40 cells
 all landed within 3 % of the fine search there, and cost about the same: at that size the
-search's cost is its Python per pass, not the grid; 25 is about the heat source's 2σ
-footprint on the antenna and keeps the pass's peak shaped. The exact search (``--search exact``) is the optimality reference, and its
-guarantee (no label dominates the optimum's) is about the model it runs, so it runs at the
-requested grid; the refined A* path only gives it its upper bound, which is the fine-grid cost
-of a feasible path and so never cuts the optimum.
+search's cost is its Python per pass, not the grid; 25 cells are about the heat source's 2σ
+footprint on the antenna. The exact search (``--search exact``) is the optimality reference,
+and its guarantee (no label dominates the optimum's) is about the model it runs, so it runs
+at the requested grid; the refined A* path only gives it its upper bound, which is the
+fine-grid cost of a feasible path and so never cuts the optimum.
 
 The baselines, as in the paper, check geometry only: their roadmap path minimises the time they
 would take (passes, travel and fixed delays, which does not depend on temperatures), and the

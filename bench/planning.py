@@ -113,12 +113,20 @@ def optimality(material: Material) -> dict[str, Any]:
     }
 
 
+def warm_up(material: Material, machine: Machine) -> None:
+    """Plan a small model once, untimed: numba compiles the thermal and geometry kernels on
+    first use (about 10 s, once per install thanks to its cache), which is not planning."""
+    planner = Planner(net_for("tetrahedron", machine), material, machine, 4, 3, 12, 0)
+    planner.plan("adaptive", "astar")
+
+
 def main() -> int:
     ap = bench_parser(__doc__)
     ap.add_argument("--model", default="antenna")
     ap.add_argument("--skip-optimality", action="store_true")
     args = ap.parse_args()
     material, machine = Material(), Machine()
+    warm_up(material, machine)
     net = net_for(args.model, machine)
     out: dict[str, Any] = {"model": args.model, "faces": len(net.faces), "samples": 20, "k": 10}
     p50 = Planner(net, material, machine, samples=20, k=10, grid=50, seed=0)

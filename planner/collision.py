@@ -37,7 +37,8 @@ ONSET_STEPS = 10
 
 def _bvh(triangles: np.ndarray) -> fcl.BVHModel:
     """One fcl BVH of planar triangles ``(t, 3, 2)`` lying in z = 0."""
-    corners = np.c_[triangles.reshape(-1, 2), np.zeros(len(triangles) * 3)]
+    corners = np.zeros((len(triangles) * 3, 3))
+    corners[:, :2] = triangles.reshape(-1, 2)
     model = fcl.BVHModel()
     model.beginModel(len(corners), len(triangles))
     model.addSubModel(corners, np.arange(len(corners), dtype=np.int32).reshape(-1, 3))
@@ -265,10 +266,14 @@ class SelfCollision:
             faces = [f]
             for _ in path[1:]:
                 faces.append(int(chain.parent[faces[-1]]))
-            rel = np.c_[polygons[f], np.zeros(len(polygons[f]))] - chain.points[path[0]]
+            rel = np.zeros((len(polygons[f]), 3))
+            rel[:, :2] = polygons[f]
+            rel -= chain.points[path[0]]
             along = rel @ chain.axes[path[0]]
             own = float(np.linalg.norm(rel - along[:, None] * chain.axes[path[0]], axis=1).max())
-            out.append(np.r_[own, np.cumsum(diameter[faces])[1:]])
+            reach = np.cumsum(diameter[faces])
+            reach[0] = own
+            out.append(reach)
         return out
 
     def rates(self, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

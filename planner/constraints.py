@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .collision import SelfCollision, face_triangles
+from .collision import SelfCollision
 from .geometry_kernels import hiding_faces
 from .kinematics import Chain
 from .netfile import Net
@@ -58,19 +58,19 @@ class GeometryChecker:
         self.galvo = np.asarray(machine.galvo, float)
         self.crease_index = {c.id: k for k, c in enumerate(net.creases)}
         self.face_ids = np.array([f.id for f in net.faces])
-        triangles = face_triangles(net)
+        self.collision = SelfCollision(self.chain)
+        triangles = self.collision.full_triangles
         #: every face's triangles in net coordinates (T, 3, 2), and the face of each (T,)
         self.triangles = np.concatenate(triangles)
         self.owner = np.repeat(np.arange(len(triangles)), [len(t) for t in triangles])
-        self.collision = SelfCollision(self.chain)
         # per crease: the faces it joins, the sample points the beam must reach (k, 3) and the
         # creases between it and the root (those that must be flat for it to be scanned)
         self.own = [(self.chain.index[c.parent], self.chain.index[c.child]) for c in net.creases]
         t = (np.arange(VISIBILITY_SAMPLES) + 0.5) / VISIBILITY_SAMPLES
-        self.samples = []
-        for c in net.creases:
-            s0, s1 = (np.r_[np.asarray(p, float), 0.0] for p in c.segment)
-            self.samples.append(s0 + t[:, None] * (s1 - s0))
+        ends = np.zeros((len(net.creases), 2, 3))
+        ends[:, :, :2] = [c.segment for c in net.creases]
+        samples = ends[:, :1] + t[None, :, None] * (ends[:, 1:] - ends[:, :1])
+        self.samples = list(samples)
         self.ancestors = [
             self.chain.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
         ]

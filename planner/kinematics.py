@@ -127,15 +127,25 @@ def rigid_fit(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, float
     """The proper rigid motion (4, 4) best taking ``source`` (k, 3) onto ``target`` (k, 3),
     and the largest remaining distance (mm). Kabsch, with the reflection excluded, so a
     mirror image never fits."""
+    fits, residuals = rigid_fits(np.asarray(source, float)[None], np.asarray(target, float)[None])
+    return fits[0], float(residuals[0])
+
+
+def rigid_fits(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rigid_fit` of ``g`` point sets at once: ``(g, k, 3)`` each → ``(g, 4, 4)``
+    motions and ``(g,)`` residuals (one batched SVD: a net has hundreds of faces)."""
     a, b = np.asarray(source, float), np.asarray(target, float)
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
-    flip = np.diag([1.0, 1.0, np.sign(np.linalg.det(vt.T @ u.T)) or 1.0])
-    rot = vt.T @ flip @ u.T
-    out = np.eye(4)
-    out[:3, :3], out[:3, 3] = rot, cb - rot @ ca
-    residual = float(np.linalg.norm(a @ rot.T + out[:3, 3] - b, axis=1).max())
-    return out, residual
+    ca, cb = a.mean(axis=1), b.mean(axis=1)
+    u, _, vt = np.linalg.svd((a - ca[:, None]).transpose(0, 2, 1) @ (b - cb[:, None]))
+    v, ut = vt.transpose(0, 2, 1), u.transpose(0, 2, 1)
+    flip = np.tile(np.eye(3), (len(a), 1, 1))
+    flip[:, 2, 2] = np.where(np.linalg.det(v @ ut) < 0, -1.0, 1.0)
+    rot = v @ flip @ ut
+    out = np.tile(np.eye(4), (len(a), 1, 1))
+    out[:, :3, :3] = rot
+    out[:, :3, 3] = cb - np.einsum("gij,gj->gi", rot, ca)
+    moved = a @ rot.transpose(0, 2, 1) + out[:, None, :3, 3]
+    return out, np.linalg.norm(moved - b, axis=2).max(axis=1)
 
 
 def mesh_to_net(net: Net) -> tuple[np.ndarray, np.ndarray]:
@@ -152,20 +162,28 @@ def mesh_to_net(net: Net) -> tuple[np.ndarray, np.ndarray]:
     vertices = np.asarray(net.mesh.vertices, float)
     triangles = np.asarray(net.mesh.faces, int)
     owner = np.asarray(net.mesh.net_face, int)
-    maps = np.zeros((len(net.faces), 4, 4))
+    maps = np.tile(np.eye(4), (len(net.faces), 1, 1))
     worst = np.full(len(net.faces), np.inf)
+    polygons, loops = [], {}
     for i, face in enumerate(net.faces):
-        polygon = np.c_[np.asarray(face.polygon, float), np.zeros(len(face.polygon))]
-        mine = triangles[owner == face.id]
-        maps[i] = np.eye(4)
-        found = boundary_loop(mine)
-        if found is None or len(found) != len(polygon):
-            continue
-        loop = found[::-1]
-        maps[i], worst[i] = rigid_fit(vertices[loop], polygon)
+        polygon = np.zeros((len(face.polygon), 3))
+        polygon[:, :2] = face.polygon
+        polygons.append(polygon)
+        found = boundary_loop(triangles[owner == face.id])
+        if found is not None and len(found) == len(polygon):
+            loops[i] = found[::-1]
+    by_size: dict[int, list[int]] = {}
+    for i, loop in loops.items():
+        by_size.setdefault(len(loop), []).append(i)
+    for faces in by_size.values():
+        maps[faces], worst[faces] = rigid_fits(
+            vertices[[loops[i] for i in faces]], np.array([polygons[i] for i in faces])
+        )
+    for i, loop in loops.items():
         if worst[i] <= tol.fold_back_mm:
             continue
-        corners = vertices[mine]
+        polygon = polygons[i]
+        corners = vertices[triangles[owner == net.faces[i].id]]
         normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]).sum(axis=0)
         size = float(np.ptp(polygon, axis=0).max())
         outward = vertices[loop].mean(axis=0) + normal / np.linalg.norm(normal) * size

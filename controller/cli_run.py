@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -26,6 +28,7 @@ if TYPE_CHECKING:
     from .executor import RunOptions
     from .jobs import Job
     from .journal import Journal
+    from .live_view import LiveView
 
 DEFAULT_SOCKET = os.environ.get("LASERFOLD_SOCKET", str(DaemonConfig().socket))
 SocketOption = typer.Option(DEFAULT_SOCKET, "--socket", help="The daemon's control socket.")
@@ -53,6 +56,25 @@ def job_summary(job: Job, journal: Journal, snapshot: dict[str, Any]) -> dict[st
         "measured_peak_c": snapshot.get("measured_peak_c"),
         "journal": str(journal.path),
     }
+
+
+LivePortOption = typer.Option(
+    None,
+    "--live-port",
+    help="Serve rerun's web viewer on 127.0.0.1:PORT while the job runs (its data on PORT+1).",
+)
+
+
+def start_live_view(stack: ExitStack, port: int | None) -> LiveView | None:
+    """The live view on ``port`` (stopped when ``stack`` closes), announced on stderr; None
+    without a port. A busy port is an InputError here, before any job exists."""
+    if port is None:
+        return None
+    from .live_view import LiveView
+
+    view = stack.enter_context(LiveView(port))
+    print(view.announcement(), file=sys.stderr)
+    return view
 
 
 def run_foreground(
@@ -113,6 +135,7 @@ def run_cmd(
         "--lookahead",
         help=f"Blocks queued beyond the one running (0 to {MAX_LOOKAHEAD}, see docs).",
     ),
+    live_port: int = LivePortOption,
     as_json: bool = JsonOption,
 ) -> None:
     """Run one job in the foreground: validate, stream, twin, camera, guard, journal, log."""
@@ -140,22 +163,24 @@ def run_cmd(
     check_camera_url(machine.camera.url)
     if rrd is not None and not rrd.parent.is_dir():
         raise InputError(f"{rrd}: directory {rrd.parent} does not exist")
-    journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")
-    if resume is not None:
-        job = _resumable(journal, resume, machine)
-    else:
-        parsed, text = validate_plan_file(plan, machine)
-        job = journal.create_job(
-            plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
-        )
-    final, snap = run_foreground(
-        journal,
-        job.id,
-        machine,
-        RunOptions(rrd=rrd, pause_ends_run=True, lookahead=lookahead),
-        as_json,
-    )
+    if live_port is not None and rrd is None:
+        raise InputError("--live-port streams the recording: give --rrd too")
+    with ExitStack() as stack:
+        view = start_live_view(stack, live_port)
+        journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")
+        if resume is not None:
+            job = _resumable(journal, resume, machine)
+        else:
+            parsed, text = validate_plan_file(plan, machine)
+            job = journal.create_job(
+                plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
+            )
+        live_url = None if view is None else view.grpc_url
+        options = RunOptions(rrd=rrd, live_url=live_url, pause_ends_run=True, lookahead=lookahead)
+        final, snap = run_foreground(journal, job.id, machine, options, as_json)
     result = job_summary(final, journal, snap)
+    if view is not None:
+        result["live_url"] = view.web_url
     emit(result, as_json, f"job {final.id} {final.state.value}: {final.reason}")
     if final.state is not JobState.COMPLETED:
         # 130 when the operator stopped it (Ctrl-C, SIGTERM); a guard or a fault is a failure
@@ -286,6 +311,7 @@ def demo_cmd(
         10.0, "--time-scale", help="Simulated machine seconds per real second."
     ),
     samples: int = typer.Option(20, "--samples", help="Roadmap samples of the planner."),
+    live_port: int = LivePortOption,
     as_json: bool = JsonOption,
 ) -> None:
     """Plan a built-in model (adaptive), run it on the simulated marker and camera, review it."""
@@ -307,6 +333,10 @@ def demo_cmd(
     # would come further apart in machine time than the guard's camera timeout allows
     if not (1.0 <= time_scale <= 50.0):
         raise InputError(f"--time-scale must be between 1 and 50, not {time_scale:g}")
+    if live_port is not None:
+        from .live_view import LiveView
+
+        LiveView(live_port).check_free()  # before minutes of planning, not after
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "execution.jsonl"
     base = load_machine(None)
@@ -333,13 +363,20 @@ def demo_cmd(
         plan_path.name, text, len(parsed.commands), dry_run=False, submitted_by=None
     )
     rrd = out / "run.rrd"
-    options = RunOptions(rrd=rrd, pause_ends_run=True, lookahead=DEMO_LOOKAHEAD)
-    final, snap = run_foreground(journal, job.id, machine, options, as_json)
+    with ExitStack() as stack:
+        view = start_live_view(stack, live_port)
+        live_url = None if view is None else view.grpc_url
+        options = RunOptions(
+            rrd=rrd, live_url=live_url, pause_ends_run=True, lookahead=DEMO_LOOKAHEAD
+        )
+        final, snap = run_foreground(journal, job.id, machine, options, as_json)
     plot = out / "review.png"
     rec = read_recording(final.rrd or rrd)
     review_report.save_png(rec, review(rec), plot)
     result = job_summary(final, journal, snap)
     result.update(plan=str(plan_path), plot=str(plot), model=net.name, execution_log=str(log_path))
+    if view is not None:
+        result["live_url"] = view.web_url
     human = (
         f"{net.name}: {len(parsed.commands)} commands planned for "
         f"{plan.summary.fabrication_time_s:.0f} s, ran {final.state.value} in "

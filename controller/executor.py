@@ -115,6 +115,8 @@ class Control:
 class RunOptions:
     #: recording path; a resumed run writes ``<stem>-run<N>.rrd`` beside it
     rrd: Path | None = None
+    #: also stream the recording to this rerun gRPC proxy (controller.live_view), best effort
+    live_url: str | None = None
     twin_hz: float = 10.0
     #: blocks handed to the marker beyond the one executing. 0 (stop-and-wait) keeps what a
     #: crash leaves uncertain to one block, which the firmware's position then settles; each
@@ -321,6 +323,7 @@ class _Run:
             job_id=f"{self.job.id}-{self.run_number}",
             plan=self.plan,
             dry_run=self.job.dry_run,
+            live_url=self.options.live_url,
         )
         self.journal.set_rrd(self.job.id, str(path))
 

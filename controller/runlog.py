@@ -31,6 +31,17 @@ or a frame away. Camera frames (which the measured grid already carries) are kep
 rerun's batcher writes to the file every ``flush_s`` (0.2 s), so a crash loses at most that
 much; a file without the final state was not closed (crash, or still being written).
 
+Live view (optional, :mod:`laserfold.controller.live_view`): with ``live_url`` the same stream
+also goes to a rerun gRPC proxy (``rr.GrpcSink`` beside the ``rr.FileSink``). The file stays
+the record; the proxy's copy is best effort: rerun's gRPC client sends from its own thread,
+so logging never waits for it, and a proxy that dies mid-job changes nothing for the job or
+its file (``close()`` took 1-10 ms with the proxy killed mid-run). Two waits of rerun 0.41's
+client are kept out of the job: set-up waits 5 s for a proxy that is not listening, so the
+recording starts file-only when nothing listens; and the final disconnect waits without a
+bound for a proxy that is alive but frozen, so close waits ``LIVE_DISCONNECT_S`` for it (the
+file is complete before) and leaves the client to finish when the connection breaks.
+``tests/test_live_view.py`` bounds close at 2 s in each case.
+
 Conventions for :meth:`RunLog.event` that the review relies on: faults at level ``ERROR`` (or
 ``CRITICAL``); a hold's text starts with "hold" (at ``WARN`` for a requested pause, ``ERROR``
 when a guard tripped); everything else at ``INFO``.
@@ -40,11 +51,13 @@ from __future__ import annotations
 
 import logging
 import math
+import socket
 import threading
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from types import TracebackType
+from urllib.parse import urlsplit
 
 import numpy as np
 import rerun as rr
@@ -60,6 +73,9 @@ APPLICATION_ID = "laserfold"
 #: Kelvin offset of the centi-kelvin encoding; code 0 is reserved for "no data"
 KELVIN_OFFSET_C = 273.15
 _CK_MAX = 65535
+
+#: how long close() waits for the live view's connection to finish (s)
+LIVE_DISCONNECT_S = 0.5
 
 LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")
 
@@ -85,6 +101,19 @@ def decode_centikelvin(ck: np.ndarray) -> np.ndarray:
     out = ck.astype(np.float32) / np.float32(100.0) - np.float32(KELVIN_OFFSET_C)
     out[ck == 0] = np.nan
     return out
+
+
+def _proxy_listens(url: str) -> bool:
+    """Whether the gRPC proxy at ``url`` (``rerun+http://host:port/proxy``) takes connections
+    now: set-up with rerun's gRPC sink waits 5 s for one that does not."""
+    parts = urlsplit(url)
+    if parts.hostname is None or parts.port is None:
+        raise ValueError(f"live view URL {url!r} has no host and port")
+    try:
+        with socket.create_connection((parts.hostname, parts.port), timeout=0.5):
+            return True
+    except OSError:
+        return False
 
 
 @dataclass
@@ -113,7 +142,8 @@ class RunLog:
     """The recording of one job. Every method is thread-safe and cheap enough to call per frame.
 
     ``path``'s directory must exist; the file is created (or replaced) at once. Use as a context
-    manager, or call :meth:`close` with the final job state.
+    manager, or call :meth:`close` with the final job state. ``live_url``: also stream to this
+    rerun gRPC proxy (``rerun+http://…/proxy``), best effort.
     """
 
     def __init__(
@@ -127,6 +157,7 @@ class RunLog:
         camera_interval_s: float = 5.0,
         mesh_interval_s: float = 1.0,
         flush_s: float = 0.2,
+        live_url: str | None = None,
     ) -> None:
         path = Path(path)
         if not path.parent.is_dir():
@@ -143,6 +174,11 @@ class RunLog:
         self.job_id = job_id
         self.plan = plan
         self._shape = tuple(plan.thermal.shape)
+        self._live = live_url is not None and _proxy_listens(live_url)
+        if live_url is not None and not self._live:
+            log.warning(
+                "run log %s: no live view at %s, recording to the file only", path, live_url
+            )
         self._lock = threading.Lock()
         self._t = 0.0
         self._command: int | None = None
@@ -163,7 +199,10 @@ class RunLog:
             recording_id=job_id,
             batcher_config=rr.ChunkBatcherConfig(flush_tick=flush_s),
         )
-        self._rec.save(path)
+        if self._live:
+            self._rec.set_sinks(rr.FileSink(path), rr.GrpcSink(live_url))
+        else:
+            self._rec.save(path)
         self._rec.send_recording_name(f"laserfold job {job_id}")
         self._log_static(dry_run)
         self._stamp()
@@ -389,7 +428,21 @@ class RunLog:
             except RuntimeError as e:
                 # close runs on every fault path: a slow disk must not turn into a second fault
                 log.warning("run log %s: final flush incomplete (%s)", self.path, e)
+            self._disconnect()
+
+    def _disconnect(self) -> None:
+        if not self._live:
             self._rec.disconnect()
+            return
+        # rerun's gRPC client waits without a bound for a proxy that took the connection and
+        # then stopped answering (frozen); the file is flushed by now, so the job waits a
+        # bounded time and the client finishes on its own once the connection breaks
+        worker = threading.Thread(target=self._rec.disconnect, name="runlog-disconnect")
+        worker.daemon = True
+        worker.start()
+        worker.join(LIVE_DISCONNECT_S)
+        if worker.is_alive():
+            log.warning("run log %s: the live view did not take the last data", self.path)
 
     @property
     def closed(self) -> bool:

@@ -17,7 +17,8 @@ job times are reported beside them (``*_wall``).
 - per-call costs at 25² and 50² (µs, mean over the antenna's distinct creases so that no
   call is a repeat the model remembers): ``scan_us_*`` a fold pass from a warm sheet,
   ``cool_travel_us_*`` the travel move before it, ``travel_scan_us_*`` the two in one call;
-  ``min_wait_us_50`` and ``min_wait_kernel_calls_50`` for the wait before every 20th pass of
+  ``min_wait_us_50``, ``min_wait_kernel_calls_50`` and ``min_wait_steps_50`` (explicit steps
+  of 50² cells) for the wait before every 20th pass of
   the job with T_u 3 °C below that pass's peak (waits of 0.03 to 39 s, median 0.18 s; the
   antenna's adaptive plans wait 0.29 s on average);
 - ``wait60_ms_50``: one 60 s wait from a hot state at 50² as ``cool`` does it (explicit
@@ -79,7 +80,7 @@ def kernel_rates(repeat: int) -> dict[str, dict[str, float]]:
             wy[1:-1, :] = 1
             d = dtype
             ta, coef = d(25.0), (d(0.2), d(0.999), d(0.0))
-            no_cool = (0, d(0.0), d(0.0), d(0.0))
+            no_cool = (0, d(0.0), d(0.0), d(0.0)) * 2  # no wait before the steps
             out, scratch = np.empty_like(field), np.zeros_like(field)
             k.run_pass(field, out, scratch, NONE, wx, wy, ta, *no_cool, 1, *coef, *empty, 0.0)
 
@@ -167,7 +168,8 @@ def per_call_us(cells: int, repeat: int) -> dict[str, float]:
 
 
 def min_wait_cost(repeat: int) -> dict[str, float]:
-    """µs and kernel calls per ``min_wait`` at 50² before every 20th pass of the job."""
+    """µs, kernel calls and explicit steps per ``min_wait`` at 50² before every 20th pass of
+    the job."""
     model, commands = antenna_job(50, delay_s=0.0)
     cases = []
 
@@ -179,11 +181,13 @@ def min_wait_cost(repeat: int) -> dict[str, float]:
             cases.append((ready, c.segment, c.power_w, c.speed_mm_s, t_u))
 
     planner_passes(model, commands, keep)
-    count = [0]
+    try_steps = sum(model._pass(*case[:3]).n for _, *case in cases)
+    count = [0, 0]  # kernel calls, explicit steps, in one run
     run_pass = k.run_pass
 
     def counting(*args: Any) -> Any:
         count[0] += 1
+        count[1] += args[7] + args[11] + args[15]  # whole wait steps, remainder, pass steps
         return run_pass(*args)
 
     def run() -> float:
@@ -197,18 +201,16 @@ def min_wait_cost(repeat: int) -> dict[str, float]:
             spent += time.process_time() - started
         return spent
 
-    run()
-    best = math.inf
+    best = min(run() for _ in range(repeat + 1))
     k.run_pass = counting
     try:
-        for _ in range(repeat):
-            count[0] = 0
-            best = min(best, run())
+        run()
     finally:
         k.run_pass = run_pass
     return {
         "min_wait_us_50": best / len(cases) * 1e6,
         "min_wait_kernel_calls_50": (count[0] - len(cases)) / len(cases),  # not the try-scans
+        "min_wait_steps_50": (count[1] - try_steps) / len(cases),
         "min_wait_cases_50": len(cases),
     }
 

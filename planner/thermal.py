@@ -22,7 +22,14 @@ rational Krylov basis of ``(I + γ·D)⁻¹`` built from the field itself (one s
 factorisation per cut pattern). Its work does not grow with the wait (long waits only need the
 slow modes), where explicit steps would cost ``wait/Δt``. Waits shorter than
 ``FAST_COOL_FROM_S`` are stepped explicitly: exactly order-preserving and, at those lengths,
-cheaper. So any wait costs at most the larger of the two bounds.
+cheaper. So any wait costs at most the larger of the two bounds. An explicit wait is whole
+steps of the largest step, then the remainder: a longer wait continues a shorter one step for
+step, which :meth:`ThermalModel.min_wait` uses to cool once along all its candidates.
+
+The planner's hot path is :meth:`ThermalModel.travel_scan` (the travel move before a pass and
+the pass, one kernel call): the pass's steps, coefficients and deposit pattern, and each
+wait's steps, are computed once and remembered, a call allocates only the new field, and the
+last pass, wait and travel-and-pass are remembered with the state they started from.
 """
 
 from __future__ import annotations
@@ -270,23 +277,20 @@ class _Pass(NamedTuple):
     n: int
     dt: float
     duration: float
-    r: Any
-    decay: Any
-    rad: Any
-    ptr: np.ndarray
-    index: np.ndarray
-    weight: np.ndarray
-    amount: float
+    #: the kernel's pass arguments: n, r, decay, rad, ptr, index, weight, amount
+    args: tuple[Any, ...]
 
 
 class _Cooling(NamedTuple):
-    """The explicit steps of one wait: ``n`` steps of ``seconds / n`` (coefficients in the
-    field's dtype)."""
+    """The explicit steps of one wait: ``n_full`` whole steps (usually of ``dt_max``), then
+    ``n_rem`` (0 or 1) of the remainder."""
 
-    n: int
-    r: Any
-    decay: Any
-    rad: Any
+    n_full: int
+    n_rem: int
+    #: the length of the whole steps (s)
+    dt_full: float
+    #: the kernel's wait arguments: n_full, its r, decay, rad, n_rem, its r, decay, rad
+    args: tuple[Any, ...]
 
 
 # --- model -----------------------------------------------------------------------------------
@@ -348,6 +352,7 @@ class ThermalModel:
         )
         self._ta = self._scalar(self.ambient_c)
         self._zero = self._scalar(0.0)
+        self._no_wait = (0, self._zero, self._zero, self._zero) * 2
         ny, nx = grid.shape
         #: the other half of every kernel call's ping-pong (its halo stays zero)
         self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
@@ -416,11 +421,9 @@ class ThermalModel:
         self, state: ThermalState, p: _Pass, step_max: np.ndarray
     ) -> tuple[ThermalState, float]:
         out = np.empty_like(state.padded)
-        z = self._zero
         _, _, deposited, loss, last_max, peak = k.run_pass(
             state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
-            self._ta, 0, z, z, z,
-            p.n, p.r, p.decay, p.rad, p.ptr, p.index, p.weight, p.amount,
+            self._ta, *self._no_wait, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
         new = _advanced(state, out, p.duration, deposited * c, loss * c, last_max)
@@ -452,8 +455,7 @@ class ThermalModel:
         links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
             state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy,
-            self._ta, cooling.n, cooling.r, cooling.decay, cooling.rad,
-            p.n, p.r, p.decay, p.rad, p.ptr, p.index, p.weight, p.amount,
+            self._ta, *cooling.args, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
         new = object.__new__(ThermalState)
@@ -506,10 +508,8 @@ class ThermalModel:
             )  # fmt: skip
             d = self._scalar
             amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
-            p = _Pass(
-                n, dt, duration, d(self._r0 * dt), d(math.exp(-self.beta * dt)),
-                d(self._kappa * dt), ptr, index, weight, amount,
-            )  # fmt: skip
+            coef = (d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt))
+            p = _Pass(n, dt, duration, (n, *coef, ptr, index, weight, amount))
         if len(self._passes) >= PASS_CACHE:
             self._passes.clear()
         self._passes[key] = p
@@ -556,22 +556,47 @@ class ThermalModel:
             pass
         cooling = None
         if seconds > 0 and (self.radiation or seconds < FAST_COOL_FROM_S):
-            cooling = self._explicit_cooling(seconds, math.ceil(seconds / self.dt_max))
+            cooling = self._explicit(seconds)
         if len(self._coolings) >= PASS_CACHE:
             self._coolings.clear()
         self._coolings[seconds] = cooling
         return cooling
 
+    def _explicit(self, seconds: float) -> _Cooling:
+        whole, rest = self._split(seconds)
+        return self._steps(whole, self.dt_max, rest)
+
+    def _split(self, seconds: float) -> tuple[int, float]:
+        """An explicit wait as whole steps of ``dt_max`` and the remainder (s, ``≤ dt_max``).
+
+        Whole steps first, so that a longer wait continues a shorter one exactly
+        (:meth:`min_wait` cools once along its candidates) and the sheet after a wait does
+        not jump where the step count grows, as it would with equal steps."""
+        whole = math.floor(seconds / self.dt_max)
+        rest = seconds - whole * self.dt_max
+        if rest < 0:
+            whole, rest = whole - 1, rest + self.dt_max
+        return whole, rest
+
+    def _steps(self, n_full: int, dt_full: float, rest: float) -> _Cooling:
+        """``n_full`` steps of ``dt_full``, then one of ``rest`` if it is positive."""
+        d = self._scalar
+
+        def coef(dt: float) -> tuple[Any, Any, Any]:
+            return d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt)
+
+        n_rem = 1 if rest > 0 else 0
+        rest_coef = coef(rest) if n_rem else (self._zero,) * 3
+        args = (n_full, *coef(dt_full), n_rem, *rest_coef)
+        return _Cooling(n_full, n_rem, dt_full, args)
+
     def _cool_steps(
         self, state: ThermalState, seconds: float, cooling: _Cooling, step_max: np.ndarray
     ) -> ThermalState:
         out = np.empty_like(state.padded)
-        z = self._zero
-        ptr, index, weight = _NO_PATTERN
-        _, _, _, loss, last_max, _ = k.run_pass(
+        loss, last_max, _, _, _, _ = k.run_pass(
             state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
-            self._ta, 0, z, z, z,
-            cooling.n, cooling.r, cooling.decay, cooling.rad, ptr, index, weight, 0.0,
+            self._ta, *cooling.args, 0, self._zero, self._zero, self._zero, *_NO_PATTERN, 0.0,
         )  # fmt: skip
         return _advanced(state, out, seconds, 0.0, loss * self.cell_capacity_j_k, last_max)
 
@@ -594,23 +619,26 @@ class ThermalModel:
                 padded[1:-1, 1:-1] = field_t
                 lost = krylov.sum_u0 * (1 - decay) * self.cell_capacity_j_k
                 return _advanced(state, padded, seconds, 0.0, lost, maxima[-1]), times, maxima
-            cooling = self._explicit_cooling(seconds, math.ceil(seconds / self.dt_max))
-        step_max = np.empty(cooling.n)
-        new = self._cool_steps(state, seconds, cooling, step_max)
-        return new, (seconds / cooling.n) * np.arange(1, cooling.n + 1), step_max
+            cooling = self._explicit(seconds)
+        return self._cool_recorded(state, seconds, cooling)
 
-    def _explicit_cooling(self, seconds: float, n: int) -> _Cooling:
-        dt = seconds / n
-        d = self._scalar
-        return _Cooling(n, d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt))
+    def _cool_recorded(
+        self, state: ThermalState, seconds: float, cooling: _Cooling
+    ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
+        """The wait's steps with the maximum after each and when it was reached."""
+        step_max = np.empty(cooling.n_full + cooling.n_rem)
+        new = self._cool_steps(state, seconds, cooling, step_max)
+        times = cooling.dt_full * np.arange(1, cooling.n_full + 1)
+        if cooling.n_rem:
+            times = np.append(times, seconds)
+        return new, times, step_max
 
     def _cool_explicit(
         self, state: ThermalState, seconds: float, n: int
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
-        """``seconds`` of cooling in ``n`` explicit steps, with the maximum after each."""
-        step_max = np.empty(n)
-        new = self._cool_steps(state, seconds, self._explicit_cooling(seconds, n), step_max)
-        return new, (seconds / n) * np.arange(1, n + 1), step_max
+        """``seconds`` of cooling in ``n`` equal explicit steps, with the maximum after each
+        (a finer reference than the model's own steps)."""
+        return self._cool_recorded(state, seconds, self._steps(n, seconds / n, 0.0))
 
     def _krylov(self, state: ThermalState) -> _Krylov:
         """The fast-path basis of ``state``, kept for the last state only: the bisections of
@@ -661,23 +689,34 @@ class ThermalModel:
         the first from a typical cooling rate (``WAIT_GUESS_RATE_C_S``), each next where the
         secant through the last two predicts zero (slightly beyond, at most twice as far),
         never past the proven-feasible bound without trying it; the refinement is regula
-        falsi (:meth:`_falsi`). An explicit wait of ``n`` steps ends hotter than the same
-        wait in ``n - 1`` slightly longer steps would, so the excess jumps up where the step
-        count grows; the longest wait with one step fewer is tried too, and taken (refined)
-        when feasible. About seven kernel calls in all where the bisection on a grid from the
-        bound needed twenty-five. The bound: the pass from ambient peaks at ``Ta + S``; the
+        falsi (:meth:`_falsi`). About six passes in all where the bisection on a grid from
+        the bound needed twelve. The bound: the pass from ambient peaks at ``Ta + S``; the
         rest of the field decays at least like ``exp(-β·t)`` in the maximum norm (conduction
         never raises a maximum), so any wait with ``exp(-β·w)·(max - Ta) ≤ T_u - Ta - S``
         is feasible.
 
-        Every candidate is ``travel_scan(state, wait, …)``, and the pass after the returned
-        wait is remembered: asking :meth:`travel_scan` for it next costs nothing.
+        Every candidate is ``travel_scan(state, wait, …)``, the same steps to the bit, but
+        the whole steps of the waits (:meth:`_split`) are run once: each candidate continues
+        the longest cooled state not past it and adds its remainder step and the pass, so the
+        cooling costs one wait instead of one per candidate (most of the work at 200², where
+        a 0.3 s wait is 60 steps and a pass 37). The pass after the returned wait is
+        remembered: asking :meth:`travel_scan` for it next costs nothing.
         """
         p = self._pass(segment, power_w, speed_mm_s)
         tried: dict[float, tuple[ThermalState, float]] = {}
+        cooled = {0: state}  # the state after so many whole steps of dt_max
 
         def excess(wait: float) -> float:
-            tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
+            if wait > 0 and (self.radiation or wait < FAST_COOL_FROM_S):
+                whole, rest = self._split(wait)
+                start = max(n for n in cooled if n <= whole)
+                if start < whole:
+                    more = self._steps(whole - start, self.dt_max, 0.0)
+                    seconds = (whole - start) * self.dt_max
+                    cooled[whole] = self._cool_steps(cooled[start], seconds, more, _NO_HISTORY)
+                tried[wait] = self.travel_scan(cooled[whole], rest, segment, power_w, speed_mm_s)
+            else:
+                tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
             return tried[wait][1] - t_upper_c
 
         f_lo = excess(0.0)
@@ -703,17 +742,7 @@ class ThermalModel:
             hi = max(step, hi + res) if hi >= bound else min(max(step, hi + res), bound)
         else:
             return math.inf
-        hi, f_hi = self._falsi(excess, lo, f_lo, hi, f_hi)
-        # the excess jumps up (a few hundredths of a degree at 50²) where the step count
-        # grows: the wait with one step fewer may be feasible, a window the sweep stepped over
-        while self.radiation or hi < FAST_COOL_FROM_S:
-            steps = math.ceil(hi / self.dt_max) - 1
-            end = steps * self.dt_max
-            if math.ceil(end / self.dt_max) > steps:
-                end = math.nextafter(end, 0.0)
-            if end <= lo or (f_end := excess(end)) > 0:
-                break
-            hi, f_hi = self._falsi(excess, lo, f_lo, end, f_end)
+        hi, _ = self._falsi(excess, lo, f_lo, hi, f_hi)
         if p is not None:
             self._last_travel = (state, hi, p, tried[hi])
         return hi

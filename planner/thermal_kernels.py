@@ -225,24 +225,26 @@ def _zero_halo(field):  # noqa: ANN001, ANN202
 @numba.njit(cache=True)
 def run_pass(
     src, out, scratch, step_max, wx, wy, ta,
-    n_cool, r_cool, decay_cool, rad_cool,
+    n_full, r_full, decay_full, rad_full,
+    n_rem, r_rem, decay_rem, rad_rem,
     n, r, decay, rad, ptr, index, weight, amount_per_step,
 ):  # fmt: skip  # noqa: ANN001, ANN201
-    """``n_cool`` explicit cooling steps (the travel before a pass, with their own
-    coefficients), then ``n`` steps each followed by the deposit of ``amount_per_step``
-    K·cells along the pattern of :func:`deposit_pattern` (``amount_per_step`` 0: pure
-    cooling). One call for a travel and its pass saves the planner a round trip to Python.
+    """A wait (``n_full`` explicit steps of one length, then ``n_rem`` of another: whole
+    steps and the remainder), then ``n`` steps each followed by the deposit of
+    ``amount_per_step`` K·cells along the pattern of :func:`deposit_pattern`
+    (``amount_per_step`` 0: pure cooling). One call for the travel before a pass and the pass
+    saves the planner a round trip to Python; any of the three counts may be 0.
 
     The steps alternate between ``scratch`` and ``out`` so that the last one lands in ``out``:
     the caller allocates only the result, and ``scratch`` (any contents, zero halo) is reused
     from call to call. ``out``'s halo is zeroed here; ``src`` is left untouched.
-    ``step_max`` receives the sheet maximum after each of the ``n_cool + n`` steps, or
-    nothing when it is empty (a planner needs only the peak). Returns ``(cool_loss,
-    cool_max, deposited, loss, last_max, peak)``: the heat lost during the cooling steps and
-    the maximum after the last of them (-inf without cooling steps), the energy bookkeeping of
-    the pass steps (K·cells), the maximum after the last step and the largest maximum over
-    the pass steps.
+    ``step_max`` receives the sheet maximum after each of the ``n_full + n_rem + n`` steps,
+    or nothing when it is empty (a planner needs only the peak). Returns ``(cool_loss,
+    cool_max, deposited, loss, last_max, peak)``: the heat lost during the wait and the
+    maximum at its end (-inf without a wait), the energy bookkeeping of the pass steps
+    (K·cells), the maximum after the last step and the largest maximum over the pass steps.
     """
+    n_cool = n_full + n_rem
     total = n_cool + n
     _zero_halo(out)
     colmax = np.empty(src.shape[1] - 2, dtype=src.dtype)
@@ -256,8 +258,12 @@ def run_pass(
     cur = src
     for s in range(total):
         dst = out if (total - 1 - s) % 2 == 0 else scratch
-        if s < n_cool:
-            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_cool, decay_cool, rad_cool, colmax)
+        if s < n_full:
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_full, decay_full, rad_full, colmax)
+            cool_loss += lost
+            cool_max = m_dst
+        elif s < n_cool:
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_rem, decay_rem, rad_rem, colmax)
             cool_loss += lost
             cool_max = m_dst
         else:
@@ -280,19 +286,21 @@ def run_pass(
 
 
 def run_pass_ref(
-    src, sheet, wx, wy, ta, n_cool, cool, r, decay, rad, nsteps, ax, ay, bx, by,
+    src, sheet, wx, wy, ta, waits, r, decay, rad, nsteps, ax, ay, bx, by,
     amount_per_step, ox, oy, cell, sigma, spacing,
 ):  # fmt: skip  # noqa: ANN001, ANN201
-    """Numpy reference of :func:`run_pass` with its pattern: ``n_cool`` reference steps with
-    the coefficients ``cool`` (r, decay, rad), then reference steps with the deposit of each
-    step's piece of path by the dense reference footprint. Returns ``(field, step_max,
-    cool_loss, deposited, loss, peak)``."""
+    """Numpy reference of :func:`run_pass` with its pattern: the wait's reference steps
+    (``waits``: (count, (r, decay, rad)) for the whole steps and the remainder), then
+    reference steps with the deposit of each step's piece of path by the dense reference
+    footprint. Returns ``(field, step_max, cool_loss, deposited, loss, peak)``."""
     cur = src
-    step_max = np.empty(n_cool + nsteps)
+    maxima = []
     cool_loss = deposited = loss = 0.0
-    for s in range(n_cool):
-        cur, lost, step_max[s] = diffuse_step_ref(cur, wx, wy, ta, *cool)
-        cool_loss += lost
+    for count, coef in waits:
+        for _ in range(count):
+            cur, lost, m = diffuse_step_ref(cur, wx, wy, ta, *coef)
+            cool_loss += lost
+            maxima.append(m)
     ns = max(1, math.ceil(math.hypot(bx - ax, by - ay) / nsteps / spacing))
     for k in range(nsteps):
         cur, lost, _ = diffuse_step_ref(cur, wx, wy, ta, r, decay, rad)
@@ -306,6 +314,7 @@ def run_pass_ref(
                 amount_per_step, ns,
             )  # fmt: skip
             deposited += d
-        step_max[n_cool + k] = cur[1:-1, 1:-1].max()
-    peak = float(step_max[n_cool:].max())
+        maxima.append(float(cur[1:-1, 1:-1].max()))
+    step_max = np.array(maxima)
+    peak = float(step_max[len(step_max) - nsteps :].max())
     return cur, step_max, cool_loss, deposited, loss, peak

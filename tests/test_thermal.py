@@ -32,8 +32,11 @@ def square_model(n: int = 40, size: float = 80.0, **kw) -> ThermalModel:
 
 
 # --- kernels -------------------------------------------------------------------------------
-@pytest.mark.parametrize(("rad", "n_cool"), [(0.0, 0), (2e-12, 0), (0.0, 3), (2e-12, 4)])
-def test_pass_kernel_equals_numpy_reference(rad: float, n_cool: int) -> None:
+@pytest.mark.parametrize(
+    ("rad", "n_full", "n_rem"),
+    [(0.0, 0, 0), (2e-12, 0, 0), (0.0, 3, 1), (2e-12, 4, 0), (0.0, 0, 1)],
+)
+def test_pass_kernel_equals_numpy_reference(rad: float, n_full: int, n_rem: int) -> None:
     rng = np.random.default_rng(1)
     ny, nx = 23, 31
     sheet = rng.random((ny, nx)) > 0.1
@@ -48,19 +51,23 @@ def test_pass_kernel_equals_numpy_reference(rad: float, n_cool: int) -> None:
     seg = (2.0, 5.0, 33.0, 21.0)  # runs off the grid at its end: energy is lost there
     n = 7
     ptr, index, weight = k.deposit_pattern(sheet, ox, oy, cell, sigma, *seg, n, 0.45)
-    cool = (0.17, 0.998, rad / 2)  # the travel's own (shorter) steps
+    full = (0.17, 0.998, rad / 2)  # the travel's whole steps and its remainder
+    rem = (0.05, 0.9993, rad / 7)
+    waits = (n_full, *full, n_rem, *rem)
+    n_cool = n_full + n_rem
     args = (0.21, 0.995, rad)
     out = np.full_like(field, np.nan)  # the kernel zeroes its halo
     scratch = np.zeros_like(field)
     scratch[1:-1, 1:-1] = np.nan  # any contents: never read before it is written
     step_max = np.empty(n_cool + n)
     cool_loss, cool_max, deposited, loss, last, peak = k.run_pass(
-        field, out, scratch, step_max, wx, wy, 25.0, n_cool, *cool, n, *args,
+        field, out, scratch, step_max, wx, wy, 25.0, *waits, n, *args,
         ptr, index, weight, 3.5,
     )  # fmt: skip
     ref = k.run_pass_ref(
-        field, sheet, wx, wy, 25.0, n_cool, cool, *args, n, *seg, 3.5, ox, oy, cell, sigma, 0.45
-    )
+        field, sheet, wx, wy, 25.0, [(n_full, full), (n_rem, rem)], *args, n, *seg, 3.5,
+        ox, oy, cell, sigma, 0.45,
+    )  # fmt: skip
     np.testing.assert_allclose(out, ref[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(step_max, ref[1], rtol=0, atol=1e-12)
     assert cool_loss == pytest.approx(ref[2], abs=1e-10)
@@ -72,7 +79,7 @@ def test_pass_kernel_equals_numpy_reference(rad: float, n_cool: int) -> None:
     assert 0 < deposited < 3.5 * n  # some of the footprint fell off the grid or on void
     # without a history array the results are the same
     again = k.run_pass(
-        field, np.empty_like(field), scratch, np.empty(0), wx, wy, 25.0, n_cool, *cool, n,
+        field, np.empty_like(field), scratch, np.empty(0), wx, wy, 25.0, *waits, n,
         *args, ptr, index, weight, 3.5,
     )  # fmt: skip
     assert again == (cool_loss, cool_max, deposited, loss, last, peak)
@@ -289,9 +296,8 @@ def test_min_wait_is_minimal_and_sufficient(dtype: type) -> None:
 
 
 def first_feasible_wait(model: ThermalModel, state, seg, power: float, speed: float, t_u: float):  # noqa: ANN001
-    """Reference for min_wait: the excess over T_u after an explicit wait falls smoothly while
-    the step count is fixed, so try the longest wait of each step count in turn and bisect the
-    first feasible one (slow: a pass per step count)."""
+    """Reference for min_wait: the first feasible wait on a grid of one explicit step, refined
+    by bisection (slow: a pass per step of the wait, and twenty more)."""
 
     def excess(wait: float) -> float:
         return model.scan(model.cool(state, wait), seg, power, speed)[1] - t_u
@@ -339,26 +345,30 @@ def test_min_wait_is_the_first_feasible_wait() -> None:
     assert min(waits) > 0.01 and max(waits) > 0.3
 
 
-def test_min_wait_runs_few_passes(monkeypatch: pytest.MonkeyPatch) -> None:
-    """About seven kernel calls per wait (each a travel-and-pass), where bisecting from the
-    exponential bound took about twenty-five; the pass after the wait is then free."""
+def test_min_wait_runs_few_passes_and_cools_once(monkeypatch: pytest.MonkeyPatch) -> None:
+    """About six passes per wait where bisecting from the exponential bound took twelve, and
+    the wait cooled once along all of them (each candidate continues the longest cooled state
+    before it) where every candidate cooled from the start; the pass after it is then free."""
     model, *cases = waiting_cases()
-    count = [0]
+    count = {"passes": 0, "cooling_steps": 0}
     run_pass = k.run_pass
 
     def counting(*args):  # noqa: ANN002, ANN202
-        count[0] += 1
+        n_full, n_rem, n = args[7], args[11], args[15]
+        count["passes"] += n > 0
+        count["cooling_steps"] += n_full + n_rem
         return run_pass(*args)
 
     monkeypatch.setattr(k, "run_pass", counting)
-    calls = []
+    passes = []
     for state, seg, power, speed, t_u in cases:
         model.scan(state, seg, power, speed)  # the planner's try-scan, just before
-        before = count[0]
+        count.update(passes=0, cooling_steps=0)
         wait = model.min_wait(state, seg, power, speed, t_u)
         model.travel_scan(state, wait, seg, power, speed)
-        calls.append(count[0] - before)
-    assert sum(calls) / len(calls) <= 9 and max(calls) <= 14
+        passes.append(count["passes"])
+        assert count["cooling_steps"] <= 1.5 * wait / model.dt_max + 4
+    assert sum(passes) / len(passes) <= 7 and max(passes) <= 10
 
 
 def test_min_wait_zero_when_feasible_and_inf_when_impossible() -> None:

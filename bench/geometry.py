@@ -1,16 +1,28 @@
-"""Geometry benchmark: unfolding and self-collision on the 191-triangle antenna model.
+"""Geometry benchmark: unfolding, self-collision and visibility on the 191-triangle antenna.
 
 Measures, on the same machine in the same run:
 
 - ``unfold_s``: mesh → net (faces merged, trees searched, layout checked, net built);
-- ``checker_setup_s``: building the GeometryChecker (fcl BVHs, pair classes);
+- ``checker_setup_s``: building the GeometryChecker (fcl BVHs, pair classes, motion bounds);
 - ``collision_check_s``: one full self-collision check at half the target angles (every
   crease bent, so no pair is skipped for being flat) and ``collision_pairs_tested``, the pairs
   left to fcl by the broad phase, out of ``collision_pairs`` in all;
 - ``motion_check_s``: the straight motion from the flat sheet to the folded antenna;
-- ``scannable_s``: one workplane + visibility check, averaged over the inner creases with
-  the leaf flaps folded (so the rays meet lifted faces), each at a new configuration;
+- ``roadmap_motions_s``: every edge of the planner's roadmap checked (``roadmap_edges`` of
+  them, what an eager PRM checks; the planner checks only those its search uses), and
+  ``roadmap_motion_ms``, the mean per edge;
+- ``roadmap_setup_s``: ``Planner(antenna, 20 samples, K = 10, 50²).setup_seconds`` (the
+  geometry checker, the roadmap's configuration checks, the thermal grids), after one
+  untimed build so that numba's cached kernels are loaded;
+- ``scannable_us``: one workplane + visibility check (µs), over the configurations of random
+  outside-in schedules, each asked for every crease that may be scanned next, as the local
+  planner asks (``scannable_calls`` calls); ``scannable_s``: the same check with the leaf
+  flaps standing (the rays meet lifted faces), each call at a new configuration;
 - ``unfold_ratio_cube``: unfold time of the antenna over that of the open cube (size scaling).
+
+Before the compiled kernels and conservative advancement (same machine, antenna):
+``scannable_us`` ≈ 450, ``roadmap_setup_s`` 2.2–2.3 (122 motion checks of ≈ 18 ms, eager
+PRM), checker setup ≈ 0.1 s.
 
     .venv/bin/python bench/geometry.py [--json] [--model antenna] [--repeat 5]
 """
@@ -24,10 +36,14 @@ from typing import Any
 import numpy as np
 from _common import bench_parser, report
 
+from laserfold.planner.configuration import ConfigurationSpace
 from laserfold.planner.constraints import GeometryChecker
 from laserfold.planner.kinematics import target_angles
 from laserfold.planner.mesh_io import load_mesh
-from laserfold.planner.profiles import Machine
+from laserfold.planner.netfile import Net
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.roadmap import schedule_samples
+from laserfold.planner.strategies import Planner
 from laserfold.planner.unfold import unfold
 
 
@@ -66,6 +82,19 @@ def measure(model: str, repeat: int) -> dict[str, Any]:
     scan_s, _ = best_of(
         repeat, lambda: [checker.scannable(a, i) for a, i in zip(configs, ids, strict=True)]
     )
+    planner_s, planner = best_of(
+        repeat, lambda: Planner(net, Material(), machine, 20, 10, 50, 0)
+    )  # the first build loads numba's kernels; the best of the rest is what a plan pays
+    setup = min(planner_s, planner.setup_seconds)
+    edges = [(u, v) for u, vs in planner.roadmap.edges.items() for v in vs]
+    nodes = planner.roadmap.nodes
+    space = planner.space
+    fresh = GeometryChecker(net, machine)  # no verdicts remembered from the planner's checks
+    motions_s, _ = best_of(
+        1, lambda: [fresh.motion(space.angles(nodes[u]), space.angles(nodes[v])) for u, v in edges]
+    )
+    scan_calls = schedule_queries(net, space, rng)
+    schedule_s, _ = best_of(repeat, lambda: [checker.scannable(a, i) for a, i in scan_calls])
     return {
         "model": model,
         "triangles": len(mesh.faces),
@@ -81,7 +110,26 @@ def measure(model: str, repeat: int) -> dict[str, Any]:
         "motion_check_s": round(motion_s, 4),
         "motion_free": motion is None,
         "scannable_s": round(scan_s / len(ids), 6),
+        "scannable_us": round(schedule_s / len(scan_calls) * 1e6, 2),
+        "scannable_calls": len(scan_calls),
+        "roadmap_setup_s": round(setup, 4),
+        "roadmap_edges": len(edges),
+        "roadmap_motions_s": round(motions_s, 4),
+        "roadmap_motion_ms": round(motions_s / max(1, len(edges)) * 1e3, 3),
     }
+
+
+def schedule_queries(
+    net: Net, space: ConfigurationSpace, rng: np.random.Generator
+) -> list[tuple[np.ndarray, int]]:
+    """Visibility questions as the local planner asks them: configurations read off random
+    outside-in schedules, each asked about every crease that may be scanned there."""
+    out = []
+    for _ in range(20):
+        for p in schedule_samples(space, rng, 25):
+            angles = space.angles(p)
+            out += [(angles, c.id) for i, c in enumerate(space.creases) if space.eligible(p, i)]
+    return out
 
 
 def main() -> None:

@@ -13,7 +13,9 @@ job times are reported beside them (``*_wall``).
   the net's grid with 50 and 200 cells along the sheet;
 - ``passes_job_seconds_{25,50,200}``: the antenna's passes without delays (the fixed-order
   job, travel moves included) the way the planner runs them, one ``travel_scan`` per pass,
-  with ``passes_job_fabrication_s`` its length and ``passes_job_peak_c_*`` its peak;
+  with ``passes_job_fabrication_s`` its length and ``passes_job_peak_c_*`` its peak; at 200²
+  also in float32 (``passes_job_seconds_200_float32``) with the largest difference from
+  float64 in the peak and in the final field (``passes_job_float32_*_error_c_200``, °C);
 - per-call costs at 25² and 50² (µs, mean over the antenna's distinct creases so that no
   call is a repeat the model remembers): ``scan_us_*`` a fold pass from a warm sheet,
   ``cool_travel_us_*`` the travel move before it, ``travel_scan_us_*`` the two in one call;
@@ -259,6 +261,18 @@ def main() -> None:
         out[f"passes_job_peak_c_{cells}"] = planner_passes(model, commands)[1]
         if cells == 50:
             out["passes_job_fabrication_s"] = commands[-1].start_s + commands[-1].duration_s
+        if cells == 200:
+            single = ThermalModel(model.grid, model.material, cuts=model.cuts, dtype=np.float32)
+            planner_passes(single, commands[:20])  # compile
+            out["passes_job_seconds_200_float32"] = best_of(
+                1, lambda m=single, c=commands: planner_passes(m, c)
+            )
+            final32, peak32 = planner_passes(single, commands)
+            final64, peak64 = planner_passes(model, commands)
+            out["passes_job_float32_peak_error_c_200"] = abs(peak32 - peak64)
+            out["passes_job_float32_field_error_c_200"] = float(
+                np.abs(final32.field.astype(np.float64) - final64.field).max()
+            )
     for cells in (50, 200):
         model, commands = antenna_job(cells)
         simulate_commands(model, commands[:50])  # compile

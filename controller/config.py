@@ -12,6 +12,7 @@ Example (``/etc/laserfold/daemon.toml``)::
     marker_url = "/dev/ttyUSB0"
     camera_url = "v4l2:/dev/video0"
     machine_profile = "/etc/laserfold/machine.toml"
+    live_port = 9090        # optional: rerun's web viewer on 127.0.0.1:9090, its data on 9091
 """
 
 from __future__ import annotations
@@ -50,6 +51,10 @@ class DaemonConfig(StrictModel):
     #: crash the blocks' signature positions tell how many of them ran (the kill -9 test
     #: proves 0 and the default 4); 0 keeps the uncertainty to one block
     lookahead: Annotated[int, Field(ge=0, le=MAX_LOOKAHEAD)] = DEFAULT_LOOKAHEAD
+    #: serve the live web viewer on 127.0.0.1 at this port (its gRPC proxy on the next one),
+    #: started once with the daemon so a browser tab stays valid from job to job
+    #: (controller.live_view); every job then streams its recording there. None = off
+    live_port: Annotated[int, Field(ge=1, le=65534, strict=True)] | None = None
 
     @property
     def journal_path(self) -> Path:

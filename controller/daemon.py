@@ -9,6 +9,12 @@ Start-up: every job the journal finds running or paused is marked ``interrupted`
 died); nothing is sent to the laser until an operator resumes it. SIGTERM or SIGINT: the
 running job holds (laser off) and is recorded ``interrupted``, then the process exits 0.
 
+Live view (``live_port`` in the config): the daemon owns one rerun web viewer and proxy
+(:mod:`~laserfold.controller.live_view`), started with it (a busy port stops the start-up,
+exit 2) and stopped with it, so a browser tab stays valid from job to job; every job streams
+its recording there as well as to its file. If the viewer dies it is started again for the
+next job, and a job whose viewer cannot start runs without it.
+
 systemd: with ``NOTIFY_SOCKET`` set the daemon reports ``READY=1`` once the socket is up,
 ``STATUS=`` on every job change and ``STOPPING=1`` at shutdown; with ``WATCHDOG_USEC`` it pings
 ``WATCHDOG=1`` only while the worker's heartbeat is fresh, so a hung executor gets the process
@@ -35,6 +41,7 @@ from .config import DaemonConfig
 from .executor import Control, RunOptions, execute_job
 from .jobs import JobState, TransitionError
 from .journal import Journal, JournalError
+from .live_view import LiveView
 from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, Peer, RpcFault, RpcServer
 from .validate import validate_plan_text
 
@@ -101,6 +108,7 @@ class Daemon:
         self._heartbeat = time.monotonic()
         self._worker = threading.Thread(target=self._work, name="job-worker", daemon=True)
         self.server = RpcServer(config.socket, self._methods(), group_gid=config.socket_gid())
+        self.live = None if config.live_port is None else LiveView(config.live_port)
 
     # --- the API (JSON-RPC methods) ------------------------------------------------------
     def _methods(self) -> dict[str, Any]:
@@ -138,6 +146,8 @@ class Daemon:
             "queued": [j.id for j in self.journal.jobs((JobState.QUEUED,))],
             "machine": self.machine.name,
         }
+        if self.live is not None:
+            out["live_url"] = self.live.web_url
         if "job" in params:
             out["job"] = self._job(params).to_json()
         elif current is not None:
@@ -225,8 +235,13 @@ class Daemon:
             self._current = (job_id, control)
             sd_notify(f"STATUS=running job {job_id}")
             try:
+                rrd = self.config.runs_dir / f"job-{job_id}.rrd" if self.config.record else None
+                live_url = None
+                if rrd is not None and self.live is not None and self.live.ensure_running():
+                    live_url = self.live.grpc_url
                 options = RunOptions(
-                    rrd=self.config.runs_dir / f"job-{job_id}.rrd" if self.config.record else None,
+                    rrd=rrd,
+                    live_url=live_url,
                     twin_hz=self.config.twin_hz,
                     lookahead=self.config.lookahead,
                 )
@@ -257,6 +272,22 @@ class Daemon:
         """Run until SIGTERM/SIGINT; returns after the running job is safely held."""
         for sig in (signal.SIGTERM, signal.SIGINT):
             signal.signal(sig, lambda s, f: self.stop(f"daemon stopped ({signal.Signals(s).name})"))
+        if self.live is not None:
+            try:
+                self.live.start()
+            except InputError:
+                self.server.close()
+                self.journal.close()
+                raise
+            for line in self.live.announcement().splitlines():
+                log.info("%s", line.strip())
+        try:
+            self._serve()
+        finally:
+            if self.live is not None:
+                self.live.stop()
+
+    def _serve(self) -> None:
         self.server.start()
         self._worker.start()
         sd_notify("READY=1\nSTATUS=idle")

@@ -17,12 +17,13 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import pytest
 from runlog_support import bump, two_face_plan
-from test_daemon import LENIENT_MACHINE
+from test_daemon import LENIENT_MACHINE, DaemonProcess
 from test_plan_check import GOOD, make_plan
 
 from laserfold.controller.live_view import (
@@ -127,6 +128,13 @@ def read_when_closed(path: Path, timeout_s: float = 20.0) -> Recording:
         time.sleep(0.2)
 
 
+def store_id(recording_id: str) -> bytes:
+    """How rerun 0.41's messages name a recording (protobuf StoreId: kind Recording, the
+    recording id, the application id "laserfold"), as it appears on the wire."""
+    rid = recording_id.encode()
+    return b"\x08\x01\x12" + bytes([len(rid)]) + rid + b"\x1a\x0b\n\tlaserfold"
+
+
 def grpc_web_read(port: int, origin: str, wanted: list[bytes], timeout_s: float = 10.0):  # noqa: ANN201
     """What the web viewer does in the browser: POST ReadMessages as gRPC-web from its page's
     Origin. Returns the response and the bytes read until every ``wanted`` one was seen."""
@@ -228,13 +236,12 @@ def test_a_runlog_reaches_the_proxy_and_a_late_viewer_gets_all_of_it(
     log_ticks(log, plan, 0, 30)
     log.close("completed", "all commands executed")
     # a viewer connecting after the job: the proxy kept it all for late viewers
-    response, data = grpc_web_read(
-        view.grpc_port, f"http://127.0.0.1:{view.web_port}", [b"laserfold", b"live-1"]
-    )
+    origin = f"http://127.0.0.1:{view.web_port}"
+    response, data = grpc_web_read(view.grpc_port, origin, [store_id("live-1")])
     assert response.status == 200
-    assert response.getheader("access-control-allow-origin") == f"http://127.0.0.1:{view.web_port}"
+    assert response.getheader("access-control-allow-origin") == origin
     assert response.getheader("content-type") == "application/grpc-web+proto"
-    assert b"laserfold" in data and b"live-1" in data  # application and recording ids
+    assert store_id("live-1") in data  # messages of this job's recording
     # and a second rerun reading the proxy saves a recording our reader finds complete
     copy = tmp_path / "copy.rrd"
     exe = rerun_executable()
@@ -381,3 +388,54 @@ def test_run_streams_live_and_reports_the_url(tmp_path: Path) -> None:
     check_port_free(port)  # the viewer went with the job
     check_port_free(port + 1)
     assert read_recording(tmp_path / "run.rrd").final_state == "completed"
+
+
+# --- the daemon -----------------------------------------------------------------------------
+@pytest.mark.slow
+def test_the_daemon_owns_one_viewer_that_every_job_streams_to(tmp_path: Path) -> None:
+    port = free_port_pair()
+    d = DaemonProcess(tmp_path, f"sim://?time_scale=20&log={tmp_path / 'exec.jsonl'}")
+    with d.config.open("a") as f:
+        f.write(f"live_port = {port}\n")
+    view = LiveView(port)
+    d.start()
+    try:
+        assert d.call("status")["live_url"] == view.web_url
+        assert f"<6>laserfold.daemon: live view: {view.web_url}" in d.log()
+        # one browser connection, opened before the first job, sees both jobs
+        names = [store_id("1-0"), store_id("2-0")]  # job 1 and 2, run 0 each
+        with ThreadPoolExecutor(1) as pool:
+            reading = pool.submit(
+                grpc_web_read, view.grpc_port, f"http://localhost:{port}", names, 60.0
+            )
+            plan = make_plan(GOOD).model_dump_json()
+            for _ in range(2):
+                job = d.call("submit", plan=plan, name="plan.json")
+                d.wait_state(job["id"], {"completed"})
+            response, data = reading.result(70)
+        assert response.status == 200 and all(n in data for n in names), d.log()
+        for n in (1, 2):
+            assert read_recording(tmp_path / "state" / "runs" / f"job-{n}.rrd").closed
+        assert d.stop(signal.SIGTERM) == 0
+        check_port_free(port)  # the viewer went with the daemon
+        check_port_free(port + 1)
+    finally:
+        if d.proc is not None and d.proc.poll() is None:
+            d.stop(signal.SIGKILL)
+
+
+def test_the_daemon_refuses_to_start_on_a_busy_live_port(tmp_path: Path) -> None:
+    port = free_port_pair()
+    d = DaemonProcess(tmp_path, "sim://")
+    with d.config.open("a") as f:
+        f.write(f"live_port = {port}\n")
+    with socket.create_server((HOST, port + 1)):
+        out = subprocess.run(
+            [LASERFOLD, "serve", "--config", str(d.config)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+    assert out.returncode == 2, out.stderr
+    assert f"laserfold: live view: port {port + 1} on 127.0.0.1 is not free" in out.stderr
+    assert not d.socket.exists()

@@ -16,8 +16,8 @@ construction. If an edge of the chosen path is infeasible at the requested grid,
 requested grid searches again from that edge's tail (:func:`search.refine`); the plan records
 where (``research_from``). The price is plan quality, not safety: the proxy's ranking can pick
 a path that is slower at the fine grid than the one a fine search finds (``bench/planning.py``
-reports both: on the antenna at 50 x 50 the proxy's plan takes 1.4 % longer to fabricate,
-209.2 s against 206.3 s, for a search about three times cheaper). Proxies of 12 to 40 cells
+reports both, and ``proxy_fabrication_ratio``: on the antenna at 50 x 50 the proxy's plan
+takes under 2 % longer to fabricate, 209.4 s against 205.9 s). Proxies of 12 to 40 cells
 all landed within 3 % of the fine search there, and cost about the same: at that size the
 search's cost is its Python per pass, not the grid; 25 cells are about the heat source's 2σ
 footprint on the antenna. The exact search (``--search exact``) is the optimality reference,

@@ -264,6 +264,8 @@ def status_cmd(
     """The daemon's state: running and queued jobs, progress of the running one."""
     result = _call(socket_path, "status", **({} if job is None else {"job": job}))
     lines = [f"running: {result['running']}", f"queued: {result['queued']}"]
+    if "live_url" in result:
+        lines.append(f"live view: {result['live_url']}")
     if "job" in result:
         lines.append(_job_line(result["job"]))
     emit(result, as_json, "\n".join(lines))

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 from runlog_support import bump, two_face_plan
 from test_daemon import LENIENT_MACHINE, DaemonProcess
 from test_plan_check import GOOD, make_plan
@@ -196,10 +197,15 @@ def test_rerun_cli_is_the_packaged_binary() -> None:
 def test_listens_on_loopback_only(view: LiveView) -> None:
     assert view.running
     assert connects(HOST, view.web_port) and connects(HOST, view.grpc_port)
-    conn = http.client.HTTPConnection(HOST, view.web_port, timeout=5)
-    conn.request("GET", "/")
-    page = conn.getresponse()
-    assert page.status == 200 and b"web viewer" in page.read()
+    # what a browser loads through the tunnel: the page, its script and the viewer's wasm
+    for path, kind in [("/", "text/html"), ("/re_viewer.js", "text/javascript"),
+                       ("/re_viewer_bg.wasm", "application/wasm")]:  # fmt: skip
+        conn = http.client.HTTPConnection(HOST, view.web_port, timeout=10)
+        conn.request("GET", path)
+        response = conn.getresponse()
+        body = response.read()
+        assert response.status == 200 and kind in response.getheader("content-type", ""), path
+        assert b"re_viewer.js" in body if path == "/" else len(body) > 100_000, path
     addresses = other_addresses()
     if not addresses:
         pytest.skip("this machine has no address but loopback")
@@ -302,6 +308,26 @@ def test_a_dead_proxy_never_holds_up_the_job_or_its_file(
     assert [e.text for e in rec.events][-1] == "tick 110"
 
 
+def test_the_proxy_buffer_stays_within_its_memory_limit() -> None:
+    """200 MB of incompressible images and no viewer: the proxy keeps at most its limit."""
+    with LiveView(free_port_pair(), memory_limit_mb=16) as view:
+        assert view._proc is not None
+        rec = rr.RecordingStream("laserfold", recording_id="memory")
+        rec.set_sinks(rr.GrpcSink(view.grpc_url))
+        rng = np.random.default_rng(0)
+        for i in range(1300):  # 240 × 320 × 2 bytes each
+            rec.set_time("fab_time", duration=0.1 * i)
+            rec.log("img", rr.DepthImage(rng.integers(0, 65535, (240, 320), dtype=np.uint16)))
+        rec.flush(timeout_sec=30)
+        time.sleep(0.5)
+        pages = int(Path(f"/proc/{view._proc.pid}/statm").read_text().split()[1])
+        rec.disconnect()
+    rss_mb = pages * os.sysconf("SC_PAGE_SIZE") / 1e6
+    # ≈ 33 MB of program and 16 MB of buffer (measured 49 MB; with the default 1 GiB, 345 MB
+    # after 300 MB)
+    assert rss_mb < 100, f"the proxy holds {rss_mb:.0f} MB"
+
+
 def test_stop_terminates_and_frees_the_ports(view: LiveView) -> None:
     assert view._proc is not None
     pid = view._proc.pid
@@ -401,6 +427,7 @@ def test_the_daemon_owns_one_viewer_that_every_job_streams_to(tmp_path: Path) ->
     d.start()
     try:
         assert d.call("status")["live_url"] == view.web_url
+        assert f"live view: {view.web_url}" in d.cli("status").stdout
         assert f"<6>laserfold.daemon: live view: {view.web_url}" in d.log()
         # one browser connection, opened before the first job, sees both jobs
         names = [store_id("1-0"), store_id("2-0")]  # job 1 and 2, run 0 each

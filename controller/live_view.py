@@ -128,8 +128,13 @@ def rerun_env(exe: Path, home: Path, timeout_s: float = START_TIMEOUT_S) -> dict
             timeout=timeout_s,
             check=True,
         )
+    except OSError as e:
+        raise InputError(f"live view: cannot run {exe} ({e.strerror})") from e
+    except subprocess.SubprocessError as e:
+        raise InputError(f"live view: cannot turn rerun's usage analytics off ({e})") from e
+    try:
         config = json.loads((home / "config" / "rerun" / "analytics.json").read_text())
-    except (OSError, subprocess.SubprocessError, ValueError) as e:
+    except (OSError, ValueError) as e:
         raise InputError(f"live view: cannot turn rerun's usage analytics off ({e})") from e
     if config.get("analytics_enabled") is not False:
         raise InputError("live view: rerun's usage analytics stayed on; not starting it")

@@ -193,6 +193,18 @@ def test_rerun_cli_is_the_packaged_binary() -> None:
     assert b"rerun-cli 0.41" in subprocess.run([exe, "--version"], capture_output=True).stdout
 
 
+def test_a_missing_rerun_cli_is_a_clear_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr("importlib.util.find_spec", lambda name: None)
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "python"))
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(InputError, match="the rerun CLI was not found"):
+        rerun_executable()
+    with pytest.raises(InputError, match=f"cannot run {tmp_path / 'rerun'} "):
+        LiveView(free_port_pair(), executable=tmp_path / "rerun").start()
+
+
 # --- the real proxy -------------------------------------------------------------------------
 def test_listens_on_loopback_only(view: LiveView) -> None:
     assert view.running
@@ -366,7 +378,9 @@ def test_a_dead_or_hung_viewer_is_restarted_for_the_next_job(view: LiveView, fau
 
 
 # --- the command line -----------------------------------------------------------------------
-def _run(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+def _run(
+    tmp_path: Path, *extra: str, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
     plan = tmp_path / "plan.json"
     save_plan(make_plan(GOOD), plan)
     machine = tmp_path / "machine.toml"
@@ -378,6 +392,7 @@ def _run(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess[str]:
         capture_output=True,
         text=True,
         timeout=120,
+        env={**os.environ, **(env or {})},
     )  # fmt: skip
 
 
@@ -404,13 +419,15 @@ def test_run_live_port_needs_a_recording(tmp_path: Path) -> None:
 
 def test_run_streams_live_and_reports_the_url(tmp_path: Path) -> None:
     port = free_port_pair()
-    out = _run(tmp_path, "--rrd", str(tmp_path / "run.rrd"), "--live-port", str(port), "--json")
+    # a user who never ran rerun: its first-run banner must not reach our output
+    fresh = {"XDG_CONFIG_HOME": str(tmp_path / "cfg"), "XDG_DATA_HOME": str(tmp_path / "data")}
+    args = ["--rrd", str(tmp_path / "run.rrd"), "--live-port", str(port), "--json"]
+    out = _run(tmp_path, *args, env=fresh)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     view = LiveView(port)
     assert result["state"] == "completed" and result["live_url"] == view.web_url
-    assert f"live view: {view.web_url}" in out.stderr
-    assert view.ssh_command() in out.stderr
+    assert out.stderr.splitlines() == view.announcement().splitlines()
     check_port_free(port)  # the viewer went with the job
     check_port_free(port + 1)
     assert read_recording(tmp_path / "run.rrd").final_state == "completed"

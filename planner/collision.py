@@ -346,11 +346,11 @@ class SelfCollision:
         speed = self.speeds(mid, delta)
         best: tuple[float, int] = (math.inf, -1)
         while len(todo):
-            stop, safe = advance(
+            stop, safe, pause = advance(
                 todo, t_from, screen, speed, rate, growth, self._margin, tol.motion_step_mm,
                 self._first, self._second, self.below_i, self.below_j, self.path_pad,
                 self.chain.axes, self.chain.points, self.corners, start, delta,
-                self._triangles, self._ptr, lo, hi,
+                self._triangles, self._ptr, lo, hi, min(best[0], 2.0),
             )  # fmt: skip
             again: list[tuple[int, float]] = []
             near = np.flatnonzero(stop <= 1.0)
@@ -362,6 +362,9 @@ class SelfCollision:
                     best = min(best, (self._onset(p, start, delta, float(safe[e]), t), p))
                 elif t < 1.0:  # the kernel's distance and fcl's differ at the margin
                     again.append((p, min(t + tol.motion_step_mm / rate[p], 1.0)))
+            # pairs stopped at a collision that fcl then did not confirm go on from there
+            stopped = np.flatnonzero((pause <= 1.0) & (pause < best[0]))
+            again += [(int(todo[e]), float(pause[e])) for e in stopped]
             todo = np.array([p for p, _ in again], np.int64)
             t_from = np.array([t for _, t in again])
             screen = np.zeros(len(todo), bool)

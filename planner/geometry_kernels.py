@@ -341,7 +341,7 @@ def face_distance(pose_a, triangles_a, pose_b, triangles_b, x, y):  # noqa: ANN0
 def advance(  # noqa: ANN201
     pairs, t_from, screen, speed_mid, rate, growth, margin, step, first, second, below_first,
     below_second,
-    path, axes, points, corners, start, delta, triangles, ptr, lo, hi,
+    path, axes, points, corners, start, delta, triangles, ptr, lo, hi, horizon,
 ):  # fmt: skip  # noqa: ANN001
     """Conservative advancement of each pair along ``angles(t) = start + t·delta``.
 
@@ -351,8 +351,10 @@ def advance(  # noqa: ANN201
     ``rate`` and ``growth`` per pair). The next check is there, or where they may have
     moved ``step`` (mm) relative to each other when that is later (faces grazing each
     other). Returns per entry the first checked ``t`` with ``d <= margin`` (a collision to
-    confirm), or 2.0 when the pair is apart up to t = 1; and the instant up to which the
-    pair is proven apart before that ``t``.
+    confirm), or 2.0 when the pair is apart up to t = 1; the instant up to which the pair
+    is proven apart before that ``t``; and where it stopped without either, or 2.0: only
+    the earliest collision matters, so no pair advances past ``horizon`` nor past a
+    collision found for an earlier pair.
 
     Per pair ``p``: faces ``first[p]``, ``second[p]`` and the creases of each below their
     common ancestor; ``triangles`` (T, 3, 2) with ``ptr[f]:ptr[f + 1]`` those of face ``f``
@@ -363,7 +365,7 @@ def advance(  # noqa: ANN201
     which settles the whole motion for most pairs at once.
     """
     n = len(path)
-    out, safe = np.full(len(pairs), 2.0), t_from.copy()
+    out, safe, pause = np.full(len(pairs), 2.0), t_from.copy(), np.full(len(pairs), 2.0)
     pose_a, pose_b = np.empty((4, 4)), np.empty((4, 4))
     scratch = np.zeros((path.shape[1] + 8, 6))
     most = np.max(ptr[1:] - ptr[:-1])
@@ -381,6 +383,9 @@ def advance(  # noqa: ANN201
                 continue
         t = t_from[e]
         while True:
+            if t >= horizon:
+                pause[e] = t
+                break
             now = _pose_below(
                 fa, below_first[p], path, axes, points, start, delta, t, corners[fa], pose_a,
                 scratch,
@@ -393,10 +398,11 @@ def advance(  # noqa: ANN201
             )
             if d <= margin[p]:
                 out[e] = t
+                horizon = min(horizon, t)
                 break
             ahead = _span(d - margin[p], rate[p], now, growth[p])
             if t + ahead >= 1.0 or t >= 1.0:
                 break
             safe[e] = t + ahead
             t = min(t + max(ahead, _span(step, rate[p], now, growth[p])), 1.0)
-    return out, safe
+    return out, safe, pause

@@ -11,10 +11,16 @@ the kinematics. Pairs of faces fall in three classes, decided once per net:
 - **free** (all others): they collide when closer than ``tol.collision_clearance_mm``, which
   accounts for the thickness of the sheet.
 
-A check skips what cannot have changed: pairs whose tree path has only flat creases keep the
-non-overlapping layout of the net. Then, vectorised over all pairs, a broad phase on
-axis-aligned boxes and an exact separating-plane test (the plane of one face leaves the other
-wholly on one side) leave fcl only the few pairs that may really touch.
+A check at a configuration skips what cannot have changed: pairs whose tree path has only
+flat creases keep the non-overlapping layout of the net. Then, vectorised over all pairs, a
+broad phase on axis-aligned boxes and an exact separating-plane test (the plane of one face
+leaves the other wholly on one side) leave fcl only the few pairs that may really touch.
+
+Along a straight motion (:meth:`SelfCollision.first_contact`) the check is continuous, by
+conservative advancement: bounds on how fast each pair's distance can change
+(:meth:`SelfCollision.rates`, :meth:`SelfCollision.speeds`) turn one exact distance into a
+stretch of the motion proven free; the compiled distances and steps are in
+:mod:`geometry_kernels`, and fcl confirms every collision found.
 """
 
 from __future__ import annotations

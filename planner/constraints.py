@@ -5,14 +5,15 @@
   A crease must therefore be finished before any ancestor crease starts (outside-in).
 - **Visibility**: the beam comes from the galvo mirror (``Machine.galvo``); a crease is
   visible when the segments from the mirror to ``VISIBILITY_SAMPLES`` points along it meet
-  no face (its own two faces excepted, they contain it).
+  no face (its own two faces excepted, they contain it). The ray test is compiled
+  (:func:`geometry_kernels.hiding_faces`): the planner asks it before every fold pass.
 - **Self-collision** at a configuration and along a straight motion between two, by
   :mod:`collision`.
 
 Each check returns ``None`` or a :class:`Violation` that says which rule failed, for which
 faces, at which angle. :class:`GeometryChecker` precomputes everything that depends on the
-net alone, and remembers the poses of the last configurations it saw, because the planner
-asks about the same configuration many times in a row.
+net alone, and remembers the poses and collision verdicts of the last configurations it
+saw, because the planner asks about the same configuration many times in a row.
 """
 
 from __future__ import annotations

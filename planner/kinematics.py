@@ -6,7 +6,9 @@ laser (+z). Angles are an array of shape ``(len(net.creases),)`` in ``net.crease
 (rad). Folding to the target angles reproduces the source mesh by a rigid motion.
 
 :class:`Chain` holds what depends on the net alone (order, axes), so callers that evaluate
-many configurations of one net build it once; the module functions build it per call.
+many configurations of one net build it once; the module functions build it per call. The
+poses themselves are computed by a compiled walk of the tree
+(:func:`geometry_kernels.face_poses`).
 """
 
 from __future__ import annotations

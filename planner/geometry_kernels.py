@@ -271,24 +271,51 @@ def _pose_below(f, below, path, axes, points, start, delta, t, corners, out, scr
     moves both faces of a pair alike, so their distance needs only the creases below it --
     and return how fast the face's points move in that frame now: the sum over those
     creases of their angular speed ``|delta|`` times the farthest of the face's
-    ``corners`` (k, 2) from their axis. ``scratch`` (depth + 8, 6) is working memory."""
-    local, tmp, lines = scratch[:4, :4], scratch[4:8, :4], scratch[8:]
-    out[:] = 0.0
-    for i in range(4):
-        out[i, i] = 1.0
+    ``corners`` (k, 2) from their axis. ``scratch`` (depth, 6) is working memory."""
+    lines = scratch  # each crease's axis point and direction in the ancestor's frame
+    # the pose so far as scalars (rotation r, translation u): this loop runs for every step
+    # of every pair, and array views and temporaries would cost more than its arithmetic
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    u0, u1, u2 = 0.0, 0.0, 0.0
     for m in range(below - 1, -1, -1):
         k = path[f, m]
-        for i in range(3):  # the crease's axis point and direction in the ancestor's frame
-            lines[m, i] = out[i, 0] * points[k, 0] + out[i, 1] * points[k, 1] + out[i, 3]
-            lines[m, 3 + i] = out[i, 0] * axes[k, 0] + out[i, 1] * axes[k, 1]
-        _crease_pose(axes[k], points[k], start[k] + t * delta[k], local)
-        for i in range(3):
-            for j in range(4):
-                tmp[i, j] = (
-                    out[i, 0] * local[0, j] + out[i, 1] * local[1, j] + out[i, 2] * local[2, j]
-                )
-            tmp[i, 3] += out[i, 3]
-        out[:3] = tmp[:3]
+        px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+        x, y, z = axes[k, 0], axes[k, 1], axes[k, 2]
+        lines[m, 0] = r00 * px + r01 * py + r02 * pz + u0
+        lines[m, 1] = r10 * px + r11 * py + r12 * pz + u1
+        lines[m, 2] = r20 * px + r21 * py + r22 * pz + u2
+        lines[m, 3] = r00 * x + r01 * y + r02 * z
+        lines[m, 4] = r10 * x + r11 * y + r12 * z
+        lines[m, 5] = r20 * x + r21 * y + r22 * z
+        angle = start[k] + t * delta[k]
+        c, s = math.cos(angle), math.sin(angle)
+        q = 1.0 - c
+        l00, l01, l02 = c + q * x * x, q * x * y - s * z, q * x * z + s * y
+        l10, l11, l12 = q * y * x + s * z, c + q * y * y, q * y * z - s * x
+        l20, l21, l22 = q * z * x - s * y, q * z * y + s * x, c + q * z * z
+        w0 = px - (l00 * px + l01 * py + l02 * pz)
+        w1 = py - (l10 * px + l11 * py + l12 * pz)
+        w2 = pz - (l20 * px + l21 * py + l22 * pz)
+        u0, u1, u2 = (
+            r00 * w0 + r01 * w1 + r02 * w2 + u0,
+            r10 * w0 + r11 * w1 + r12 * w2 + u1,
+            r20 * w0 + r21 * w1 + r22 * w2 + u2,
+        )
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
+            r00 * l00 + r01 * l10 + r02 * l20,
+            r00 * l01 + r01 * l11 + r02 * l21,
+            r00 * l02 + r01 * l12 + r02 * l22,
+            r10 * l00 + r11 * l10 + r12 * l20,
+            r10 * l01 + r11 * l11 + r12 * l21,
+            r10 * l02 + r11 * l12 + r12 * l22,
+            r20 * l00 + r21 * l10 + r22 * l20,
+            r20 * l01 + r21 * l11 + r22 * l21,
+            r20 * l02 + r21 * l12 + r22 * l22,
+        )
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = r00, r01, r02, u0
+    out[1, 0], out[1, 1], out[1, 2], out[1, 3] = r10, r11, r12, u1
+    out[2, 0], out[2, 1], out[2, 2], out[2, 3] = r20, r21, r22, u2
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
     total = 0.0
     for m in range(below):
         far = 0.0
@@ -367,7 +394,7 @@ def advance(  # noqa: ANN201
     n = len(path)
     out, safe, pause = np.full(len(pairs), 2.0), t_from.copy(), np.full(len(pairs), 2.0)
     pose_a, pose_b = np.empty((4, 4)), np.empty((4, 4))
-    scratch = np.zeros((path.shape[1] + 8, 6))
+    scratch = np.zeros((path.shape[1], 6))
     most = np.max(ptr[1:] - ptr[:-1])
     x, y = np.empty((most, 3, 3)), np.empty((most, 3, 3))
     for e in range(len(pairs)):

@@ -352,7 +352,7 @@ def test_motion_bounds_hold_for_the_exact_distance(name):
             dt = np.abs(times[None] - times[:, None])
             assert (gap <= rate[p] * dt + 1e-9).all()
             assert (gap <= speeds[:, p, None] * dt + growth[p] * dt**2 / 2 + 1e-9).all()
-        pose, scratch = np.empty((4, 4)), np.zeros((col.path_pad.shape[1] + 8, 6))
+        pose, scratch = np.empty((4, 4)), np.zeros((col.path_pad.shape[1], 6))
         for p in np.flatnonzero(rate > 0)[:20]:
             now = sum(
                 _pose_below(

@@ -344,7 +344,7 @@ class ThermalModel:
         self._last_scan: tuple[ThermalState, _Pass, tuple[ThermalState, float]] | None = None
         self._last_cool: tuple[ThermalState, float, ThermalState] | None = None
         self._last_travel: tuple[ThermalState, float, _Pass, Any] | None = None
-        self._rises: dict[tuple[Links, int], tuple[_Pass | None, float]] = {}
+        self._rises: dict[tuple[int, int], tuple[weakref.ref[Links], _Pass | None, float]] = {}
         #: the kernels' scalars: in the field's dtype so that float32 is stepped in float32,
         #: Python floats for float64 (numba takes them about 0.3 µs faster per call)
         self._scalar: Callable[[float], Any] = (
@@ -776,16 +776,17 @@ class ThermalModel:
     def _ambient_rise(self, links: Links, segment: Segment, p: _Pass | None) -> float:
         """How far the pass takes a sheet at ambient with these links above ambient: what no
         wait can remove. Cached per link pattern and pass (the planner repeats both)."""
-        key = (links, id(p))
+        key = (id(links), id(p))
         entry = self._rises.get(key)
-        if entry is not None and entry[0] is p:
-            return entry[1]
+        if entry is not None and entry[0]() is links and entry[1] is p:
+            return entry[2]
         ambient = replace(self.initial_state(), links=links)
         _, peak = self._run_pass(ambient, p, _NO_HISTORY) if p else (ambient, 0.0)
         rise = max(peak - self.ambient_c, 0.0)
         if len(self._rises) >= PASS_CACHE:
             self._rises.clear()
-        self._rises[key] = (p, rise)
+        # the links weakly: a search makes thousands of link patterns, 0.6 MB each at 200²
+        self._rises[key] = (weakref.ref(links), p, rise)
         return rise
 
     def paper_wait(

@@ -24,26 +24,51 @@ import numba
 import numpy as np
 
 
-@numba.njit(cache=True)
-def _crease_pose(axis, point, angle, out):  # noqa: ANN001, ANN202
-    """Write into ``out`` (4, 4) the rotation by ``angle`` about the line through ``point``
-    along the unit ``axis`` (Rodrigues: c·I + s·[axis]× + (1 - c)·axis axisᵀ)."""
+@numba.njit(cache=True, inline="always")
+def _turned(pose, axes, points, k, angle):  # noqa: ANN001, ANN202
+    """``pose`` composed with the rotation by ``angle`` about crease ``k``'s line (through
+    ``points[k]`` along the unit ``axes[k]``; Rodrigues: c·I + s·[axis]× + (1 - c)·axis
+    axisᵀ). Poses are 12 scalars, the rotation's rows then the translation: the kernels
+    compose them for every face or pair at every step, where array views and temporaries
+    would cost more than the arithmetic."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22, u0, u1, u2 = pose
+    px, py, pz = points[k, 0], points[k, 1], points[k, 2]
+    x, y, z = axes[k, 0], axes[k, 1], axes[k, 2]
     c, s = math.cos(angle), math.sin(angle)
-    k = 1.0 - c
-    x, y, z = axis[0], axis[1], axis[2]
-    out[0, 0] = c + k * x * x
-    out[0, 1] = k * x * y - s * z
-    out[0, 2] = k * x * z + s * y
-    out[1, 0] = k * y * x + s * z
-    out[1, 1] = c + k * y * y
-    out[1, 2] = k * y * z - s * x
-    out[2, 0] = k * z * x - s * y
-    out[2, 1] = k * z * y + s * x
-    out[2, 2] = c + k * z * z
-    for i in range(3):
-        out[i, 3] = point[i] - (out[i, 0] * point[0] + out[i, 1] * point[1] + out[i, 2] * point[2])
-        out[3, i] = 0.0
-    out[3, 3] = 1.0
+    q = 1.0 - c
+    l00, l01, l02 = c + q * x * x, q * x * y - s * z, q * x * z + s * y
+    l10, l11, l12 = q * y * x + s * z, c + q * y * y, q * y * z - s * x
+    l20, l21, l22 = q * z * x - s * y, q * z * y + s * x, c + q * z * z
+    w0 = px - (l00 * px + l01 * py + l02 * pz)
+    w1 = py - (l10 * px + l11 * py + l12 * pz)
+    w2 = pz - (l20 * px + l21 * py + l22 * pz)
+    return (
+        r00 * l00 + r01 * l10 + r02 * l20,
+        r00 * l01 + r01 * l11 + r02 * l21,
+        r00 * l02 + r01 * l12 + r02 * l22,
+        r10 * l00 + r11 * l10 + r12 * l20,
+        r10 * l01 + r11 * l11 + r12 * l21,
+        r10 * l02 + r11 * l12 + r12 * l22,
+        r20 * l00 + r21 * l10 + r22 * l20,
+        r20 * l01 + r21 * l11 + r22 * l21,
+        r20 * l02 + r21 * l12 + r22 * l22,
+        r00 * w0 + r01 * w1 + r02 * w2 + u0,
+        r10 * w0 + r11 * w1 + r12 * w2 + u1,
+        r20 * w0 + r21 * w1 + r22 * w2 + u2,
+    )
+
+
+@numba.njit(cache=True, inline="always")
+def _store(pose, out):  # noqa: ANN001, ANN202
+    """Write a 12-scalar pose into ``out`` (4, 4)."""
+    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = pose[0], pose[1], pose[2], pose[9]
+    out[1, 0], out[1, 1], out[1, 2], out[1, 3] = pose[3], pose[4], pose[5], pose[10]
+    out[2, 0], out[2, 1], out[2, 2], out[2, 3] = pose[6], pose[7], pose[8], pose[11]
+    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+
+
+#: the identity pose, as the 12 scalars of :func:`_turned`
+_IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 
 
 @numba.njit(cache=True)
@@ -53,28 +78,20 @@ def face_poses(axes, points, parent, crease_of, order, angles):  # noqa: ANN001,
     rotation, so walking ``order`` poses each face from an already posed parent."""
     m, n = angles.shape[0], len(parent)
     out = np.empty((m, n, 4, 4))
-    local = np.empty((4, 4))
     for c in range(m):
         poses = out[c]
         for f in order:
-            pose = poses[f]
             p = parent[f]
             if p < 0:
-                pose[:] = 0.0
-                for i in range(4):
-                    pose[i, i] = 1.0
+                _store(_IDENTITY, poses[f])
                 continue
-            k = crease_of[f]
-            _crease_pose(axes[k], points[k], angles[c, k], local)
             up = poses[p]
-            for i in range(3):
-                for j in range(4):
-                    pose[i, j] = (
-                        up[i, 0] * local[0, j] + up[i, 1] * local[1, j] + up[i, 2] * local[2, j]
-                    )
-                pose[i, 3] += up[i, 3]
-            pose[3, :3] = 0.0
-            pose[3, 3] = 1.0
+            pose = (
+                up[0, 0], up[0, 1], up[0, 2], up[1, 0], up[1, 1], up[1, 2],
+                up[2, 0], up[2, 1], up[2, 2], up[0, 3], up[1, 3], up[2, 3],
+            )  # fmt: skip
+            k = crease_of[f]
+            _store(_turned(pose, axes, points, k, angles[c, k]), poses[f])
     return out
 
 
@@ -273,12 +290,10 @@ def _pose_below(f, below, path, axes, points, start, delta, t, corners, out, scr
     creases of their angular speed ``|delta|`` times the farthest of the face's
     ``corners`` (k, 2) from their axis. ``scratch`` (depth, 6) is working memory."""
     lines = scratch  # each crease's axis point and direction in the ancestor's frame
-    # the pose so far as scalars (rotation r, translation u): this loop runs for every step
-    # of every pair, and array views and temporaries would cost more than its arithmetic
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
-    u0, u1, u2 = 0.0, 0.0, 0.0
+    pose = _IDENTITY
     for m in range(below - 1, -1, -1):
         k = path[f, m]
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, u0, u1, u2 = pose
         px, py, pz = points[k, 0], points[k, 1], points[k, 2]
         x, y, z = axes[k, 0], axes[k, 1], axes[k, 2]
         lines[m, 0] = r00 * px + r01 * py + r02 * pz + u0
@@ -287,35 +302,8 @@ def _pose_below(f, below, path, axes, points, start, delta, t, corners, out, scr
         lines[m, 3] = r00 * x + r01 * y + r02 * z
         lines[m, 4] = r10 * x + r11 * y + r12 * z
         lines[m, 5] = r20 * x + r21 * y + r22 * z
-        angle = start[k] + t * delta[k]
-        c, s = math.cos(angle), math.sin(angle)
-        q = 1.0 - c
-        l00, l01, l02 = c + q * x * x, q * x * y - s * z, q * x * z + s * y
-        l10, l11, l12 = q * y * x + s * z, c + q * y * y, q * y * z - s * x
-        l20, l21, l22 = q * z * x - s * y, q * z * y + s * x, c + q * z * z
-        w0 = px - (l00 * px + l01 * py + l02 * pz)
-        w1 = py - (l10 * px + l11 * py + l12 * pz)
-        w2 = pz - (l20 * px + l21 * py + l22 * pz)
-        u0, u1, u2 = (
-            r00 * w0 + r01 * w1 + r02 * w2 + u0,
-            r10 * w0 + r11 * w1 + r12 * w2 + u1,
-            r20 * w0 + r21 * w1 + r22 * w2 + u2,
-        )
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = (
-            r00 * l00 + r01 * l10 + r02 * l20,
-            r00 * l01 + r01 * l11 + r02 * l21,
-            r00 * l02 + r01 * l12 + r02 * l22,
-            r10 * l00 + r11 * l10 + r12 * l20,
-            r10 * l01 + r11 * l11 + r12 * l21,
-            r10 * l02 + r11 * l12 + r12 * l22,
-            r20 * l00 + r21 * l10 + r22 * l20,
-            r20 * l01 + r21 * l11 + r22 * l21,
-            r20 * l02 + r21 * l12 + r22 * l22,
-        )
-    out[0, 0], out[0, 1], out[0, 2], out[0, 3] = r00, r01, r02, u0
-    out[1, 0], out[1, 1], out[1, 2], out[1, 3] = r10, r11, r12, u1
-    out[2, 0], out[2, 1], out[2, 2], out[2, 3] = r20, r21, r22, u2
-    out[3, 0], out[3, 1], out[3, 2], out[3, 3] = 0.0, 0.0, 0.0, 1.0
+        pose = _turned(pose, axes, points, k, start[k] + t * delta[k])
+    _store(pose, out)
     total = 0.0
     for m in range(below):
         far = 0.0

@@ -506,10 +506,8 @@ class ThermalModel:
                 g.sheet, g.origin_mm[0], g.origin_mm[1], g.cell_mm, self._sigma,
                 ax, ay, bx, by, n, self._spacing,
             )  # fmt: skip
-            d = self._scalar
             amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
-            coef = (d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt))
-            p = _Pass(n, dt, duration, (n, *coef, ptr, index, weight, amount))
+            p = _Pass(n, dt, duration, (n, *self._coef(dt), ptr, index, weight, amount))
         if len(self._passes) >= PASS_CACHE:
             self._passes.clear()
         self._passes[key] = p
@@ -580,15 +578,15 @@ class ThermalModel:
 
     def _steps(self, n_full: int, dt_full: float, rest: float) -> _Cooling:
         """``n_full`` steps of ``dt_full``, then one of ``rest`` if it is positive."""
-        d = self._scalar
-
-        def coef(dt: float) -> tuple[Any, Any, Any]:
-            return d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt)
-
         n_rem = 1 if rest > 0 else 0
-        rest_coef = coef(rest) if n_rem else (self._zero,) * 3
-        args = (n_full, *coef(dt_full), n_rem, *rest_coef)
+        rest_coef = self._coef(rest) if n_rem else (self._zero,) * 3
+        args = (n_full, *self._coef(dt_full), n_rem, *rest_coef)
         return _Cooling(n_full, n_rem, dt_full, args)
+
+    def _coef(self, dt: float) -> tuple[Any, Any, Any]:
+        """The step's coefficients (r, convection decay, radiation) in the kernels' type."""
+        d = self._scalar
+        return d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt)
 
     def _cool_steps(
         self, state: ThermalState, seconds: float, cooling: _Cooling, step_max: np.ndarray
@@ -722,7 +720,7 @@ class ThermalModel:
         f_lo = excess(0.0)
         if f_lo <= 0:
             return 0.0
-        room = t_upper_c - self.ambient_c - self._ambient_rise(state.links, segment, p)
+        room = t_upper_c - self.ambient_c - self._ambient_rise(state.links, p)
         if room <= 0:
             return math.inf
         res = WAIT_RESOLUTION_S
@@ -742,7 +740,7 @@ class ThermalModel:
             hi = max(step, hi + res) if hi >= bound else min(max(step, hi + res), bound)
         else:
             return math.inf
-        hi, _ = self._falsi(excess, lo, f_lo, hi, f_hi)
+        hi = self._falsi(excess, lo, f_lo, hi, f_hi)
         if p is not None:
             self._last_travel = (state, hi, p, tried[hi])
         return hi
@@ -750,11 +748,11 @@ class ThermalModel:
     @staticmethod
     def _falsi(
         f: Callable[[float], float], lo: float, f_lo: float, hi: float, f_hi: float
-    ) -> tuple[float, float]:
+    ) -> float:
         """Regula falsi (Illinois) on ``f`` between ``lo`` (``f > 0``) and ``hi`` (``f ≤ 0``)
         to ``WAIT_RESOLUTION_S``: every point at least half a resolution inside the bracket,
         so that it shrinks to the resolution in a few steps once near the root. Returns the
-        feasible end and its value."""
+        feasible end."""
         res = WAIT_RESOLUTION_S
         kept = 0  # which end the last step kept: -1 lo, 1 hi
         while hi - lo > res:
@@ -771,9 +769,9 @@ class ThermalModel:
                 if kept == 1:
                     f_hi /= 2
                 kept = 1
-        return hi, f_hi
+        return hi
 
-    def _ambient_rise(self, links: Links, segment: Segment, p: _Pass | None) -> float:
+    def _ambient_rise(self, links: Links, p: _Pass | None) -> float:
         """How far the pass takes a sheet at ambient with these links above ambient: what no
         wait can remove. Cached per link pattern and pass (the planner repeats both)."""
         key = (id(links), id(p))

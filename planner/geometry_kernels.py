@@ -354,9 +354,9 @@ def face_distance(pose_a, triangles_a, pose_b, triangles_b, x, y):  # noqa: ANN0
 
 @numba.njit(cache=True)
 def advance(  # noqa: ANN201
-    pairs, t_from, screen, speed_mid, rate, growth, margin, step, first, second, below_first,
-    below_second,
-    path, axes, points, corners, start, delta, triangles, ptr, lo, hi, horizon,
+    pairs, t_from, screen, speed_mid, rate, growth, margin, step, first, second,
+    below_first, below_second, path, axes, points, corners, start, delta, triangles, ptr,
+    lo, hi, horizon,
 ):  # fmt: skip  # noqa: ANN001
     """Conservative advancement of each pair along ``angles(t) = start + t·delta``.
 

@@ -160,8 +160,8 @@ def grpc_web_read(port: int, origin: str, wanted: list[bytes], timeout_s: float 
             if not chunk:
                 break
             data += chunk
-    except TimeoutError:
-        pass
+    except (TimeoutError, http.client.IncompleteRead):
+        pass  # read what came, until the time is up or the proxy went away
     conn.close()
     return response, data
 
@@ -350,6 +350,38 @@ def test_stop_terminates_and_frees_the_ports(view: LiveView) -> None:
         os.kill(pid, 0)
     check_port_free(view.web_port)
     check_port_free(view.grpc_port)
+
+
+def test_a_killed_owner_takes_its_viewer_along() -> None:
+    """kill -9 of the process that started the viewer (a daemon, say): the viewer goes too, so
+    a restarted daemon finds its ports free."""
+    port = free_port_pair()
+    script = (
+        "import sys, time\n"
+        "from laserfold.controller.live_view import LiveView\n"
+        f"v = LiveView({port}).start()\n"
+        "print(v._proc.pid, flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    owner = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    assert owner.stdout is not None
+    child = int(owner.stdout.readline())
+    assert connects(HOST, port + 1)
+    owner.kill()
+    owner.wait(10)
+    # its main thread ends at once, the rest within a second (measured), freeing the ports
+    deadline = time.monotonic() + 5
+    while True:
+        try:
+            check_port_free(port)
+            check_port_free(port + 1)
+            break
+        except InputError:
+            assert time.monotonic() < deadline, "the viewer outlived its owner"
+            time.sleep(0.05)
+    stat = Path(f"/proc/{child}/stat")
+    if stat.exists():  # reaped already by a real init, else only its zombie is left
+        assert stat.read_text().rsplit(")", 1)[1].split()[0] == "Z"
 
 
 def test_a_busy_port_is_refused_before_anything_starts() -> None:

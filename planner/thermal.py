@@ -353,6 +353,9 @@ class ThermalModel:
         self._ta = self._scalar(self.ambient_c)
         self._zero = self._scalar(0.0)
         self._no_wait = (0, self._zero, self._zero, self._zero) * 2
+        #: a whole step's coefficients, and the kernel's wait arguments but for their count
+        self._full_coef = self._coef(self.dt_max)
+        self._whole_only = (*self._full_coef, *self._no_wait[:4], *self._no_wait[:4])
         ny, nx = grid.shape
         #: the other half of every kernel call's ping-pong (its halo stays zero)
         self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
@@ -451,6 +454,14 @@ class ThermalModel:
         last = self._last_travel
         if last is not None and last[0] is state and last[2] is p and last[1] == travel_s:
             return last[3]
+        result = self._travel_pass(state, travel_s, cooling, p)
+        self._last_travel = (state, travel_s, p, result)
+        return result
+
+    def _travel_pass(
+        self, state: ThermalState, travel_s: float, cooling: _Cooling, p: _Pass
+    ) -> tuple[ThermalState, float]:
+        """:meth:`travel_scan`'s kernel call, for a wait of at least one step."""
         out = np.empty_like(state.padded)
         links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
@@ -468,9 +479,7 @@ class ThermalModel:
         fields["deposited_j"] = state.deposited_j + 0.0 + deposited * c
         fields["lost_j"] = state.lost_j + cool_loss * c + loss * c
         fields["max_c"] = last_max
-        result = (new, cool_max if cool_max > peak else peak)
-        self._last_travel = (state, travel_s, p, result)
-        return result
+        return new, cool_max if cool_max > peak else peak
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
@@ -580,7 +589,8 @@ class ThermalModel:
         """``n_full`` steps of ``dt_full``, then one of ``rest`` if it is positive."""
         n_rem = 1 if rest > 0 else 0
         rest_coef = self._coef(rest) if n_rem else (self._zero,) * 3
-        args = (n_full, *self._coef(dt_full), n_rem, *rest_coef)
+        full_coef = self._full_coef if dt_full == self.dt_max else self._coef(dt_full)
+        args = (n_full, *full_coef, n_rem, *rest_coef)
         return _Cooling(n_full, n_rem, dt_full, args)
 
     def _coef(self, dt: float) -> tuple[Any, Any, Any]:
@@ -597,6 +607,16 @@ class ThermalModel:
             self._ta, *cooling.args, 0, self._zero, self._zero, self._zero, *_NO_PATTERN, 0.0,
         )  # fmt: skip
         return _advanced(state, out, seconds, 0.0, loss * self.cell_capacity_j_k, last_max)
+
+    def _whole_steps(self, state: ThermalState, n: int) -> ThermalState:
+        """``n`` steps of ``dt_max`` without the laser (the start of a longer wait)."""
+        out = np.empty_like(state.padded)
+        loss, last_max, _, _, _, _ = k.run_pass(
+            state.padded, out, self._scratch, _NO_HISTORY, state.links.wx, state.links.wy,
+            self._ta, n, *self._whole_only, *_NO_PATTERN, 0.0,
+        )  # fmt: skip
+        c = self.cell_capacity_j_k
+        return _advanced(state, out, n * self.dt_max, 0.0, loss * c, last_max)
 
     def _cool(
         self, state: ThermalState, seconds: float, samples: int = 0
@@ -705,16 +725,16 @@ class ThermalModel:
         cooled = {0: state}  # the state after so many whole steps of dt_max
 
         def excess(wait: float) -> float:
-            if wait > 0 and (self.radiation or wait < FAST_COOL_FROM_S):
-                whole, rest = self._split(wait)
+            whole, rest = self._split(wait)
+            if p is None or rest <= 0 or not (self.radiation or wait < FAST_COOL_FROM_S):
+                tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
+            else:
                 start = max(n for n in cooled if n <= whole)
                 if start < whole:
-                    more = self._steps(whole - start, self.dt_max, 0.0)
-                    seconds = (whole - start) * self.dt_max
-                    cooled[whole] = self._cool_steps(cooled[start], seconds, more, _NO_HISTORY)
-                tried[wait] = self.travel_scan(cooled[whole], rest, segment, power_w, speed_mm_s)
-            else:
-                tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
+                    cooled[whole] = self._whole_steps(cooled[start], whole - start)
+                # the remainder's steps are not kept: each candidate has its own
+                remainder = self._steps(0, self.dt_max, rest)
+                tried[wait] = self._travel_pass(cooled[whole], rest, remainder, p)
             return tried[wait][1] - t_upper_c
 
         f_lo = excess(0.0)

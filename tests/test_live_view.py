@@ -136,7 +136,9 @@ def store_id(recording_id: str) -> bytes:
     return b"\x08\x01\x12" + bytes([len(rid)]) + rid + b"\x1a\x0b\n\tlaserfold"
 
 
-def grpc_web_read(port: int, origin: str, wanted: list[bytes], timeout_s: float = 10.0):  # noqa: ANN201
+def grpc_web_read(
+    port: int, origin: str, wanted: list[bytes], timeout_s: float = 10.0
+) -> tuple[http.client.HTTPResponse, bytes]:
     """What the web viewer does in the browser: POST ReadMessages as gRPC-web from its page's
     Origin. Returns the response and the bytes read until every ``wanted`` one was seen."""
     conn = http.client.HTTPConnection(HOST, port, timeout=timeout_s)

@@ -239,7 +239,6 @@ class LiveView:
         except BaseException:
             self.stop()
             raise
-        log.info("live view on %s (proxy %s)", self.web_url, self.grpc_url)
         return self
 
     def _spawn(self, exe: Path, env: dict[str, str]) -> None:

@@ -220,6 +220,8 @@ def test_listens_on_loopback_only(view: LiveView) -> None:
         body = response.read()
         assert response.status == 200 and kind in response.getheader("content-type", ""), path
         assert b"re_viewer.js" in body if path == "/" else len(body) > 100_000, path
+        if path == "/":  # the page hands its ?url= (web_url's) to the viewer
+            assert b'url: query.getAll("url")' in body
     addresses = other_addresses()
     if not addresses:
         pytest.skip("this machine has no address but loopback")

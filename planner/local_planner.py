@@ -312,9 +312,9 @@ class LocalPlanner:
                 if not math.isfinite(wait):
                     return None
                 scanned = self._after_wait(line, task, wait, ready)
-                decisions.append(_Decision(tuple(tasks), 0, True, wait))
+                decisions.append(_Decision(tasks, 0, True, wait))
             else:
-                decisions.append(_Decision(tuple(tasks[: chosen + 1]), chosen, False, 0.0))
+                decisions.append(_Decision(tasks[: chosen + 1], chosen, False, 0.0))
             tour.take(lanes[chosen])
             line.run(task, scanned)
         return None if tour.hidden else line.edge()
@@ -459,11 +459,12 @@ class _Decision(NamedTuple):
     waited: bool
     wait_s: float
 
-    def fits(self, tasks: list[Task]) -> bool:
+    def fits(self, tasks: tuple[Task, ...]) -> bool:
         """The same decision follows from the same state when a tour offers ``tasks``."""
+        considered = self.considered
         if self.waited:
-            return len(tasks) == len(self.considered) and tuple(tasks) == self.considered
-        return tuple(tasks[: len(self.considered)]) == self.considered
+            return tasks == considered
+        return tasks[: len(considered)] == considered
 
 
 @dataclass
@@ -505,7 +506,13 @@ class _NoThermal:
         return state
 
 
-Lane = tuple[int, int, str, int]
+#: a lane is one int that sorts as (Hilbert key, cuts before creases, id): the key above
+#: ``_LANE_FOLD``, the kind in it, the cut or crease id in the low ``_IDENT_BITS`` bits (the
+#: tour hashes and compares lanes on every pass, which ints make cheap)
+Lane = int
+_IDENT_BITS = 20
+_IDENT_MASK = (1 << _IDENT_BITS) - 1
+_LANE_FOLD = 1 << _IDENT_BITS
 
 
 class _Tour:
@@ -529,7 +536,7 @@ class _Tour:
         self._next: dict[Lane, Task] = {}
         self._waiting: dict[int, set[int]] = {}
         #: sorts right after the last lane visited (and before the lanes following it)
-        self._after_last: tuple[int, int, str, int] = (-1, -1, "~", 0)
+        self._after_last = -1
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
 
@@ -546,48 +553,47 @@ class _Tour:
             out += lanes[: min(limit, len(lanes)) - len(out)]
         return out
 
-    def offer(self, limit: int) -> tuple[list[Lane], list[Task]]:
+    def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
         """:meth:`candidates` and the pass each of them would run next."""
         lanes = self.candidates(limit)
         following = self._next
-        return lanes, [following[lane] for lane in lanes]
-
-    def task(self, lane: Lane) -> Task:
-        """The pass the lane would run next (nothing changes until :meth:`take`)."""
-        return self._next[lane]
+        return lanes, tuple([following[lane] for lane in lanes])
 
     def take(self, lane: Lane) -> Task:
         """Run the lane's next pass in the bookkeeping; opens what it unblocks."""
-        key, tie, kind, ident = lane
-        task = self._next[lane]
-        self._after_last = (key, tie, "~", 0)
+        following = self._next
+        task = following[lane]
+        self._after_last = lane | _IDENT_MASK
         left = self._left[lane] - 1
-        finished = left == 0
-        if finished:
-            self._lanes.remove(lane)
-            del self._left[lane], self._next[lane]
-        else:
+        ident = lane & _IDENT_MASK
+        f = self.f
+        if left:
             self._left[lane] = left
-        if kind == "cut":
-            if not finished:
-                self._next[lane] = self._cut_tasks[ident][left == 1]
+            if lane & _LANE_FOLD:
+                count = f.count
+                done = count[ident] + 1
+                count[ident] = done
+                following[lane] = f.fold_tasks[ident][done]
             else:
-                self.f.cut_done(ident)
-                for i, cuts in self._waiting.items():
-                    if ident in cuts:
-                        cuts.discard(ident)
-                        if not cuts:
-                            self._enter("fold", i, self.f.folds_left(i))
+                following[lane] = self._cut_tasks[ident][left == 1]
+            return task
+        lanes = self._lanes
+        del lanes[bisect.bisect_left(lanes, lane)]
+        del self._left[lane], following[lane]
+        if lane & _LANE_FOLD:
+            f.count[ident] += 1
+            del self._waiting[ident]
+            f.crease_done(ident)
+            self.hidden = self.hidden or not self._open_ready()
         else:
-            self.f.fold_task(ident)
-            if not finished:
-                self._next[lane] = self.f.fold_task(ident, advance=False)
-            else:
-                del self._waiting[ident]
-                self.f.crease_done(ident)
-                self.hidden = self.hidden or not self._open_ready()
-        if self.done:
-            self.f.check_complete()
+            f.cut_done(ident)
+            for i, cuts in self._waiting.items():
+                if ident in cuts:
+                    cuts.discard(ident)
+                    if not cuts:
+                        self._enter_fold(i, f.folds_left(i))
+        if not lanes:
+            f.check_complete()
         return task
 
     def _open_ready(self) -> bool:
@@ -597,22 +603,26 @@ class _Tour:
         for i in ready:
             needed, own = self.f.open(i)
             for c in own:
-                self._enter("cut", c, self._cut_passes)
+                self._enter_cut(c, self._cut_passes)
             self._waiting[i] = set(needed)
             if not needed:
-                self._enter("fold", i, self.f.folds_left(i))
+                self._enter_fold(i, self.f.folds_left(i))
         if not self._lanes and self.f.final_due():
             for c in self.f.open_final():
-                self._enter("cut", c, self._cut_passes)
+                self._enter_cut(c, self._cut_passes)
         return True
 
-    def _enter(self, kind: str, ident: int, passes: int) -> None:
-        if kind == "cut":
-            lane = (self._cut_key[ident], 0, kind, ident)
-            self._next[lane] = self._cut_tasks[ident][passes == 1]
-        else:
-            lane = (self._crease_key[ident], 1, kind, ident)
-            self._next[lane] = self.f.fold_task(ident, advance=False)
+    def _enter_cut(self, ident: int, passes: int) -> None:
+        lane = self._cut_key[ident] << (_IDENT_BITS + 1) | ident
+        self._next[lane] = self._cut_tasks[ident][passes == 1]
+        self._enter(lane, passes)
+
+    def _enter_fold(self, ident: int, passes: int) -> None:
+        lane = self._crease_key[ident] << (_IDENT_BITS + 1) | _LANE_FOLD | ident
+        self._next[lane] = self.f.fold_task(ident, advance=False)
+        self._enter(lane, passes)
+
+    def _enter(self, lane: Lane, passes: int) -> None:
         bisect.insort(self._lanes, lane)
         self._left[lane] = passes
 
@@ -631,7 +641,9 @@ class _Frontier:
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
         self.fold_tasks = fold_tasks
-        self.progress = p.copy()
+        #: passes done per crease (a list: the tours count every fold pass in it)
+        self.count = [int(x) for x in p]
+        self._target = [int(x) for x in q]
         self.done_cuts = set(space.cuts_done(p))
         self.claimed = set(self.done_cuts)
         self.pending = {i for i in range(space.n) if q[i] > p[i]}
@@ -639,14 +651,21 @@ class _Frontier:
         self.unfinished_below = [int(np.sum(p[b] < space.passes[b])) for b in space.below]
         self.ready = sorted(i for i in self.pending if self.unfinished_below[i] == 0)
 
+    @property
+    def progress(self) -> Progress:
+        """The configuration reached so far (of ``p``'s dtype: visibility is keyed by it)."""
+        return np.array(self.count, dtype=self.p.dtype)
+
     def ready_list(self) -> list[int]:
         return list(self.ready)
 
     def take_ready(self) -> list[int] | None:
         """Every ready crease, removed from the ready set; None when one is hidden."""
         out, self.ready = self.ready, []
-        if not all(self.scannable_now(i) for i in out):
-            return None
+        if out and self.scannable is not None:
+            progress = self.progress
+            if not all(self.scannable(progress, i) for i in out):
+                return None
         return out
 
     def scannable_now(self, i: int) -> bool:
@@ -657,19 +676,19 @@ class _Frontier:
         if take:
             self.ready.remove(i)
         space = self.space
-        needed = space.frees[i] - self.done_cuts if self.progress[i] == 0 else frozenset()
+        needed = space.frees[i] - self.done_cuts if self.count[i] == 0 else frozenset()
         own = sorted(needed - self.claimed)
         self.claimed.update(needed)
         return frozenset(needed), own
 
     def folds_left(self, i: int) -> int:
-        return int(self.q[i] - self.progress[i])
+        return self._target[i] - self.count[i]
 
     def fold_task(self, i: int, advance: bool = True) -> Task:
         """The next fold pass of crease ``i`` (counted as done unless ``advance`` is False)."""
-        task = self.fold_tasks[i][self.progress[i]]
+        task = self.fold_tasks[i][self.count[i]]
         if advance:
-            self.progress[i] += 1
+            self.count[i] += 1
         return task
 
     def cut_done(self, cut: int) -> None:
@@ -697,7 +716,7 @@ class _Frontier:
 
     def check_complete(self) -> None:
         """Every crease of the edge reached its target progress (a planner invariant)."""
-        if self.pending or not np.array_equal(self.progress, self.q):
+        if self.pending or self.count != self._target:
             raise ValueError(f"edge {self.p.tolist()} -> {self.q.tolist()} leaves creases unfolded")
 
     def finish(self, tasks: list[Task]) -> list[Task]:

@@ -50,6 +50,7 @@ which the peak includes, is never above ``T_u``).
 from __future__ import annotations
 
 import bisect
+import gc
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -177,6 +178,7 @@ class LocalPlanner:
             c.id: (self._cut_task(c.id, c.segment, False), self._cut_task(c.id, c.segment, True))
             for c in cuts
         }
+        self._order = _PartialOrder(space)
         #: the adaptive runs from the last arrival, for reuse by the next edge from it
         self._traces: tuple[bytes, Arrival, list[_Trace]] | None = None
         #: adaptive steps decided, and how many of them were an earlier run's decisions
@@ -206,7 +208,9 @@ class LocalPlanner:
         )  # fmt: skip
 
     def _frontier(self, p: Progress, q: Progress) -> _Frontier:
-        return _Frontier(self.space, np.array(p), np.array(q), self.scannable, self._fold_tasks)
+        return _Frontier(
+            self.space, np.array(p), np.array(q), self.scannable, self._fold_tasks, self._order
+        )
 
     def _sequential_order(self, f: _Frontier) -> list[Task] | None:
         """One crease at a time, the nearest ready one next; its cuts whole, then its folds."""
@@ -255,7 +259,13 @@ class LocalPlanner:
         if self.rule == "adaptive":
             if not simulate:
                 raise ValueError("the adaptive rule needs the thermal simulation")
-            return self._run_adaptive(p, q, arrival)
+            paused = gc.isenabled()
+            gc.disable()
+            try:
+                return self._run_adaptive(p, q, arrival)
+            finally:
+                if paused:
+                    gc.enable()
         tasks = self.order(p, q)
         if tasks is None:
             return None
@@ -263,7 +273,8 @@ class LocalPlanner:
         for task in tasks:
             if self.rule == "uniform" and line.position is not None:
                 line.wait(self.uniform_delay_s)
-            line.run(task, line.scan(task))
+            travel = line.travel(task)
+            line.run(task, line.scan(task, travel), travel)
         return line.edge()
 
     def _run_adaptive(self, p: Progress, q: Progress, arrival: Arrival) -> EdgePlan | None:
@@ -291,32 +302,35 @@ class LocalPlanner:
         """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
         now; when none does, wait the minimal time for the first of them."""
         model = self.thermal
-        decisions, t_upper = trace.decisions, self.t_upper_c
-        while not tour.done:
+        travel_scan = model.travel_scan
+        decisions, checkpoints = trace.decisions, trace.checkpoints
+        t_upper, tries = self.t_upper_c, self.tries
+        lanes_open = tour.lanes
+        while lanes_open:
             if tour.hidden:
                 return None
             i = len(decisions)
-            if i % CHECKPOINT_STEPS == 0 and len(trace.checkpoints) == i // CHECKPOINT_STEPS:
-                trace.checkpoints.append(line.snapshot())
-            lanes, tasks = tour.offer(self.tries)
-            chosen = -1
+            if i % CHECKPOINT_STEPS == 0 and len(checkpoints) == i // CHECKPOINT_STEPS:
+                checkpoints.append(line.snapshot())
+            lanes, tasks = tour.offer(tries)
+            state = line.state
             for j, task in enumerate(tasks):
-                scanned = line.scan(task)
+                travel = line.travel(task)
+                scanned = travel_scan(state, travel, task.segment, task.power_w, task.speed_mm_s)
                 if scanned[1] <= t_upper:
-                    chosen = j
+                    decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
                     break
-            if chosen < 0:
-                chosen, task = 0, tasks[0]
-                ready = line.ready(task)
+            else:
+                j, task = 0, tasks[0]
+                travel = line.travel(task)
+                ready = line.ready(travel)
                 wait = model.min_wait(ready, task.segment, task.power_w, task.speed_mm_s, t_upper)
                 if not math.isfinite(wait):
                     return None
                 scanned = self._after_wait(line, task, wait, ready)
                 decisions.append(_Decision(tasks, 0, True, wait))
-            else:
-                decisions.append(_Decision(tasks[: chosen + 1], chosen, False, 0.0))
-            tour.take(lanes[chosen])
-            line.run(task, scanned)
+            tour.take(lanes[j])
+            line.run(task, scanned, travel)
         return None if tour.hidden else line.edge()
 
     def _after_wait(self, line: _Timeline, task: Task, wait: float, ready: Any) -> Any:
@@ -331,8 +345,9 @@ class LocalPlanner:
         """Advance ``tour`` through the decisions it shares with an earlier run from the same
         arrival, and bring ``line`` and ``trace`` to the same point."""
         alive, n = earlier, 0
-        while not tour.done and not tour.hidden:
-            lanes, tasks = tour.offer(self.tries)
+        lanes_open, tries = tour.lanes, self.tries
+        while lanes_open and not tour.hidden:
+            lanes, tasks = tour.offer(tries)
             fits = [t for t in alive if n < len(t.decisions) and t.decisions[n].fits(tasks)]
             if not fits:
                 break
@@ -348,11 +363,12 @@ class LocalPlanner:
         trace.checkpoints[:] = source.checkpoints[: c + 1]
         for d in source.decisions[c * CHECKPOINT_STEPS : n]:
             task = d.considered[d.chosen]
+            travel = line.travel(task)
             if d.waited:
-                scanned = self._after_wait(line, task, d.wait_s, line.ready(task))
+                scanned = self._after_wait(line, task, d.wait_s, line.ready(travel))
             else:
-                scanned = line.scan(task)
-            line.run(task, scanned)
+                scanned = line.scan(task, travel)
+            line.run(task, scanned, travel)
 
 
 class _Timeline:
@@ -365,20 +381,16 @@ class _Timeline:
         self.t = self.waited = 0.0
         self.peak = model.max_c(self.state)
         self.steps: list[Step] = []
-        self._travel: tuple[Task | None, float] = (None, 0.0)
+        self._travel_speed = process.machine.travel_speed_mm_s
 
     def travel(self, task: Task) -> float:
-        """Seconds of the travel move to ``task``'s start (the last answer is kept: the
-        adaptive rule asks for the pass it tried, then runs it)."""
-        last, seconds = self._travel
-        if last is task:
-            return seconds
-        if self.position is None:
-            seconds = 0.0
-        else:
-            seconds = self.process.travel_seconds(self.position, task.segment[0])
-        self._travel = (task, seconds)
-        return seconds
+        """Seconds of the travel move to ``task``'s start (``ProcessModel.travel_seconds``,
+        inlined: it is asked for every pass tried)."""
+        here = self.position
+        if here is None:
+            return 0.0
+        to = task.segment[0]
+        return math.hypot(to[0] - here[0], to[1] - here[1]) / self._travel_speed
 
     def snapshot(self) -> _Snapshot:
         return _Snapshot(self.state, self.position, self.t, self.waited, self.peak, len(self.steps))
@@ -388,18 +400,16 @@ class _Timeline:
         self.state, self.position, self.t = snap.state, snap.position, snap.t
         self.waited, self.peak = snap.waited, snap.peak
         self.steps[:] = steps[: snap.steps]
-        self._travel = (None, 0.0)
 
-    def ready(self, task: Task) -> Any:
-        """The state when the beam reaches the start of ``task`` without waiting."""
-        travel = self.travel(task)
+    def ready(self, travel: float) -> Any:
+        """The state when the beam has made a travel move of ``travel`` s without waiting."""
         return self.model.cool(self.state, travel) if travel > 0 else self.state
 
-    def scan(self, task: Task) -> tuple[Any, float]:
-        """The state after ``task`` run now, and the sheet maximum during it (the travel move
-        and the pass in one call of the model)."""
+    def scan(self, task: Task, travel: float) -> tuple[Any, float]:
+        """The state after ``task`` run now, ``travel`` s away, and the sheet maximum during
+        it (the travel move and the pass in one call of the model)."""
         return self.model.travel_scan(
-            self.state, self.travel(task), task.segment, task.power_w, task.speed_mm_s
+            self.state, travel, task.segment, task.power_w, task.speed_mm_s
         )
 
     def wait(self, seconds: float) -> None:
@@ -414,24 +424,24 @@ class _Timeline:
         )  # fmt: skip
         self.state, self.t, self.waited = cooled, self.t + seconds, self.waited + seconds
 
-    def run(self, task: Task, scanned: tuple[Any, float]) -> None:
-        """Record ``task`` as run now with the result ``scanned`` of :meth:`scan`."""
+    def run(self, task: Task, scanned: tuple[Any, float], travel: float) -> None:
+        """Record ``task`` as run now, after a travel move of ``travel`` s, with the result
+        ``scanned`` of :meth:`scan`."""
         state, pass_peak = scanned
         if task.completes:
             state = self.model.complete_cut(state, task.ident)
-        self.t += self.travel(task)
+        start = self.t + travel
         duration = task.duration_s
         self.steps.append(
             Step(
                 task.op, task.ident, task.segment, task.power_w, task.speed_mm_s,
-                task.angle_delta, self.t, duration, self.model.max_c(state), pass_peak,
+                task.angle_delta, start, duration, self.model.max_c(state), pass_peak,
             )
         )  # fmt: skip
-        self.state, self.t = state, self.t + duration
+        self.state, self.t = state, start + duration
         if pass_peak > self.peak:
             self.peak = pass_peak
         self.position = task.segment[1]
-        self._travel = (None, 0.0)
 
     def edge(self) -> EdgePlan:
         return EdgePlan(
@@ -530,7 +540,7 @@ class _Tour:
         self.f = frontier
         self._cut_key, self._crease_key = cut_key, crease_key
         self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
-        self._lanes: list[Lane] = []  # sorted
+        self.lanes: list[Lane] = []  # sorted
         #: passes left on each open lane, and the pass it runs next
         self._left: dict[Lane, int] = {}
         self._next: dict[Lane, Task] = {}
@@ -542,11 +552,11 @@ class _Tour:
 
     @property
     def done(self) -> bool:
-        return not self._lanes
+        return not self.lanes
 
     def candidates(self, limit: int) -> list[Lane]:
         """The next ``limit`` lanes in rotation order after the last one visited."""
-        lanes = self._lanes
+        lanes = self.lanes
         start = bisect.bisect_right(lanes, self._after_last)
         out = lanes[start : start + limit]
         if len(out) < limit:
@@ -577,7 +587,7 @@ class _Tour:
             else:
                 following[lane] = self._cut_tasks[ident][left == 1]
             return task
-        lanes = self._lanes
+        lanes = self.lanes
         del lanes[bisect.bisect_left(lanes, lane)]
         del self._left[lane], following[lane]
         if lane & _LANE_FOLD:
@@ -607,7 +617,7 @@ class _Tour:
             self._waiting[i] = set(needed)
             if not needed:
                 self._enter_fold(i, self.f.folds_left(i))
-        if not self._lanes and self.f.final_due():
+        if not self.lanes and self.f.final_due():
             for c in self.f.open_final():
                 self._enter_cut(c, self._cut_passes)
         return True
@@ -623,7 +633,7 @@ class _Tour:
         self._enter(lane, passes)
 
     def _enter(self, lane: Lane, passes: int) -> None:
-        bisect.insort(self._lanes, lane)
+        bisect.insort(self.lanes, lane)
         self._left[lane] = passes
 
 
@@ -638,9 +648,10 @@ class _Frontier:
         q: Progress,
         scannable: Callable[[Progress, int], bool] | None,
         fold_tasks: Sequence[Sequence[Task]],
+        order: _PartialOrder,
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
-        self.fold_tasks = fold_tasks
+        self.fold_tasks, self._above = fold_tasks, order.above
         #: passes done per crease (a list: the tours count every fold pass in it)
         self.count = [int(x) for x in p]
         self._target = [int(x) for x in q]
@@ -648,7 +659,7 @@ class _Frontier:
         self.claimed = set(self.done_cuts)
         self.pending = {i for i in range(space.n) if q[i] > p[i]}
         # scanned creases below each one that are not finished: a crease may open at 0
-        self.unfinished_below = [int(np.sum(p[b] < space.passes[b])) for b in space.below]
+        self.unfinished_below: list[int] = (order.below @ (p < space.passes)).tolist()
         self.ready = sorted(i for i in self.pending if self.unfinished_below[i] == 0)
 
     @property
@@ -696,10 +707,11 @@ class _Frontier:
 
     def crease_done(self, i: int) -> None:
         self.pending.discard(i)
-        for a in self.space.above[i]:
-            self.unfinished_below[a] -= 1
-            if self.unfinished_below[a] == 0 and a in self.pending:
-                self.ready.append(int(a))
+        unfinished = self.unfinished_below
+        for a in self._above[i]:
+            unfinished[a] -= 1
+            if unfinished[a] == 0 and a in self.pending:
+                self.ready.append(a)
 
     def final_due(self) -> bool:
         """Every crease of the edge is folded and the edge ends at the goal."""
@@ -722,6 +734,18 @@ class _Frontier:
     def finish(self, tasks: list[Task]) -> list[Task]:
         self.check_complete()
         return tasks
+
+
+class _PartialOrder:
+    """The workplane order of the creases in the forms the frontiers read it (one per edge):
+    ``below[i, j]`` is 1 when crease ``j`` is strictly below ``i``, ``above[i]`` the creases
+    strictly above ``i`` as ints."""
+
+    def __init__(self, space: ConfigurationSpace) -> None:
+        self.below = np.zeros((space.n, space.n), dtype=np.int64)
+        for i, b in enumerate(space.below):
+            self.below[i, b] = 1
+        self.above: list[list[int]] = [[int(a) for a in above] for above in space.above]
 
 
 def _hilbert_keys(points: np.ndarray, order: int = 10) -> list[int]:

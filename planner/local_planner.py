@@ -255,6 +255,11 @@ class LocalPlanner:
         pass would exceed ``T_u`` even after the sheet has cooled to ambient. Without
         ``simulate`` (fixed-delay rules only) the thermal model is not run: the timing is the
         same and the temperatures are left at NaN, for searches that do not need them.
+
+        The garbage collector is paused during an adaptive edge: its ~1000 steps allocate
+        tens of thousands of tuples and no reference cycle, and the collections they would
+        trigger mostly re-scan the earlier edges' kept plans and traces (~10 % of an antenna
+        search); it runs again as soon as the edge is planned.
         """
         if self.rule == "adaptive":
             if not simulate:
@@ -348,7 +353,16 @@ class LocalPlanner:
         lanes_open, tries = tour.lanes, self.tries
         while lanes_open and not tour.hidden:
             lanes, tasks = tour.offer(tries)
-            fits = [t for t in alive if n < len(t.decisions) and t.decisions[n].fits(tasks)]
+            # traces replayed from one another share their decisions: each is checked once
+            fits, last, ok = [], None, False
+            for t in alive:
+                decisions = t.decisions
+                if n < len(decisions):
+                    d = decisions[n]
+                    if d is not last:
+                        last, ok = d, d.fits(tasks)
+                    if ok:
+                        fits.append(t)
             if not fits:
                 break
             alive = fits
@@ -382,6 +396,7 @@ class _Timeline:
         self.peak = model.max_c(self.state)
         self.steps: list[Step] = []
         self._travel_speed = process.machine.travel_speed_mm_s
+        self._max_c = model.max_c
 
     def travel(self, task: Task) -> float:
         """Seconds of the travel move to ``task``'s start (``ProcessModel.travel_seconds``,
@@ -435,7 +450,7 @@ class _Timeline:
         self.steps.append(
             Step(
                 task.op, task.ident, task.segment, task.power_w, task.speed_mm_s,
-                task.angle_delta, start, duration, self.model.max_c(state), pass_peak,
+                task.angle_delta, start, duration, self._max_c(state), pass_peak,
             )
         )  # fmt: skip
         self.state, self.t = state, start + duration
@@ -566,8 +581,7 @@ class _Tour:
     def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
         """:meth:`candidates` and the pass each of them would run next."""
         lanes = self.candidates(limit)
-        following = self._next
-        return lanes, tuple([following[lane] for lane in lanes])
+        return lanes, tuple(map(self._next.__getitem__, lanes))
 
     def take(self, lane: Lane) -> Task:
         """Run the lane's next pass in the bookkeeping; opens what it unblocks."""

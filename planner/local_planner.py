@@ -569,19 +569,15 @@ class _Tour:
     def done(self) -> bool:
         return not self.lanes
 
-    def candidates(self, limit: int) -> list[Lane]:
-        """The next ``limit`` lanes in rotation order after the last one visited."""
+    def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
+        """The next ``limit`` lanes in rotation order after the last one visited, and the
+        pass each of them would run next."""
         lanes = self.lanes
         start = bisect.bisect_right(lanes, self._after_last)
         out = lanes[start : start + limit]
         if len(out) < limit:
             out += lanes[: min(limit, len(lanes)) - len(out)]
-        return out
-
-    def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
-        """:meth:`candidates` and the pass each of them would run next."""
-        lanes = self.candidates(limit)
-        return lanes, tuple(map(self._next.__getitem__, lanes))
+        return out, tuple(map(self._next.__getitem__, out))
 
     def take(self, lane: Lane) -> Task:
         """Run the lane's next pass in the bookkeeping; opens what it unblocks."""

@@ -264,12 +264,12 @@ class LocalPlanner:
         if self.rule == "adaptive":
             if not simulate:
                 raise ValueError("the adaptive rule needs the thermal simulation")
-            paused = gc.isenabled()
+            was_enabled = gc.isenabled()
             gc.disable()
             try:
                 return self._run_adaptive(p, q, arrival)
             finally:
-                if paused:
+                if was_enabled:
                     gc.enable()
         tasks = self.order(p, q)
         if tasks is None:

@@ -353,9 +353,8 @@ class ThermalModel:
         self._ta = self._scalar(self.ambient_c)
         self._zero = self._scalar(0.0)
         self._no_wait = (0, self._zero, self._zero, self._zero) * 2
-        #: a whole step's coefficients, and the kernel's wait arguments but for their count
+        #: a whole step's coefficients
         self._full_coef = self._coef(self.dt_max)
-        self._whole_only = (*self._full_coef, *self._no_wait[:4], *self._no_wait[:4])
         ny, nx = grid.shape
         #: the other half of every kernel call's ping-pong (its halo stays zero)
         self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
@@ -610,13 +609,9 @@ class ThermalModel:
 
     def _whole_steps(self, state: ThermalState, n: int) -> ThermalState:
         """``n`` steps of ``dt_max`` without the laser (the start of a longer wait)."""
-        out = np.empty_like(state.padded)
-        loss, last_max, _, _, _, _ = k.run_pass(
-            state.padded, out, self._scratch, _NO_HISTORY, state.links.wx, state.links.wy,
-            self._ta, n, *self._whole_only, *_NO_PATTERN, 0.0,
-        )  # fmt: skip
-        c = self.cell_capacity_j_k
-        return _advanced(state, out, n * self.dt_max, 0.0, loss * c, last_max)
+        return self._cool_steps(
+            state, n * self.dt_max, self._steps(n, self.dt_max, 0.0), _NO_HISTORY
+        )
 
     def _cool(
         self, state: ThermalState, seconds: float, samples: int = 0

@@ -519,9 +519,6 @@ class _NoThermal:
     def cool(self, state: Any, seconds: float) -> Any:
         return state
 
-    def scan(self, state: Any, segment: Any, power: float, speed: float) -> tuple[Any, float]:
-        return state, math.nan
-
     def travel_scan(
         self, state: Any, travel_s: float, segment: Any, power: float, speed: float
     ) -> tuple[Any, float]:
@@ -564,10 +561,6 @@ class _Tour:
         self._after_last = -1
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
-
-    @property
-    def done(self) -> bool:
-        return not self.lanes
 
     def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
         """The next ``limit`` lanes in rotation order after the last one visited, and the

@@ -561,12 +561,18 @@ class ThermalModel:
         except KeyError:
             pass
         cooling = None
-        if seconds > 0 and (self.radiation or seconds < FAST_COOL_FROM_S):
+        if seconds > 0 and self._stepped(seconds):
             cooling = self._explicit(seconds)
         if len(self._coolings) >= PASS_CACHE:
             self._coolings.clear()
         self._coolings[seconds] = cooling
         return cooling
+
+    def _stepped(self, seconds: float) -> bool:
+        """Whether a wait of ``seconds`` is stepped explicitly rather than on the fast path
+        (radiation is not linear; short waits are cheaper stepped): the one rule for
+        :meth:`cool`, :meth:`travel_scan` and :meth:`min_wait`'s candidates."""
+        return self.radiation or seconds < FAST_COOL_FROM_S
 
     def _explicit(self, seconds: float) -> _Cooling:
         whole, rest = self._split(seconds)
@@ -721,7 +727,7 @@ class ThermalModel:
 
         def excess(wait: float) -> float:
             whole, rest = self._split(wait)
-            if p is None or rest <= 0 or not (self.radiation or wait < FAST_COOL_FROM_S):
+            if p is None or rest <= 0 or not self._stepped(wait):
                 tried[wait] = self.travel_scan(state, wait, segment, power_w, speed_mm_s)
             else:
                 start = max(n for n in cooled if n <= whole)

@@ -56,7 +56,7 @@ from .planfile import (
 from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
-from .search import Label, SearchResult, astar, exact_search, refine
+from .search import Evaluate, Label, SearchResult, astar, exact_search, refine
 from .thermal import ThermalGrid, ThermalModel
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
@@ -210,12 +210,7 @@ class Planner:
                 lambda: self._search_adaptive(local, evaluate, start, extra, on_edge)
             )
         else:
-            result = self._checked(
-                lambda: astar(
-                    roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate,
-                    roadmap.distance,
-                )
-            )  # fmt: skip
+            result = self._checked(lambda: self._astar(start, evaluate))
         if strategy == "adaptive" and search == "exact":
             extra["exact_grid"] = self.grid_cells
             first = result
@@ -240,6 +235,13 @@ class Planner:
         elapsed = self.setup_seconds + time.perf_counter() - started
         plan = assemble_plan(self, settings, edges, elapsed, result, extra)
         return PlanOutcome(plan, result, roadmap)
+
+    def _astar(self, start: Arrival, evaluate: Evaluate[Arrival]) -> SearchResult[Arrival]:
+        """Algorithm 1 on the roadmap, with ``d`` as the heuristic and the edges' lower bound."""
+        roadmap = self.roadmap
+        return astar(
+            roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
+        )
 
     def _checked(self, search: Callable[[], SearchResult[Arrival]]) -> SearchResult[Arrival]:
         """``search()`` until the path it finds has only free motions, dropping the first
@@ -272,16 +274,14 @@ class Planner:
         """
         roadmap = self.roadmap
         if self.search_thermal is self.thermal:
-            result = astar(
-                roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
-            )
+            result = self._astar(start, evaluate)
             extra.update(search_steps=local.steps_decided, search_steps_reused=local.steps_reused)
             return result
         proxy_local = self.local_planner(local.rule, local.uniform_delay_s, self.search_thermal)
-        proxy = astar(
-            roadmap.edges, START, GOAL, Arrival(self.search_thermal.initial_state(), None),
-            roadmap.heuristic, self.evaluator(proxy_local, True, on_edge), roadmap.distance,
-        )  # fmt: skip
+        proxy = self._astar(
+            Arrival(self.search_thermal.initial_state(), None),
+            self.evaluator(proxy_local, True, on_edge),
+        )
         result = refine(
             roadmap.edges, proxy.path, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
         )

@@ -235,10 +235,7 @@ class SelfCollision:
         for f, (path, reach) in enumerate(zip(chain.path, self._reach(), strict=True)):
             self.path_pad[f, : len(path)] = path
             self.reach_pad[f, : len(path)] = reach
-            up = [f]
-            while chain.parent[up[-1]] >= 0:
-                up.append(int(chain.parent[up[-1]]))
-            line[f, : len(up)] = up[::-1]
+            line[f, : len(path) + 1] = chain.lineage[f][::-1]
         shared = np.cumprod(line[self.i] == line[self.j], axis=1).sum(axis=1)
         self.below_i = chain.depth[self.i] + 1 - shared
         self.below_j = chain.depth[self.j] + 1 - shared
@@ -269,9 +266,7 @@ class SelfCollision:
             if not path:
                 out.append(np.zeros(0))
                 continue
-            faces = [f]
-            for _ in path[1:]:
-                faces.append(int(chain.parent[faces[-1]]))
+            faces = chain.lineage[f][:-1]  # each with the crease of path at its index
             rel = np.zeros((len(polygons[f]), 3))
             rel[:, :2] = polygons[f]
             rel -= chain.points[path[0]]

@@ -57,14 +57,15 @@ class Chain:
         #: faces at depth 1, 2, …: each level's parents are posed before it
         self.levels = [np.flatnonzero(depth == d) for d in range(1, int(depth.max(initial=0)) + 1)]
         self.polygons = [np.asarray(f.polygon, float) for f in net.faces]
-        #: per face, the creases (indices) on its path to the root, nearest first
-        self.path: list[list[int]] = []
+        #: per face, the faces from it up to the root (itself first, the root last)
+        self.lineage: list[list[int]] = []
         for f in range(n):
-            path, cur = [], f
-            while self.parent[cur] >= 0:
-                path.append(int(self.crease_of[cur]))
-                cur = int(self.parent[cur])
-            self.path.append(path)
+            up = [f]
+            while self.parent[up[-1]] >= 0:
+                up.append(int(self.parent[up[-1]]))
+            self.lineage.append(up)
+        #: per face, the creases (indices) on its path to the root, nearest first
+        self.path = [[int(self.crease_of[g]) for g in up[:-1]] for up in self.lineage]
 
     def transforms(self, angles: np.ndarray) -> np.ndarray:
         """``(n_faces, 4, 4)`` poses in net.faces order; the root is the identity."""

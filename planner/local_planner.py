@@ -81,8 +81,6 @@ class Task:
     op: Literal["cut", "fold"]
     #: cut id or crease id
     ident: int
-    #: index in the configuration vector (fold) or -1 (cut)
-    crease_index: int
     segment: tuple[Point, Point]
     #: this pass completes its cut (the thermal model then removes the cut's links)
     completes: bool = False
@@ -166,7 +164,7 @@ class LocalPlanner:
         material = process.material
         self._fold_tasks = [
             [
-                Task("fold", c.id, i, c.segment, angle_delta=float(d),
+                Task("fold", c.id, c.segment, angle_delta=float(d),
                      duration_s=process.fold_pass_seconds(c.segment),
                      power_w=material.fold_power_w, speed_mm_s=material.fold_speed_mm_s)
                 for d in space.deltas[i]
@@ -188,7 +186,7 @@ class LocalPlanner:
         duration = self.process.cut_pass_seconds(segment)
         m = self.process.material
         return Task(
-            "cut", ident, -1, segment, completes=last, duration_s=duration,
+            "cut", ident, segment, completes=last, duration_s=duration,
             power_w=m.cut_power_w, speed_mm_s=m.cut_speed_mm_s,
         )  # fmt: skip
 

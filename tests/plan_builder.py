@@ -67,16 +67,7 @@ class PlanBuilder:
 
     def delay(self, seconds: float, predicted_max_c: float) -> None:
         """A wait of ``seconds``."""
-        self.commands.append(
-            DelayCommand(
-                index=len(self.commands),
-                start_s=self.t,
-                duration_s=seconds,
-                predicted_max_c=predicted_max_c,
-                seconds=seconds,
-            )
-        )
-        self.t += seconds
+        self._append(DelayCommand, seconds, predicted_max_c, seconds=seconds)
 
     def _scan(
         self,
@@ -88,20 +79,35 @@ class PlanBuilder:
         **fields: float,
     ) -> None:
         duration = math.dist(*segment) / speed_mm_s
+        self._append(
+            cls,
+            duration,
+            predicted_max_c,
+            segment=segment,
+            power_w=power_w,
+            speed_mm_s=speed_mm_s,
+            **fields,
+        )
+        self._pos = segment[1]
+
+    def _append(
+        self,
+        cls: type[CutCommand] | type[FoldCommand] | type[DelayCommand],
+        duration: float,
+        predicted_max_c: float,
+        **fields: object,
+    ) -> None:
+        """The next command, starting at the clock, which then moves past it."""
         self.commands.append(
             cls(
                 index=len(self.commands),
                 start_s=self.t,
                 duration_s=duration,
                 predicted_max_c=predicted_max_c,
-                segment=segment,
-                power_w=power_w,
-                speed_mm_s=speed_mm_s,
                 **fields,
             )
         )
         self.t += duration
-        self._pos = segment[1]
 
     def plan(
         self,

@@ -258,7 +258,8 @@ def main() -> None:
         out[f"passes_job_seconds_{cells}"] = best_of(
             repeat, lambda m=model, c=commands: planner_passes(m, c)
         )
-        out[f"passes_job_peak_c_{cells}"] = planner_passes(model, commands)[1]
+        final, peak = planner_passes(model, commands)
+        out[f"passes_job_peak_c_{cells}"] = peak
         if cells == 50:
             out["passes_job_fabrication_s"] = commands[-1].start_s + commands[-1].duration_s
         if cells == 200:
@@ -268,10 +269,9 @@ def main() -> None:
                 1, lambda m=single, c=commands: planner_passes(m, c)
             )
             final32, peak32 = planner_passes(single, commands)
-            final64, peak64 = planner_passes(model, commands)
-            out["passes_job_float32_peak_error_c_200"] = abs(peak32 - peak64)
+            out["passes_job_float32_peak_error_c_200"] = abs(peak32 - peak)
             out["passes_job_float32_field_error_c_200"] = float(
-                np.abs(final32.field.astype(np.float64) - final64.field).max()
+                np.abs(final32.field.astype(np.float64) - final.field).max()
             )
     for cells in (50, 200):
         model, commands = antenna_job(cells)

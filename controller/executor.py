@@ -549,10 +549,9 @@ class _Run:
     def _hold_settled(self) -> None:
         """Hold, then wait until the marker reports the motion stopped and has dated what ran
         before it, so that what is in flight afterwards is known started or not."""
-        if self.marker is None or not self.in_flight:
-            self._hold()
-            return
         self._hold()
+        if self.marker is None or not self.in_flight:
+            return
         asked = self.clock() if self.clock is not None else 0.0
         deadline = time.monotonic() + HOLD_SETTLE_S
         while time.monotonic() < deadline:

@@ -506,14 +506,21 @@ class Unfolder:
     def _cuts(
         self, lay: _Layout, place: Callable[[np.ndarray], np.ndarray], new_id: dict[int, int]
     ) -> list[Cut]:
-        """Every polygon edge that is not a crease, collinear runs merged, shared ones once."""
+        """Every polygon edge that is not a crease, each stretch of it cut exactly once.
+
+        Each face's cut edges are merged into straight runs. Two faces that touch along a cut
+        (a slit) can have runs of different lengths on one line: a 6 mm edge of one face along
+        a 10 mm edge of the other. So every run is split where another run ends inside it,
+        and equal pieces become one cut naming both faces; where no run ends inside another
+        (every built-in model's net) the cuts are the runs themselves.
+        """
         crease_edges: list[set[tuple[int, int]]] = [set() for _ in self.faces]
         for g, h in enumerate(lay.hinge):
             if h >= 0:
                 hinge = self.hinges[int(h)]
                 crease_edges[g] |= hinge.edges
                 crease_edges[int(lay.parent[g])] |= hinge.edges
-        segments: dict[tuple, tuple[tuple, set[int]]] = {}
+        runs: list[tuple[np.ndarray, np.ndarray, int]] = []
         for g in lay.order:
             face = self.faces[g]
             ids = face.vertex_ids[face.loop]
@@ -521,9 +528,14 @@ class Unfolder:
             m = len(ids)
             is_cut = [(min(ids[i], ids[(i + 1) % m]), max(ids[i], ids[(i + 1) % m])) not in crease_edges[g]
                       for i in range(m)]  # fmt: skip
-            for a, b in _straight_runs(xy, is_cut):
+            runs.extend((a, b, new_id[g]) for a, b in _straight_runs(xy, is_cut))
+        segments: dict[tuple, tuple[tuple, set[int]]] = {}
+        for (a, b, face), cuts in zip(
+            runs, _split_at_ends([(a, b) for a, b, _ in runs]), strict=True
+        ):
+            for a, b in cuts:
                 _, owners = segments.setdefault(_segment_key(a, b), ((tuple(a), tuple(b)), set()))
-                owners.add(new_id[g])
+                owners.add(face)
         return [Cut(id=i, segment=segment, faces=sorted(owners))
                 for i, (segment, owners) in enumerate(segments.values())]  # fmt: skip
 
@@ -595,6 +607,36 @@ def _straight_runs(xy: np.ndarray, is_cut: list[bool]) -> list[tuple[np.ndarray,
         runs.append((a, xy[j]))
         i = j
     return runs
+
+
+def _split_at_ends(
+    runs: list[tuple[np.ndarray, np.ndarray]],
+) -> list[list[tuple[np.ndarray, np.ndarray]]]:
+    """Each run ``(a, b)`` cut into pieces at the ends of the other runs that lie inside it
+    (within ``tol.merge_mm`` of it and further than that from its own ends), in order."""
+    if not runs:
+        return []
+    lines = shapely.linestrings([[tuple(a), tuple(b)] for a, b in runs])
+    ends = np.array([p for a, b in runs for p in (a, b)])
+    near, hit = shapely.STRtree(lines).query(
+        shapely.points(ends), predicate="dwithin", distance=tol.merge_mm
+    )
+    inside: dict[int, list[tuple[float, np.ndarray]]] = {}
+    for e, r in zip(near.tolist(), hit.tolist(), strict=True):
+        a, b = runs[r]
+        length = float(np.hypot(*(b - a)))
+        t = float((ends[e] - a) @ (b - a)) / length
+        if tol.merge_mm < t < length - tol.merge_mm:
+            inside.setdefault(r, []).append((t, ends[e]))
+    out = []
+    for r, (a, b) in enumerate(runs):
+        points = [a]
+        for _, p in sorted(inside.get(r, []), key=lambda tp: tp[0]):
+            if float(np.hypot(*(p - points[-1]))) > tol.merge_mm:
+                points.append(p)
+        points.append(b)
+        out.append(list(zip(points, points[1:], strict=False)))
+    return out
 
 
 def _collinear(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> bool:

@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+import shapely.affinity
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import shortest_path
@@ -226,3 +227,70 @@ def _fold_back(net, mesh):
     folded = folded_triangles(net, target_angles(net)).reshape(-1, 3)
     fit, residual = rigid_fit(folded, mesh.vertices[mesh.faces].reshape(-1, 3))
     return residual, fit
+
+
+def _free_stretches_cut_once(net) -> None:
+    """Every stretch of a face edge that is not a crease lies on exactly one cut, and that cut
+    names the face; every cut lies on such a stretch (checked piecewise between the cuts' ends,
+    without the unfolder's own merging)."""
+    ends = [p for c in net.cuts for p in c.segment]
+    covered = 0.0
+    for face in net.faces:
+        creases = [c.segment for c in net.creases if face.id in (c.parent, c.child)]
+        for a, b in _edges(face.polygon):
+            if any(_on_segment(a, s) and _on_segment(b, s) for s in creases):
+                continue
+            pa, pb = np.asarray(a), np.asarray(b)
+            ts = sorted({0.0, 1.0, *(
+                float((np.asarray(p) - pa) @ (pb - pa)) / float((pb - pa) @ (pb - pa))
+                for p in ends if _on_segment(p, (a, b))
+            )})  # fmt: skip
+            for t0, t1 in zip(ts, ts[1:], strict=False):
+                if (t1 - t0) * math.dist(a, b) < EPS:
+                    continue
+                mid = pa + (t0 + t1) / 2 * (pb - pa)
+                on = [c for c in net.cuts if _on_segment(mid, c.segment)]
+                assert len(on) == 1, (face.id, mid.tolist(), [c.id for c in on])
+                assert face.id in on[0].faces
+    for c in net.cuts:
+        mid = np.mean(c.segment, axis=0)
+        assert any(
+            _on_segment(mid, e) for f in net.faces if f.id in c.faces for e in _edges(f.polygon)
+        ), c.id
+        covered += math.dist(*c.segment)
+    faces_boundary = sum(math.dist(a, b) for f in net.faces for a, b in _edges(f.polygon))
+    creases = sum(math.dist(*c.segment) for c in net.creases)
+    shared = sum(math.dist(*c.segment) * (len(c.faces) - 1) for c in net.cuts)
+    assert covered == pytest.approx(faces_boundary - 2 * creases - shared)
+
+
+def test_a_slit_between_faces_of_different_lengths_is_cut_once():
+    # an L-shaped prism 6 mm high: a 6 mm side face folds out along a 10 mm edge of a cap,
+    # touching it over 6 mm of it (a slit); that stretch is one cut naming both faces
+    outline = shapely.Polygon([(0, 0), (20, 0), (20, 10), (10, 10), (10, 20), (0, 20)])
+    net = unfold(validate_mesh(prism(outline, 6.0), "L"), "L", Machine())
+    _free_stretches_cut_once(net)
+    assert any(len(c.faces) == 2 for c in net.cuts)
+    assert sum(math.dist(*c.segment) for c in net.cuts) == pytest.approx(242.0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(1, 3), st.integers(1, 3)),
+        min_size=2,
+        max_size=4,
+    ),
+    st.sampled_from([4.0, 5.0, 7.5]),
+    st.sampled_from([3.0, 4.0, 6.0, 10.0]),
+)
+def test_random_non_convex_prisms_cut_every_free_edge_once(boxes, unit, height):
+    outline = shapely.union_all([shapely.box(x, y, x + w, y + h) for x, y, w, h in boxes])
+    assume(isinstance(outline, shapely.Polygon) and not outline.interiors)
+    assume(outline.convex_hull.area > outline.area + 1e-9)  # non-convex
+    outline = shapely.affinity.scale(outline.simplify(0), unit, unit, origin=(0, 0))
+    try:
+        net = unfold(validate_mesh(prism(outline, height), "prism"), "prism", Machine())
+    except InputError:
+        assume(False)  # no single-piece net (or too large): nothing to check
+    _free_stretches_cut_once(net)

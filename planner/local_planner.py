@@ -394,6 +394,8 @@ class _Timeline:
         self.peak = model.max_c(self.state)
         self.steps: list[Step] = []
         self._travel_speed = process.machine.travel_speed_mm_s
+        #: a stepper GRBL machine's travel is a trapezoid, asked of the process model
+        self._kinematic_travel = process.travel_seconds if process.motion is not None else None
         self._max_c = model.max_c
 
     def travel(self, task: Task) -> float:
@@ -403,6 +405,8 @@ class _Timeline:
         if here is None:
             return 0.0
         to = task.segment[0]
+        if self._kinematic_travel is not None:
+            return self._kinematic_travel(here, to)
         return math.hypot(to[0] - here[0], to[1] - here[1]) / self._travel_speed
 
     def snapshot(self) -> _Snapshot:

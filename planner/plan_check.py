@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from .netfile import Net
 from .planfile import CutCommand, DelayCommand, FoldCommand, Plan
+from .process import ProcessModel
 from .profiles import Machine
 from .tolerances import tol
 
@@ -228,7 +229,8 @@ def _timeline(plan: Plan) -> list[PlanProblem]:
     last_point: tuple[float, float] | None = None
     last_laser_end = 0.0
     delays_since = 0.0
-    travel_speed = plan.machine.travel_speed_mm_s
+    # a stepper GRBL machine's travel is a trapezoid: the process model times it
+    travel_seconds = ProcessModel(plan.material, plan.machine).travel_seconds
     for position, cmd in enumerate(plan.commands):
         if cmd.index != position:
             out.append(
@@ -264,7 +266,7 @@ def _timeline(plan: Plan) -> list[PlanProblem]:
                     )
                 )
             if last_point is not None:
-                travel = math.dist(last_point, cmd.segment[0]) / travel_speed
+                travel = travel_seconds(last_point, cmd.segment[0])
                 if cmd.start_s < last_laser_end + delays_since + travel - eps:
                     out.append(
                         PlanProblem(

@@ -7,6 +7,14 @@ the same direction, so the travel is part of the cost of a repeated pass). The t
 decides the delays on top of this; ``d`` never includes them, so it is a lower bound of the
 real time and an admissible heuristic for the search.
 
+On a stepper GRBL machine (the machine profile's ``[grbl]`` section) every pass and travel move
+is timed as the firmware runs it, a trapezoid at the machine's acceleration from rest to rest
+(:mod:`.machine_motion`): exact for passes repeated on a segment, whose reversals stop the
+machine, and a bound within the junction speeds (a few mm/s at ``$11 = 0.01``) otherwise. The
+thermal model still deposits a pass's energy over length / speed: under ``M4`` the energy per
+millimetre is the programmed one while the speed ramps, and the extra ramp time is left uncooled,
+which errs hot. A galvo's timeline stays length over speed.
+
 Fold angles come from the material's calibration (fold angle against number of passes): the
 ``k``-th pass on a crease adds ``angle(k) - angle(k - 1)``, the last pass adds exactly what is
 left, so the passes of a crease add up to its target.
@@ -18,6 +26,7 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+from .machine_motion import MotionLimits, move_seconds
 from .netfile import Net
 from .planfile import CutCommand, DelayCommand, FoldCommand
 from .profiles import Machine, Material
@@ -41,6 +50,15 @@ class ProcessModel:
         self.machine = machine
         self.cut_passes: int = material.cut_passes
         self._calibration = material.fold_calibration
+        grbl = machine.grbl
+        #: the stepper machine's motion limits; None for a galvo (timeline = length / speed)
+        self.motion: MotionLimits | None = (
+            None
+            if grbl is None
+            else MotionLimits(
+                grbl.max_rate_mm_s, grbl.acceleration_mm_s2, grbl.junction_deviation_mm
+            )
+        )
 
     # --- fold angles ---------------------------------------------------------------------
     def angle_after(self, target_angle: float, passes: int) -> float:
@@ -94,15 +112,29 @@ class ProcessModel:
     # --- durations -------------------------------------------------------------------------
     def fold_pass_seconds(self, segment: Segment) -> float:
         """Beam-on time of one fold pass along ``segment``."""
-        return segment_length(segment) / self.material.fold_speed_mm_s
+        return self.line_seconds(segment[0], segment[1], self.material.fold_speed_mm_s)
 
     def cut_pass_seconds(self, segment: Segment) -> float:
         """Beam-on time of one cut pass along ``segment``."""
-        return segment_length(segment) / self.material.cut_speed_mm_s
+        return self.line_seconds(segment[0], segment[1], self.material.cut_speed_mm_s)
 
     def travel_seconds(self, p0: Point, p1: Point) -> float:
-        """Laser-off move from ``p0`` to ``p1`` at the machine's travel speed."""
-        return math.hypot(p1[0] - p0[0], p1[1] - p0[1]) / self.machine.travel_speed_mm_s
+        """Laser-off move from ``p0`` to ``p1``: at the travel speed, or a GRBL rapid."""
+        return self.line_seconds(p0, p1, None)
+
+    def line_seconds(self, p0: Point, p1: Point, speed_mm_s: float | None) -> float:
+        """A straight move at ``speed_mm_s`` (None: travel), as this machine runs it."""
+        dx, dy = p1[0] - p0[0], p1[1] - p0[1]
+        length = math.hypot(dx, dy)
+        motion = self.motion
+        if motion is None:
+            return length / (self.machine.travel_speed_mm_s if speed_mm_s is None else speed_mm_s)
+        if length == 0:
+            return 0.0
+        unit = (dx / length, dy / length)
+        rate = motion.rate_along(unit)
+        speed = rate if speed_mm_s is None else min(speed_mm_s, rate)
+        return move_seconds(length, speed, motion.accel_along(unit))
 
     def return_seconds(self, segment: Segment) -> float:
         """The travel back to a segment's start before the next pass along it."""
@@ -166,7 +198,7 @@ def fixed_order_commands(
         nonlocal t, position
         if position is not None:
             t += process.travel_seconds(position, segment[0])
-        duration = segment_length(segment) / speed
+        duration = process.line_seconds(segment[0], segment[1], speed)
         commands.append(
             cmd_type(index=len(commands), start_s=t, duration_s=duration, predicted_max_c=0.0,
                      segment=segment, power_w=power, speed_mm_s=speed, **ids)

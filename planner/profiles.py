@@ -9,9 +9,15 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import Field, ValidationError, model_validator
+from pydantic import (
+    Field,
+    SerializerFunctionWrapHandler,
+    ValidationError,
+    model_serializer,
+    model_validator,
+)
 
 from .errors import InputError
 from .schema import FiniteFloat, Point2, StrictModel, describe_validation_error
@@ -123,6 +129,22 @@ class MarkerProfile(StrictModel):
     max_queued_laser_s: Annotated[float, Field(gt=0, le=30, allow_inf_nan=False)] = 2.0
 
 
+class GrblKinematics(StrictModel):
+    """A stepper GRBL machine's motion settings, which the plan's timeline models.
+
+    The firmware's ``$110``/``$111`` (here in mm/s), ``$120``/``$121`` and ``$11``: moves are
+    trapezoids at these accelerations, rapids (``G0``) run at these rates along their direction,
+    corners are taken at the junction-deviation speed (:mod:`.machine_motion`). The driver
+    refuses a firmware whose settings would not run the plan as planned. A galvo marker speaking
+    GRBL has no stepper acceleration worth modelling and leaves the section out: its timeline
+    stays length over speed, travel at ``travel_speed_mm_s``.
+    """
+
+    max_rate_mm_s: tuple[Positive, Positive] = (300.0, 300.0)
+    acceleration_mm_s2: tuple[Positive, Positive] = (1000.0, 1000.0)
+    junction_deviation_mm: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.01
+
+
 class CameraProfile(StrictModel):
     """The thermal camera and how its pixels map onto the sheet."""
 
@@ -211,6 +233,16 @@ class Machine(StrictModel):
     marker: MarkerProfile = MarkerProfile()
     camera: CameraProfile = CameraProfile()
     guard: GuardProfile = GuardProfile()
+    #: a stepper GRBL machine's kinematics (``[grbl]``); absent for a galvo, and then left out
+    #: of the plan's copy of the profile, so galvo plans are unchanged
+    grbl: GrblKinematics | None = None
+
+    @model_serializer(mode="wrap")
+    def _drop_absent_sections(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        data: dict[str, Any] = handler(self)
+        if self.grbl is None:
+            data.pop("grbl", None)
+        return data
 
     @model_validator(mode="after")
     def _thresholds(self) -> Machine:

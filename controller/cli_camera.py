@@ -13,10 +13,8 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import typer
 
-from laserfold.hw.interfaces import CameraError
 from laserfold.planner.errors import InputError
 
 from .cli_common import JsonOption, command, emit
@@ -37,7 +35,10 @@ def watch(
 
     The camera must be open. Raises :class:`CameraError` when no frame arrives at all.
     """
+    import numpy as np
+
     from laserfold.hw.frame_checks import FrameMonitor
+    from laserfold.hw.interfaces import CameraError
 
     monitor = FrameMonitor()
     first = last = None
@@ -86,6 +87,7 @@ def camera_check(
     ),
     as_json: bool = JsonOption,
 ) -> None:
+    from laserfold.hw.interfaces import CameraError
     from laserfold.hw.recording import FrameRecorder, format_of
     from laserfold.planner.profiles import load_machine
 

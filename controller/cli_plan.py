@@ -219,7 +219,12 @@ def plan_command(
 def compare_command(
     source: str = SourceArg,
     plans: Path | None = typer.Option(None, "--plans", help="Directory to write every plan to."),
-    exact: bool = typer.Option(False, "--exact", help="Add the exact search (can be slow)."),
+    search: str = typer.Option(
+        "astar",
+        "--search",
+        help="astar: every strategy with the paper's A*; exact: the adaptive strategy with the "
+        "exact search too (can be slow). The same words as plan --search.",
+    ),
     as_json: bool = JsonOption,
     **options: Any,
 ) -> None:
@@ -228,23 +233,26 @@ def compare_command(
     from laserfold.planner.search import NoPath, SearchLimit
     from laserfold.planner.strategies import COMPARE_RUNS
 
-    settings, mach, net, planner = _planner(source, **options)
-    runs = [*COMPARE_RUNS, ("adaptive", "exact")] if exact else list(COMPARE_RUNS)
-    rows = []
+    settings, mach, net, planner = _planner(source, search=search, **options)
+    runs = [*COMPARE_RUNS, ("adaptive", "exact")] if search == "exact" else list(COMPARE_RUNS)
+    rows, written = [], []
     with progress(len(runs), f"comparing strategies on {net.name}", as_json) as advance:
-        for strategy, search in runs:
+        for strategy, run_search in runs:
             try:
-                outcome = planner.plan(strategy, search, settings.uniform_delay_s)
+                outcome = planner.plan(strategy, run_search, settings.uniform_delay_s)
             except (NoPath, SearchLimit) as e:
-                raise fail(f"{net.name}: {strategy} ({search}): {e}", 1) from None
+                raise fail(f"{net.name}: {strategy} ({run_search}): {e}", 1) from None
             plan = _checked(outcome.plan)
             if plans is not None:
                 plans.mkdir(parents=True, exist_ok=True)
-                save_plan(plan, plans / f"{net.name}-{strategy}-{search}.json")
+                written.append(plans / f"{net.name}-{strategy}-{run_search}.json")
+                save_plan(plan, written[-1])
             rows.append(_row(plan))
-            advance(1.0, f"{strategy} ({search})")
+            advance(1.0, f"{strategy} ({run_search})")
     result = {"model": net.name, "faces": len(net.faces), "t_upper_c": mach.t_upper_c, "rows": rows}
-    emit(result, as_json, _table(result))
+    result["plans"] = [str(w) for w in written]
+    human = _table(result) + (f"\nwrote {len(written)} plans to {plans}" if written else "")
+    emit(result, as_json, human)
 
 
 def _table(result: dict[str, Any]) -> str:

@@ -37,7 +37,9 @@ def review_command(
         review_report.save_png(rec, rev, plot)
     if html is not None:
         review_report.write_html(rec, rev, html)
-    emit(rev.to_json(), as_json, "\n".join(review_report.summary_lines(rev)))
+    written = [str(p) for p in (plot, html) if p is not None]
+    lines = review_report.summary_lines(rev) + ([f"wrote {', '.join(written)}"] if written else [])
+    emit(rev.to_json() | {"written": written}, as_json, "\n".join(lines))
 
 
 @command("calibrate")

@@ -21,7 +21,6 @@ from laserfold.planner.errors import InputError
 
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
-from .config import DaemonConfig
 from .lookahead import DEFAULT_LOOKAHEAD, DEMO_LOOKAHEAD, MAX_LOOKAHEAD
 
 if TYPE_CHECKING:
@@ -30,8 +29,23 @@ if TYPE_CHECKING:
     from .journal import Journal
     from .live_view import LiveView
 
-DEFAULT_SOCKET = os.environ.get("LASERFOLD_SOCKET", str(DaemonConfig().socket))
-SocketOption = typer.Option(DEFAULT_SOCKET, "--socket", help="The daemon's control socket.")
+SocketOption = typer.Option(
+    None,
+    "--socket",
+    help="The daemon's control socket (default: $LASERFOLD_SOCKET, else the daemon's default).",
+)
+
+
+def socket_path_or_default(path: str | None) -> str:
+    """``--socket``, else ``$LASERFOLD_SOCKET``, else the daemon configuration's default (read
+    only when needed: the configuration module imports pydantic, too slow for ``--help``)."""
+    if path:
+        return path
+    if os.environ.get("LASERFOLD_SOCKET"):
+        return os.environ["LASERFOLD_SOCKET"]
+    from .config import DaemonConfig
+
+    return str(DaemonConfig().socket)
 
 
 def default_state_dir() -> Path:
@@ -181,10 +195,42 @@ def run_cmd(
     result = job_summary(final, journal, snap)
     if view is not None:
         result["live_url"] = view.web_url
-    emit(result, as_json, f"job {final.id} {final.state.value}: {final.reason}")
+    human = f"job {final.id} {final.state.value}: {final.reason}"
+    if final.state is JobState.INTERRUPTED:
+        human += "\n" + resume_hint(final.id, state_dir, machine_file)
+    emit(result, as_json, human)
     if final.state is not JobState.COMPLETED:
         # 130 when the operator stopped it (Ctrl-C, SIGTERM); a guard or a fault is a failure
         raise typer.Exit(130 if final.reason.startswith("interrupted (") else 1)
+
+
+def resume_hint(job_id: int, state_dir: Path | None, machine_file: Path | None) -> str:
+    """The command that continues an interrupted foreground job, for the operator to copy."""
+    import shlex
+
+    words = [_program(), "run", "--resume", str(job_id)]
+    if state_dir is not None:
+        words += ["--state-dir", str(state_dir)]
+    if machine_file is not None:
+        words += ["--machine", str(machine_file)]
+    return "resume it with: " + shlex.join(words)
+
+
+def _program() -> str:
+    """How to call ``laserfold`` from any shell: the script beside this Python (the venv's
+    bin/), which works without activating the venv; else the bare name."""
+    beside = Path(sys.executable).parent / "laserfold"
+    return str(beside) if beside.exists() else "laserfold"
+
+
+def view_command(rrd: Path) -> str:
+    """The shell command that opens ``rrd`` in rerun's viewer, without activating the venv:
+    the ``rerun`` script beside this Python, else rerun's module run by this Python."""
+    import shlex
+
+    beside = Path(sys.executable).parent / "rerun"
+    words = [str(beside)] if beside.exists() else [sys.executable, "-m", "rerun"]
+    return shlex.join([*words, str(rrd)])
 
 
 def _resumable(journal: Journal, job_id: int, machine: Any) -> Job:
@@ -206,9 +252,20 @@ def _resumable(journal: Journal, job_id: int, machine: Any) -> Job:
 # --- the daemon and its clients ----------------------------------------------------------------
 @command("serve")
 def serve_cmd(
-    config: Path = typer.Option(None, "--config", help="Daemon TOML configuration."),
+    config: Path = typer.Option(
+        None,
+        "--config",
+        help="Daemon TOML configuration (required; the README's daemon section shows one).",
+    ),
 ) -> None:
     """Run the daemon: one job at a time from a queue, controlled over a Unix socket."""
+    if config is None:
+        # the built-in defaults put the socket in /run and the journal in /var/lib: right for
+        # the packaged service, which names its configuration, and wrong for anyone else
+        raise InputError(
+            "serve needs --config FILE (the daemon's marker, camera, socket and state "
+            "directory); the README's daemon section shows one"
+        )
     from .config import load_config
     from .daemon import Daemon, setup_logging
 
@@ -219,11 +276,11 @@ def serve_cmd(
         listener.stop()
 
 
-def _call(socket_path: str, method: str, **params: Any) -> Any:
+def _call(socket_path: str | None, method: str, **params: Any) -> Any:
     from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, RpcClient, RpcError, RpcUnavailable
 
     try:
-        with RpcClient(socket_path) as client:
+        with RpcClient(socket_path_or_default(socket_path)) as client:
             return client.call(method, **params)
     except RpcUnavailable as e:
         raise fail(str(e), 1) from None
@@ -243,7 +300,7 @@ def _job_line(job: dict[str, Any]) -> str:
 def submit_cmd(
     plan: Path = typer.Argument(..., help="plan.json to queue."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Same motion and timing, beam off."),
-    socket_path: str = SocketOption,
+    socket_path: str | None = SocketOption,
     as_json: bool = JsonOption,
 ) -> None:
     """Queue a plan on the daemon (validated there against the real machine)."""
@@ -255,14 +312,60 @@ def submit_cmd(
     emit(job, as_json, _job_line(job))
 
 
+StateDirOption = typer.Option(
+    None,
+    "--state-dir",
+    help="Read this state directory's journal instead of asking the daemon (works while "
+    "the daemon is down, and for foreground runs).",
+)
+
+
+def _read_journal(state_dir: Path) -> Journal:
+    """The journal of ``state_dir``, which must exist (this never creates one)."""
+    from .journal import Journal
+
+    path = state_dir / "journal.sqlite3"
+    if not path.is_file():
+        raise InputError(f"{state_dir}: no journal here (journal.sqlite3 not found)")
+    return Journal(path)
+
+
+def _journal_status(state_dir: Path, job: int | None) -> dict[str, Any]:
+    """What ``status`` reports, from the journal alone: no progress, no live view."""
+    from .jobs import JobState
+    from .journal import JournalError
+
+    journal = _read_journal(state_dir)
+    try:
+        running = journal.jobs((JobState.RUNNING,))
+        out: dict[str, Any] = {
+            "running": running[0].id if running else None,
+            "queued": [j.id for j in journal.jobs((JobState.QUEUED,))],
+            "journal": str(journal.path),
+        }
+        if job is not None:
+            out["job"] = journal.job(job).to_json()
+        elif running:
+            out["job"] = running[0].to_json()
+    except JournalError as e:
+        raise InputError(f"{journal.path}: {e}") from None
+    finally:
+        journal.close()
+    return out
+
+
 @command("status")
 def status_cmd(
     job: int = typer.Argument(None, help="A job number (default: the running job)."),
-    socket_path: str = SocketOption,
+    socket_path: str | None = SocketOption,
+    state_dir: Path | None = StateDirOption,
     as_json: bool = JsonOption,
 ) -> None:
     """The daemon's state: running and queued jobs, progress of the running one."""
-    result = _call(socket_path, "status", **({} if job is None else {"job": job}))
+    if state_dir is not None:
+        result = _journal_status(state_dir, job)
+    else:
+        result = _call(socket_path, "status", **({} if job is None else {"job": job}))
     lines = [f"running: {result['running']}", f"queued: {result['queued']}"]
     if "live_url" in result:
         lines.append(f"live view: {result['live_url']}")
@@ -276,7 +379,7 @@ def _job_command(method: str, summary: str) -> None:
 
     def run(
         job: int = typer.Argument(..., help="The job number."),
-        socket_path: str = SocketOption,
+        socket_path: str | None = SocketOption,
         as_json: bool = JsonOption,
     ) -> None:
         result = _call(socket_path, method, job=job)
@@ -295,9 +398,20 @@ _job_command("abort", "End a job: laser off, nothing more is sent.")
 
 
 @command("jobs")
-def jobs_cmd(socket_path: str = SocketOption, as_json: bool = JsonOption) -> None:
+def jobs_cmd(
+    socket_path: str | None = SocketOption,
+    state_dir: Path | None = StateDirOption,
+    as_json: bool = JsonOption,
+) -> None:
     """Every job the daemon's journal knows."""
-    result = _call(socket_path, "jobs")
+    if state_dir is not None:
+        journal = _read_journal(state_dir)
+        try:
+            result = {"jobs": [j.to_json() for j in journal.jobs()]}
+        finally:
+            journal.close()
+    else:
+        result = _call(socket_path, "jobs")
     emit(result, as_json, "\n".join(_job_line(j) for j in result["jobs"]) or "no jobs")
 
 
@@ -307,7 +421,9 @@ DEMO_MODEL = "antenna"
 
 @command("demo")
 def demo_cmd(
-    out: Path = typer.Option(Path("laserfold-demo"), "--out", help="Directory for every output."),
+    out: Path = typer.Option(
+        Path("laserfold-demo"), "-o", "--output", help="Directory for every output."
+    ),
     model: str = typer.Option(DEMO_MODEL, "--model", help="The built-in model to make."),
     time_scale: float = typer.Option(
         10.0, "--time-scale", help="Simulated machine seconds per real second."
@@ -384,7 +500,8 @@ def demo_cmd(
         f"{plan.summary.fabrication_time_s:.0f} s, ran {final.state.value} in "
         f"{result['fabrication_time_s']:.0f} s of machine time; peak predicted "
         f"{result['predicted_peak_c']:.1f} °C, measured {result['measured_peak_c']:.1f} °C\n"
-        f"recording {rrd} (view: rerun {rrd}), plot {plot}, plan {plan_path}"
+        f"wrote {plan_path}, {rrd}, {plot}, {log_path}\n"
+        f"view the recording: {view_command(rrd)}"
     )
     emit(result, as_json, human)
     if final.state is not JobState.COMPLETED:

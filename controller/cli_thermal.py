@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import typer
 
 from laserfold.planner.errors import InputError
@@ -41,6 +40,8 @@ def make_model(plan: Plan) -> ThermalModel:
 
 def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
     """The numbers ``simulate --json`` prints."""
+    import numpy as np
+
     from laserfold.planner.planfile import DelayCommand
 
     machine = plan.machine
@@ -73,6 +74,7 @@ def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
 def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
     """Sheet maximum over time with the thresholds, cut passes and fold passes marked."""
     import matplotlib
+    import numpy as np
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -114,6 +116,8 @@ def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
 def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> ThermalHistory:
     """Replay the plan into a run recording (the run log's layout, predicted side only): the
     field and maximum at the end of every command, the laser path, one event per command."""
+    import numpy as np
+
     from laserfold.planner.planfile import DelayCommand
     from laserfold.planner.thermal import simulate_commands
 
@@ -166,4 +170,7 @@ def simulate(
         f"peak {result['peak_temp_c']:.1f} °C, mean maximum {result['avg_max_temp_c']:.1f} °C, "
         f"{result['seconds_above_t_upper']:.1f} s above T_u {plan.machine.t_upper_c:g} °C"
     )
+    written = [str(p) for p in (rrd, plot) if p is not None]
+    if written:
+        human += f"\nwrote {', '.join(written)}"
     emit(result, as_json, human)

@@ -65,10 +65,28 @@ class JournaldFormatter(logging.Formatter):
         return "\n".join(f"<{_PRIORITY[level]}>{line}" for line in text.splitlines())
 
 
+def under_journald(stream: Any = None) -> bool:
+    """Whether ``stream`` (stderr) is connected to journald: systemd then names that very
+    stream in ``$JOURNAL_STREAM`` (``device:inode``). A terminal or a file is not."""
+    expected = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        st = os.fstat((stream or sys.stderr).fileno())
+    except (OSError, ValueError, AttributeError):
+        return False
+    return expected == f"{st.st_dev}:{st.st_ino}"
+
+
+def log_formatter(stream: Any = None) -> logging.Formatter:
+    """journald's ``<N>`` priority prefixes under systemd; elsewhere time and level in words."""
+    if under_journald(stream):
+        return JournaldFormatter("%(name)s: %(message)s")
+    return logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+
+
 def setup_logging() -> logging.handlers.QueueListener:
-    """Route ``laserfold.*`` logs to stderr with journald prefixes, via a queue."""
+    """Route ``laserfold.*`` logs to stderr (journald prefixes under systemd), via a queue."""
     handler = logging.StreamHandler(sys.stderr)
-    handler.setFormatter(JournaldFormatter("%(name)s: %(message)s"))
+    handler.setFormatter(log_formatter(sys.stderr))
     q: queue.Queue[logging.LogRecord] = queue.Queue()
     listener = logging.handlers.QueueListener(q, handler)
     root = logging.getLogger("laserfold")

@@ -22,22 +22,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import shapely
 import trimesh
 from numpy.typing import ArrayLike
 
+from .catalogue import CATALOGUE, ModelInfo, model_names
 from .errors import InputError
 
-
-@dataclass(frozen=True)
-class ModelInfo:
-    name: str
-    description: str
-    #: planar faces of the model (coplanar triangles counted once): the faces of its net
-    faces: int
+__all__ = ["ModelInfo", "build_model", "builtin_models", "model_names", "planar_faces"]
 
 
 def _mesh(vertices: ArrayLike, faces: ArrayLike) -> trimesh.Trimesh:
@@ -150,24 +144,20 @@ def dome(
     return _mesh(hull.vertices, hull.faces[~rim])
 
 
-_BUILDERS: dict[str, tuple[Callable[[], trimesh.Trimesh], str]] = {
-    "open-cube": (open_cube, "20 mm cube without its top: five squares"),
-    "closed-cube": (closed_cube, "20 mm cube with its lid: six squares"),
-    "tetrahedron": (tetrahedron, "regular tetrahedron, 30 mm edges"),
-    "pyramid": (pyramid, "square pyramid, base 30 mm, height 15 mm, base included"),
-    "cross": (cross, "plus-shaped box, 30 mm across, 10 mm arms, 10 mm high (concave edges)"),
-    "antenna": (dome, "shallow dome, 50 mm across, 8 mm high, 191 triangles, folds below 7 deg"),
+_BUILDERS: dict[str, Callable[[], trimesh.Trimesh]] = {
+    "open-cube": open_cube,
+    "closed-cube": closed_cube,
+    "tetrahedron": tetrahedron,
+    "pyramid": pyramid,
+    "cross": cross,
+    "antenna": dome,
 }
-
-
-def model_names() -> list[str]:
-    return list(_BUILDERS)
 
 
 def build_model(name: str) -> trimesh.Trimesh:
     """The built-in model ``name`` as a fresh mesh; :class:`InputError` for unknown names."""
     try:
-        builder, _ = _BUILDERS[name]
+        builder = _BUILDERS[name]
     except KeyError:
         raise InputError(
             f"unknown built-in model {name!r} (built-ins: {', '.join(_BUILDERS)})"
@@ -176,12 +166,13 @@ def build_model(name: str) -> trimesh.Trimesh:
 
 
 def builtin_models() -> list[ModelInfo]:
-    """The catalogue, with each model's number of planar faces counted from its mesh."""
+    """The catalogue (:mod:`.catalogue`): names, descriptions and planar face counts."""
+    return list(CATALOGUE)
+
+
+def planar_faces(mesh: trimesh.Trimesh) -> int:
+    """The planar faces of ``mesh``, coplanar neighbouring triangles counted once."""
     # mesh_io imports this module for the built-in names, so import it here, not at the top
     from .mesh_io import coplanar_labels
 
-    out = []
-    for name, (builder, description) in _BUILDERS.items():
-        labels = coplanar_labels(builder())
-        out.append(ModelInfo(name=name, description=description, faces=int(labels.max()) + 1))
-    return out
+    return int(coplanar_labels(mesh).max()) + 1

@@ -69,8 +69,8 @@ EXACT_MAX_LABELS = 2_000
 #: cells along the sheet's longer side of the adaptive A*'s proxy grid (see the module
 #: docstring): 2.5 mm cells on the antenna, about the heat source's 2σ footprint
 SEARCH_GRID = 25
-#: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--exact`` adds the exact
-#: search, whose cost can grow exponentially with the roadmap
+#: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--search exact`` adds the
+#: exact search, whose cost can grow exponentially with the roadmap
 COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
     ("uniform", "astar"),
     ("no-delay", "astar"),

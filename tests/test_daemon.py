@@ -176,7 +176,7 @@ def test_submit_run_to_completion_from_the_cli(daemon: DaemonProcess, plan_file:
     assert laser_ends_off(daemon.tmp / "exec.jsonl")
     status = json.loads(daemon.cli("status", "--json").stdout)
     assert status["running"] is None and status["queued"] == []
-    assert f"<6>laserfold.daemon: job {job['id']} submitted by uid {os.getuid()}" in daemon.log()
+    assert f"INFO laserfold.daemon: job {job['id']} submitted by uid {os.getuid()}" in daemon.log()
 
 
 @pytest.mark.slow
@@ -263,7 +263,7 @@ def test_sigterm_holds_records_and_resume_finishes(
     first_log = tmp_path / "exec-run0.jsonl"
     (tmp_path / "exec.jsonl").rename(first_log)
     assert laser_ends_off(first_log)
-    assert "<4>" in daemon.log() or "<6>" in daemon.log()
+    assert " WARNING laserfold." in daemon.log() or " INFO laserfold." in daemon.log()
     daemon.start()
     info = daemon.call("status", job=job["id"])["job"]
     assert info["state"] == "interrupted" and info["reason"].startswith("daemon stopped (SIGTERM)")
@@ -307,7 +307,7 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
         [
             *LASERFOLD,
             "demo",
-            "--out",
+            "-o",
             str(tmp_path / "demo"),
             "--model",
             "open-cube",

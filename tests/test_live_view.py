@@ -481,7 +481,7 @@ def test_the_daemon_owns_one_viewer_that_every_job_streams_to(tmp_path: Path) ->
     try:
         assert d.call("status")["live_url"] == view.web_url
         assert f"live view: {view.web_url}" in d.cli("status").stdout
-        assert f"<6>laserfold.daemon: live view: {view.web_url}" in d.log()
+        assert f"INFO laserfold.daemon: live view: {view.web_url}" in d.log()
         # one browser connection, opened before the first job, sees both jobs
         names = [store_id("1-0"), store_id("2-0")]  # job 1 and 2, run 0 each
         with ThreadPoolExecutor(1) as pool:

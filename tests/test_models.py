@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.models import build_model, builtin_models, model_names
+from laserfold.planner.models import build_model, builtin_models, model_names, planar_faces
 
 REQUIRED = {"open-cube", "closed-cube", "tetrahedron", "pyramid", "cross", "antenna"}
 
@@ -21,6 +21,12 @@ def test_catalogue_lists_the_required_models_with_planar_face_counts():
     assert info["cross"].faces == 14  # two plus-shaped caps and twelve walls
     assert 180 <= info["antenna"].faces <= 200
     assert all(m.description for m in info.values())
+
+
+@pytest.mark.parametrize("name", model_names())
+def test_the_catalogue_states_the_face_counts_of_the_meshes(name):
+    stated = {m.name: m.faces for m in builtin_models()}[name]
+    assert planar_faces(build_model(name)) == stated
 
 
 def _edge_lengths(mesh: trimesh.Trimesh) -> np.ndarray:

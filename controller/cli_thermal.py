@@ -26,16 +26,13 @@ PlotOption = typer.Option(None, "--plot", help="Write a PNG of the sheet maximum
 
 
 def make_model(plan: Plan) -> ThermalModel:
-    """The thermal model of the plan's own grid, material and cuts."""
-    from laserfold.planner.planfile import CutCommand
-    from laserfold.planner.thermal import ThermalGrid, ThermalModel
+    """The thermal model of the plan's own grid, material, cuts and part mask."""
+    from laserfold.planner.thermal import plan_model
 
-    known = {c.id for c in plan.net.cuts}
-    for cmd in plan.commands:
-        if isinstance(cmd, CutCommand) and cmd.cut not in known:
-            raise InputError(f"command {cmd.index} cuts {cmd.cut}, which is not a cut of the net")
-    grid = ThermalGrid.from_spec(plan.thermal)
-    return ThermalModel(grid, plan.material, cuts={c.id: c.segment for c in plan.net.cuts})
+    try:
+        return plan_model(plan)
+    except ValueError as e:
+        raise InputError(str(e)) from None
 
 
 def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand, Plan
-from laserfold.planner.thermal import ThermalGrid, ThermalModel, ThermalState
+from laserfold.planner.thermal import ThermalGrid, ThermalState, plan_model
 
 
 class Twin:
@@ -32,9 +32,7 @@ class Twin:
         self.plan = plan
         self.dry_run = dry_run
         self.grid = ThermalGrid.from_spec(plan.thermal)
-        self.model = ThermalModel(
-            self.grid, plan.material, cuts={c.id: c.segment for c in plan.net.cuts}
-        )
+        self.model = plan_model(plan, self.grid)
         self.state: ThermalState = self.model.initial_state()
         #: job time (s) the state describes
         self.t_s = 0.0

@@ -57,7 +57,7 @@ from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
 from .search import Evaluate, Label, SearchResult, astar, exact_search, refine
-from .thermal import ThermalGrid, ThermalModel
+from .thermal import ThermalGrid, ThermalModel, net_model
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
 SearchName = Literal["astar", "exact"]
@@ -145,14 +145,14 @@ class Planner:
             self.space, samples, k, seed,
             valid=self._configuration_ok, free=self._motion_free, lazy=True,
         )  # fmt: skip
-        cuts = {c.id: c.segment for c in net.cuts}
         self.grid = ThermalGrid.for_net(net, grid)
-        self.thermal = ThermalModel(self.grid, material, cuts=cuts)
+        # T_u on the part mask (the faces and what still conducts into them): thermal_mask
+        self.thermal = net_model(net, self.grid, material)
         #: the model the adaptive A* ranks edges with (the fine one when no proxy is coarser)
         self.search_thermal = (
             self.thermal
             if self.search_grid_cells == grid
-            else ThermalModel(ThermalGrid.for_net(net, self.search_grid_cells), material, cuts=cuts)
+            else net_model(net, ThermalGrid.for_net(net, self.search_grid_cells), material)
         )
         self.setup_seconds = time.perf_counter() - started
 

@@ -45,8 +45,9 @@ import numpy as np
 
 from . import thermal_kernels as k
 from .netfile import Net
-from .planfile import CutCommand, DelayCommand, FoldCommand, ThermalGridSpec
+from .planfile import CutCommand, DelayCommand, FoldCommand, Plan, ThermalGridSpec
 from .profiles import Material
+from .thermal_mask import face_cells, guarded_mask, part_mask
 from .tolerances import tol
 
 STEFAN_BOLTZMANN = 5.670374419e-8
@@ -77,6 +78,9 @@ PASS_CACHE = 4096
 FACTOR_CACHE = 8
 _NO_PATTERN = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
 _NO_HISTORY = np.zeros(0)
+#: no further masks for the kernel to report maxima over (the planner's calls)
+_NO_MASKS = np.zeros((0, 1, 1))
+_NO_EXTRA = np.zeros((0, 0))
 
 Point = Sequence[float]
 Segment = Sequence[Point]
@@ -156,11 +160,19 @@ class ThermalGrid:
 # --- state -----------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class Links:
-    """Conductance factors of the links (see :mod:`thermal_kernels` for the layout); shared
-    between states and never modified: a cut makes new arrays."""
+    """Conductance factors of the links (see :mod:`thermal_kernels` for the layout) and the
+    part mask they leave (:mod:`thermal_mask`); shared between states and never modified:
+    a cut makes new arrays."""
 
     wx: np.ndarray
     wy: np.ndarray
+    #: (ny + 2, nx + 2) 0 on the part's cells, -inf elsewhere: what the kernels' maxima see
+    watch: np.ndarray
+
+    @property
+    def part(self) -> np.ndarray:
+        """(ny, nx) bool: the part mask of this cut pattern."""
+        return self.watch[1:-1, 1:-1] == 0
 
 
 @dataclass(frozen=True, eq=False)
@@ -180,7 +192,8 @@ class ThermalState:
     #: laser energy absorbed by the sheet and heat lost to the surroundings so far (J)
     deposited_j: float = 0.0
     lost_j: float = 0.0
-    #: the sheet maximum (°C)
+    #: the part's maximum (°C): over the part mask (:mod:`thermal_mask`), the cells T_u
+    #: and T_l protect; the whole sheet for a model without faces
     max_c: float = 0.0
 
     @property
@@ -193,21 +206,43 @@ class ThermalState:
 
 @dataclass(frozen=True, eq=False)
 class ThermalHistory:
-    """A command sequence replayed: the sheet maximum over time and per command."""
+    """A command sequence replayed: the part's maximum over time and per command, and the
+    maxima of the isolated scrap beside it (:mod:`thermal_mask`)."""
 
-    #: sample times (s) and the sheet maximum at each (°C)
+    #: sample times (s) and the part's maximum at each (°C)
     times: np.ndarray
     max_c: np.ndarray
-    #: per command: actual start and end (s), maximum reached during it, maximum at its end
+    #: per command: actual start and end (s), part maximum reached during it and at its end
     command_start_s: np.ndarray
     command_end_s: np.ndarray
     command_peak_c: np.ndarray
     command_end_c: np.ndarray
     final: ThermalState
+    #: at the sample times: the maximum over all isolated scrap, and over the scrap pieces the
+    #: hard limit covers (-inf while there is none)
+    scrap_max_c: np.ndarray
+    guarded_scrap_max_c: np.ndarray
 
     @property
     def peak_c(self) -> float:
+        """The part's peak, ``peak_part_c``: what T_u bounds."""
         return float(self.max_c.max()) if len(self.max_c) else float("nan")
+
+    @property
+    def peak_scrap_c(self) -> float:
+        """The hottest isolated scrap (-inf when nothing was isolated)."""
+        return float(self.scrap_max_c.max()) if len(self.scrap_max_c) else -math.inf
+
+    @property
+    def peak_sheet_c(self) -> float:
+        """The hottest cell of the sheet, part or scrap."""
+        return max(self.peak_c, self.peak_scrap_c)
+
+    @property
+    def peak_guarded_c(self) -> float:
+        """The peak over where the hard limit holds: the part and the large scrap pieces."""
+        scrap = float(self.guarded_scrap_max_c.max()) if len(self.guarded_scrap_max_c) else -1e300
+        return max(self.peak_c, scrap)
 
     @property
     def duration_s(self) -> float:
@@ -303,9 +338,13 @@ class ThermalModel:
         material: Material,
         *,
         cuts: Mapping[int, Segment] | None = None,
+        faces: Sequence[Sequence[Point]] | None = None,
         dtype: type = np.float64,
         radiation: bool = False,
     ) -> None:
+        """``faces``: the net's face polygons (mm), which define the part mask
+        (:mod:`thermal_mask`): the maxima the model reports, and T_u and T_l, are over the
+        part; without faces, over the whole sheet."""
         self.grid = grid
         self.material = material
         self.cuts = dict(cuts or {})
@@ -333,6 +372,13 @@ class ThermalModel:
         self._sigma = m.heat_source_sigma_mm
         self._spacing = min(self._sigma, grid.cell_mm / 2)
         self.krylov_shift_s = KRYLOV_SHIFT_S
+        #: (ny, nx) cells whose centre lies in a face: the seeds of the part mask
+        self.face_cells = (
+            face_cells(faces, grid.origin_mm, grid.cell_mm, grid.shape)
+            if faces
+            else np.zeros(grid.shape, dtype=bool)
+        )
+        self._scrap_masks: dict[int, tuple[weakref.ref[Links], np.ndarray]] = {}
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._passes: dict[Any, _Pass | None] = {}
@@ -368,14 +414,49 @@ class ThermalModel:
         return ThermalState(padded, self._base_links, max_c=self.ambient_c)
 
     def max_c(self, state: ThermalState) -> float:
+        """The part's maximum (``peak_part_c`` at this moment)."""
         return state.max_c
+
+    def part_mask(self, state: ThermalState) -> np.ndarray:
+        """(ny, nx) bool: the cells T_u and T_l protect in this state (:mod:`thermal_mask`)."""
+        return state.links.part
+
+    def guarded_mask(self, state: ThermalState) -> np.ndarray:
+        """(ny, nx) bool: the cells the hard limit covers in this state: the part and the
+        isolated scrap pieces large enough to matter (:mod:`thermal_mask`)."""
+        return self._guarded(state.links)
+
+    def _guarded(self, links: Links) -> np.ndarray:
+        entry = self._scrap_masks.get(id(links))
+        if entry is not None and entry[0]() is links:
+            return entry[1]
+        g = self.grid
+        mask = guarded_mask(links.wx, links.wy, g.sheet, links.part, g.cell_mm)
+        if len(self._scrap_masks) >= FACTOR_CACHE:
+            self._scrap_masks.clear()
+        self._scrap_masks[id(links)] = (weakref.ref(links), mask)
+        return mask
+
+    def _extra_masks(self, links: Links) -> np.ndarray:
+        """(2, ny + 2, nx + 2) in the kernels' ``watch`` form: all isolated scrap, and the
+        scrap the hard limit covers (a replay reports the maxima over both)."""
+        part = links.part
+        scrap = self.grid.sheet & ~part
+        guarded = self._guarded(links) & ~part
+        return np.stack([self._watch(scrap), self._watch(guarded)])
+
+    def _watch(self, mask: np.ndarray) -> np.ndarray:
+        ny, nx = mask.shape
+        watch = np.full((ny + 2, nx + 2), -np.inf, dtype=self.dtype)
+        watch[1:-1, 1:-1] = np.where(mask, 0.0, -np.inf)
+        return watch
 
     def with_field(self, state: ThermalState, field_c: np.ndarray) -> ThermalState:
         """``state`` with its temperatures replaced by ``field_c`` (ny, nx); void stays
         ambient. For tests, calibration and a twin re-synchronised to a measurement."""
         padded = np.zeros_like(state.padded)
         padded[1:-1, 1:-1] = np.where(self.grid.sheet, field_c, self.ambient_c)
-        return replace(state, padded=padded, max_c=float(padded[1:-1, 1:-1].max()))
+        return replace(state, padded=padded, max_c=k.masked_max(padded, state.links.watch))
 
     def stored_j(self, state: ThermalState) -> float:
         """Heat stored in the sheet above ambient (J)."""
@@ -384,20 +465,28 @@ class ThermalModel:
 
     # --- topology ------------------------------------------------------------------------
     def complete_cut(self, state: ThermalState, cut_id: int) -> ThermalState:
-        """The cut ``cut_id`` is through: the links it crosses stop conducting."""
+        """The cut ``cut_id`` is through: the links it crosses stop conducting, and what it
+        isolates from the faces leaves the part mask (and the state's maximum)."""
         if cut_id in state.cut:
             return state
         if cut_id not in self.cuts:
             raise ValueError(f"cut {cut_id} is not one of the model's cuts")
         if cut_id not in self._cut_index:
             self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
-        links = self._without(state.links, self._cut_index[cut_id])
-        return replace(state, links=links, cut=state.cut | {cut_id})
+        return self._relinked(state, self._cut_index[cut_id], state.cut | {cut_id})
 
     def disconnect(self, state: ThermalState, segment: Segment) -> ThermalState:
         """The links an arbitrary segment crosses stop conducting (the simulated world)."""
-        links = self._without(state.links, self._crossed_links(segment))
-        return replace(state, links=links)
+        return self._relinked(state, self._crossed_links(segment), state.cut)
+
+    def _relinked(
+        self, state: ThermalState, index: tuple[np.ndarray, np.ndarray], cut: frozenset[int]
+    ) -> ThermalState:
+        links = self._without(state.links, index)
+        if links is state.links:
+            return replace(state, cut=cut)
+        max_c = k.masked_max(state.padded, links.watch)
+        return replace(state, links=links, cut=cut, max_c=max_c)
 
     # --- passes ----------------------------------------------------------------------------
     def scan(
@@ -420,12 +509,20 @@ class ThermalModel:
         return result
 
     def _run_pass(
-        self, state: ThermalState, p: _Pass, step_max: np.ndarray
+        self,
+        state: ThermalState,
+        p: _Pass,
+        step_max: np.ndarray,
+        step_extra: np.ndarray = _NO_EXTRA,
     ) -> tuple[ThermalState, float]:
+        """The pass; ``step_max`` (steps,) and ``step_extra`` (steps, 2), when not empty,
+        receive the part's maximum and the scrap maxima (:meth:`_extra_masks`) per step."""
         out = np.empty_like(state.padded)
+        links = state.links
+        extra = self._extra_masks(links) if len(step_extra) else _NO_MASKS
         _, _, deposited, loss, last_max, peak = k.run_pass(
-            state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
-            self._ta, *self._no_wait, *p.args,
+            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch,
+            extra, step_extra, self._ta, *self._no_wait, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
         new = _advanced(state, out, p.duration, deposited * c, loss * c, last_max)
@@ -464,8 +561,8 @@ class ThermalModel:
         out = np.empty_like(state.padded)
         links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
-            state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy,
-            self._ta, *cooling.args, *p.args,
+            state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy, links.watch,
+            _NO_MASKS, _NO_EXTRA, self._ta, *cooling.args, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
         new = object.__new__(ThermalState)
@@ -524,13 +621,16 @@ class ThermalModel:
     def _scan_history(
         self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
     ) -> tuple[ThermalState, float, float, np.ndarray]:
-        """:meth:`scan` plus the step length and the maximum after each step (a replay)."""
+        """:meth:`scan` plus the step length and, after each step, the part's maximum and
+        the two scrap maxima of :meth:`_extra_masks` ((steps, 3), a replay)."""
         p = self._pass(segment, power_w, speed_mm_s)
         if p is None:
-            return state, state.max_c, 0.0, np.zeros(0)
-        step_max = np.empty(p.n)
-        new, peak = self._run_pass(state, p, step_max)
-        return new, peak, p.dt, step_max
+            return state, state.max_c, 0.0, np.zeros((0, 3))
+        maxima = np.empty((p.n, 3))
+        step_max, step_extra = np.empty(p.n), np.empty((p.n, 2))
+        new, peak = self._run_pass(state, p, step_max, step_extra)
+        maxima[:, 0], maxima[:, 1:] = step_max, step_extra
+        return new, peak, p.dt, maxima
 
     # --- waits ---------------------------------------------------------------------------
     def cool(self, state: ThermalState, seconds: float) -> ThermalState:
@@ -604,12 +704,20 @@ class ThermalModel:
         return d(self._r0 * dt), d(math.exp(-self.beta * dt)), d(self._kappa * dt)
 
     def _cool_steps(
-        self, state: ThermalState, seconds: float, cooling: _Cooling, step_max: np.ndarray
+        self,
+        state: ThermalState,
+        seconds: float,
+        cooling: _Cooling,
+        step_max: np.ndarray,
+        step_extra: np.ndarray = _NO_EXTRA,
     ) -> ThermalState:
         out = np.empty_like(state.padded)
+        links = state.links
+        extra = self._extra_masks(links) if len(step_extra) else _NO_MASKS
         loss, last_max, _, _, _, _ = k.run_pass(
-            state.padded, out, self._scratch, step_max, state.links.wx, state.links.wy,
-            self._ta, *cooling.args, 0, self._zero, self._zero, self._zero, *_NO_PATTERN, 0.0,
+            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch,
+            extra, step_extra, self._ta, *cooling.args,
+            0, self._zero, self._zero, self._zero, *_NO_PATTERN, 0.0,
         )  # fmt: skip
         return _advanced(state, out, seconds, 0.0, loss * self.cell_capacity_j_k, last_max)
 
@@ -622,35 +730,46 @@ class ThermalModel:
     def _cool(
         self, state: ThermalState, seconds: float, samples: int = 0
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
-        """:meth:`cool`, plus the sheet maximum at relative times (explicit path: after
-        every step; fast path: at ``samples`` evenly spaced times and the end)."""
+        """:meth:`cool`, plus at relative times (explicit path: after every step; fast path:
+        at ``samples`` evenly spaced times and the end) the part's maximum and the two scrap
+        maxima of :meth:`_extra_masks` ((times, 3))."""
         if not seconds > 0:
-            return state, np.zeros(0), np.zeros(0)
+            return state, np.zeros(0), np.zeros((0, 3))
         cooling = self._cooling(seconds)
         if cooling is None:
             krylov = self._krylov(state)
             field_t = krylov.at(seconds)
             if field_t is not None:
                 times = seconds * np.arange(1, samples + 2) / (samples + 1)
-                maxima = np.array([krylov.max_at(t) for t in times[:-1]] + [float(field_t.max())])
+                extra = self._extra_masks(state.links)[:, 1:-1, 1:-1] == 0
+                masks = [state.links.part, *extra]
+                fields = [krylov.at(t) for t in times[:-1]] + [field_t]
+                maxima = np.array([[_masked(f, m) for m in masks] for f in fields if f is not None])
+                if len(maxima) < len(times):  # a sample the basis could not reach
+                    return self._cool_recorded(state, seconds, self._explicit(seconds))
                 decay = math.exp(-self.beta * seconds)
                 padded = np.zeros_like(state.padded)
                 padded[1:-1, 1:-1] = field_t
                 lost = krylov.sum_u0 * (1 - decay) * self.cell_capacity_j_k
-                return _advanced(state, padded, seconds, 0.0, lost, maxima[-1]), times, maxima
+                new = _advanced(state, padded, seconds, 0.0, lost, maxima[-1, 0])
+                return new, times, maxima
             cooling = self._explicit(seconds)
         return self._cool_recorded(state, seconds, cooling)
 
     def _cool_recorded(
         self, state: ThermalState, seconds: float, cooling: _Cooling
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
-        """The wait's steps with the maximum after each and when it was reached."""
-        step_max = np.empty(cooling.n_full + cooling.n_rem)
-        new = self._cool_steps(state, seconds, cooling, step_max)
+        """The wait's steps with the maxima after each ((steps, 3), as :meth:`_cool`) and
+        when they were reached."""
+        n = cooling.n_full + cooling.n_rem
+        maxima = np.empty((n, 3))
+        step_max, step_extra = np.empty(n), np.empty((n, 2))
+        new = self._cool_steps(state, seconds, cooling, step_max, step_extra)
+        maxima[:, 0], maxima[:, 1:] = step_max, step_extra
         times = cooling.dt_full * np.arange(1, cooling.n_full + 1)
         if cooling.n_rem:
             times = np.append(times, seconds)
-        return new, times, step_max
+        return new, times, maxima
 
     def _cool_explicit(
         self, state: ThermalState, seconds: float, n: int
@@ -845,7 +964,13 @@ class ThermalModel:
         wy = np.zeros((ny + 1, nx), dtype=self.dtype)
         wx[:, 1:-1] = sheet[:, 1:] & sheet[:, :-1]
         wy[1:-1, :] = sheet[1:, :] & sheet[:-1, :]
-        return Links(wx, wy)
+        return self._linked(wx, wy)
+
+    def _linked(self, wx: np.ndarray, wy: np.ndarray) -> Links:
+        """The links with the part mask they leave (without faces: the whole sheet)."""
+        sheet = self.grid.sheet
+        part = part_mask(wx, wy, sheet, self.face_cells) if self.face_cells.any() else sheet
+        return Links(wx, wy, self._watch(part))
 
     def _crossed_links(self, segment: Segment) -> tuple[np.ndarray, np.ndarray]:
         """Flat indices into ``wx`` and ``wy`` of the links ``segment`` crosses.
@@ -898,8 +1023,7 @@ class ThermalModel:
         iy = np.ravel_multi_index((vi + i0 + 1, vj + j0), (ny + 1, nx))
         return ix, iy
 
-    @staticmethod
-    def _without(links: Links, index: tuple[np.ndarray, np.ndarray]) -> Links:
+    def _without(self, links: Links, index: tuple[np.ndarray, np.ndarray]) -> Links:
         ix, iy = index
         if len(ix) == 0 and len(iy) == 0:
             return links
@@ -907,7 +1031,12 @@ class ThermalModel:
         wy = links.wy.copy()
         wx.ravel()[ix] = 0
         wy.ravel()[iy] = 0
-        return Links(wx, wy)
+        return self._linked(wx, wy)
+
+
+def _masked(field: np.ndarray, mask: np.ndarray) -> float:
+    """The maximum of ``field`` (ny, nx) over ``mask``; -inf over an empty mask."""
+    return float(field[mask].max()) if mask.any() else -math.inf
 
 
 def conduction_matrix(links: Links, r0: float) -> Any:
@@ -950,6 +1079,7 @@ class _Krylov:
         u0 = state.padded[1:-1, 1:-1].astype(np.float64).ravel() - model.ambient_c
         u0[~model.grid.sheet.ravel()] = 0.0
         self.sum_u0 = float(u0.sum())
+        self.part = state.links.part
         self.norm = float(np.linalg.norm(u0))
         self.V = np.zeros((KRYLOV_MAX_BASIS + 1, u0.size))
         self.H = np.zeros((KRYLOV_MAX_BASIS + 1, KRYLOV_MAX_BASIS))
@@ -1008,8 +1138,9 @@ class _Krylov:
         return field_t.astype(model.dtype)
 
     def max_at(self, t: float) -> float:
+        """The part's maximum after ``t`` s (NaN when the basis cannot reach it)."""
         field_t = self.at(t)
-        return float(field_t.max()) if field_t is not None else math.nan
+        return _masked(field_t, self.part) if field_t is not None else math.nan
 
 
 # --- replay ------------------------------------------------------------------------------------
@@ -1024,7 +1155,8 @@ def simulate_commands(
     state: ThermalState | None = None,
     observe: Callable[[int, float, ThermalState], None] | None = None,
 ) -> ThermalHistory:
-    """Replay plan commands on the model: the sheet maximum over time and per command.
+    """Replay plan commands on the model: the part's maximum (and the isolated scrap's)
+    over time and per command.
 
     Commands start at their plan ``start_s`` or, for the controller's twin, at the actual
     ``start_times``; the sheet cools in any gap between a command's end and the next start.
@@ -1050,7 +1182,7 @@ def simulate_commands(
     current: ThermalState = model.initial_state() if state is None else state
     t = float(starts[0]) if n else 0.0
     times: list[np.ndarray] = [np.array([t])]
-    maxima: list[np.ndarray] = [np.array([current.max_c])]
+    maxima: list[np.ndarray] = [_start_maxima(model, current)]
     passes_done: dict[int, int] = {}
     actual_start, ends = np.zeros(n), np.zeros(n)
     peaks, end_max = np.zeros(n), np.zeros(n)
@@ -1088,6 +1220,76 @@ def simulate_commands(
         end_max[i] = current.max_c
         if observe is not None:
             observe(i, t, current)
+    m = np.concatenate(maxima)
     return ThermalHistory(
-        np.concatenate(times), np.concatenate(maxima), actual_start, ends, peaks, end_max, current
+        np.concatenate(times), m[:, 0], actual_start, ends, peaks, end_max, current,
+        m[:, 1], m[:, 2],
+    )  # fmt: skip
+
+
+def _start_maxima(model: ThermalModel, state: ThermalState) -> np.ndarray:
+    """(1, 3): the part's maximum and the two scrap maxima of a replay's starting state."""
+    field_c = state.field
+    scrap = model.grid.sheet & ~state.links.part
+    guarded = model.guarded_mask(state) & ~state.links.part
+    return np.array([[state.max_c, _masked(field_c, scrap), _masked(field_c, guarded)]])
+
+
+# --- the one replay of a plan ---------------------------------------------------------------
+def net_model(net: Net, grid: ThermalGrid, material: Material, **kw: Any) -> ThermalModel:
+    """The thermal model of a net on ``grid``: its cuts, and its faces for the part mask."""
+    return ThermalModel(
+        grid,
+        material,
+        cuts={c.id: c.segment for c in net.cuts},
+        faces=[f.polygon for f in net.faces],
+        **kw,
     )
+
+
+def replay_grid(
+    spec: ThermalGridSpec, refine: int | None = None, cell_mm: float | None = None
+) -> ThermalGrid:
+    """The grid a plan is replayed on: the plan's own (neither given), its cells split
+    ``refine`` times along each side (the same cell borders and more), or cells of
+    ``cell_mm`` over the same sheet rectangle (rounded up to whole cells, same origin)."""
+    if refine is not None and cell_mm is not None:
+        raise ValueError("give a refinement or a cell size, not both")
+    if refine is not None:
+        if refine < 1:
+            raise ValueError(f"a refinement must be a whole number from 1, not {refine}")
+        ny, nx = spec.shape
+        shape = (ny * refine, nx * refine)
+        return ThermalGrid(
+            (float(spec.origin_mm[0]), float(spec.origin_mm[1])),
+            float(spec.cell_mm) / refine,
+            shape,
+            np.ones(shape, dtype=bool),
+        )
+    if cell_mm is not None:
+        ny, nx = spec.shape
+        size = (nx * spec.cell_mm, ny * spec.cell_mm)
+        return ThermalGrid.for_rect(spec.origin_mm, size, cell_mm)
+    return ThermalGrid.from_spec(spec)
+
+
+def plan_model(plan: Plan, grid: ThermalGrid | None = None, **kw: Any) -> ThermalModel:
+    """The thermal model of a plan: its net, material and cuts on ``grid`` (default: the
+    grid its predictions were made on). Raises ``ValueError`` when a command cuts a cut the
+    net does not have."""
+    known = {c.id for c in plan.net.cuts}
+    for cmd in plan.commands:
+        if isinstance(cmd, CutCommand) and cmd.cut not in known:
+            raise ValueError(f"command {cmd.index} cuts {cmd.cut}, which is not a cut of the net")
+    return net_model(plan.net, grid or ThermalGrid.from_spec(plan.thermal), plan.material, **kw)
+
+
+def replay(
+    plan: Plan,
+    grid: ThermalGrid | None = None,
+    start_times: Sequence[float] | None = None,
+    observe: Callable[[int, float, ThermalState], None] | None = None,
+) -> ThermalHistory:
+    """The plan's commands replayed on ``grid`` (default: its own): the one replay that
+    ``simulate``, validation and the convergence check share (:func:`simulate_commands`)."""
+    return simulate_commands(plan_model(plan, grid), plan.commands, start_times, observe=observe)

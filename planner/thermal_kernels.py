@@ -8,6 +8,9 @@ Layout shared by every kernel (all arrays C-contiguous):
 - ``wx`` (ny, nx + 1): conductance factor of the link between cells (i, j - 1) and (i, j),
   1 for intact sheet, 0 across a cut, a void cell or the grid edge (columns 0 and nx are 0).
 - ``wy`` (ny + 1, nx): the same between cells (i - 1, j) and (i, j) (rows 0 and ny are 0).
+- ``watch`` (ny + 2, nx + 2): 0 on the cells whose maximum the kernels report, -inf on the
+  others and on the halo: the maximum is taken over ``T + watch`` (the part mask of
+  :mod:`thermal_mask`; all 0 inside for the whole sheet, which gives the plain maximum).
 
 Void cells (outside the sheet) have all their links at 0 and start at ambient, so the
 explicit step leaves them at ambient without a mask.
@@ -41,13 +44,14 @@ FAST = {"reassoc", "contract", "arcp", "nsz"}
 
 # --- explicit diffusion step ------------------------------------------------------------------
 @numba.njit(cache=True, fastmath=FAST)
-def diffuse_step(src, dst, wx, wy, ta, r, decay, rad, colmax):  # noqa: ANN001, ANN201
+def diffuse_step(src, dst, wx, wy, watch, ta, r, decay, rad, colmax):  # noqa: ANN001, ANN201
     """One explicit step from ``src`` into ``dst`` (padded fields).
 
     The scalars come in the field's dtype so that a float32 field is stepped in float32;
     ``colmax`` (nx) is scratch for a per-column running maximum, which vectorises where a
     scalar maximum would not. Returns ``(loss, max_dst)``: the sum over cells of the
-    temperature lost to the surroundings (K·cells) and the maximum after the step.
+    temperature lost to the surroundings (K·cells) and the maximum after the step over the
+    watched cells.
     """
     ny = src.shape[0] - 2
     nx = src.shape[1] - 2
@@ -73,7 +77,7 @@ def diffuse_step(src, dst, wx, wy, ta, r, decay, rad, colmax):  # noqa: ANN001, 
                 v = ta + decay * u - q
                 dst[i + 1, j + 1] = v
                 loss += omd * u + q
-                colmax[j] = max(colmax[j], v)
+                colmax[j] = max(colmax[j], v + watch[i + 1, j + 1])
     else:
         for i in range(ny):
             for j in range(nx):
@@ -88,15 +92,16 @@ def diffuse_step(src, dst, wx, wy, ta, r, decay, rad, colmax):  # noqa: ANN001, 
                 v = ta + decay * u
                 dst[i + 1, j + 1] = v
                 loss += omd * u
-                colmax[j] = max(colmax[j], v)
+                colmax[j] = max(colmax[j], v + watch[i + 1, j + 1])
     max_dst = -np.inf
     for j in range(nx):
         max_dst = max(max_dst, colmax[j])
     return loss, max_dst
 
 
-def diffuse_step_ref(src, wx, wy, ta, r, decay, rad):  # noqa: ANN001, ANN201
-    """Numpy reference of :func:`diffuse_step`; returns ``(dst, loss, max_dst)``."""
+def diffuse_step_ref(src, wx, wy, ta, r, decay, rad, watch=None):  # noqa: ANN001, ANN201
+    """Numpy reference of :func:`diffuse_step`; returns ``(dst, loss, max_dst)`` (the maximum
+    over the cells where the bool (ny, nx) ``watch`` is true, default all)."""
     t = src[1:-1, 1:-1]
     flux = (
         wx[:, :-1] * (src[1:-1, :-2] - t)
@@ -113,7 +118,8 @@ def diffuse_step_ref(src, wx, wy, ta, r, decay, rad):  # noqa: ANN001, ANN201
         lost = lost + q
     dst = np.zeros_like(src)
     dst[1:-1, 1:-1] = v
-    return dst, float(lost.sum()), float(v.max())
+    seen = v if watch is None else v[watch]
+    return dst, float(lost.sum()), float(seen.max()) if seen.size else -math.inf
 
 
 # --- laser deposit ----------------------------------------------------------------------------
@@ -221,10 +227,21 @@ def _zero_halo(field):  # noqa: ANN001, ANN202
     field[:, -1] = 0
 
 
+@numba.njit(cache=True)
+def masked_max(field, watch):  # noqa: ANN001, ANN201
+    """The maximum of ``field + watch`` over the cells (both padded): the maximum over the
+    cells ``watch`` marks with 0, -inf when it marks none."""
+    m = -np.inf
+    for i in range(1, field.shape[0] - 1):
+        for j in range(1, field.shape[1] - 1):
+            m = max(m, field[i, j] + watch[i, j])
+    return m
+
+
 # --- a whole pass -----------------------------------------------------------------------------
 @numba.njit(cache=True)
 def run_pass(
-    src, out, scratch, step_max, wx, wy, ta,
+    src, out, scratch, step_max, wx, wy, watch, extra, step_extra, ta,
     n_full, r_full, decay_full, rad_full,
     n_rem, r_rem, decay_rem, rad_rem,
     n, r, decay, rad, ptr, index, weight, amount_per_step,
@@ -238,8 +255,11 @@ def run_pass(
     The steps alternate between ``scratch`` and ``out`` so that the last one lands in ``out``:
     the caller allocates only the result, and ``scratch`` (any contents, zero halo) is reused
     from call to call. ``out``'s halo is zeroed here; ``src`` is left untouched.
-    ``step_max`` receives the sheet maximum after each of the ``n_full + n_rem + n`` steps,
-    or nothing when it is empty (a planner needs only the peak). Returns ``(cool_loss,
+    ``step_max`` receives the maximum over the watched cells after each of the
+    ``n_full + n_rem + n`` steps, or nothing when it is empty (a planner needs only the peak);
+    ``step_extra`` (steps, m) the maxima over the ``m`` further masks ``extra`` (m, ny + 2,
+    nx + 2, in ``watch``'s form), when it has rows (a replay's scrap maxima). Maxima are
+    over the watched cells throughout. Returns ``(cool_loss,
     cool_max, deposited, loss, last_max, peak)``: the heat lost during the wait and the
     maximum at its end (-inf without a wait), the energy bookkeeping of the pass steps
     (K·cells), the maximum after the last step and the largest maximum over the pass steps.
@@ -259,46 +279,55 @@ def run_pass(
     for s in range(total):
         dst = out if (total - 1 - s) % 2 == 0 else scratch
         if s < n_full:
-            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_full, decay_full, rad_full, colmax)
+            lost, m_dst = diffuse_step(
+                cur, dst, wx, wy, watch, ta, r_full, decay_full, rad_full, colmax
+            )
             cool_loss += lost
             cool_max = m_dst
         elif s < n_cool:
-            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_rem, decay_rem, rad_rem, colmax)
+            lost, m_dst = diffuse_step(
+                cur, dst, wx, wy, watch, ta, r_rem, decay_rem, rad_rem, colmax
+            )
             cool_loss += lost
             cool_max = m_dst
         else:
             k = s - n_cool
-            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r, decay, rad, colmax)
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, watch, ta, r, decay, rad, colmax)
             loss += lost
             if amount_per_step > 0.0:
                 flat = dst.ravel()
+                seen = watch.ravel()
                 for e in range(ptr[k], ptr[k + 1]):
                     q = amount_per_step * weight[e]
                     v = flat[index[e]] + q
                     flat[index[e]] = v
                     deposited += q
-                    m_dst = max(m_dst, v)
+                    m_dst = max(m_dst, v + seen[index[e]])
             peak = max(peak, m_dst)
         if record:
             step_max[s] = m_dst
+        for e in range(step_extra.shape[1]):
+            step_extra[s, e] = masked_max(dst, extra[e])
         cur = dst
     return cool_loss, cool_max, deposited, loss, m_dst, peak
 
 
 def run_pass_ref(
     src, sheet, wx, wy, ta, waits, r, decay, rad, nsteps, ax, ay, bx, by,
-    amount_per_step, ox, oy, cell, sigma, spacing,
+    amount_per_step, ox, oy, cell, sigma, spacing, watch=None,
 ):  # fmt: skip  # noqa: ANN001, ANN201
     """Numpy reference of :func:`run_pass` with its pattern: the wait's reference steps
     (``waits``: (count, (r, decay, rad)) for the whole steps and the remainder), then
     reference steps with the deposit of each step's piece of path by the dense reference
-    footprint. Returns ``(field, step_max, cool_loss, deposited, loss, peak)``."""
+    footprint; maxima over the bool (ny, nx) ``watch`` (default all cells).
+    Returns ``(field, step_max, cool_loss, deposited, loss, peak)``."""
+    seen = np.ones(sheet.shape, dtype=bool) if watch is None else watch
     cur = src
     maxima = []
     cool_loss = deposited = loss = 0.0
     for count, coef in waits:
         for _ in range(count):
-            cur, lost, m = diffuse_step_ref(cur, wx, wy, ta, *coef)
+            cur, lost, m = diffuse_step_ref(cur, wx, wy, ta, *coef, watch=seen)
             cool_loss += lost
             maxima.append(m)
     ns = max(1, math.ceil(math.hypot(bx - ax, by - ay) / nsteps / spacing))
@@ -314,7 +343,8 @@ def run_pass_ref(
                 amount_per_step, ns,
             )  # fmt: skip
             deposited += d
-        maxima.append(float(cur[1:-1, 1:-1].max()))
+        inner = cur[1:-1, 1:-1][seen]
+        maxima.append(float(inner.max()) if inner.size else -math.inf)
     step_max = np.array(maxima)
     peak = float(step_max[len(step_max) - nsteps :].max())
     return cur, step_max, cool_loss, deposited, loss, peak

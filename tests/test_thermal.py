@@ -32,11 +32,23 @@ def square_model(n: int = 40, size: float = 80.0, **kw) -> ThermalModel:
 
 
 # --- kernels -------------------------------------------------------------------------------
+def _watch(mask: np.ndarray) -> np.ndarray:
+    """A bool (ny, nx) mask in the kernels' padded 0 / -inf form."""
+    watch = np.full((mask.shape[0] + 2, mask.shape[1] + 2), -np.inf)
+    watch[1:-1, 1:-1] = np.where(mask, 0.0, -np.inf)
+    return watch
+
+
+@pytest.mark.parametrize("watched", [False, True])
 @pytest.mark.parametrize(
     ("rad", "n_full", "n_rem"),
     [(0.0, 0, 0), (2e-12, 0, 0), (0.0, 3, 1), (2e-12, 4, 0), (0.0, 0, 1)],
 )
-def test_pass_kernel_equals_numpy_reference(rad: float, n_full: int, n_rem: int) -> None:
+def test_pass_kernel_equals_numpy_reference(
+    rad: float, n_full: int, n_rem: int, watched: bool
+) -> None:
+    """The kernel against the reference, its maxima over all cells or over a mask (the part
+    mask), and the replay's further masks (here the same mask and all cells)."""
     rng = np.random.default_rng(1)
     ny, nx = 23, 31
     sheet = rng.random((ny, nx)) > 0.1
@@ -59,17 +71,28 @@ def test_pass_kernel_equals_numpy_reference(rad: float, n_full: int, n_rem: int)
     out = np.full_like(field, np.nan)  # the kernel zeroes its halo
     scratch = np.zeros_like(field)
     scratch[1:-1, 1:-1] = np.nan  # any contents: never read before it is written
-    step_max = np.empty(n_cool + n)
+    mask = rng.random((ny, nx)) > 0.5 if watched else np.ones((ny, nx), dtype=bool)
+    if watched:  # the hottest cells outside the mask, so that the masked maxima differ
+        mask &= field[1:-1, 1:-1] < 90.0
+    watch, extra = _watch(mask), np.stack([_watch(mask), _watch(np.ones((ny, nx), bool))])
+    step_max, step_extra = np.empty(n_cool + n), np.empty((n_cool + n, 2))
     cool_loss, cool_max, deposited, loss, last, peak = k.run_pass(
-        field, out, scratch, step_max, wx, wy, 25.0, *waits, n, *args,
-        ptr, index, weight, 3.5,
+        field, out, scratch, step_max, wx, wy, watch, extra, step_extra, 25.0, *waits, n,
+        *args, ptr, index, weight, 3.5,
     )  # fmt: skip
     ref = k.run_pass_ref(
+        field, sheet, wx, wy, 25.0, [(n_full, full), (n_rem, rem)], *args, n, *seg, 3.5,
+        ox, oy, cell, sigma, 0.45, watch=mask,
+    )  # fmt: skip
+    everywhere = k.run_pass_ref(
         field, sheet, wx, wy, 25.0, [(n_full, full), (n_rem, rem)], *args, n, *seg, 3.5,
         ox, oy, cell, sigma, 0.45,
     )  # fmt: skip
     np.testing.assert_allclose(out, ref[0], rtol=0, atol=1e-12)
     np.testing.assert_allclose(step_max, ref[1], rtol=0, atol=1e-12)
+    assert np.array_equal(step_extra[:, 0], step_max)
+    np.testing.assert_allclose(step_extra[:, 1], everywhere[1], rtol=0, atol=1e-12)
+    assert watched == bool(np.any(everywhere[1] > ref[1]))
     assert cool_loss == pytest.approx(ref[2], abs=1e-10)
     assert deposited == pytest.approx(ref[3], abs=1e-12)
     assert loss == pytest.approx(ref[4], abs=1e-10)
@@ -79,8 +102,8 @@ def test_pass_kernel_equals_numpy_reference(rad: float, n_full: int, n_rem: int)
     assert 0 < deposited < 3.5 * n  # some of the footprint fell off the grid or on void
     # without a history array the results are the same
     again = k.run_pass(
-        field, np.empty_like(field), scratch, np.empty(0), wx, wy, 25.0, *waits, n,
-        *args, ptr, index, weight, 3.5,
+        field, np.empty_like(field), scratch, np.empty(0), wx, wy, watch,
+        np.zeros((0, 1, 1)), np.zeros((0, 0)), 25.0, *waits, n, *args, ptr, index, weight, 3.5,
     )  # fmt: skip
     assert again == (cool_loss, cool_max, deposited, loss, last, peak)
 
@@ -354,7 +377,7 @@ def test_min_wait_runs_few_passes_and_cools_once(monkeypatch: pytest.MonkeyPatch
     run_pass = k.run_pass
 
     def counting(*args):  # noqa: ANN002, ANN202
-        n_full, n_rem, n = args[7], args[11], args[15]
+        n_full, n_rem, n = args[10], args[14], args[18]
         count["passes"] += n > 0
         count["cooling_steps"] += n_full + n_rem
         return run_pass(*args)

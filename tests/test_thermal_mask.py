@@ -1,0 +1,123 @@
+"""The part mask: what T_u protects (the faces and what still conducts into them), the scrap
+the cuts isolate, and where the hard limit holds."""
+
+import numpy as np
+import pytest
+
+from laserfold.planner import thermal_mask as tm
+from laserfold.planner.planfile import CutCommand, DelayCommand
+from laserfold.planner.profiles import Material
+from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
+
+MAT = Material()
+SQUARE = [(20.0, 20.0), (60.0, 20.0), (60.0, 60.0), (20.0, 60.0)]
+#: a 1.2 x 0.8 mm sliver of scrap under the square's corner, between three cuts and the
+#: square's edge: 0.96 mm², below the hard limit's smallest scrap piece
+
+
+def square_cuts() -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
+    cuts = {i: (SQUARE[i], SQUARE[(i + 1) % 4]) for i in range(4)}
+    cuts[4] = ((20.0, 19.2), (21.2, 19.2))
+    cuts[5] = ((20.0, 19.2), (20.0, 20.0))
+    cuts[6] = ((21.2, 19.2), (21.2, 20.0))
+    return cuts
+
+
+def model(cells: int = 200, size: float = 80.0) -> ThermalModel:
+    grid = ThermalGrid.for_rect((0, 0), (size, size), size / cells)
+    return ThermalModel(grid, MAT, cuts=square_cuts(), faces=[SQUARE])
+
+
+def cut_all(m: ThermalModel, ids=range(7)):  # noqa: ANN001, ANN201
+    state = m.initial_state()
+    for cid in ids:
+        state = m.complete_cut(state, cid)
+    return state
+
+
+def test_the_part_is_the_whole_sheet_until_the_cuts_isolate_scrap() -> None:
+    m = model()
+    g = m.grid
+    centres = g.cell_centers()
+    inside = (centres[..., 0] > 20) & (centres[..., 0] < 60)
+    inside &= (centres[..., 1] > 20) & (centres[..., 1] < 60)
+    assert np.array_equal(m.face_cells, inside)
+    assert m.part_mask(m.initial_state()).all()
+    # three sides cut: the frame still conducts into the square through the fourth
+    assert m.part_mask(cut_all(m, [0, 1, 2])).all()
+    state = cut_all(m)
+    assert np.array_equal(m.part_mask(state), inside)
+    # the frame is large scrap, covered by the hard limit; the sliver is not
+    x, y = centres[..., 0], centres[..., 1]
+    sliver = (y > 19.2) & (y < 20) & (x > 20) & (x < 21.2)
+    guarded = m.guarded_mask(state)
+    assert guarded[inside].all() and guarded[~inside & ~sliver].all()
+    assert not guarded[sliver].any() and sliver.sum() == 6
+
+
+def test_pieces_follow_the_links() -> None:
+    wx = np.zeros((2, 4))
+    wy = np.zeros((3, 3))
+    wx[:, 1:3] = 1.0  # rows joined left to right
+    wy[1, 0] = 1.0  # the two rows joined at the left column only
+    sheet = np.ones((2, 3), dtype=bool)
+    count, labels = tm.pieces(wx, wy, sheet)
+    assert count == 1 and (labels == labels[0, 0]).all()
+    wy[1, 0] = 0.0
+    count, labels = tm.pieces(wx, wy, sheet)
+    assert count == 2 and labels[0, 0] != labels[1, 0]
+    faces = np.zeros((2, 3), dtype=bool)
+    faces[1, 2] = True
+    assert np.array_equal(tm.part_mask(wx, wy, sheet, faces), [[False] * 3, [True] * 3])
+    # without faces the whole sheet is the part
+    assert tm.part_mask(wx, wy, sheet, np.zeros_like(faces)).all()
+
+
+def test_hot_isolated_scrap_is_not_the_part_maximum() -> None:
+    m = model()
+    state = cut_all(m)
+    part = m.part_mask(state)
+    hot = np.where(part, 60.0, 25.0)
+    hot[~part] = 300.0  # the isolated scrap, frame and sliver, is far hotter
+    hot[m.face_cells] = 60.0
+    state = m.with_field(state, hot)
+    assert state.max_c == pytest.approx(60.0)
+    # cooling: the part's maximum only falls, the scrap does not flow into it
+    cooled = m.cool(state, 5.0)
+    assert cooled.max_c < 60.0
+    assert cooled.field[~part].max() > 200.0
+
+
+def test_completing_a_cut_drops_what_it_isolates_from_the_maximum() -> None:
+    m = model()
+    state = cut_all(m, [1, 2, 3])
+    field = np.full(m.grid.shape, 25.0)
+    field[0, 0] = 250.0  # the frame corner, still attached along the bottom edge (cut 0)
+    state = m.with_field(state, field)
+    assert state.max_c == 250.0
+    assert m.complete_cut(state, 0).max_c == 25.0
+
+
+def test_replay_reports_the_part_and_the_scrap_apart() -> None:
+    """Cut passes along the sliver once the square is free: the sliver (isolated scrap)
+    heats far more than the part, the replay reports both, and the hard-limit peak leaves the
+    sliver out."""
+    m = model()
+    seg, speed, n = ((20.3, 19.6), (20.9, 19.6)), 30.0, 3
+    d = 0.6 / speed
+    cmds: list = [
+        CutCommand(
+            index=i, op="cut", segment=seg, power_w=MAT.cut_power_w, speed_mm_s=speed, cut=4,
+            start_s=i * d, duration_s=d, predicted_max_c=0.0,
+        )
+        for i in range(n)
+    ]  # fmt: skip
+    cmds.append(
+        DelayCommand(
+            index=n, op="delay", seconds=2.0, start_s=n * d, duration_s=2.0, predicted_max_c=0.0
+        )
+    )
+    history = simulate_commands(m, cmds, state=cut_all(m))
+    assert history.peak_scrap_c > history.peak_c + 30
+    assert history.peak_sheet_c == history.peak_scrap_c
+    assert history.peak_c <= history.peak_guarded_c < history.peak_scrap_c

@@ -79,6 +79,7 @@ def simhw(
         max_power_w=machine.max_power_w,
         spindle_max_s=machine.spindle_max_s,
         rapid_mm_s=machine.travel_speed_mm_s,
+        kinematics=machine.grbl,
     )
     port = device.start()
     stop = threading.Event()

@@ -99,6 +99,7 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
             max_power_w=machine.max_power_w,
             spindle_max_s=machine.spindle_max_s,
             rapid_mm_s=machine.travel_speed_mm_s,
+            kinematics=machine.grbl,
         )
         device.start()
         return OpenedMarker(SimulatedGrblMarker(device, machine), device.clock)

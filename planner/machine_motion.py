@@ -219,6 +219,19 @@ def junction_speed_sqr(
     return accel * limits.junction_deviation_mm * sin_half / (1.0 - sin_half)
 
 
+def max_entry_sqr(
+    previous_unit: tuple[float, float],
+    previous_nominal: float,
+    unit: tuple[float, float],
+    nominal: float,
+    limits: MotionLimits,
+) -> float:
+    """planner.c's ``max_entry_speed_sqr`` of a line that follows another in the planner: the
+    junction speed, and no faster than either line's nominal speed."""
+    cap = min(nominal, previous_nominal) ** 2
+    return min(cap, junction_speed_sqr(previous_unit, unit, limits))
+
+
 def plan_moves(moves: Sequence[Move], limits: MotionLimits) -> list[Trapezoid]:
     """Every move's trapezoid, planned as the firmware plans a sequence it can see whole.
 
@@ -236,20 +249,14 @@ def plan_moves(moves: Sequence[Move], limits: MotionLimits) -> list[Trapezoid]:
         if previous is None or moves[i].from_rest:
             max_entry[i] = 0.0
         else:
-            cap = min(nominal[i], nominal[previous]) ** 2
-            max_entry[i] = min(cap, junction_speed_sqr(moves[previous].unit, moves[i].unit, limits))
+            max_entry[i] = max_entry_sqr(
+                moves[previous].unit, nominal[previous], moves[i].unit, nominal[i], limits
+            )
         previous = i
-    # reverse pass: brake to a stop at the end of the sequence and before every from_rest move
-    entry: dict[int, float] = {}
-    following = 0.0
-    for k in range(len(real) - 1, -1, -1):
-        i = real[k]
-        entry[i] = min(max_entry[i], following + 2 * accel[i] * lengths[i])
-        following = entry[i]
-    # forward pass: no line ends faster than it can accelerate to from its entry
-    for k in range(len(real) - 1):
-        i, j = real[k], real[k + 1]
-        entry[j] = min(entry[j], entry[i] + 2 * accel[i] * lengths[i])
+    planned = plan_entries(
+        [max_entry[i] for i in real], [accel[i] for i in real], [lengths[i] for i in real]
+    )
+    entry = dict(zip(real, planned, strict=True))
     out: list[Trapezoid] = []
     by_index = {i: k for k, i in enumerate(real)}
     for i in range(n):
@@ -262,6 +269,29 @@ def plan_moves(moves: Sequence[Move], limits: MotionLimits) -> list[Trapezoid]:
             trapezoid(lengths[i], math.sqrt(entry[i]), nominal[i], math.sqrt(exit_sqr), accel[i])
         )
     return out
+
+
+def plan_entries(
+    max_entry_sqr: Sequence[float],
+    accel_mm_s2: Sequence[float],
+    length_mm: Sequence[float],
+    first_entry_sqr: float | None = None,
+) -> list[float]:
+    """Squared entry speeds of a run of lines that ends at rest: planner.c's reverse pass (each
+    entry as high as still lets the line brake to the next) and forward pass (no higher than
+    the previous line can accelerate to). ``first_entry_sqr`` fixes the first line's entry, as
+    the firmware does for the line that is executing."""
+    n = len(length_mm)
+    entry = [0.0] * n
+    following = 0.0
+    for i in range(n - 1, -1, -1):
+        entry[i] = min(max_entry_sqr[i], following + 2 * accel_mm_s2[i] * length_mm[i])
+        following = entry[i]
+    if n and first_entry_sqr is not None:
+        entry[0] = first_entry_sqr
+    for i in range(n - 1):
+        entry[i + 1] = min(entry[i + 1], entry[i] + 2 * accel_mm_s2[i] * length_mm[i])
+    return entry
 
 
 def grbl_read_float(text: str) -> float:

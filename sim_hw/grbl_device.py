@@ -11,14 +11,19 @@ What it reproduces, per gnea/grbl ``doc/markdown``:
   0x18) are taken out of the stream the moment they arrive;
 - a 15-block planner: a motion line is answered once it is in the planner, so ``ok`` means
   "queued", not "done"; zero-length moves never enter it;
-- M3/M4/M5 changes and G4 first wait for the planner to empty; G4 dwells in whole 50 ms steps;
+- M3/M4/M5 changes and G4 first wait for the planner to empty; G4 dwells in whole 50 ms steps,
+  ``ceil(20 · P)`` in the AVR's 32-bit floats;
   under M3 the beam stays on during a dwell, M4 lights it only while moving, G0 never;
 - feed hold and resume; a soft reset during motion gives ``ALARM:3`` and locks G-code with
   ``error:9`` until ``$X``;
 - status reports with ``Bf:`` (when ``$10`` asks for it), ``FS:``, and the intermittent
   ``WCO:`` and ``Ov:`` fields;
-- motion timed from the feed rates (constant speed, no acceleration) in machine seconds of a
-  :class:`SimClock`, and the faults of :mod:`laserfold.sim_hw.faults`.
+- motion planned and timed as GRBL 1.1h does it (:mod:`laserfold.planner.machine_motion`):
+  trapezoids at ``$120``/``$121``, rates capped per axis by ``$110``/``$111``, junction speeds
+  from ``$11``, replanned as each line enters the 15-block planner; a feed hold brakes at the
+  lines' accelerations (``Hold:1``) before it stops (``Hold:0``); M4 power follows the speed;
+  all in machine seconds of a :class:`SimClock`, and the faults of
+  :mod:`laserfold.sim_hw.faults`.
 
 What it executes is written to the execution log (:mod:`laserfold.sim_hw.execution_log`) and
 handed to listeners, which is how the simulated camera's world gets its heat.
@@ -34,6 +39,7 @@ reach the host does.
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import re
@@ -45,7 +51,18 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 
-from laserfold.hw.gcode import Action, GcodeError, ModalState, dwell_duration, fmt, interpret
+from laserfold.hw.gcode import Action, GcodeError, ModalState, fmt, interpret
+from laserfold.planner.machine_motion import (
+    MotionLimits,
+    Trapezoid,
+    dwell_seconds,
+    max_entry_sqr,
+    nominal_speed,
+    plan_entries,
+    trapezoid,
+)
+from laserfold.planner.machine_motion import Move as _Move
+from laserfold.planner.profiles import GrblKinematics
 
 from .clock import SimClock
 from .execution_log import (
@@ -68,22 +85,39 @@ _SPECIAL = re.compile(rb"[\n\r?!~\x18\x80-\xff]")
 
 @dataclass
 class _Block:
-    """One planner block: a straight motion at constant speed."""
+    """One planner block: a straight line, planned as GRBL plans it (:mod:`machine_motion`)."""
 
     start: tuple[float, float, float]
     end: tuple[float, float, float]
-    duration_s: float
+    length_mm: float
+    #: the rate-capped programmed speed, the acceleration along the line, the junction limit
+    nominal_mm_s: float
+    accel_mm_s2: float
+    max_entry_sqr: float
     feed_mm_min: float
     power_s: float
     power_w: float
+    #: M4: the power follows the speed (``S · v / v_nominal``); M3 keeps it constant
+    dynamic: bool
     line: int | None
+    #: the planner's entry speed (squared), updated as lines arrive
+    entry_sqr: float = 0.0
 
-    def at(self, offset_s: float) -> tuple[float, float, float]:
-        if offset_s >= self.duration_s * (1.0 - 1e-12):
+    def at(self, distance_mm: float) -> tuple[float, float, float]:
+        if distance_mm >= self.length_mm * (1.0 - 1e-12):
             return self.end
-        f = 1.0 if self.duration_s <= 0 else min(max(offset_s / self.duration_s, 0.0), 1.0)
+        f = 0.0 if self.length_mm <= 0 else min(max(distance_mm / self.length_mm, 0.0), 1.0)
         (x0, y0, z0), (x1, y1, z1) = self.start, self.end
         return (x0 + (x1 - x0) * f, y0 + (y1 - y0) * f, z0 + (z1 - z0) * f)
+
+    def profile(self, entry_mm_s: float, exit_mm_s: float, from_mm: float = 0.0) -> Trapezoid:
+        """The fastest run over the rest of the line from ``from_mm`` at ``entry_mm_s``."""
+        rest = max(self.length_mm - from_mm, 0.0)
+        a = self.accel_mm_s2
+        # never an exit the line cannot reach or brake to from this entry
+        top = math.sqrt(entry_mm_s**2 + 2 * a * rest)
+        low = math.sqrt(max(entry_mm_s**2 - 2 * a * rest, 0.0))
+        return trapezoid(rest, entry_mm_s, self.nominal_mm_s, min(max(exit_mm_s, low), top), a)
 
 
 @dataclass
@@ -99,22 +133,38 @@ class _Wait:
     dwell_left: float | None = None
 
 
-def _default_settings(spindle_max_s: float, laser_mode: int, rapid_mm_s: float) -> dict[int, float]:
-    rapid = rapid_mm_s * 60.0
+#: what a galvo speaking GRBL accelerates at (mm/s²): its mirrors reach marking speed in well
+#: under a millisecond, so its moves are length over speed, as a galvo plan's timeline says
+GALVO_ACCELERATION_MM_S2 = 1e7
+
+
+def _default_settings(
+    spindle_max_s: float, laser_mode: int, rapid_mm_s: float, kinematics: GrblKinematics | None
+) -> dict[int, float]:
+    if kinematics is None:
+        rates = (rapid_mm_s * 60.0,) * 2
+        accels = (GALVO_ACCELERATION_MM_S2,) * 2
+        deviation = 0.010
+    else:
+        rates = (kinematics.max_rate_mm_s[0] * 60.0, kinematics.max_rate_mm_s[1] * 60.0)
+        accels = kinematics.acceleration_mm_s2
+        deviation = kinematics.junction_deviation_mm
     return {
-        0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: 0.010, 12: 0.002, 13: 0,
+        0: 10, 1: 25, 2: 0, 3: 0, 4: 0, 5: 0, 6: 0, 10: 1, 11: deviation, 12: 0.002, 13: 0,
         20: 0, 21: 0, 22: 0, 23: 0, 24: 25.0, 25: 500.0, 26: 250, 27: 1.0,
         30: spindle_max_s, 31: 0, 32: laser_mode,
-        100: 1000.0, 101: 1000.0, 102: 1000.0, 110: rapid, 111: rapid, 112: rapid,
-        120: 10000.0, 121: 10000.0, 122: 10000.0, 130: 200.0, 131: 200.0, 132: 200.0,
+        100: 1000.0, 101: 1000.0, 102: 1000.0, 110: rates[0], 111: rates[1], 112: rates[0],
+        120: accels[0], 121: accels[1], 122: accels[0], 130: 200.0, 131: 200.0, 132: 200.0,
     }  # fmt: skip
 
 
 class GrblDevice:
     """The simulated controller. ``start()`` opens the pty and returns the port path.
 
-    ``max_power_w`` is the beam power at ``S = $30`` and ``rapid_mm_s`` the G0 rate, both taken
-    from the machine profile by whoever starts the device.
+    ``max_power_w`` is the beam power at ``S = $30``, ``kinematics`` the stepper machine's
+    ``$110``-``$121`` and ``$11`` (None: a galvo, rapids at ``rapid_mm_s`` and
+    :data:`GALVO_ACCELERATION_MM_S2`), all taken from the machine profile by whoever starts the
+    device.
     """
 
     def __init__(
@@ -125,11 +175,14 @@ class GrblDevice:
         max_power_w: float = 20.0,
         spindle_max_s: float = 1000.0,
         rapid_mm_s: float = 1000.0,
+        kinematics: GrblKinematics | None = None,
     ) -> None:
         self.options = options or SimOptions()
         self.clock = clock or SimClock(self.options.time_scale)
         self.max_power_w = max_power_w
-        self.settings = _default_settings(spindle_max_s, self.options.laser_mode, rapid_mm_s)
+        self.settings = _default_settings(
+            spindle_max_s, self.options.laser_mode, rapid_mm_s, kinematics
+        )
         self._byte_real_s = BITS_PER_BYTE / (self.options.baud * self.clock.time_scale)
         self._lock = threading.RLock()
         self._fd_lock = threading.Lock()
@@ -152,10 +205,16 @@ class GrblDevice:
         self._modal = ModalState()
         self._rx = bytearray()
         self._planner: deque[_Block] = deque()
-        self._head_t0 = 0.0  # machine time the head's current run began
-        self._head_done = 0.0  # seconds of the head executed before that
-        self._emitted = 0.0  # seconds of the head already written as segments
+        # the head block runs ``_head_profile`` from ``_head_d0`` mm along it at ``_head_t0``
+        self._head_t0 = 0.0
+        self._head_d0 = 0.0
+        self._head_profile: Trapezoid | None = None
+        self._emitted_t = 0.0  # machine time up to which the head's motion is recorded
         self._running = False
+        #: a feed hold is braking the machine (``Hold:1``); it is stopped once this is False
+        self._holding = False
+        #: the last line that entered the planner: its direction and nominal speed (junctions)
+        self._last_line: tuple[tuple[float, float], float] | None = None
         self._position = (0.0, 0.0, 0.0)
         self._wait: _Wait | None = None
         self._idle_since = 0.0
@@ -386,22 +445,59 @@ class GrblDevice:
                 self._resume(now)
 
     def _hold(self, now: float) -> None:
+        """Feed hold: brake at the lines' accelerations (``Hold:1``) until stopped (``Hold:0``),
+        through as many queued lines as braking takes; under M4 the beam fades with the speed."""
         if self._running:
-            self._emit_head(now, force=True)
-            self._head_done += now - self._head_t0
-            self._running = False
-            if self._planner[0].power_w > 0:
-                self._event(now, "laser_off", "hold", self._planner[0].line)
+            self._emit_head(now, force=True)  # what ran on the old profile, before it changes
+            speed = self._head_speed(now)
+            self._holding = True
+            self._restart_head(
+                now, self._braking(self._planner[0], speed, self._head_distance(now))
+            )
         if self._wait is not None and self._wait.dwell_end is not None:
             self._wait.dwell_left = max(0.0, self._wait.dwell_end - now)
             self._wait.dwell_end = None
         self._state = "Hold"
         self._event(now, "hold")
 
+    @staticmethod
+    def _braking(block: _Block, speed: float, from_mm: float) -> Trapezoid:
+        """Braking from ``speed`` over the rest of ``block``: to a stop, or to the speed it has
+        left at the block's end."""
+        a = block.accel_mm_s2
+        rest = max(block.length_mm - from_mm, 0.0)
+        stop = speed * speed / (2 * a)
+        if stop <= rest:
+            return Trapezoid(stop, speed, speed, 0.0, a, block.nominal_mm_s)
+        left = math.sqrt(speed * speed - 2 * a * rest)
+        return Trapezoid(rest, speed, speed, left, a, block.nominal_mm_s)
+
+    def _restart_head(self, now: float, profile: Trapezoid) -> None:
+        """The head runs ``profile`` from where it is at ``now``."""
+        self._head_d0 = self._head_distance(now)
+        self._head_t0 = now
+        self._head_profile = profile
+        self._running = True
+
+    def _head_distance(self, now: float) -> float:
+        if not self._running or self._head_profile is None:
+            return self._head_d0
+        return self._head_d0 + self._head_profile.distance_at(now - self._head_t0)
+
+    def _head_speed(self, now: float) -> float:
+        if not self._running or self._head_profile is None:
+            return 0.0
+        return self._head_profile.speed_at(now - self._head_t0)
+
+    def _head_end(self) -> float:
+        assert self._head_profile is not None
+        return self._head_t0 + self._head_profile.duration_s
+
     def _resume(self, now: float) -> None:
+        if self._holding:
+            return  # GRBL takes a cycle start only once the hold is complete
         if self._planner:
-            self._head_t0 = now
-            self._running = True
+            self._replan(now, restart=True)
         if self._wait is not None and self._wait.dwell_left is not None:
             self._wait.dwell_end = now + self._wait.dwell_left
             self._wait.dwell_left = None
@@ -415,12 +511,13 @@ class GrblDevice:
             self._emit_head(now, force=True)
         if self._planner:
             head = self._planner[0]
-            offset = self._head_done + (now - self._head_t0 if self._running else 0.0)
-            self._position = head.at(offset)
+            self._position = head.at(self._head_distance(now))
             if self._running and head.power_w > 0:
                 self._event(now, "laser_off", "stopped", head.line)
         self._planner.clear()
-        self._running = False
+        self._running = self._holding = False
+        self._head_profile = None
+        self._last_line = None
         self._wait = None
         self._rx.clear()
         self._rx_ends.clear()
@@ -451,7 +548,7 @@ class GrblDevice:
         if self._check_mode:
             state = "Check"
         elif self._state == "Hold":
-            state = "Hold:0"
+            state = "Hold:1" if self._holding else "Hold:0"
         else:
             state = self._state
         position = self._current_position(now)
@@ -463,7 +560,8 @@ class GrblDevice:
                 f"Bf:{PLANNER_BLOCKS - len(self._planner)},{RX_BUFFER_BYTES - len(self._rx)}"
             )
         moving = self._running and self._planner
-        feed = self._planner[0].feed_mm_min if moving else 0.0
+        # GRBL reports the realtime rate, which ramps with the acceleration
+        feed = self._head_speed(now) * 60.0 if moving else 0.0
         speed = self._planner[0].power_s if moving else 0.0
         fields.append(f"FS:{fmt(feed)},{fmt(speed)}")
         self._reports += 1
@@ -477,79 +575,162 @@ class GrblDevice:
     def _current_position(self, now: float) -> tuple[float, float, float]:
         if not self._planner:
             return self._position
-        offset = self._head_done + (now - self._head_t0 if self._running else 0.0)
-        return self._planner[0].at(offset)
+        return self._planner[0].at(self._head_distance(now))
 
     # --- motion -----------------------------------------------------------------------------
     def _emit_head(self, now: float, *, force: bool = False) -> None:
         """Write the running head block's motion up to ``now`` as segments of at most SLICE_S.
 
-        A last, shorter slice is written when the block completes or when ``force`` (hold,
-        reset, alarm) cuts it short, so that segments always tile what really ran.
+        A last, shorter slice is written when the head's run ends or when ``force`` (reset,
+        alarm) cuts it short, so that segments always tile what really ran. Under M4 a slice's
+        power is the beam's mean over it, ``P · v̄ / v_nominal``: the energy per millimetre is
+        the programmed one while the speed ramps.
         """
         head = self._planner[0]
-        executed = min(self._head_done + (now - self._head_t0), head.duration_s)
-        final = force or executed >= head.duration_s
-        while executed - self._emitted >= SLICE_S or (final and executed - self._emitted > 1e-12):
-            stop = min(self._emitted + SLICE_S, executed)
-            (x0, y0, _), (x1, y1, _) = head.at(self._emitted), head.at(stop)
-            t0 = self._head_t0 - self._head_done + self._emitted
-            t1 = self._head_t0 - self._head_done + stop
-            self._record(MotionSegment(t0, t1, x0, y0, x1, y1, head.power_w, head.line))
-            self._emitted = stop
+        end = min(now, self._head_end())
+        if end <= self._emitted_t:
+            return
+        final = force or end >= self._head_end()
+        while end - self._emitted_t >= SLICE_S or (final and end - self._emitted_t > 1e-12):
+            t0 = self._emitted_t
+            t1 = min(t0 + SLICE_S, end)
+            d0, d1 = self._head_distance(t0), self._head_distance(t1)
+            (x0, y0, _), (x1, y1, _) = head.at(d0), head.at(d1)
+            power = head.power_w
+            if head.dynamic and power > 0:
+                power *= min((d1 - d0) / ((t1 - t0) * head.nominal_mm_s), 1.0)
+            self._record(MotionSegment(t0, t1, x0, y0, x1, y1, power, head.line))
+            self._emitted_t = t1
 
     def _advance(self, now: float) -> None:
         """Execute planner blocks up to machine time ``now``, exactly in machine time."""
         self._done_until = max(self._done_until, now)
         while self._running and self._planner:
             head = self._planner[0]
-            end = self._head_t0 + head.duration_s - self._head_done
+            end = self._head_end()
             if end > now:
                 self._emit_head(now)
                 return
             self._emit_head(end, force=True)
+            assert self._head_profile is not None
+            exit_speed = self._head_profile.exit_mm_s
+            reached = self._head_d0 + self._head_profile.length_mm
+            if reached < head.length_mm * (1.0 - 1e-9) - 1e-9:
+                # a hold braked to a stop inside the line: Hold:0, the rest waits for a resume
+                self._head_d0, self._running, self._holding = reached, False, False
+                if head.power_w > 0:
+                    self._event(end, "laser_off", "hold", head.line)
+                self._wake.notify_all()
+                return
             self._position = head.end
             self._planner.popleft()
             self._last_pop = end
-            self._head_t0, self._head_done, self._emitted = end, 0.0, 0.0
+            self._head_d0, self._emitted_t = 0.0, end
             if not self._planner:
-                self._running = False
+                self._running = self._holding = False
+                self._head_profile = None
                 self._idle_since = end
                 if self._state == "Run":
                     self._state = "Idle"
                 if head.power_w > 0:
                     self._event(end, "laser_off", "planner empty", head.line)
-            elif head.power_w > 0 and self._planner[0].power_w <= 0:
-                self._event(end, "laser_off", "", head.line)
+            else:
+                if head.power_w > 0 and self._planner[0].power_w <= 0:
+                    self._event(end, "laser_off", "", head.line)
+                self._start_head(end, exit_speed)
             self._wake.notify_all()
+
+    def _start_head(self, t: float, entry_mm_s: float) -> None:
+        """The next block begins at ``t`` at the speed the last one ended with."""
+        head = self._planner[0]
+        self._head_t0, self._head_d0, self._emitted_t = t, 0.0, t
+        if self._holding:
+            if entry_mm_s <= 0:
+                self._running, self._holding = False, False
+                self._head_profile = None
+                return
+            self._head_profile = self._braking(head, entry_mm_s, 0.0)
+        else:
+            after = math.sqrt(self._planner[1].entry_sqr) if len(self._planner) > 1 else 0.0
+            self._head_profile = head.profile(entry_mm_s, after)
+        self._running = True
+
+    def _limits(self) -> MotionLimits:
+        return MotionLimits.from_settings(self.settings)
 
     def _rapid_mm_s(self) -> float:
         return min(self.settings[110], self.settings[111]) / 60.0
 
     def _enqueue(self, action: Action, now: float) -> None:
-        rapid = self._rapid_mm_s()
-        feed = min(action.feed_mm_s or rapid, rapid)
         spm = (self.settings[100], self.settings[101], self.settings[102])
         if action.is_empty(spm):
             return
+        limits = self._limits()
+        (x0, y0, _), (x1, y1, _) = action.start, action.end
+        move = _Move((x0, y0), (x1, y1), action.feed_mm_s)
+        if move.length_mm <= 0:
+            return  # a Z-only move: this device has no Z axis to time
+        nominal = nominal_speed(move, limits)
+        unit = move.unit
+        # a line entering an empty planner starts from rest (planner.c)
+        if self._planner and self._last_line is not None:
+            previous_unit, previous_nominal = self._last_line
+            limit = max_entry_sqr(previous_unit, previous_nominal, unit, nominal, limits)
+        else:
+            limit = 0.0
+        self._last_line = (unit, nominal)
         s = min(action.power_s, self.settings[30])
         power = s / self.settings[30] * self.max_power_w if action.lit else 0.0
         block = _Block(
             action.start,
             action.end,
-            action.length_mm / feed,
-            feed * 60.0,
+            move.length_mm,
+            nominal,
+            limits.accel_along(unit),
+            limit,
+            (action.feed_mm_s or nominal) * 60.0,
             s if action.lit else 0.0,
             power,
+            action.spindle == 4,
             action.line_number,
         )
         self._planner.append(block)
         if not self._running and len(self._planner) == 1 and self._state != "Hold":
             # an idle planner starts the block when it entered, never before it drained
             start = max(now, self._idle_since)
-            self._head_t0, self._head_done, self._emitted = start, 0.0, 0.0
+            self._head_t0, self._head_d0, self._emitted_t = start, 0.0, start
+            self._head_profile = block.profile(0.0, 0.0)
             self._running = True
             self._state = "Run"
+        else:
+            self._replan(now)
+
+    def _replan(self, now: float, *, restart: bool = False) -> None:
+        """planner.c's recalculation after a line entered (or, ``restart``, a resume from a
+        hold): every queued line's entry speed, the executing one's from where it is now."""
+        if self._holding:
+            return  # braking ignores the plan; the resume replans from rest
+        blocks = self._planner
+        head = blocks[0]
+        moving = self._running and not restart
+        d = self._head_distance(now) if moving else self._head_d0
+        speed = self._head_speed(now) if moving else 0.0
+        entries = plan_entries(
+            [0.0] + [b.max_entry_sqr for b in list(blocks)[1:]],
+            [b.accel_mm_s2 for b in blocks],
+            [head.length_mm - d] + [b.length_mm for b in list(blocks)[1:]],
+            first_entry_sqr=speed * speed,
+        )
+        for block, entry in zip(list(blocks)[1:], entries[1:], strict=True):
+            block.entry_sqr = entry
+        after = math.sqrt(entries[1]) if len(entries) > 1 else 0.0
+        if moving:
+            self._emit_head(now, force=True)  # what ran on the old profile, before it changes
+            self._restart_head(now, head.profile(speed, after, d))
+        elif restart or self._state != "Hold":
+            self._emitted_t = now
+            self._head_d0 = d
+            self._restart_head(now, head.profile(0.0, after, d))
 
     # --- the firmware loop ------------------------------------------------------------------
     def _firmware(self) -> None:
@@ -590,7 +771,7 @@ class GrblDevice:
         if arrival is not None:
             ends.append(arrival)
         if self._running and self._planner:
-            ends.append(self._head_t0 + self._planner[0].duration_s - self._head_done)
+            ends.append(self._head_end())
         if self._wait is not None and self._wait.dwell_end is not None:
             ends.append(self._wait.dwell_end)
         timeout = 0.005
@@ -681,7 +862,8 @@ class GrblDevice:
                 if wait.dwell_end is None and wait.dwell_left is None:
                     # the dwell begins when the planner drained, which may be before we looked
                     begin = synced
-                    duration = dwell_duration(action.dwell_s)
+                    # the firmware's own rounding of the P it read (32-bit floats, whole 50 ms)
+                    duration = dwell_seconds(f"{action.dwell_s:.10g}")
                     wait.dwell_end = begin + duration
                     self._event(begin, "dwell", fmt(duration), wait.line)
                     if action.lit:
@@ -774,8 +956,11 @@ class GrblDevice:
             total = 0.0
             for i, block in enumerate(self._planner):
                 if block.power_w > 0:
-                    done = self._head_done + (now - self._head_t0 if self._running else 0.0)
-                    total += block.duration_s - (done if i == 0 else 0.0)
+                    if i == 0 and self._running:
+                        total += max(self._head_end() - now, 0.0)
+                    else:
+                        rest = block.length_mm - (self._head_d0 if i == 0 else 0.0)
+                        total += rest / block.nominal_mm_s
             rapid = self._rapid_mm_s()
             modal = self._modal
             if self._wait is not None:

@@ -119,7 +119,7 @@ def test_blocks_are_dated_from_status_reports_like_the_device_executed_them(sim)
     starts = {e.tag: e.time_s for e in events if e.kind is MarkerEventKind.STARTED}
     assert starts[1] == pytest.approx(dwells[0].t, abs=tolerance)
     assert starts[3] == pytest.approx(dwells[1].t, abs=tolerance)
-    assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(3.0, abs=1e-6)
+    assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(3.0, abs=1e-5)
     assert device.violations == [] and device.max_rx_fill <= 127
     assert marker.idle() and marker.queued_laser_s == 0
 
@@ -238,8 +238,9 @@ def test_hold_and_resume_are_reported_and_the_beam_is_off_while_held(sim):
     records = xlog.read_log(log)
     (hold,), (resume,) = xlog.events(records, "hold"), xlog.events(records, "resume")
     assert resume.t - hold.t > 0.5
+    # braking fades the beam out in v/a: microseconds at a galvo's acceleration
     assert not any(
-        s.t0 < resume.t - 1e-9 and s.t1 > hold.t + 1e-9 for s in xlog.lit_segments(records)
+        s.t0 < resume.t - 1e-9 and s.t1 > hold.t + 1e-4 for s in xlog.lit_segments(records)
     )
 
 

@@ -144,12 +144,13 @@ def test_motion_is_timed_from_the_feed_in_machine_seconds(sim, tmp_path):
         r for r in xlog.read_log(tmp_path / "exec.jsonl") if isinstance(r, xlog.MotionSegment)
     ]
     lit = [s for s in segments if s.power_w > 0]
-    assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(2.0, abs=1e-6)  # 60 mm at 30 mm/s
+    # 60 mm at 30 mm/s; a galvo's 1e7 mm/s² ramps add microseconds
+    assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(2.0, abs=1e-5)
     assert all(s.t1 - s.t0 <= xlog.SLICE_S + 1e-9 for s in segments)
     assert all(
         b.t0 == pytest.approx(a.t1, abs=1e-9) for a, b in zip(segments, segments[1:], strict=False)
     )
-    assert lit[0].power_w == pytest.approx(2.0)  # S100 of $30=1000 at 20 W
+    assert max(s.power_w for s in lit) == pytest.approx(2.0)  # S100 of $30=1000 at 20 W
     travel = segments[-1]
     assert travel.power_w == 0 and (travel.x1, travel.y1) == (0, 0)
 
@@ -170,7 +171,8 @@ def test_hold_stops_motion_and_beam_resume_continues(sim, tmp_path):
     records = xlog.read_log(tmp_path / "exec.jsonl")
     (hold,), (resume,) = xlog.events(records, "hold"), xlog.events(records, "resume")
     lit = xlog.lit_segments(records)
-    assert not any(s.t0 < resume.t - 1e-9 and s.t1 > hold.t + 1e-9 for s in lit)
+    # braking fades the beam out in v/a: microseconds at a galvo's acceleration
+    assert not any(s.t0 < resume.t - 1e-9 and s.t1 > hold.t + 1e-4 for s in lit)
     assert sum(s.x1 - s.x0 for s in lit) == pytest.approx(40.0)
 
 

@@ -320,7 +320,9 @@ def test_dry_run_moves_identically_with_the_beam_off(sim):
         assert bool(xlog.lit_segments(records)) is not dry
         assert len([e for e in events if e.kind is MarkerEventKind.FINISHED]) == len(plan.commands)
         marker.shutdown()
-    assert durations[0] == pytest.approx(durations[1], abs=1e-6)
+    # the laser-on bound may drain the planner where the dry run's does not: each stop costs
+    # v/a, microseconds at a galvo's acceleration
+    assert durations[0] == pytest.approx(durations[1], abs=1e-3)
 
 
 def test_garbage_while_connecting_is_refused_clearly(sim):

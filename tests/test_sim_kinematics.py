@@ -74,19 +74,21 @@ def test_a_hold_brakes_before_it_stops(device):
     port.write(b"G21 G90 G94 M4\nG1 X100 F1800 S100\n")
     time.sleep(0.1)  # 2 s of machine time: cruising at 30 mm/s
     port.write(b"!?")
-    time.sleep(0.005)
-    held_at = device.snapshot()["position"][0]
-    time.sleep(0.05)
-    port.write(b"?")
-    time.sleep(0.05)
+    time.sleep(0.1)
     port.write(b"?")
     time.sleep(0.05)
     reports = port.read(port.in_waiting).decode()
     assert "Hold:1" in reports and "Hold:0" in reports
     stopped = device.snapshot()["position"][0]
-    # braking from 30 mm/s at 100 mm/s² takes 4.5 mm (the 5 ms wall = 0.1 s machine slack)
-    assert stopped - held_at == pytest.approx(30.0**2 / 200.0, abs=3.5)
-    assert stopped < 100.0
+    records = xlog.read_log(device.options.log)
+    (hold,) = xlog.events(records, "hold")
+    segments = [r for r in records if isinstance(r, xlog.MotionSegment)]
+    held_at = max(s.x1 for s in segments if s.t1 <= hold.t + 1e-9)
+    # braking from 30 mm/s at 100 mm/s² takes 4.5 mm and 0.3 s, the beam fading with it
+    assert stopped - held_at == pytest.approx(30.0**2 / 200.0, rel=1e-6)
+    braking = [s for s in segments if s.t0 >= hold.t - 1e-9]
+    assert braking[-1].t1 - hold.t == pytest.approx(0.3, rel=1e-6)
+    assert braking[-1].power_w < braking[0].power_w
     port.write(b"\x18")
 
 

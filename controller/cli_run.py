@@ -304,10 +304,10 @@ def submit_cmd(
     as_json: bool = JsonOption,
 ) -> None:
     """Queue a plan on the daemon (validated there against the real machine)."""
-    try:
-        text = plan.read_text()
-    except (OSError, UnicodeDecodeError) as e:
-        raise InputError(f"{plan}: cannot read plan file ({e})") from e
+    from laserfold.planner.planfile import MAX_PLAN_BYTES
+    from laserfold.planner.schema import read_text_file
+
+    text = read_text_file(plan, "plan", MAX_PLAN_BYTES)
     job = _call(socket_path, "submit", plan=text, name=plan.name, dry_run=dry_run)
     emit(job, as_json, _job_line(job))
 

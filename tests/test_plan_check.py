@@ -18,7 +18,8 @@ from plan_builder import PlanBuilder
 from laserfold.planner.netfile import Net
 from laserfold.planner.plan_check import check_plan
 from laserfold.planner.planfile import Plan, ThermalGridSpec
-from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.process import ProcessModel
+from laserfold.planner.profiles import FoldCalibration, Machine, Material
 
 SQUARES = {0: (40, 40), 1: (20, 40), 2: (0, 40), 3: (40, 60), 4: (40, 20)}
 PARENT = {0: None, 1: 0, 2: 1, 3: 0, 4: 0}
@@ -68,11 +69,27 @@ def make_net() -> Net:
     )
 
 
-def make_plan(steps: list[tuple[str, int]], machine: Machine | None = None) -> Plan:
+#: the hand-made plans' material: cut passes at 8 W, so that a cut's 12 passes back to back
+#: stay under T_u (76 °C in the replay of GOOD), and a fold calibration (16° after 2 passes,
+#: 30° after 3) that takes every scanned crease of this net in exactly FOLD_PASSES passes: the
+#: plans are what the process model gives, and the controller's validation accepts them
+TEST_MATERIAL = Material(
+    cut_power_w=8.0, fold_calibration=FoldCalibration(passes=[0, 2, 3], angle_deg=[0, 16, 30])
+)
+
+
+def make_plan(
+    steps: list[tuple[str, int]],
+    machine: Machine | None = None,
+    material: Material = TEST_MATERIAL,
+) -> Plan:
     """A plan running ``steps`` (("cut", id) = all its passes, ("fold", id) = all its passes,
-    ("delay", tenths of s)) back to back with correct travel gaps and a consistent summary."""
+    ("delay", tenths of s)) back to back with correct travel gaps, the calibration's angle per
+    pass, the thermal replay's predictions and a consistent summary: a plan the controller's
+    validation accepts."""
     net = make_net()
-    b = PlanBuilder(net, Material(), machine or Machine())
+    b = PlanBuilder(net, material, machine or Machine())
+    process = ProcessModel(b.material, b.machine)
     creases = {c.id: c for c in net.creases}
     cuts = {c.id: c for c in net.cuts}
     for kind, ident in steps:
@@ -82,19 +99,17 @@ def make_plan(steps: list[tuple[str, int]], machine: Machine | None = None) -> P
                 b.cut(ident, cuts[ident].segment, predicted_max_c=30.0)
         elif kind == "fold":
             c = creases[ident]
-            for _ in range(FOLD_PASSES):
+            deltas = process.fold_angle_deltas(c.target_angle)
+            assert len(deltas) == FOLD_PASSES
+            for delta in deltas:
                 b.travel_to(c.segment[0])
-                b.fold(ident, c.segment, c.target_angle / FOLD_PASSES, predicted_max_c=30.0)
+                b.fold(ident, c.segment, delta, predicted_max_c=30.0)
         else:
             b.delay(ident / 10, predicted_max_c=30.0)
-    return b.plan(
+    return b.replayed_plan(
         created="2026-01-01T00:00:00Z",
         strategy="hand-made",
         thermal=ThermalGridSpec(origin_mm=(0, 0), cell_mm=1.0, shape=(100, 100)),
-        path_length_rad=1.0,
-        peak_temp_c=30.0,
-        avg_max_temp_c=30.0,
-        planning_time_s=0.0,
     )
 
 

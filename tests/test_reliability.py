@@ -232,7 +232,7 @@ def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
     bad_plans = {
         "truncated.json": PLAN.model_dump_json()[:500],
         "version.json": json.dumps({**good, "format": "laserfold.plan/0"}),
-        "nan.json": PLAN.model_dump_json().replace('"power_w":20.0', '"power_w":NaN', 1),
+        "nan.json": PLAN.model_dump_json().replace('"power_w":8.0', '"power_w":NaN', 1),
         "range.json": json.dumps(
             {
                 **good,

@@ -10,6 +10,13 @@ so the record says who paused or aborted a job.
 Methods are plain callables ``f(params: dict, peer: Peer) -> JSON value`` registered once; an
 :class:`RpcFault` they raise becomes a JSON-RPC error object, anything else an internal error
 that is logged while the server keeps serving.
+
+Limits (each refusal is a JSON-RPC error line, then the connection closes): one request line
+is at most :data:`MAX_MESSAGE_BYTES` (a whole plan file); at most :data:`MAX_CONNECTIONS`
+connections are served at once; all connections together buffer at most
+:data:`MAX_BUFFERED_BYTES` of unfinished request lines, so parallel huge requests cannot take
+the daemon's memory. Numbers are held to the file formats' limits (``schema.load_json``): a
+5000-digit integer is an invalid request as the ``id`` and invalid params elsewhere.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from laserfold.planner.schema import MAX_INT_DIGITS, JsonLimitError, load_json
+
 log = logging.getLogger("laserfold.rpc")
 
 PARSE_ERROR = -32700
@@ -37,8 +46,16 @@ BAD_INPUT = -32001
 CONFLICT = -32002
 NOT_FOUND = -32003
 
-#: one request line may carry a whole plan file
-MAX_MESSAGE_BYTES = 64 * 1024 * 1024
+#: one request line may carry a whole plan file (the plan's own bound and JSON quoting)
+MAX_MESSAGE_BYTES = 80 * 1024 * 1024
+#: connections served at once; one more is told so and closed (the CLI opens one per command)
+MAX_CONNECTIONS = 256
+#: unfinished request bytes buffered over all connections (two whole plans at once)
+MAX_BUFFERED_BYTES = 2 * MAX_MESSAGE_BYTES
+#: pending connections the kernel queues before the accept thread takes them
+LISTEN_BACKLOG = 512
+#: bytes read from a connection at a time
+_CHUNK = 256 * 1024
 
 
 @dataclass(frozen=True)
@@ -82,12 +99,26 @@ def peer_of(conn: socket.socket) -> Peer:
     return Peer(pid, uid, gid)
 
 
+def _plain_id(line: bytes) -> Any:
+    """The request's id when it is one we could answer to (for an error about another part)."""
+    try:
+        message = json.loads(line, parse_int=lambda s: int(s) if len(s) <= MAX_INT_DIGITS else None)
+    except (ValueError, RecursionError):
+        return None
+    rid = message.get("id") if isinstance(message, dict) else None
+    return rid if isinstance(rid, str | int) and not isinstance(rid, bool) else None
+
+
 def dispatch(methods: dict[str, Method], line: bytes, peer: Peer) -> dict | list | None:
     """The response to one request line (None for notifications only)."""
     try:
-        message = json.loads(line)
+        message = load_json(line)
     except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
         return _error(None, PARSE_ERROR, "parse error: not valid JSON")
+    except JsonLimitError as e:
+        if e.loc[-1:] == ("id",) and len(e.loc) <= 2:
+            return _error(None, INVALID_REQUEST, f"invalid request: {e}")
+        return _error(_plain_id(line), INVALID_PARAMS, f"invalid params: {e}")
     if isinstance(message, list):
         if not message:
             return _error(None, INVALID_REQUEST, "invalid request: empty batch")
@@ -145,9 +176,12 @@ class RpcServer:
         os.chmod(self.path, 0o660)
         if group_gid is not None:
             os.chown(self.path, -1, group_gid)
-        self._sock.listen(16)
+        self._sock.listen(LISTEN_BACKLOG)
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._accept, name="rpc-accept", daemon=True)
+        self._slots = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self._budget_lock = threading.Lock()
+        self._buffered = 0
 
     def start(self) -> None:
         self._thread.start()
@@ -168,27 +202,74 @@ class RpcServer:
                 conn, _ = self._sock.accept()
             except OSError:
                 return
+            if not self._slots.acquire(blocking=False):
+                busy = f"server busy: more than {MAX_CONNECTIONS} connections"
+                self._send(conn, _error(None, INTERNAL_ERROR, busy))
+                conn.close()
+                continue
             threading.Thread(target=self._serve, args=(conn,), daemon=True).start()
 
+    def _reserve(self, n: int) -> bool:
+        """Take ``n`` bytes of the shared buffer budget (negative: give them back)."""
+        with self._budget_lock:
+            if n > 0 and self._buffered + n > MAX_BUFFERED_BYTES:
+                return False
+            self._buffered += n
+            return True
+
     def _serve(self, conn: socket.socket) -> None:
-        with conn:
-            peer = peer_of(conn)
-            reader = conn.makefile("rb")
-            while not self._closed.is_set():
-                try:
-                    line = reader.readline(MAX_MESSAGE_BYTES + 1)
-                except OSError:
-                    return
-                if not line:
-                    return
-                if len(line) > MAX_MESSAGE_BYTES:
-                    self._send(conn, _error(None, INVALID_REQUEST, "request too large"))
-                    return
-                if not line.strip():
-                    continue
-                reply = dispatch(self.methods, line, peer)
-                if reply is not None and not self._send(conn, reply):
-                    return
+        pending = bytearray()
+        scanned = 0  # pending[:scanned] holds no line end
+        #: the rest of a refused line is read and dropped, so the connection stays usable
+        discarding = False
+        try:
+            with conn:
+                peer = peer_of(conn)
+                while not self._closed.is_set():
+                    end = -1 if discarding else pending.find(b"\n", scanned)
+                    if end >= 0:
+                        line = bytes(pending[:end])
+                        self._reserve(-(end + 1))
+                        del pending[: end + 1]
+                        scanned = 0
+                        if line.strip():
+                            reply = dispatch(self.methods, line, peer)
+                            del line
+                            if reply is not None and not self._send(conn, reply):
+                                return
+                        continue
+                    scanned = len(pending)
+                    try:
+                        chunk = conn.recv(_CHUNK)
+                    except OSError:
+                        return
+                    if not chunk:
+                        return
+                    if discarding:
+                        cut = chunk.find(b"\n")
+                        if cut < 0:
+                            continue
+                        discarding, chunk = False, chunk[cut + 1 :]
+                    refusal = None
+                    if len(pending) + len(chunk) > MAX_MESSAGE_BYTES:
+                        refusal = f"request larger than {MAX_MESSAGE_BYTES // 2**20} MB"
+                    elif not self._reserve(len(chunk)):
+                        refusal = "server busy: too many large requests at once, retry"
+                    if refusal is None:
+                        pending += chunk
+                        continue
+                    if not self._send(conn, _error(None, INVALID_REQUEST, refusal)):
+                        return
+                    self._reserve(-len(pending))
+                    pending.clear()
+                    scanned = 0
+                    cut = chunk.find(b"\n")
+                    discarding = cut < 0
+                    if not discarding and self._reserve(len(chunk) - cut - 1):
+                        pending += chunk[cut + 1 :]
+        finally:
+            self._reserve(-len(pending))
+            self._slots.release()
 
     @staticmethod
     def _send(conn: socket.socket, reply: dict | list) -> bool:
@@ -229,19 +310,31 @@ class RpcClient:
         self._next_id += 1
         request = {"jsonrpc": "2.0", "id": rid, "method": method, "params": params}
         reply = self.raw(json.dumps(request).encode())
-        if not isinstance(reply, dict) or reply.get("id") != rid:
+        if not isinstance(reply, dict) or reply.get("id") not in (rid, None):
             raise RpcError(INTERNAL_ERROR, f"unexpected reply to {method}: {reply!r}")
-        if "error" in reply:
+        if isinstance(reply.get("error"), dict):  # also an error about the request as a whole
             raise RpcError(int(reply["error"]["code"]), str(reply["error"]["message"]))
+        if reply.get("id") != rid:
+            raise RpcError(INTERNAL_ERROR, f"unexpected reply to {method}: {reply!r}")
         return reply.get("result")
 
     def raw(self, line: bytes) -> Any:
         """Send one line as is and read one reply line (for tests of malformed requests)."""
         try:
             self._sock.sendall(line.rstrip(b"\n") + b"\n")
-            answer = self._reader.readline(MAX_MESSAGE_BYTES + 1)
         except OSError as e:
-            raise RpcUnavailable(f"daemon at {self.path} stopped answering ({e})") from e
+            # a server that refuses the connection (too many) says why before it closes
+            answer = self._readline()
+            if not answer:
+                raise RpcUnavailable(f"daemon at {self.path} stopped answering ({e})") from e
+        else:
+            answer = self._readline()
         if not answer:
             raise RpcUnavailable(f"daemon at {self.path} closed the connection")
         return json.loads(answer)
+
+    def _readline(self) -> bytes:
+        try:
+            return self._reader.readline(MAX_MESSAGE_BYTES + 1)
+        except OSError as e:
+            raise RpcUnavailable(f"daemon at {self.path} stopped answering ({e})") from e

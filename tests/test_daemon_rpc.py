@@ -7,11 +7,13 @@ import os
 import socket
 import stat
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from laserfold.controller import rpc
 from laserfold.controller.rpc import (
     BAD_INPUT,
     INTERNAL_ERROR,
@@ -141,3 +143,98 @@ def test_several_clients_at_once(server: RpcServer) -> None:
 def test_client_without_daemon(tmp_path: Path) -> None:
     with pytest.raises(RpcUnavailable, match="no daemon at"):
         RpcClient(tmp_path / "missing.sock")
+
+
+# --- limits (issue #12) ------------------------------------------------------------------------
+LONG = b"9" * 5000
+
+
+def test_a_5000_digit_id_or_param_gets_a_reply_not_a_closed_line(server: RpcServer) -> None:
+    with RpcClient(server.path) as c:
+        as_id = c.raw(b'{"jsonrpc": "2.0", "id": ' + LONG + b', "method": "echo"}')
+        assert as_id["id"] is None and as_id["error"]["code"] == INVALID_REQUEST
+        assert "id: an integer of 5000 digits" in as_id["error"]["message"]
+        in_params = c.raw(
+            b'{"jsonrpc": "2.0", "id": 7, "method": "echo", "params": {"job": ' + LONG + b"}}"
+        )
+        assert in_params["id"] == 7 and in_params["error"]["code"] == INVALID_PARAMS
+        assert "params.job: an integer of 5000 digits" in in_params["error"]["message"]
+        nan = c.raw(b'{"jsonrpc": "2.0", "id": 8, "method": "echo", "params": {"x": NaN}}')
+        assert nan["id"] == 8 and nan["error"]["code"] == INVALID_PARAMS
+        assert c.call("echo", still="alive")["params"] == {"still": "alive"}
+
+
+def test_200_clients_connecting_at_once_are_all_served(server: RpcServer) -> None:
+    clients = [RpcClient(server.path, timeout_s=10) for _ in range(200)]
+    try:
+        assert all(c.call("echo", n=i)["params"] == {"n": i} for i, c in enumerate(clients))
+    finally:
+        for c in clients:
+            c.close()
+
+
+def test_connections_past_the_bound_are_told_and_closed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(rpc, "MAX_CONNECTIONS", 3)
+    srv = RpcServer(tmp_path / "s.sock", {"echo": lambda p, peer: p})
+    srv.start()
+    try:
+        held = [RpcClient(srv.path) for _ in range(3)]
+        assert [c.call("echo", n=1) for c in held] == [{"n": 1}] * 3
+        with RpcClient(srv.path) as extra:
+            with pytest.raises(RpcError, match="server busy: more than 3 connections"):
+                extra.call("echo")
+        held[0].close()
+        time.sleep(0.2)
+        with RpcClient(srv.path) as again:
+            assert again.call("echo", n=2) == {"n": 2}
+        for c in held[1:]:
+            c.close()
+    finally:
+        srv.close()
+
+
+def test_parallel_huge_requests_share_a_bounded_buffer(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(rpc, "MAX_BUFFERED_BYTES", 3 * 2**20)
+    monkeypatch.setattr(rpc, "MAX_MESSAGE_BYTES", 2 * 2**20)
+    srv = RpcServer(tmp_path / "s.sock", {"echo": lambda p, peer: len(p.get("x", ""))})
+    srv.start()
+    try:
+        socks, replies = [], []
+        for _ in range(3):  # three unfinished 1.25 MB lines: the third does not fit
+            s = socket.socket(socket.AF_UNIX)
+            s.connect(str(srv.path))
+            s.settimeout(1.0)
+            try:
+                s.sendall(b'{"jsonrpc": "2.0", "id": 1, "method": "echo", "params": {"x": "')
+                s.sendall(b"a" * (5 * 2**18))
+            except TimeoutError:
+                pass  # cannot happen while the server reads or drops the line
+            socks.append(s)
+        for s in socks:
+            try:
+                replies.append(s.recv(4096))
+            except TimeoutError:
+                replies.append(b"")  # still being read: within the budget
+        assert [b"server busy: too many large requests" in r for r in replies] == [
+            False,
+            False,
+            True,
+        ], replies
+        for s in socks:
+            s.close()
+        time.sleep(0.2)
+        assert srv._buffered == 0
+        with RpcClient(srv.path) as c:  # the budget came back
+            assert c.call("echo", x="a" * 2**20) == 2**20
+        # a line over the per-request bound is refused by name, and the line stays usable
+        with RpcClient(srv.path) as c:
+            big = c.raw(b'{"x": "' + b"a" * (2 * 2**20 + 10) + b'"}')
+            assert "request larger than 2 MB" in big["error"]["message"]
+            assert c.call("echo", x="abc") == 3
+
+    finally:
+        srv.close()

@@ -158,7 +158,7 @@ def run_cmd(
     from .camera_urls import check_camera_url
     from .executor import RunOptions
     from .jobs import JobState
-    from .journal import Journal
+    from .journal import Journal, JournalError, StateLock, check_free_space
     from .marker_urls import check_marker_url
     from .validate import validate_plan_file
 
@@ -179,19 +179,32 @@ def run_cmd(
         raise InputError(f"{rrd}: directory {rrd.parent} does not exist")
     if live_port is not None and rrd is None:
         raise InputError("--live-port streams the recording: give --rrd too")
+    # a plan that cannot run leaves nothing behind: validated before the journal exists
+    validated = None if plan is None else validate_plan_file(plan, machine)
+    directory = state_dir or default_state_dir()
     with ExitStack() as stack:
+        stack.callback(StateLock(directory, "laserfold run").release)
         view = start_live_view(stack, live_port)
-        journal = Journal((state_dir or default_state_dir()) / "journal.sqlite3")
-        if resume is not None:
+        if validated is not None:
+            check_free_space(directory, len(validated[1].encode()), len(validated[0].commands))
+        journal = Journal(directory / "journal.sqlite3")
+        if validated is None:
             job = _resumable(journal, resume, machine)
+            check_free_space(directory, 0, job.commands)
         else:
-            parsed, text = validate_plan_file(plan, machine)
+            parsed, text = validated
             job = journal.create_job(
                 plan.name, text, len(parsed.commands), dry_run=dry_run, submitted_by=None
             )
         live_url = None if view is None else view.grpc_url
         options = RunOptions(rrd=rrd, live_url=live_url, pause_ends_run=True, lookahead=lookahead)
-        final, snap = run_foreground(journal, job.id, machine, options, as_json)
+        try:
+            final, snap = run_foreground(journal, job.id, machine, options, as_json)
+        except JournalError as e:  # the fault path could not record either: laser is off
+            raise fail(f"job {job.id}: {e}", 1) from None
+        if validated is not None and final.state is JobState.FAILED:
+            if journal.discard_unstarted(final.id):
+                raise fail(f"the job did not start: {final.reason}", 1)
     result = job_summary(final, journal, snap)
     if view is not None:
         result["live_url"] = view.web_url

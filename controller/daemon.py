@@ -40,7 +40,7 @@ from laserfold.planner.errors import InputError
 from .config import DaemonConfig
 from .executor import Control, RunOptions, execute_job
 from .jobs import JobState, TransitionError
-from .journal import Journal, JournalError
+from .journal import Journal, JournalError, StateLock
 from .live_view import LiveView
 from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, Peer, RpcFault, RpcServer
 from .validate import validate_plan_text
@@ -116,7 +116,9 @@ class Daemon:
     def __init__(self, config: DaemonConfig) -> None:
         self.config = config
         self.machine = config.machine()
-        config.runs_dir.mkdir(parents=True, exist_ok=True)
+        # before the journal: a second daemon must not mark the first one's job interrupted
+        self.lock = StateLock(config.state_dir, "laserfold serve")
+        config.runs_dir.mkdir(exist_ok=True)
         self.journal = Journal(config.journal_path)
         for job in self.journal.recover():
             log.warning("job %d interrupted: %s", job.id, job.reason)
@@ -296,6 +298,7 @@ class Daemon:
             except InputError:
                 self.server.close()
                 self.journal.close()
+                self.lock.release()
                 raise
             for line in self.live.announcement().splitlines():
                 log.info("%s", line.strip())
@@ -320,4 +323,5 @@ class Daemon:
         self._worker.join()
         self.server.close()
         self.journal.close()
+        self.lock.release()
         log.info("stopped")

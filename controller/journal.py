@@ -11,11 +11,27 @@ executed. Per command the journal keeps two facts, written in this order:
 A command that is sent but not done when the host dies is *uncertain*: the firmware keeps
 executing what it received. The ``(job, index)`` primary key makes a second ``sent`` row for the
 same command impossible, which is the database half of "never execute a command twice".
+
+A full disk. Before a job starts, :func:`check_free_space` asks for room for its journal
+(refused in one line otherwise). The journal keeps a ballast file (``journal.reserve``,
+:data:`RESERVE_BYTES`) beside it: when a write finds the disk full, the transaction rolls back
+(the command it recorded counts as never sent, or stays uncertain), the ballast is deleted and
+:class:`JournalFull` raised, so that the writes of the fault path that follows (laser off,
+job failed) have room and leave the journal consistent and resumable.
+
+The journal holds a copy of every submitted plan, so it is private: its directory is made (or
+tightened to) mode 0700 and the file 0600 before SQLite opens it (SQLite gives its ``-wal``
+and ``-shm`` files the database file's mode). One process writes a state directory: a daemon
+or a foreground run holds :class:`StateLock` on it for its whole life.
 """
 
 from __future__ import annotations
 
+import fcntl
+import logging
+import os
 import sqlite3
+import stat
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -23,7 +39,15 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from laserfold.planner.errors import InputError
+
 from .jobs import Job, JobState, check_transition
+
+log = logging.getLogger("laserfold.journal")
+
+#: the state directory and the journal are the owner's alone (they hold every plan)
+STATE_DIR_MODE = 0o700
+JOURNAL_MODE = 0o600
 
 SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -65,6 +89,90 @@ class JournalError(RuntimeError):
     """The journal refused a change (unknown job, a command recorded twice)."""
 
 
+class JournalFull(JournalError):
+    """A write found the disk full (rolled back; the ballast is freed for the fault path)."""
+
+
+def check_free_space(state_dir: Path, plan_bytes: int, commands: int) -> None:
+    """Refuse (:class:`InputError`) a job whose journal the state directory's disk cannot hold:
+    the plan's copy, a row per command, and a margin."""
+    import shutil
+
+    probe = state_dir
+    while not probe.exists():
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    needed = MIN_FREE_BYTES + 2 * plan_bytes + BYTES_PER_COMMAND * commands
+    if free < needed:
+        raise InputError(
+            f"{state_dir}: {free // 1024} KB free, the job's journal needs at least "
+            f"{needed // 1024} KB: free some space first"
+        )
+
+
+def _disk_full(e: sqlite3.Error) -> bool:
+    code = getattr(e, "sqlite_errorcode", None)
+    return code == sqlite3.SQLITE_FULL or "full" in str(e).lower()
+
+
+#: what a state directory holds; one holding anything else is not tightened (a user's folder)
+_STATE_ENTRIES = {
+    "journal.sqlite3",
+    "journal.sqlite3-wal",
+    "journal.sqlite3-shm",
+    "journal.reserve",
+    "lock",
+    "runs",
+}
+#: room kept for the writes that record a fault after the disk filled up
+RESERVE_BYTES = 1024 * 1024
+#: journal space a job needs beyond its plan text: a row per command and the WAL (bytes)
+BYTES_PER_COMMAND = 512
+MIN_FREE_BYTES = 4 * 1024 * 1024
+
+
+def private_dir(path: Path) -> None:
+    """Make ``path`` (mode 0700, missing parents too), or take group and other access away
+    from an existing state directory of ours; a folder holding other things is left as it is
+    (with a warning: the journal file itself stays 0600)."""
+    path.mkdir(mode=STATE_DIR_MODE, parents=True, exist_ok=True)
+    mode = stat.S_IMODE(path.stat().st_mode)
+    if not mode & ~STATE_DIR_MODE:
+        return
+    if path.stat().st_uid == os.getuid() and {e.name for e in path.iterdir()} <= _STATE_ENTRIES:
+        log.warning("%s was mode %04o: tightened to %04o", path, mode, STATE_DIR_MODE)
+        os.chmod(path, STATE_DIR_MODE)
+    else:
+        log.warning("%s is mode %04o and holds other files: left as it is", path, mode)
+
+
+class StateLock:
+    """An exclusive lock on a state directory (``<dir>/lock``, ``flock``), held while a daemon
+    or a foreground run uses it: a second one would pick up the same jobs and open the same
+    marker. Released when the process ends, however it ends."""
+
+    def __init__(self, state_dir: Path, who: str) -> None:
+        private_dir(state_dir)
+        self.path = state_dir / "lock"
+        self._fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, JOURNAL_MODE)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(self._fd, 200, 0).decode(errors="replace").strip()
+            os.close(self._fd)
+            raise InputError(
+                f"{state_dir}: already in use by {holder or 'another laserfold process'}; "
+                "one daemon or run per state directory"
+            ) from None
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"{who} (pid {os.getpid()})\n".encode(), 0)
+
+    def release(self) -> None:
+        if self._fd >= 0:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = -1
+
+
 @dataclass(frozen=True)
 class Executed:
     """One command's record. ``assumed``: in flight at a crash and found (or taken) to have
@@ -89,7 +197,19 @@ class Journal:
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        private_dir(self.path.parent)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, JOURNAL_MODE)
+        try:
+            if stat.S_IMODE(os.fstat(fd).st_mode) & ~JOURNAL_MODE:
+                os.fchmod(fd, JOURNAL_MODE)  # a journal from before this rule
+        finally:
+            os.close(fd)
+        for side in ("-wal", "-shm"):
+            extra = self.path.with_name(self.path.name + side)
+            if extra.exists() and stat.S_IMODE(extra.stat().st_mode) & ~JOURNAL_MODE:
+                os.chmod(extra, JOURNAL_MODE)
+        self.reserve = self.path.with_name("journal.reserve")
+        self._keep_reserve()
         self._lock = threading.RLock()
         self._db = sqlite3.connect(
             self.path, isolation_level=None, check_same_thread=False, timeout=10.0
@@ -104,17 +224,47 @@ class Journal:
         with self._lock:
             self._db.close()
 
+    def _keep_reserve(self) -> None:
+        """(Re)make the ballast file when there is room for it; without room, go on without."""
+        if self.reserve.exists():
+            return
+        try:
+            fd = os.open(self.reserve, os.O_WRONLY | os.O_CREAT | os.O_CLOEXEC, JOURNAL_MODE)
+            try:
+                os.posix_fallocate(fd, 0, RESERVE_BYTES)
+            finally:
+                os.close(fd)
+        except OSError as e:
+            log.warning("%s: no room for the journal's reserve (%s)", self.reserve, e.strerror)
+            self.reserve.unlink(missing_ok=True)
+
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
-        """One committed transaction; ``BEGIN IMMEDIATE`` so writers never deadlock."""
+        """One committed transaction; ``BEGIN IMMEDIATE`` so writers never deadlock. A full
+        disk rolls it back, frees the reserve and raises :class:`JournalFull`."""
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
             try:
-                yield self._db
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
-            self._db.execute("COMMIT")
+                self._db.execute("BEGIN IMMEDIATE")
+                try:
+                    yield self._db
+                except BaseException:
+                    self._db.execute("ROLLBACK")
+                    raise
+                self._db.execute("COMMIT")
+            except sqlite3.OperationalError as e:
+                if not _disk_full(e):
+                    raise
+                if self._db.in_transaction:
+                    try:
+                        self._db.execute("ROLLBACK")
+                    except sqlite3.Error:
+                        pass
+                freed = self.reserve.exists()
+                self.reserve.unlink(missing_ok=True)
+                raise JournalFull(
+                    f"journal {self.path}: the disk is full ({e})"
+                    + ("; its reserve was freed to record the fault" if freed else "")
+                ) from e
 
     # --- jobs ----------------------------------------------------------------------------
     def create_job(
@@ -196,6 +346,21 @@ class Journal:
                 (job_id,),
             ).fetchall()
         return [(float(a), o, n, r) for a, o, n, r in rows]
+
+    def discard_unstarted(self, job_id: int) -> bool:
+        """Forget a job that ended before it ever ran (its devices did not open): nothing was
+        sent, so it leaves no entry. False, and nothing changes, if it ever ran."""
+        with self._tx() as db:
+            ran = db.execute(
+                "SELECT 1 FROM transitions WHERE job_id = ? AND new = ? LIMIT 1",
+                (job_id, JobState.RUNNING.value),
+            ).fetchone()
+            sent = db.execute("SELECT 1 FROM executed WHERE job_id = ? LIMIT 1", (job_id,))
+            if ran is not None or sent.fetchone() is not None:
+                return False
+            db.execute("DELETE FROM transitions WHERE job_id = ?", (job_id,))
+            db.execute("DELETE FROM jobs WHERE id = ?", (job_id,))
+        return True
 
     def recover(self) -> list[Job]:
         """At start-up: every job left running or paused by a dead process becomes interrupted."""

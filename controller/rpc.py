@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from laserfold.planner.errors import InputError
 from laserfold.planner.schema import MAX_INT_DIGITS, JsonLimitError, load_json
 
 log = logging.getLogger("laserfold.rpc")
@@ -155,6 +156,16 @@ def _call(methods: dict[str, Method], req: Any, peer: Peer) -> dict | None:
     return None if notification else {"jsonrpc": "2.0", "id": rid, "result": result}
 
 
+def _answers(path: Path) -> bool:
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as probe:
+        probe.settimeout(1.0)
+        try:
+            probe.connect(str(path))
+        except OSError:
+            return False
+    return True
+
+
 class RpcServer:
     """Serves ``methods`` on a Unix socket at ``path``, one thread per connection."""
 
@@ -165,7 +176,9 @@ class RpcServer:
         self.methods = methods
         self.path.parent.mkdir(parents=True, exist_ok=True)
         if self.path.is_socket():
-            self.path.unlink()
+            if _answers(self.path):
+                raise InputError(f"{self.path}: another daemon is serving on this socket")
+            self.path.unlink()  # left by a daemon that died
         self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         # bind under a tight umask so the socket is never reachable with wider permissions
         old = os.umask(0o117)

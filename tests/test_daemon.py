@@ -344,3 +344,35 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
         c == pytest.approx(1.0, abs=1e-3)
         for c in executions(Path(result["execution_log"]), _plan(Path(result["plan"]))).values()
     )
+
+
+@pytest.mark.slow
+def test_a_second_daemon_on_the_same_state_dir_or_socket_exits_2(
+    daemon: DaemonProcess, plan_file: Path
+) -> None:
+    job = daemon.call("submit", plan=plan_file.read_text(), name="plan.json")
+    second = subprocess.run(
+        [*LASERFOLD, "serve", "--config", str(daemon.config)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert second.returncode == 2, second.stderr
+    assert "already in use by laserfold serve (pid" in second.stderr
+    assert len(second.stderr.strip().splitlines()) == 1, second.stderr
+    # another state directory, the same socket: refused too, and the socket stays the first's
+    other = daemon.tmp / "other.toml"
+    other.write_text(
+        daemon.config.read_text().replace(
+            f'state_dir = "{daemon.tmp / "state"}"', f'state_dir = "{daemon.tmp / "state2"}"'
+        )
+    )
+    third = subprocess.run(
+        [*LASERFOLD, "serve", "--config", str(other)], capture_output=True, text=True, timeout=60
+    )
+    assert third.returncode == 2 and "another daemon is serving on this socket" in third.stderr
+    daemon.wait_state(job["id"], {"completed"})
+    assert all(
+        c == pytest.approx(1.0, abs=1e-3) for c in executions(daemon.tmp / "exec.jsonl").values()
+    )
+    assert daemon.call("status")["running"] is None

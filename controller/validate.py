@@ -16,9 +16,11 @@ naming the first offending command:
    :data:`PROCESS_RTOL`), each fold pass adding what the fold calibration gives for that pass
    of its crease, no cut given more passes than the material's, every pass lasting what the
    planner's own process model says it lasts on this machine;
-6. the thermal replay: the plan's commands replayed on the planner's thermal model (on the
-   plan's own grid and material) must reproduce every recorded ``predicted_max_c`` within
-   :data:`PREDICTION_TOL_C`, and stay at or under this machine's T_u (and so its hard limit).
+6. the thermal replay: the plan's commands replayed by the planner's own replay
+   (``thermal.replay``: the plan's grid, material and part mask) must reproduce every recorded
+   ``predicted_max_c`` (the part's maximum) within :data:`PREDICTION_TOL_C`, keep the part at
+   or under this machine's T_u, and keep the part and the scrap the hard limit covers under
+   this machine's ``t_limit_c``.
 
 Validation is pure: it never opens a device, so refusal costs no traffic.
 """
@@ -143,10 +145,9 @@ def _process_problem(plan: Plan, machine: Machine) -> str | None:
 
 def _replay_problem(plan: Plan, machine: Machine) -> str | None:
     """The first command whose recorded prediction the thermal replay does not reproduce, or
-    during which the replay passes this machine's T_u."""
-    from laserfold.planner.thermal import simulate_commands
-
-    from .cli_thermal import make_model
+    during which the replay passes this machine's T_u (on the part) or its hard limit (on
+    the part and the scrap pieces it covers)."""
+    from laserfold.planner.thermal import replay
 
     spec = plan.thermal
     ny, nx = spec.shape
@@ -161,19 +162,33 @@ def _replay_problem(plan: Plan, machine: Machine) -> str | None:
             if not ((x0 <= pts[:, 0]).all() and (pts[:, 0] <= x1).all()
                     and (y0 <= pts[:, 1]).all() and (pts[:, 1] <= y1).all()):  # fmt: skip
                 return f"command {cmd.index} ({cmd.op}): pass lies outside the plan's thermal grid"
-    history = simulate_commands(make_model(plan), plan.commands)
-    for cmd, end_c, peak_c in zip(
-        plan.commands, history.command_end_c, history.command_peak_c, strict=True
+    try:
+        history = replay(plan)
+    except ValueError as e:
+        return f"thermal replay: {e}"
+    # the first moment the guarded sheet (part and large scrap) passes the hard limit
+    guarded = np.maximum(history.max_c, history.guarded_scrap_max_c)
+    over = np.flatnonzero(guarded > machine.t_limit_c)
+    hot = (
+        min(
+            int(np.searchsorted(history.command_end_s, history.times[over[0]])),
+            len(plan.commands) - 1,
+        )
+        if len(over)
+        else None
+    )
+    for i, (cmd, end_c, peak_c) in enumerate(
+        zip(plan.commands, history.command_end_c, history.command_peak_c, strict=True)
     ):
         where = f"command {cmd.index} ({cmd.op})"
-        if peak_c > machine.t_limit_c:
+        if i == hot:
             return (
-                f"{where}: the thermal replay reaches {peak_c:.2f} °C, above the hard limit "
-                f"{machine.t_limit_c:g} °C"
+                f"{where}: the thermal replay reaches {float(guarded[over[0]]):.2f} °C, above the "
+                f"hard limit {machine.t_limit_c:g} °C"
             )
         if peak_c > machine.t_upper_c + PREDICTION_TOL_C:
             return (
-                f"{where}: the thermal replay reaches {peak_c:.2f} °C, above T_u "
+                f"{where}: the thermal replay reaches {peak_c:.2f} °C on the part, above T_u "
                 f"{machine.t_upper_c:g} °C"
             )
         if abs(cmd.predicted_max_c - end_c) > PREDICTION_TOL_C:

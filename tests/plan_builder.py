@@ -113,14 +113,13 @@ class PlanBuilder:
         """The plan of the commands so far with the predictions the controller checks: every
         ``predicted_max_c`` and the summary's peak and average from the planner's thermal
         replay on ``thermal``, so that the plan passes validation when its passes do."""
-        from laserfold.controller.cli_thermal import make_model
-        from laserfold.planner.thermal import simulate_commands
+        from laserfold.planner.thermal import replay
 
         plan = self.plan(
             created=created, strategy=strategy, thermal=thermal, path_length_rad=0.0,
             peak_temp_c=0.0, avg_max_temp_c=0.0, planning_time_s=0.0,
         )  # fmt: skip
-        history = simulate_commands(make_model(plan), plan.commands)
+        history = replay(plan)
         for cmd, end_c in zip(plan.commands, history.command_end_c, strict=True):
             cmd.predicted_max_c = float(end_c)
         plan.summary.peak_temp_c = history.peak_c

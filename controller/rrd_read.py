@@ -35,7 +35,10 @@ _STREAM_HEADER = 12
 _MESSAGE_HEADER = 16
 _MAGIC = b"RRF2"
 _END_MESSAGE = 0
-_CHANNEL_U16 = 8
+#: rerun's channel datatypes of the temperature images: uint16 centi-kelvin (the first
+#: recordings), float16 / float32 °C
+_CHANNEL_U16, _CHANNEL_F16, _CHANNEL_F32 = 8, 33, 34
+_CELSIUS = {_CHANNEL_F16: "<f2", _CHANNEL_F32: "<f4"}
 
 
 @dataclass(frozen=True)
@@ -246,12 +249,15 @@ def _grids(batches: list[pa.RecordBatch], shape: tuple[int, int] | None) -> Grid
         offsets = np.concatenate([[0], np.cumsum(sizes)])
         for i in range(len(sizes)):
             h, w = int(height[i]), int(width[i])
-            if dtype[i] != _CHANNEL_U16 or sizes[i] != 2 * h * w:
-                continue
             if shape is not None and (h, w) != shape:
                 continue
-            ck = raw[offsets[i] : offsets[i + 1]].view("<u2").reshape(h, w)
-            fs.append(decode_centikelvin(ck))
+            data = raw[offsets[i] : offsets[i + 1]]
+            if dtype[i] == _CHANNEL_U16 and sizes[i] == 2 * h * w:
+                fs.append(decode_centikelvin(data.view("<u2").reshape(h, w)))
+            elif dtype[i] in _CELSIUS and sizes[i] == np.dtype(_CELSIUS[dtype[i]]).itemsize * h * w:
+                fs.append(data.view(_CELSIUS[dtype[i]]).reshape(h, w).astype(np.float32))
+            else:
+                continue
             ts.append(t[i])
             cs.append(c[i])
     if not fs:
@@ -328,6 +334,50 @@ def _static_values(batch: pa.RecordBatch) -> dict[str, Any]:
         for name in batch.schema.names
         if not name.startswith("rerun.")
     }
+
+
+# --- the layout -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class BlueprintView:
+    """One view of a recording's blueprint, as the viewer stores it."""
+
+    #: rerun's view class: ``TimeSeries``, ``2D``, ``3D``, ``TextLog``, ``TextDocument``, …
+    kind: str
+    name: str
+    origin: str
+    #: the entity query: paths or ``$origin/**``-style expressions
+    contents: tuple[str, ...]
+
+
+def read_blueprint(path: str | Path) -> list[BlueprintView]:
+    """The views of the blueprint sent with the recording at ``path`` (rerun keeps it in a
+    store of its own in the same file); empty when there is none."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(Path(path))
+    stores = reader.blueprints()
+    if not stores:
+        return []
+    fields: dict[str, dict[str, Any]] = {}
+    for chunk in reader.stream(store=stores[-1]):
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if name.startswith(("ViewBlueprint:", "ViewContents:")):
+                fields.setdefault(chunk.entity_path, {})[name] = batch.column(name)[-1].as_py()
+    views = []
+    for entity, values in fields.items():
+        if "ViewBlueprint:class_identifier" not in values:
+            continue
+        query = fields.get(f"{entity}/ViewContents", {}).get("ViewContents:query") or []
+        views.append(
+            BlueprintView(
+                kind=(values.get("ViewBlueprint:class_identifier") or [""])[0],
+                name=(values.get("ViewBlueprint:display_name") or [""])[0],
+                origin=(values.get("ViewBlueprint:space_origin") or [""])[0],
+                contents=tuple(query),
+            )
+        )
+    return sorted(views, key=lambda v: (v.kind, v.name))
 
 
 # --- the front door -------------------------------------------------------------------------

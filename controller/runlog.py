@@ -9,11 +9,20 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
   (the plan index of the command executing at that moment);
 - static: ``job`` (format, job id, dry run, start time), ``plan`` (the plan JSON),
   ``sheet/grid`` (the thermal grid spec), ``sheet/outline`` and ``sheet/creases`` (mm);
-- ``sheet/predicted``, ``sheet/measured``, ``camera/frame``: temperature images stored as
-  uint16 centi-kelvin (0.01 K steps up to 382 °C; 0 means "no data"), half the bytes of float32
-  and what radiometric cameras deliver anyway;
+- ``sheet/predicted``, ``sheet/measured``, ``camera/frame``: temperature images in °C as
+  float16 (NaN = no data), so that hovering a map in the viewer reads °C; half the bytes of
+  float32, as many as the uint16 centi-kelvin of format 1 (which :mod:`rrd_read` still reads).
+  float16 steps are 0.03 °C below 64 °C, 0.06 °C to 128 °C and 0.125 °C to 256 °C: finer than
+  any camera's noise and than the model's error;
+- ``sheet/difference``: measured − predicted (°C) at measured grids, at most one per
+  ``difference_interval_s`` plus each new largest disagreement (the live view's third map);
 - ``temperature/max/predicted``, ``temperature/max/measured``: the sheet maximum (°C), every
-  sample; ``temperature/threshold/*``: T_u, T_l and the hard limit as lines for the viewer;
+  sample; ``temperature/threshold/*``: T_u, T_l and the hard limit as lines for the viewer,
+  logged at the start, about once a second while it runs (so a live plot shows them) and at
+  the end;
+- ``plan/summary``: the plan in a few lines of Markdown for the viewer;
+- the blueprint (:mod:`run_view`): the viewer's layout, sent with the recording in a blueprint
+  store of the same file and stream (``rerun.chunk.RrdReader(path).blueprints()``);
 - ``laser/path``: one line strip per pass with its power; ``events``: a text log;
   ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
 
@@ -65,14 +74,18 @@ import rerun as rr
 from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Plan
 
+from . import run_view
+
 log = logging.getLogger(__name__)
 
 RUNLOG_FORMAT = "laserfold.runlog/1"
+#: how temperature images are stored: ``celsius-f16`` (this writer) or ``centikelvin-u16``
+#: (recordings made before the viewer read °C; same layout otherwise)
+GRID_ENCODING = "celsius-f16"
 APPLICATION_ID = "laserfold"
 
-#: Kelvin offset of the centi-kelvin encoding; code 0 is reserved for "no data"
+#: Kelvin offset of the centi-kelvin encoding of format-1 grids; code 0 is "no data"
 KELVIN_OFFSET_C = 273.15
-_CK_MAX = 65535
 
 #: how long close() waits for the live view's connection to finish (s)
 LIVE_DISCONNECT_S = 0.5
@@ -83,24 +96,19 @@ _CUT_COLOR = (230, 60, 40)
 _FOLD_COLOR = (40, 180, 80)
 
 
-def encode_centikelvin(celsius: np.ndarray) -> np.ndarray:
-    """°C (any float array, NaN = no data) → uint16 centi-kelvin with 0 for no data.
-
-    Values are rounded to 0.01 K and clipped to the representable range (−273.14 … 382.2 °C).
-    """
-    c = np.asarray(celsius, dtype=np.float64)
-    ck = np.rint((c + KELVIN_OFFSET_C) * 100.0)
-    out = np.clip(np.nan_to_num(ck, nan=0.0), 1, _CK_MAX).astype(np.uint16)
-    out[~np.isfinite(c)] = 0
-    return out
-
-
 def decode_centikelvin(ck: np.ndarray) -> np.ndarray:
-    """uint16 centi-kelvin → float32 °C, NaN where the code is 0 (no data)."""
+    """uint16 centi-kelvin (the grids of the first recordings) → float32 °C, NaN where the
+    code is 0 (no data)."""
     ck = np.asarray(ck)
     out = ck.astype(np.float32) / np.float32(100.0) - np.float32(KELVIN_OFFSET_C)
     out[ck == 0] = np.nan
     return out
+
+
+def encode_celsius(celsius: np.ndarray) -> np.ndarray:
+    """°C (NaN = no data) → the float16 °C the recording stores (the viewer shows °C)."""
+    with np.errstate(over="ignore"):
+        return np.asarray(celsius, dtype=np.float16)
 
 
 def _proxy_listens(url: str) -> bool:
@@ -156,6 +164,7 @@ class RunLog:
         grid_interval_s: float = 0.5,
         camera_interval_s: float = 5.0,
         mesh_interval_s: float = 1.0,
+        difference_interval_s: float = 1.0,
         flush_s: float = 0.2,
         live_url: str | None = None,
     ) -> None:
@@ -191,6 +200,10 @@ class RunLog:
         self._logged_t = dict.fromkeys(self._grid_peaks, -math.inf)
         self._pending: dict[str, tuple[float, np.ndarray]] = {}
         self._camera = Keyframes(camera_interval_s)
+        self._difference = Keyframes(difference_interval_s)
+        #: the twin's latest field, for measured − predicted (the twin runs ahead of the camera)
+        self._last_predicted: np.ndarray | None = None
+        self._thresholds_t = -math.inf
         self._mesh_interval_s = mesh_interval_s
         self._mesh_last_t = -math.inf
         self._mesh_pending: tuple[float, int | None, np.ndarray, np.ndarray] | None = None
@@ -204,6 +217,7 @@ class RunLog:
         else:
             self._rec.save(path)
         self._rec.send_recording_name(f"laserfold job {job_id}")
+        self._rec.send_blueprint(run_view.blueprint(plan))
         self._log_static(dry_run)
         self._stamp()
         self._log_thresholds()
@@ -211,19 +225,25 @@ class RunLog:
     # --- static content -----------------------------------------------------------------------
     def _log_static(self, dry_run: bool) -> None:
         plan, rec = self.plan, self._rec
+        started = datetime.now(UTC).isoformat(timespec="seconds")
         rec.log(
             "job",
             rr.AnyValues(
                 format=RUNLOG_FORMAT,
                 job_id=self.job_id,
                 dry_run=bool(dry_run),
-                started_utc=datetime.now(UTC).isoformat(timespec="seconds"),
+                started_utc=started,
+                grid_encoding=GRID_ENCODING,
             ),
             static=True,
         )
         rec.log(
             "plan", rr.TextDocument(plan.model_dump_json(), media_type="text/plain"), static=True
         )
+        summary = run_view.plan_summary(
+            plan, job_id=self.job_id, dry_run=dry_run, started_utc=started.replace("+00:00", "")
+        )
+        rec.log(run_view.SUMMARY, rr.TextDocument(summary, media_type="text/markdown"), static=True)
         spec = plan.thermal
         rec.log(
             "sheet/grid",
@@ -250,19 +270,41 @@ class RunLog:
             translation=[spec.origin_mm[0], spec.origin_mm[1], 0.0],
             scale=[spec.cell_mm, spec.cell_mm, 1.0],
         )
-        ambient, limit = plan.material.ambient_c, plan.machine.t_limit_c
-        depth_range = [(ambient - 5.0 + KELVIN_OFFSET_C) * 100.0, (limit + KELVIN_OFFSET_C) * 100.0]
-        for name in ("sheet/predicted", "sheet/measured"):
+        heat = list(run_view.heat_range(plan))
+        for name, colormap, value_range in (
+            (run_view.PREDICTED, run_view.HEAT_COLORMAP, heat),
+            (run_view.MEASURED, run_view.HEAT_COLORMAP, heat),
+            (
+                run_view.DIFFERENCE,
+                run_view.DIFFERENCE_COLORMAP,
+                list(run_view.difference_range(plan)),
+            ),
+        ):
             rec.log(name, placement, static=True)
             rec.log(
-                name, rr.DepthImage.from_fields(meter=100.0, depth_range=depth_range), static=True
+                name,
+                rr.DepthImage.from_fields(meter=1.0, colormap=colormap, depth_range=value_range),
+                static=True,
             )
+        rec.log(
+            "camera/frame",
+            rr.DepthImage.from_fields(meter=1.0, colormap=run_view.HEAT_COLORMAP, depth_range=heat),
+            static=True,
+        )
+        run_view.log_scales(rec, plan)
+        # passes over the outline they follow, not under it
+        rec.log("laser/path", rr.LineStrips2D.from_fields(draw_order=40.0), static=True)
         for kind, color in (("predicted", (60, 120, 220)), ("measured", (220, 90, 40))):
             rec.log(
-                f"temperature/max/{kind}", rr.SeriesLines(colors=[color], names=[kind]), static=True
+                f"temperature/max/{kind}",
+                rr.SeriesLines(colors=[color], names=[f"{kind} maximum"], widths=[1.5]),
+                static=True,
             )
+        for path, style in run_view.threshold_styles(plan):
+            rec.log(path, style, static=True)
 
     def _log_thresholds(self) -> None:
+        self._thresholds_t = self._t
         m = self.plan.machine
         for name, value in (("upper", m.t_upper_c), ("lower", m.t_lower_c), ("limit", m.t_limit_c)):
             self._rec.log(f"temperature/threshold/{name}", rr.Scalars(value))
@@ -309,6 +351,10 @@ class RunLog:
             if math.isfinite(max_c):
                 self._rec.log(f"temperature/max/{kind}", rr.Scalars(float(max_c)))
             t = self._t
+            if t - self._thresholds_t >= 1.0:
+                self._log_thresholds()
+            if kind == "predicted":
+                self._last_predicted = np.array(field, dtype=np.float32)
             new_peak = math.isfinite(max_c) and max_c > self._grid_peaks[kind]
             if new_peak:
                 self._grid_peaks[kind] = float(max_c)
@@ -318,11 +364,13 @@ class RunLog:
                 self._grid_clock = max(self._grid_clock, t)
             followed = kind in self._follow
             self._follow.discard(kind)
-            encoded = encode_centikelvin(field)
+            encoded = encode_celsius(field)
             if not (own or followed):
                 self._pending[kind] = (t, encoded)
                 return
-            self._rec.log(f"sheet/{kind}", rr.DepthImage(encoded, meter=100.0))
+            self._rec.log(f"sheet/{kind}", rr.DepthImage(encoded, meter=1.0))
+            if kind == "measured":
+                self._log_difference(field)
             self._pending.pop(kind, None)
             self._logged_t[kind] = t
             if not own:
@@ -332,10 +380,21 @@ class RunLog:
                     continue
                 pending = self._pending.pop(other, None)
                 if pending is not None and pending[0] == t:
-                    self._rec.log(f"sheet/{other}", rr.DepthImage(pending[1], meter=100.0))
+                    self._rec.log(f"sheet/{other}", rr.DepthImage(pending[1], meter=1.0))
                     self._logged_t[other] = t
                 else:
                     self._follow.add(other)
+
+    def _log_difference(self, measured: np.ndarray) -> None:
+        """measured − the twin's latest field, kept per :attr:`_difference` (lock held)."""
+        if self._last_predicted is None:
+            return
+        with np.errstate(invalid="ignore"):
+            diff = np.asarray(measured, dtype=np.float32) - self._last_predicted
+        finite = np.isfinite(diff)
+        worst = float(np.abs(diff[finite]).max()) if finite.any() else -math.inf
+        if self._difference.due(self._t, worst):
+            self._rec.log(run_view.DIFFERENCE, rr.DepthImage(encode_celsius(diff), meter=1.0))
 
     def camera_frame(self, celsius: np.ndarray) -> None:
         """A raw camera frame (°C, NaN for invalid pixels), kept every ``camera_interval_s``."""
@@ -348,9 +407,7 @@ class RunLog:
             peak = float(np.nanmax(celsius)) if np.isfinite(celsius).any() else -math.inf
             if self._camera.due(self._t, peak):
                 self._stamp()
-                self._rec.log(
-                    "camera/frame", rr.DepthImage(encode_centikelvin(celsius), meter=100.0)
-                )
+                self._rec.log("camera/frame", rr.DepthImage(encode_celsius(celsius), meter=1.0))
 
     # --- laser, events, shape -----------------------------------------------------------------
     def laser_path(self, segment: np.ndarray, power_w: float) -> None:

@@ -15,17 +15,22 @@ import pytest
 from runlog_support import bump, two_face_plan, write_synthetic_run
 
 from laserfold.controller.rrd_read import complete_prefix, read_recording
-from laserfold.controller.runlog import Keyframes, RunLog, decode_centikelvin, encode_centikelvin
+from laserfold.controller.runlog import Keyframes, RunLog, decode_centikelvin, encode_celsius
 from laserfold.planner.errors import InputError
 
 
-def test_centikelvin_round_trip_keeps_nan_as_no_data() -> None:
-    c = np.array([[25.0, 149.99, np.nan], [-20.0, 381.0, 1000.0]])
-    back = decode_centikelvin(encode_centikelvin(c))
+def test_first_format_centikelvin_decodes_with_nan_as_no_data() -> None:
+    back = decode_centikelvin(np.array([[29815, 42314, 0]], dtype=np.uint16))
+    np.testing.assert_allclose(back[0, :2], [25.0, 149.99], atol=1e-4)
     assert np.isnan(back[0, 2])
-    np.testing.assert_allclose(back[0, :2], [25.0, 149.99], atol=0.006)
-    np.testing.assert_allclose(back[1, :2], [-20.0, 381.0], atol=0.006)
-    assert back[1, 2] == pytest.approx(65535 / 100 - 273.15, abs=0.01)  # clipped, not wrapped
+
+
+def test_celsius_encoding_keeps_nan_and_reads_in_degrees() -> None:
+    c = np.array([[25.0, 99.97, np.nan], [-20.0, 144.9, 1e6]])
+    back = encode_celsius(c).astype(np.float64)
+    assert np.isnan(back[0, 2]) and np.isinf(back[1, 2])  # out of range: never a wrong number
+    np.testing.assert_allclose(back[0, :2], [25.0, 99.97], atol=0.032)
+    np.testing.assert_allclose(back[1, :2], [-20.0, 144.9], atol=0.0625)
 
 
 def test_keyframes_keep_one_per_interval_and_every_new_peak() -> None:

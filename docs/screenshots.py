@@ -1,0 +1,232 @@
+"""Screenshots for the README, taken in a real browser: headless Chromium (Debian ``chromium``).
+
+What it takes, for the antenna and the tetrahedron:
+
+- the live viewer: ``laserfold demo --live-port P`` runs the model on the simulated machine
+  while rerun's web viewer (the page the operator opens) is photographed mid-run, once plain
+  and once with the mouse over the predicted heat map (the tooltip reads °C);
+- the review: ``laserfold review run.rrd --html F --plot F``; the HTML page photographed whole,
+  the PNG copied as it is;
+- the net drawing: ``laserfold net MODEL --svg F`` rendered by the browser.
+
+Run it from the repository root: ``.venv/bin/python docs/screenshots.py [--models antenna,…]``.
+It writes ``docs/<model>-live.png``, ``docs/<model>-live-hover.png``,
+``docs/<model>-review-html.png``, ``docs/<model>-review.png`` and ``docs/<model>-net.png``.
+Without chromium it says so and exits 2 (``tests/test_screenshots.py`` skips then).
+
+Chromium is driven over the DevTools protocol on a pipe (``--remote-debugging-pipe``: JSON
+messages ending in a NUL byte on file descriptors 3 and 4), so nothing listens on a port and no
+websocket library is needed. The viewer draws with WebGL, which a headless machine has only as
+SwiftShader's software renderer (``--use-angle=swiftshader --enable-unsafe-swiftshader``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import base64
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+DOCS = Path(__file__).resolve().parent
+BIN = Path(sys.executable).parent
+
+CHROMIUM_FLAGS = (
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--hide-scrollbars",
+    "--remote-debugging-pipe",
+)
+
+
+def chromium_path() -> str | None:
+    """The Chromium executable on ``PATH``, or None."""
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+class Chromium:
+    """A headless Chromium with one page, driven over the DevTools protocol on a pipe."""
+
+    def __init__(self, width: int = 1600, height: int = 1000) -> None:
+        exe = chromium_path()
+        if exe is None:
+            raise FileNotFoundError("chromium is not installed (apt-get install chromium)")
+        self._profile = tempfile.TemporaryDirectory(prefix="laserfold-chromium-")
+        to_chrome_r, self._to_chrome = os.pipe()
+        self._from_chrome, from_chrome_w = os.pipe()
+
+        def fds() -> None:
+            # through free numbers first: either end may already be 3 or 4
+            a, b = os.dup(to_chrome_r), os.dup(from_chrome_w)
+            os.dup2(a, 3)
+            os.dup2(b, 4)
+
+        self._proc = subprocess.Popen(
+            [exe, *CHROMIUM_FLAGS, f"--user-data-dir={self._profile.name}", "about:blank"],
+            # kept open past the child's fd clean-up, which runs after preexec_fn
+            pass_fds=(3, 4),
+            preexec_fn=fds,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        os.close(to_chrome_r)
+        os.close(from_chrome_w)
+        self._buffer = b""
+        self._next_id = 0
+        target = self._call("Target.createTarget", url="about:blank")["targetId"]
+        self._session = self._call("Target.attachToTarget", targetId=target, flatten=True)[
+            "sessionId"
+        ]
+        self.call("Page.enable")
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=width,
+            height=height,
+            deviceScaleFactor=1,
+            mobile=False,
+        )
+
+    def _call(self, method: str, session: str | None = None, **params: Any) -> dict[str, Any]:
+        self._next_id += 1
+        message: dict[str, Any] = {"id": self._next_id, "method": method, "params": params}
+        if session is not None:
+            message["sessionId"] = session
+        os.write(self._to_chrome, json.dumps(message).encode() + b"\0")
+        while True:
+            while b"\0" not in self._buffer:
+                chunk = os.read(self._from_chrome, 1 << 20)
+                if not chunk:
+                    raise RuntimeError(f"chromium closed the pipe during {method}")
+                self._buffer += chunk
+            raw, self._buffer = self._buffer.split(b"\0", 1)
+            reply = json.loads(raw)
+            if reply.get("id") == self._next_id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply.get("result", {})
+
+    def call(self, method: str, **params: Any) -> dict[str, Any]:
+        """One DevTools command on the page."""
+        return self._call(method, self._session, **params)
+
+    def goto(self, url: str, settle_s: float) -> None:
+        """Open ``url`` and give the page ``settle_s`` to load and draw."""
+        self.call("Page.navigate", url=url)
+        time.sleep(settle_s)
+
+    def hover(self, x: float, y: float, settle_s: float = 1.5) -> None:
+        self.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
+        time.sleep(settle_s)
+
+    def screenshot(self, path: Path, full_page: bool = False) -> Path:
+        """The page as a PNG at ``path`` (``full_page``: the whole document, not the window)."""
+        params: dict[str, Any] = {"format": "png"}
+        if full_page:
+            size = self.call("Page.getLayoutMetrics")["cssContentSize"]
+            params["clip"] = {"x": 0, "y": 0, "width": size["width"], "height": size["height"],
+                              "scale": 1}  # fmt: skip
+            params["captureBeyondViewport"] = True
+        data = self.call("Page.captureScreenshot", **params)["data"]
+        path.write_bytes(base64.b64decode(data))
+        return path
+
+    def close(self) -> None:
+        try:
+            self._call("Browser.close")
+        except (RuntimeError, OSError):
+            pass
+        try:
+            self._proc.wait(10)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+            self._proc.wait()
+        os.close(self._to_chrome)
+        os.close(self._from_chrome)
+        self._profile.cleanup()
+
+    def __enter__(self) -> Chromium:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([str(BIN / "laserfold"), *args], check=True, capture_output=True,
+                          text=True)  # fmt: skip
+
+
+def shoot_model(browser: Chromium, model: str, port: int, live_after_s: float) -> list[Path]:
+    """Every screenshot of ``model``; returns the files written."""
+    from laserfold.controller.live_view import LiveView
+
+    written = []
+    with tempfile.TemporaryDirectory(prefix=f"laserfold-{model}-") as tmp:
+        out = Path(tmp)
+        demo = subprocess.Popen(
+            [str(BIN / "laserfold"), "demo", "--model", model, "-o", str(out),
+             "--live-port", str(port), "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        url = LiveView(port).web_url
+        deadline = time.monotonic() + 300
+        while not (out / "run.rrd").exists() and time.monotonic() < deadline:
+            time.sleep(0.5)  # planning first; the live view starts with the run
+        browser.goto(url, settle_s=live_after_s)
+        written.append(browser.screenshot(DOCS / f"{model}-live.png"))
+        # the predicted map is the left one of the middle row (run_view.blueprint's layout)
+        browser.hover(0.12 * 1600, 0.52 * 1000)
+        written.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
+        stdout, stderr = demo.communicate(timeout=900)
+        if demo.returncode != 0:
+            raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
+        rrd = Path(json.loads(stdout)["rrd"])
+        html, plot = out / "review.html", DOCS / f"{model}-review.png"
+        laserfold("review", str(rrd), "--html", str(html), "--plot", str(plot))
+        written.append(plot)
+        browser.goto(html.as_uri(), settle_s=2.0)
+        written.append(browser.screenshot(DOCS / f"{model}-review-html.png", full_page=True))
+        svg = out / "net.svg"
+        laserfold("net", model, "--svg", str(svg))
+        browser.goto(svg.as_uri(), settle_s=1.0)
+        written.append(browser.screenshot(DOCS / f"{model}-net.png"))
+    return written
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--models", default="tetrahedron,antenna")
+    ap.add_argument("--port", type=int, default=9470, help="live view port (and port + 1)")
+    ap.add_argument("--live-after", type=float, default=25.0, help="seconds into the run")
+    args = ap.parse_args()
+    if chromium_path() is None:
+        print("screenshots: chromium is not installed (apt-get install chromium)", file=sys.stderr)
+        raise SystemExit(2)
+    with Chromium() as browser:
+        for model in args.models.split(","):
+            for path in shoot_model(browser, model, args.port, args.live_after):
+                print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,9 +1,20 @@
 """Figures and the self-contained HTML page of a post-run review (matplotlib, Agg backend).
 
-Three panels: the sheet maximum over time (predicted, measured, the plan's own prediction,
-T_u / T_l / the hard limit, passes and faults marked), the residual map measured − predicted at
-the hottest moment over the net outline, and the per-crease peaks. The HTML page embeds the
-same figure as a base64 PNG, so it is one file that can be mailed or archived with the part.
+Written to be read at 200 creases. Three panels:
+
+- the sheet maximum over time: predicted and measured as the curves they are, the plan's own
+  prediction drawn at the times its commands *actually* ran (so it covers the run, delays
+  and streaming included), T_u / T_l / the hard limit labelled inside the axes, the passes as
+  two thin rows of ticks along the bottom (cuts, folds) instead of shading over the curves,
+  faults and holds marked;
+- the residual map measured − predicted at the hottest moment over the net outline;
+- the creases ranked by their peak: one line each for plan, predicted and measured, sorted,
+  with T_u, and the hottest few named (every crease, readable at any count).
+
+The title names the model, the job, the date and the final state. The HTML page embeds the
+same figure as a base64 PNG, so it is one file that can be mailed or archived with the part;
+its tables have headers in words with units, the per-crease table lists the hottest
+:data:`TOP_CREASES` and summarises the rest.
 """
 
 from __future__ import annotations
@@ -11,6 +22,7 @@ from __future__ import annotations
 import base64
 import html
 import io
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -21,12 +33,24 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
-from .review import Review  # noqa: E402
+from .review import PartPeak, Review, executed  # noqa: E402
 from .rrd_read import Recording  # noqa: E402
 
 _PRED, _MEAS, _PLAN = "#3c78dc", "#dc5a28", "#888888"
 _CUT, _FOLD = "#e63c28", "#28b450"
+#: creases (cuts) listed in the HTML tables, hottest first; the rest in one sentence
+TOP_PARTS = 15
+_NAMED_IN_FIGURE = 5
+
+
+def title(rec: Recording, rev: Review) -> str:
+    """Model, job, date and final state: what a figure or page is about, in one line."""
+    state = rev.final_state or "not closed"
+    date = rec.started_utc.replace("T", " ").replace("+00:00", " UTC") or "date unknown"
+    dry = " (dry run, beam off)" if rev.dry_run else ""
+    return f"{rec.plan.net.name}: job {rev.job_id}, {date}, {state}{dry}"
 
 
 def figure(rec: Recording, rev: Review) -> Figure:
@@ -36,51 +60,81 @@ def figure(rec: Recording, rev: Review) -> Figure:
     _timeline(fig.add_subplot(grid[0, :]), rec, rev)
     _residual_map(fig, fig.add_subplot(grid[1, 0]), rec, rev)
     _crease_peaks(fig.add_subplot(grid[1, 1]), rev)
-    state = rev.final_state or "not closed"
-    fig.suptitle(f"laserfold run {rev.job_id}: {state}" + (" (dry run)" if rev.dry_run else ""))
+    fig.suptitle(title(rec, rev), fontsize=13)
     return fig
 
 
+def plan_on_actual_times(rec: Recording) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's ``predicted_max_c`` of every command that ran, at the moment it actually
+    ended: the plan's prediction on the run's own timeline."""
+    commands, _, ends = executed(rec)
+    if not commands:
+        return np.zeros(0), np.zeros(0)
+    return ends, np.array([c.predicted_max_c for c in commands])
+
+
 def _timeline(ax: Any, rec: Recording, rev: Review) -> None:
-    # one collection per kind: a job has thousands of passes, an artist each would be slow
-    threshold = 0.5 * (rec.plan.material.cut_power_w + rec.plan.material.fold_power_w)
-    for is_cut, color in ((True, _CUT), (False, _FOLD)):
-        times = [p.t for p in rec.passes if (p.power_w >= threshold) == is_cut]
-        if times:
-            ax.vlines(
-                times, 0, 1, transform=ax.get_xaxis_transform(), color=color, alpha=0.25, lw=0.6
-            )
-    plan_t = [rev.first_start_s + c.start_s + c.duration_s for c in rec.plan.commands]
-    plan_v = [c.predicted_max_c for c in rec.plan.commands]
-    ax.plot(plan_t, plan_v, color=_PLAN, lw=0.8, ls=":", label="plan (own timeline)")
+    plan_t, plan_v = plan_on_actual_times(rec)
+    if len(plan_t):
+        ax.plot(
+            plan_t,
+            plan_v,
+            color=_PLAN,
+            lw=0.9,
+            ls=":",
+            label="plan's prediction (at the actual times)",
+        )
     if len(rec.predicted_max):
         ax.plot(
-            rec.predicted_max.t, rec.predicted_max.value, color=_PRED, lw=1.0, label="predicted"
+            rec.predicted_max.t,
+            rec.predicted_max.value,
+            color=_PRED,
+            lw=1.1,
+            label="predicted (twin)",
         )
     if len(rec.measured_max):
-        ax.plot(rec.measured_max.t, rec.measured_max.value, color=_MEAS, lw=1.0, label="measured")
+        ax.plot(
+            rec.measured_max.t,
+            rec.measured_max.value,
+            color=_MEAS,
+            lw=1.1,
+            label="measured (camera)",
+        )
     for value, name, style in (
+        (rev.t_limit_c, "hard limit", "-"),
         (rev.t_upper_c, "T_u", "--"),
         (rev.t_lower_c, "T_l", ":"),
-        (rev.t_limit_c, "limit", "-"),
     ):
         ax.axhline(value, color="k", ls=style, lw=0.8)
         ax.annotate(
-            name,
-            (0.995, value),
-            xycoords=("axes fraction", "data"),
-            fontsize=8,
-            va="top",
-            ha="right",
-        )
+            f"{name} {value:g} °C", (0.005, value), xycoords=("axes fraction", "data"),
+            xytext=(0, 2), textcoords="offset points", fontsize=8, va="bottom", ha="left",
+            bbox={"boxstyle": "square,pad=0.1", "fc": "white", "ec": "none", "alpha": 0.8},
+        )  # fmt: skip
+    # the passes as two thin rows of ticks along the bottom, not shading over the curves
+    threshold = 0.5 * (rec.plan.material.cut_power_w + rec.plan.material.fold_power_w)
+    rows = ((True, _CUT, "cuts", 0.045), (False, _FOLD, "folds", 0.0))
+    for is_cut, color, label, bottom in rows:
+        times = [p.t for p in rec.passes if (p.power_w >= threshold) == is_cut]
+        if times:
+            ax.vlines(times, bottom, bottom + 0.04, transform=ax.get_xaxis_transform(),
+                      color=color, lw=0.6)  # fmt: skip
+        ax.annotate(label, (1.0, bottom + 0.02), xycoords="axes fraction", xytext=(3, 0),
+                    textcoords="offset points", fontsize=8, va="center", color=color)  # fmt: skip
     for f in rev.faults:
         ax.plot([f["t"]], [rev.t_limit_c], marker="x", color="crimson", ms=10, mew=2)
     for h in rev.holds:
         ax.axvline(h["t"], color="purple", ls="--", lw=1.0)
-    ax.set_xlabel("fabrication time (s)")
+    if rev.faults:
+        ax.plot([], [], marker="x", color="crimson", ls="none", label="fault")
+    if rev.holds:
+        ax.plot([], [], color="purple", ls="--", label="hold")
+    low = min([rec.plan.material.ambient_c, *plan_v] or [0.0])
+    ax.set_ylim(low - 0.12 * (rev.t_limit_c - low), rev.t_limit_c + 0.08 * (rev.t_limit_c - low))
+    ax.set_xlabel("fabrication time (s, from the job's start)")
     ax.set_ylabel("sheet maximum (°C)")
-    ax.set_title("Maximum temperature (passes: cut red, fold green; × fault, dashed purple hold)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.set_title("Sheet maximum: how close the run came to T_u", fontsize=11)
+    ax.legend(loc="upper right", fontsize=8, ncol=2, framealpha=0.9)
     ax.grid(alpha=0.3)
 
 
@@ -116,22 +170,52 @@ def _crease_peaks(ax: Any, rev: Review) -> None:
     if not rows:
         ax.set_title("No creases in the plan")
         return
-    ids = np.arange(len(rows))
-    width = 0.28
+    order = ranked(rows)
+    rank = np.arange(1, len(order) + 1)
 
     def values(key: str) -> np.ndarray:
-        return np.array([np.nan if getattr(r, key) is None else getattr(r, key) for r in rows])
+        return np.array([np.nan if getattr(r, key) is None else getattr(r, key) for r in order])
 
-    ax.bar(ids - width, values("planned_peak_c"), width, color=_PLAN, label="plan")
-    ax.bar(ids, values("predicted_peak_c"), width, color=_PRED, label="predicted")
-    ax.bar(ids + width, values("measured_peak_c"), width, color=_MEAS, label="measured")
+    for key, color, label, style in (
+        ("planned_peak_c", _PLAN, "plan", ":"),
+        ("predicted_peak_c", _PRED, "predicted", "-"),
+        ("measured_peak_c", _MEAS, "measured", "-"),
+    ):
+        v = values(key)
+        if np.isfinite(v).any():
+            ax.plot(rank, v, color=color, lw=1.1, ls=style, marker="." if len(rank) < 40 else None,
+                    label=label)  # fmt: skip
     ax.axhline(rev.t_upper_c, color="k", ls="--", lw=0.8)
-    step = max(1, len(rows) // 20)
-    ax.set_xticks(ids[::step], [str(r.id) for r in rows][::step])
-    ax.set_xlabel("crease")
+    ax.annotate(f"T_u {rev.t_upper_c:g} °C", (0.99, rev.t_upper_c), xycoords=("axes fraction", "data"),
+                xytext=(0, 2), textcoords="offset points", fontsize=8, ha="right", va="bottom")  # fmt: skip
+    key = _rank_key(rows)
+    for i, r in enumerate(order[:_NAMED_IN_FIGURE]):
+        value = getattr(r, key)
+        ax.annotate(f"crease {r.id}", (i + 1, value), xytext=(6, -3 - 9 * i),
+                    textcoords="offset points", fontsize=7,
+                    arrowprops={"arrowstyle": "-", "lw": 0.5, "color": "0.4"})  # fmt: skip
+    ax.set_xlim(0.5, len(order) + 0.5)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(f"creases ranked by {key.split('_')[0]} peak (1 = hottest of {len(order)})")
     ax.set_ylabel("peak while its passes ran (°C)")
-    ax.set_title("Per-crease peaks")
-    ax.legend(fontsize=8)
+    ax.set_title("Per-crease peaks, hottest first", fontsize=11)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.grid(alpha=0.3)
+
+
+def _rank_key(parts: list[PartPeak]) -> str:
+    """Rank by what was measured when there is a measurement, else by the twin's figure."""
+    for key in ("measured_peak_c", "predicted_peak_c"):
+        if any(getattr(r, key) is not None for r in parts):
+            return key
+    return "planned_peak_c"
+
+
+def ranked(parts: list[PartPeak]) -> list[PartPeak]:
+    """Creases (or cuts) hottest first, by measured peak, else predicted, else planned; those
+    without that figure (not run) last."""
+    key = _rank_key(parts)
+    return sorted(parts, key=lambda r: (getattr(r, key) is None, -(getattr(r, key) or 0.0), r.id))
 
 
 def save_png(rec: Recording, rev: Review, path: str | Path) -> None:
@@ -150,10 +234,22 @@ def _png_base64(rec: Recording, rev: Review) -> str:
 
 def _fmt(value: Any) -> str:
     if value is None:
-        return "—"
+        return "not measured"
     if isinstance(value, float):
         return f"{value:.2f}"
     return str(value)
+
+
+#: the HTML tables' columns: key -> header in words with units
+PART_COLUMNS = {
+    "id": "id",
+    "passes_planned": "passes planned",
+    "passes_run": "passes run",
+    "planned_peak_c": "plan's peak (°C)",
+    "predicted_peak_c": "predicted peak (°C)",
+    "measured_peak_c": "measured peak (°C)",
+}
+EVENT_COLUMNS = {"t": "time (s)", "command": "command", "level": "level", "text": "what happened"}
 
 
 SUMMARY_ROWS = (
@@ -187,20 +283,46 @@ def summary_lines(rev: Review) -> list[str]:
     return lines
 
 
+def _rest_summary(rest: list[dict[str, Any]], key: str, noun: str) -> str:
+    """One sentence on the creases (cuts) a table leaves out: their range and median peak."""
+    values = np.array([r[key] for r in rest if r[key] is not None], dtype=float)
+    what = key.split("_")[0]
+    if not len(values):
+        return f"The other {len(rest)} {noun}s have no {what} peak."
+    return (
+        f"The other {len(rest)} {noun}s: {what} peak {values.min():.1f} … {values.max():.1f} °C, "
+        f"median {np.median(values):.1f} °C."
+    )
+
+
 def write_html(rec: Recording, rev: Review, path: str | Path) -> None:
     """One self-contained page: the figure, the summary table, per-crease/cut tables, events."""
     data = rev.to_json()
     esc = html.escape
 
-    def table(rows: list[Any], title: str) -> str:
+    def table(
+        rows: list[dict[str, Any]], columns: dict[str, str], heading: str, note: str = ""
+    ) -> str:
         if not rows:
             return ""
-        head = "".join(f"<th>{esc(k)}</th>" for k in rows[0])
+        # a column nobody has a value in (no camera: nothing measured) says so once, above
+        shown = [k for k in columns if any(r.get(k) is not None for r in rows)]
+        head = "".join(f"<th>{esc(columns[k])}</th>" for k in shown)
         body = "".join(
-            "<tr>" + "".join(f"<td>{esc(_fmt(v))}</td>" for v in row.values()) + "</tr>"
-            for row in rows
+            "<tr>" + "".join(f"<td>{esc(_fmt(r.get(k)))}</td>" for k in shown) + "</tr>"
+            for r in rows
         )
-        return f"<h2>{esc(title)}</h2><table><tr>{head}</tr>{body}</table>"
+        extra = f"<p>{esc(note)}</p>" if note else ""
+        return f"<h2>{esc(heading)}</h2><table><tr>{head}</tr>{body}</table>{extra}"
+
+    def top_table(parts: list[PartPeak], noun: str) -> str:
+        rows = [asdict(r) for r in ranked(parts)]
+        top, rest = rows[:TOP_PARTS], rows[TOP_PARTS:]
+        heading = (
+            f"The {len(top)} hottest of {len(rows)} {noun}s" if rest else f"{noun.capitalize()}s"
+        )
+        note = _rest_summary(rest, _rank_key(parts), noun) if rest else ""
+        return table(top, PART_COLUMNS | {"id": noun}, heading, note)
 
     summary = "".join(
         f"<tr><th>{esc(label)}</th><td>{esc(_fmt(data[key]))}</td></tr>"
@@ -209,16 +331,16 @@ def write_html(rec: Recording, rev: Review, path: str | Path) -> None:
     state = esc(f"{rev.final_state or 'not closed'} {rev.final_reason}")
     problems = "".join(f"<li>{esc(p)}</li>" for p in rev.problems)
     page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>laserfold review {esc(rev.job_id)}</title>
+<html lang="en"><head><meta charset="utf-8"><title>{esc(title(rec, rev))}</title>
 <style>body{{font-family:sans-serif;margin:2em;max-width:1300px}}table{{border-collapse:collapse;margin-bottom:1em}}
 td,th{{border:1px solid #ccc;padding:2px 8px;text-align:left}}img{{max-width:100%}}</style></head>
-<body><h1>laserfold run {esc(rev.job_id)}{" (dry run)" if rev.dry_run else ""}</h1>
+<body><h1>{esc(title(rec, rev))}</h1>
 <p>Final state: <b>{state}</b>. Recording: {esc(str(rec.path))}.</p>
 {f"<ul>{problems}</ul>" if problems else ""}
 <img alt="review figure" src="data:image/png;base64,{_png_base64(rec, rev)}">
 <h2>Summary</h2><table>{summary}</table>
-{table(data["faults"], "Faults")}{table(data["holds"], "Holds")}
-{table(data["per_crease"], "Per crease")}{table(data["per_cut"], "Per cut")}
+{table(data["faults"], EVENT_COLUMNS, "Faults")}{table(data["holds"], EVENT_COLUMNS, "Holds")}
+{top_table(rev.per_crease, "crease")}{top_table(rev.per_cut, "cut")}
 </body></html>
 """
     Path(path).write_text(page)

@@ -153,7 +153,7 @@ def test_review_command_json_plot_html(tmp_path: Path) -> None:
     assert data["completed"] is True and data["bias_max_c"] == pytest.approx(2.0)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
     text = page.read_text()
-    assert "data:image/png;base64," in text and "Per crease" in text and "<script" not in text
+    assert "data:image/png;base64," in text and "<th>crease</th>" in text and "<script" not in text
     human = CliRunner().invoke(CLI, ["review", str(path)])
     assert human.exit_code == 0 and "RMSE of the maximum (°C): 2.00" in human.stdout
 

@@ -386,7 +386,9 @@ def read_recording(path: str | Path, *, camera: bool = False) -> Recording:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no such run recording")
-    chunks, problems = _read_chunks(path, [] if camera else ["/camera/**"])
+    # the viewer's own entities (difference map, colour bars) are not read back
+    viewer_only = ["/sheet/difference", "/sheet/scale/**"]
+    chunks, problems = _read_chunks(path, viewer_only + ([] if camera else ["/camera/**"]))
     static: dict[str, dict[str, Any]] = {}
     temporal: dict[str, list[pa.RecordBatch]] = {}
     for chunk in chunks:

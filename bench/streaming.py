@@ -5,7 +5,7 @@ interpreter lock) on a pty at an emulated 115200 baud and real time (time_scale 
 stamp with ``time.monotonic`` (one system clock), so the child's record of when each byte
 arrived can be compared with the moment the driver was asked to send it.
 
-- line rate: a stream of short G1 lines (tiny, fast moves, so the firmware is never the
+- line rate: a stream of short G1 lines (tiny, fast beam-off marks, so the firmware is never the
   bottleneck) with character counting and with send-response; the rate is measured where it
   matters, as lines arriving at the device, and compared with what the wire can carry
   (baud / 10 bits per byte / bytes per line).
@@ -55,31 +55,36 @@ def run_device() -> None:
 
 def line_rate(port: str, lines: int, *, send_response: bool) -> tuple[float, float, float]:
     """Start/end (monotonic) of the stream and the mean bytes per line the driver sent."""
+    from laserfold.hw.gcode import GrblEncoder
     from laserfold.hw.grbl import GrblMarker
-    from laserfold.hw.interfaces import MarkerBlock
+    from laserfold.hw.interfaces import Mark, MotionBlock
 
-    marker = GrblMarker(port, send_response=send_response, stall_timeout_s=5.0)
+    encoder = GrblEncoder(max_power_w=20.0, spindle_max_s=1000.0)
+    marker = GrblMarker(port, encoder=encoder, send_response=send_response, stall_timeout_s=5.0)
     marker.connect()
     per_block = 50
-    texts = [f"G1 X{(i % 2) * 0.01:.2f} Y{(i // 2 % 2) * 0.01:.2f} F60000" for i in range(lines)]
-    sent_bytes = 0
+    # beam-off marks of 10 µm at 1000 mm/s: lines as short as a real job's, motion negligible
+    moves = [Mark((i % 2) * 0.01, (i // 2 % 2) * 0.01, 0.0, 1000.0) for i in range(lines)]
+    sent_bytes = sent_lines = 0
     start = time.monotonic()
-    for tag in range(lines // per_block):
-        chunk = tuple(texts[tag * per_block : (tag + 1) * per_block])
-        sent_bytes += sum(len(f"N{tag * 100 + k + 1} {t}\n") for k, t in enumerate(chunk))
-        marker.submit(MarkerBlock(tag, chunk))
+    for index in range(lines // per_block):
+        block = MotionBlock(index, tuple(moves[index * per_block : (index + 1) * per_block]))
+        data = encoder.encode([block])
+        sent_bytes, sent_lines = sent_bytes + len(data), sent_lines + data.count(b"\n")
+        marker.submit(block)
     while not marker.idle():
         marker.events(0.01)
     end = time.monotonic()
     marker.shutdown()
-    return start, end, sent_bytes / lines
+    return start, end, sent_bytes / sent_lines
 
 
 def estop_calls(port: str, repeats: int) -> tuple[list[float], list[float]]:
     """When emergency_stop() was called (each while a job streams) and when 0x18 left the driver."""
-    from laserfold.hw import gcode
+    from laserfold.controller.plan_motion import mark_moves
+    from laserfold.hw.gcode import GrblEncoder
     from laserfold.hw.grbl import GrblMarker
-    from laserfold.hw.interfaces import MarkerBlock
+    from laserfold.hw.interfaces import MotionBlock
 
     written: list[float] = []
 
@@ -87,13 +92,14 @@ def estop_calls(port: str, repeats: int) -> tuple[list[float], list[float]]:
         if data == b"\x18":
             written.append(t)
 
-    marker = GrblMarker(port, stall_timeout_s=5.0, wire_tap=tap)
+    encoder = GrblEncoder(max_power_w=20.0, spindle_max_s=1000.0)
+    marker = GrblMarker(port, encoder=encoder, stall_timeout_s=5.0, wire_tap=tap)
     calls = []
     for i in range(repeats):
         marker.connect(unlock_alarm=True)  # the last e-stop hit a moving machine: ALARM:3
-        for tag in range(6):
-            lines, laser_on = gcode.pass_lines((0, tag), (20, tag), 0, 1000, max_piece_s=0.5)
-            marker.submit(MarkerBlock(tag, tuple(lines), laser_on))
+        for index in range(6):
+            moves, laser_on = mark_moves((0, index), (20, index), 0.0, 1000, max_piece_s=0.5)
+            marker.submit(MotionBlock(index, tuple(moves), laser_on))
         time.sleep(0.002 + 0.001 * (i % 5))
         calls.append(time.monotonic())
         marker.emergency_stop()
@@ -141,7 +147,7 @@ def main() -> None:
             arrivals = [
                 t
                 for t, kind, text in wire
-                if kind == "line" and start <= t <= end and " G1 " in text
+                if kind == "line" and start <= t <= end and text.startswith("N")
             ]
             rate = (len(arrivals) - 1) / (arrivals[-1] - arrivals[0])
             wire_rate = BAUD / 10 / per_line

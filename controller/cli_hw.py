@@ -1,8 +1,17 @@
-"""``laserfold export-gcode`` and ``laserfold simhw``: the marker's G-code and its simulator.
+"""``laserfold export-job`` / ``export-gcode`` and ``laserfold simhw``: a marker's bytes and its simulator.
 
-``export-gcode`` writes exactly the G-code a run streams (:mod:`.plan_gcode`), for inspection
-or for other laser software. ``simhw`` runs the simulated GRBL device on its own and prints its
-pty path, so that a daemon (or any GRBL sender) can connect to it as to a real controller.
+``export-job plan.json --marker-kind K -o FILE`` writes exactly the bytes a run of the plan
+sends to a marker of kind ``K`` on the machine profile ``run`` would use (the plan turned into
+motion blocks by :mod:`.plan_motion` and encoded by the backend's encoder from :mod:`.encoders`,
+the one its driver streams with), plus a listing: those bytes decoded back to text, written to
+``--listing FILE`` or beside the output as ``FILE.listing.txt``. The export checks the plan's
+powers and speeds against the machine, not the rest of ``run``'s validation: it is for
+inspection, and a plan ``run`` refuses sends nothing at all.
+``export-gcode`` is the GRBL case, kept for other laser software: the same G-code bytes.
+A resumed run sends the tail of the export, from the first command not yet executed.
+
+``simhw`` runs the simulated GRBL device on its own and prints its pty path, so that a daemon
+(or any GRBL sender) can connect to it as to a real controller.
 """
 
 from __future__ import annotations
@@ -11,6 +20,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -18,37 +28,90 @@ from laserfold.planner.errors import InputError
 
 from .cli_common import JsonOption, command, emit
 
+_MACHINE_HELP = "Machine profile TOML (default: the built-in profile, as for run)."
 
-@command("export-gcode", help="Write a plan's G-code (GRBL 1.1 laser mode) to a file.")
-def export_gcode(
+
+def _write_job(
+    plan_file: Path,
+    kind: str,
+    output: Path,
+    listing: Path | None,
+    machine_file: Path | None,
+    dry_run: bool,
+) -> tuple[dict[str, Any], bytes]:
+    """Encode and write; the result fields every export reports, and the bytes written."""
+    from laserfold.planner.planfile import load_plan
+    from laserfold.planner.profiles import load_machine
+
+    from .encoders import encoder_for
+    from .plan_motion import motion_blocks
+
+    machine = load_machine(machine_file)
+    encoder = encoder_for(kind, machine)
+    plan = load_plan(plan_file)
+    blocks = motion_blocks(plan.commands, machine, dry_run=dry_run)
+    data = encoder.encode(blocks)
+    written = [output]
+    try:
+        output.write_bytes(data)
+        if listing is not None:
+            listing.write_text(encoder.listing(blocks), encoding="utf-8", newline="\n")
+            written.append(listing)
+    except OSError as e:
+        raise InputError(f"{e.filename}: cannot write ({e.strerror})") from None
+    result = {
+        "output": str(output),
+        "listing": str(listing) if listing is not None else None,
+        "marker_kind": kind,
+        "commands": len(plan.commands),
+        "bytes": len(data),
+        "laser_on_s": round(sum(b.laser_on_s for b in blocks), 3),
+        "dry_run": dry_run,
+        "wrote": [str(p) for p in written],
+    }
+    return result, data
+
+
+@command("export-job", help="Write the exact bytes a run sends to a marker, and their listing.")
+def export_job(
     plan_file: Path = typer.Argument(..., help="plan.json"),
-    output: Path = typer.Option(..., "-o", "--output", help="G-code file to write."),
+    marker_kind: str = typer.Option(
+        "grbl", "--marker-kind", help="Marker wire format: grbl (G-code for GRBL 1.1)."
+    ),
+    output: Path = typer.Option(..., "-o", "--output", help="File for the marker's bytes."),
+    listing: Path = typer.Option(
+        None, "--listing", help="File for the decoded listing (default: OUTPUT.listing.txt)."
+    ),
+    machine_file: Path = typer.Option(None, "--machine", help=_MACHINE_HELP),
     dry_run: bool = typer.Option(False, "--dry-run", help="Same motion with the beam off."),
     as_json: bool = JsonOption,
 ) -> None:
-    from laserfold.planner.planfile import load_plan
-
-    from .plan_gcode import blocks_for_plan, program_text
-
-    plan = load_plan(plan_file)
-    text = program_text(plan, dry_run=dry_run)
-    try:
-        output.write_text(text, newline="\n")
-    except OSError as e:
-        raise InputError(f"{output}: cannot write G-code ({e.strerror})") from None
-    blocks = blocks_for_plan(plan, dry_run=dry_run)
-    result = {
-        "output": str(output),
-        "commands": len(plan.commands),
-        "lines": text.count("\n"),
-        "bytes": len(text.encode("ascii")),
-        "laser_on_s": round(sum(b.laser_on_s for b in blocks), 3),
-        "dry_run": dry_run,
-    }
+    listing = listing or output.with_name(output.name + ".listing.txt")
+    result, _ = _write_job(plan_file, marker_kind, output, listing, machine_file, dry_run)
     emit(
         result,
         as_json,
-        f"wrote {output}: {result['lines']} lines, {result['laser_on_s']} s laser on",
+        f"wrote {output} ({result['bytes']} bytes for {marker_kind}, "
+        f"{result['laser_on_s']} s laser on) and {listing}",
+    )
+
+
+@command("export-gcode", help="Write a plan's G-code (GRBL 1.1 laser mode), as a run streams it.")
+def export_gcode(
+    plan_file: Path = typer.Argument(..., help="plan.json"),
+    output: Path = typer.Option(..., "-o", "--output", help="G-code file to write."),
+    listing: Path = typer.Option(None, "--listing", help="Also write the decoded listing here."),
+    machine_file: Path = typer.Option(None, "--machine", help=_MACHINE_HELP),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Same motion with the beam off."),
+    as_json: bool = JsonOption,
+) -> None:
+    result, data = _write_job(plan_file, "grbl", output, listing, machine_file, dry_run)
+    result["lines"] = data.count(b"\n")
+    emit(
+        result,
+        as_json,
+        f"wrote {', '.join(result['wrote'])}: {result['bytes']} bytes, "
+        f"{result['laser_on_s']} s laser on",
     )
 
 

@@ -9,14 +9,12 @@ a trip. Every way out of the loop, normal or not, ends with the laser off.
 Exactly once. The journal records a command as *sent* before its block is handed to the
 marker, and as *done* when the marker reports it finished, so a command is never sent twice
 by construction (the journal refuses it). At most ``lookahead + 1`` blocks are in flight, so
-what a crash leaves uncertain is those blocks, which GRBL (left alone when the host dies)
-either received whole and runs to their end, or never got: the driver writes each block in
-one piece (only a pass too long for the firmware's buffer or the laser bound is streamed line
-by line, and may be left partly run). Every block ends at a position that no
-other block within ``SIGNATURE_WINDOW`` consecutive ones shares (a laser-off signature move of
-a multiple of ``SIGNATURE_MM``), so a resumed job waits out the firmware's work, asks where it
-stands, and knows how many of them ran: counted executed, the rest sent again. Only when the
-position fits none (lost by an alarm) are they counted executed: skipped rather than doubled.
+what a crash leaves uncertain is those blocks, which the device (left alone when the host
+dies) runs to their end or never got. A resumed job waits out their planned time, connects,
+and asks the marker how many of them ran (:meth:`Marker.executed_prefix`, the device's own
+evidence: GRBL's position against the blocks' signature points, a list board's list index):
+those are counted executed, the rest sent again. When the device cannot tell, they are
+counted executed: skipped rather than doubled.
 On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
 firmware, so the commands that had not started are known *not* executed and are sent again on
 resume, and the one cut short is recorded as partial (never repeated).
@@ -44,7 +42,6 @@ from laserfold.hw.interfaces import (
     CameraError,
     Frame,
     Marker,
-    MarkerBlock,
     MarkerError,
     MarkerEventKind,
     ThermalCamera,
@@ -56,7 +53,8 @@ from laserfold.planner.profiles import Machine
 from .guard import Guard, Trip
 from .jobs import Job, JobState
 from .journal import Journal
-from .lookahead import DEFAULT_LOOKAHEAD, SIGNATURE_MM, SIGNATURE_WINDOW
+from .lookahead import DEFAULT_LOOKAHEAD
+from .plan_motion import motion_blocks
 from .twin import Twin
 
 log = logging.getLogger("laserfold.executor")
@@ -65,9 +63,6 @@ log = logging.getLogger("laserfold.executor")
 DRAIN_MARGIN_S = 1.0
 #: how long a hold may take to stop the motion and be reported (wall s)
 HOLD_SETTLE_S = 2.0
-#: the firmware stands at a point when within this (mm): G-code has 3 decimals and GRBL
-#: positions are whole steps (4 µm at 250 steps/mm)
-POSITION_TOL_MM = 0.005
 
 
 class Control:
@@ -196,8 +191,8 @@ class _Run:
         self.current: int | None = None
         self.frames = 0
         self.note = ""
-        # one block per command for *this* machine's power scale ($30), position-signed
-        self.blocks, self.after = signed_blocks(plan.commands, machine, dry_run=job.dry_run)
+        # one block per command for *this* machine's limits
+        self.blocks = motion_blocks(plan.commands, machine, dry_run=job.dry_run)
         #: commands known executed (the journal's count, kept here to spare a query per tick)
         self.done = 0
 
@@ -260,22 +255,19 @@ class _Run:
         return uncertain
 
     def _reconcile(self, uncertain: list[int]) -> None:
-        """Decide which uncertain commands the firmware executed, from where it now stands
-        (see :func:`signed_blocks` and :func:`executed_prefix`)."""
+        """Decide which uncertain commands the device executed: the marker's own answer."""
         if not uncertain:
             return
         assert self.marker is not None
-        status = self.marker.status()
         done = [r.index for r in self.journal.executed(self.job.id) if r.status != "sent"]
-        here = None if status is None else status.position_mm[:2]
         last_done = max((i for i in done if i < uncertain[0]), default=None)
-        executed = executed_prefix(self.commands, self.after, last_done, uncertain, here)
-        self.journal.assume_executed(self.job.id, uncertain[:executed])
-        self.journal.unsend(self.job.id, uncertain[executed:])
-        where = "unknown" if here is None else f"({here[0]:.3f}, {here[1]:.3f}) mm"
+        before = self.blocks[last_done] if last_done is not None else None
+        ran = self.marker.executed_prefix([self.blocks[i] for i in uncertain], before)
+        self.journal.assume_executed(self.job.id, uncertain[: ran.count])
+        self.journal.unsend(self.job.id, uncertain[ran.count :])
         self.note = (
-            f"; of {len(uncertain)} command(s) in flight at the stop, {executed} had run "
-            f"(firmware at {where})"
+            f"; of {len(uncertain)} command(s) in flight at the stop, {ran.count} had run "
+            f"({ran.evidence})"
         )
         log.warning("job %d%s", self.job.id, self.note)
 
@@ -394,23 +386,23 @@ class _Run:
             t = self.fab_of(ev.time_s)
             if ev.kind is MarkerEventKind.FAULT:
                 raise MarkerError(f"marker fault: {ev.detail}")
-            if ev.tag is None or ev.tag not in self.in_flight:
+            if ev.index is None or ev.index not in self.in_flight:
                 if ev.kind in (MarkerEventKind.HOLD, MarkerEventKind.RESUMED):
                     self._log_event(f"{ev.kind.value} {ev.detail}".strip(), "WARN")
                 continue
-            cmd = self.commands[ev.tag]
+            cmd = self.commands[ev.index]
             if ev.kind is MarkerEventKind.STARTED:
-                self.started[ev.tag] = t
-                self.current = ev.tag
-                self._set_time(t, ev.tag)
+                self.started[ev.index] = t
+                self.current = ev.index
+                self._set_time(t, ev.index)
                 self._log_event(f"start {_describe(cmd)}")
             elif ev.kind is MarkerEventKind.FINISHED:
-                start = self.started.pop(ev.tag, t)
+                start = self.started.pop(ev.index, t)
                 self.twin.execute(cmd, start, t)
-                self.in_flight.remove(ev.tag)
+                self.in_flight.remove(ev.index)
                 self.done += 1
-                self._top_up(done=(ev.tag, start, t))
-                self._set_time(t, ev.tag)
+                self._top_up(done=(ev.index, start, t))
+                self._set_time(t, ev.index)
                 if not isinstance(cmd, DelayCommand) and self.runlog is not None:
                     self.runlog.laser_path(np.asarray(cmd.segment), cmd.power_w)
                 self._log_event(f"end {_describe(cmd)}")
@@ -641,78 +633,6 @@ class _Run:
         self.control.beat(snap)
         if self.options.on_tick is not None:
             self.options.on_tick(snap)
-
-
-def signed_blocks(
-    commands: list[Any], machine: Machine, *, dry_run: bool
-) -> tuple[list[MarkerBlock], list[tuple[float, float] | None]]:
-    """The blocks of ``commands`` for ``machine``, each ending with a laser-off *signature*
-    move, and the position each block leaves the firmware at (None before the first pass).
-
-    Block ``i`` steps aside along x by ``(1 + i mod SIGNATURE_WINDOW) × SIGNATURE_MM`` (0.02
-    to 0.16 mm), so blocks within a window end at distinct points and after a crash the
-    firmware's position tells how many of the blocks in flight ran, even when they repeat the
-    same pass. The step is never zero: no block ends where a pass ends, so a firmware found
-    at a pass's end ran that pass's lit motion but not its step (see :func:`executed_prefix`)
-    and is never taken for one that stopped at an earlier block's end. The move is laser-off
-    travel after the lit motion (or before a dwell): it changes nothing on the sheet.
-    """
-    from laserfold.hw.gcode import travel_line
-
-    from .plan_gcode import block_for_command
-
-    x_max = machine.work_area_origin_mm[0] + machine.work_area_size_mm[0]
-    blocks: list[MarkerBlock] = []
-    after: list[tuple[float, float] | None] = []
-    base: tuple[float, float] | None = None
-    for cmd in commands:
-        block = block_for_command(cmd, machine, dry_run=dry_run)
-        if cmd.op != "delay":
-            base = (float(cmd.segment[1][0]), float(cmd.segment[1][1]))
-        if base is None:
-            blocks.append(block)
-            after.append(None)
-            continue
-        dx = SIGNATURE_MM * (1 + cmd.index % SIGNATURE_WINDOW)
-        if base[0] + dx > x_max:
-            dx = -dx
-        target = (base[0] + dx, base[1])
-        sign = travel_line(*target)
-        lines = (sign, *block.lines) if cmd.op == "delay" else (*block.lines, sign)
-        blocks.append(MarkerBlock(block.tag, lines, block.laser_on_s))
-        after.append(target)
-    return blocks, after
-
-
-def executed_prefix(
-    commands: list[Any],
-    after: list[tuple[float, float] | None],
-    last_done: int | None,
-    uncertain: list[int],
-    here: tuple[float, ...] | None,
-) -> int:
-    """How many of ``uncertain`` (consecutive commands after ``last_done``) the firmware ran,
-    given that it stands at ``here``: the prefix whose last block leaves it there, the one
-    before a pass whose travel to its start ran but not its lit motion, or the one through a
-    pass whose lit motion ran but not its step aside. The driver hands the firmware whole
-    blocks, so the last two arise only from a pass too long to go at once (streamed line by
-    line). When nothing fits (a lost position) or several prefixes do, the longest is taken:
-    skipped, never repeated."""
-    if here is None:
-        return len(uncertain)
-
-    def at(point: tuple[float, float] | None) -> bool:
-        return point is not None and math.dist(point, here[:2]) <= POSITION_TOL_MM
-
-    before = after[last_done] if last_done is not None else None
-    fits = [0] if before is None or at(before) else []
-    for j, index in enumerate(uncertain):
-        cmd = commands[index]
-        if cmd.op != "delay" and at(cmd.segment[0]):
-            fits.append(j)
-        if at(after[index]) or cmd.op != "delay" and at(cmd.segment[1]):
-            fits.append(j + 1)
-    return max(fits) if fits else len(uncertain)
 
 
 def _describe(cmd: Any) -> str:

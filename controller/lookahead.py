@@ -5,7 +5,7 @@ bounds without importing the executor (and with it the thermal model) at start-u
 """
 
 #: consecutive blocks leave the firmware this far apart, and never at a pass's own end (mm;
-#: see ``executor.signed_blocks``)
+#: see ``plan_motion``)
 SIGNATURE_MM = 0.02
 #: blocks within this many consecutive ones never end at the same point; fixed (not derived
 #: from the lookahead) so that a job resumed with another lookahead reads positions the same way

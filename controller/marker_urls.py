@@ -28,6 +28,8 @@ from laserfold.sim_hw.clock import SimClock
 from laserfold.sim_hw.faults import parse_sim_url
 from laserfold.sim_hw.grbl_device import GrblDevice
 
+from .encoders import grbl_encoder
+
 Clock = Callable[[], float]
 
 _PYSERIAL_SCHEMES = {"socket", "rfc2217", "spy", "loop", "hwgrep", "alt"}
@@ -50,7 +52,7 @@ class SimulatedGrblMarker(GrblMarker):
             baud=device.options.baud,
             status_hz=profile.status_hz,
             max_queued_laser_s=profile.max_queued_laser_s,
-            expect_settings={30: machine.spindle_max_s},
+            encoder=grbl_encoder(machine),
         )
         self.device = device
 
@@ -111,6 +113,6 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
         baud=profile.baud,
         status_hz=profile.status_hz,
         max_queued_laser_s=profile.max_queued_laser_s,
-        expect_settings={30: machine.spindle_max_s},
+        encoder=grbl_encoder(machine),
     )
     return OpenedMarker(driver, clock)

@@ -1,18 +1,15 @@
-"""The G-code laserfold speaks to a GRBL laser: writing pass and dwell lines, and reading them back.
+"""The G-code laserfold speaks to a GRBL laser: motion blocks → lines, and lines read back.
 
 One module for both directions so that what we emit and what we understand cannot drift apart:
 the driver reads every line it streams (to know where each motion starts and ends, and how much
-laser-on time it queues), and the simulated device executes the same subset.
+laser-on time it queues), the simulated device executes the same subset, and the export's
+listing is the encoded bytes decoded by the same parser.
 
-Dialect, per GRBL 1.1 laser mode (``$32=1``, gnea/grbl ``doc/markdown/laser_mode.md``):
-
-- ``G21 G90 G94 M4`` opens every pass: mm, absolute, feed per minute, dynamic laser power (M4
-  turns the beam off whenever motion stops, so a hold never burns a spot).
-- ``G0 X… Y… S0`` travels with the beam off (G0 never lights the laser in laser mode; ``S0``
-  keeps it off even on a machine where laser mode was switched off by mistake).
-- ``G1 X… Y… F… S…`` along the segment, split into pieces of bounded laser-on time so that
-  the driver can keep at most ``max_queued_laser_s`` of beam time inside the firmware.
-- ``M5`` then ``G4 P…`` for a delay: with ``M3`` the laser would stay on during a dwell.
+:class:`GrblEncoder` is the only place motion blocks become G-code (dialect per GRBL 1.1 laser
+mode, ``$32=1``, gnea/grbl ``doc/markdown/laser_mode.md``; the lines are listed at
+:meth:`GrblEncoder.block_lines`). Splitting a long pass into pieces of bounded laser-on time,
+and the laser-off step aside that ends every block at its own point, are motion, decided
+before encoding (``controller.plan_motion``): this module turns each move into one line.
 
 The interpreter understands exactly this subset (plus ``G17``, ``G91``, ``M3``, ``M2``/``M30``,
 ``N`` numbers and comments) and raises :class:`GcodeError` carrying the GRBL error code that a
@@ -23,12 +20,15 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
+
+from .interfaces import Dwell, Mark, MotionBlock, Travel
 
 #: GRBL's line buffer (LINE_BUFFER_SIZE 80, the terminating NUL included)
 MAX_LINE_CHARS = 79
-#: line numbers encode the block: N = tag * LINES_PER_TAG + k + 1 for line k of the block
-LINES_PER_TAG = 100
+#: line numbers encode the block: N = index * LINES_PER_BLOCK + k + 1 for line k of the block
+LINES_PER_BLOCK = 100
 MAX_LINE_NUMBER = 9_999_999
 #: larger numbers are refused: GRBL's step counters are 32-bit, far below what 79 digits say
 MAX_VALUE = 1e9
@@ -51,50 +51,17 @@ def fmt(value: float) -> str:
 
 
 # --- writing --------------------------------------------------------------------------------
-def setup_line(*, dry_run: bool = False) -> str:
-    """Modal state every pass relies on, so a block is correct wherever a stream resumes."""
-    return "G21 G90 G94 M5" if dry_run else "G21 G90 G94 M4"
+def line_number(index: int, k: int) -> int:
+    """The ``N`` number of line ``k`` of the block of command ``index`` (see :data:`LINES_PER_BLOCK`)."""
+    n = index * LINES_PER_BLOCK + k + 1
+    if not (0 <= k < LINES_PER_BLOCK - 1 and 0 <= index and n <= MAX_LINE_NUMBER):
+        raise ValueError(f"block {index} line {k} has no GRBL line number (N ≤ {MAX_LINE_NUMBER})")
+    return n
 
 
-def travel_line(x: float, y: float) -> str:
-    return f"G0 X{fmt(x)} Y{fmt(y)} S0"
-
-
-def pass_lines(
-    start: tuple[float, float],
-    end: tuple[float, float],
-    power_s: float,
-    speed_mm_s: float,
-    *,
-    max_piece_s: float,
-    dry_run: bool = False,
-) -> tuple[list[str], float]:
-    """Setup, travel to ``start`` and the lit ``G1`` pieces to ``end``; returns (lines, laser-on s).
-
-    The segment is cut into equal pieces of at most ``max_piece_s`` of motion each; in laser mode
-    GRBL runs consecutive G1 moves without stopping, so the split costs nothing at the work piece.
-    A dry run is the same motion with ``M5`` and ``S0``: timing is real, the beam stays off.
-    """
-    if not (speed_mm_s > 0 and max_piece_s > 0 and power_s >= 0):
-        raise ValueError("pass needs speed > 0, max_piece_s > 0 and power >= 0")
-    (x0, y0), (x1, y1) = start, end
-    length = math.hypot(x1 - x0, y1 - y0)
-    pieces = max(1, math.ceil(length / speed_mm_s / max_piece_s - 1e-9))
-    s = 0.0 if dry_run else power_s
-    lines = [setup_line(dry_run=dry_run), travel_line(x0, y0)]
-    for k in range(1, pieces + 1):
-        x, y = x0 + (x1 - x0) * k / pieces, y0 + (y1 - y0) * k / pieces
-        head = f"G1 X{fmt(x)} Y{fmt(y)}"
-        lines.append(f"{head} F{fmt(speed_mm_s * 60.0)} S{fmt(s)}" if k == 1 else head)
-    laser_on = 0.0 if s <= 0 else length / speed_mm_s
-    return lines, laser_on
-
-
-def dwell_lines(seconds: float) -> list[str]:
-    """Beam off, then wait: GRBL first drains its planner, then dwells in 50 ms steps."""
-    if not (seconds >= 0 and math.isfinite(seconds)):
-        raise ValueError(f"dwell must be a finite non-negative time, got {seconds}")
-    return ["M5", f"G4 P{fmt(seconds)}"]
+def index_of_line(n: int) -> int:
+    """The command index a line number from :func:`line_number` belongs to."""
+    return (n - 1) // LINES_PER_BLOCK
 
 
 def dwell_duration(seconds: float) -> float:
@@ -102,17 +69,116 @@ def dwell_duration(seconds: float) -> float:
     return math.ceil(seconds / DWELL_STEP_S - 1e-9) * DWELL_STEP_S if seconds > 0 else 0.0
 
 
-def line_number(tag: int, k: int) -> int:
-    """The ``N`` number of line ``k`` of the block tagged ``tag`` (see :data:`LINES_PER_TAG`)."""
-    n = tag * LINES_PER_TAG + k + 1
-    if not (0 <= k < LINES_PER_TAG - 1 and 0 <= tag and n <= MAX_LINE_NUMBER):
-        raise ValueError(f"block {tag} line {k} has no GRBL line number (N ≤ {MAX_LINE_NUMBER})")
-    return n
+@dataclass(frozen=True)
+class GrblEncoder:
+    """Motion blocks → the G-code lines a GRBL 1.1 laser runs; the one GRBL wire encoder.
+
+    The driver streams :meth:`block_lines` of each block it is given, and ``export-gcode`` /
+    ``export-job`` write :meth:`encode` of all of them, so the file is byte for byte what a run
+    sends (a resumed run sends the tail of it). There is no preamble or postamble: each block
+    sets the modal state it needs, and every block that marks ends on a ``G0 … S0`` travel
+    (``controller.plan_motion`` ends each block on its own signature point), so after any block
+    the S word is 0 and the beam is off even on a controller not in laser mode.
+
+    ``max_power_w`` is the beam power at ``S = spindle_max_s`` (GRBL's ``$30``).
+    """
+
+    max_power_w: float
+    spindle_max_s: float
+    #: prefix every line with ``N`` = :func:`line_number` so a device's log names the command
+    line_numbers: bool = True
+    kind: str = "grbl"
+
+    def s_word(self, power_w: float) -> float:
+        """The ``S`` value for ``power_w`` (``$30`` = ``max_power_w``)."""
+        if not 0 <= power_w <= self.max_power_w:
+            raise ValueError(f"power {power_w:g} W is outside 0..{self.max_power_w:g} W")
+        return power_w / self.max_power_w * self.spindle_max_s
+
+    def block_lines(self, block: MotionBlock) -> list[str]:
+        """The block's lines without line ends.
+
+        - a block that marks opens with ``G21 G90 G94 M4`` (mm, absolute, feed per minute,
+          dynamic power: M4 turns the beam off whenever motion stops, so a hold never burns a
+          spot), or ``… M5`` when none of its marks has power (a dry run moves the same);
+        - a travel is ``G0 X… Y… S0`` (G0 never lights the laser in laser mode; S0 keeps it
+          off even where laser mode was switched off by mistake);
+        - a mark is ``G1 X… Y…`` with ``F`` (mm/min) and ``S`` whenever they change;
+        - a dwell is ``M5`` then ``G4 P…``: under ``M3`` the laser would stay on during it.
+        """
+        marks = [m for m in block.moves if isinstance(m, Mark)]
+        lines = []
+        if marks:
+            lit = any(m.power_w > 0 for m in marks)
+            lines.append("G21 G90 G94 M4" if lit else "G21 G90 G94 M5")
+        feed_s: tuple[float, float] | None = None
+        for move in block.moves:
+            if not isinstance(move, Dwell) and not (
+                math.isfinite(move.x_mm) and math.isfinite(move.y_mm)
+            ):
+                raise ValueError(f"block {block.index}: move to ({move.x_mm}, {move.y_mm})")
+            if isinstance(move, Travel):
+                lines.append(f"G0 X{fmt(move.x_mm)} Y{fmt(move.y_mm)} S0")
+                feed_s = None
+            elif isinstance(move, Mark):
+                if not (move.speed_mm_s > 0 and math.isfinite(move.speed_mm_s)):
+                    raise ValueError(f"block {block.index}: mark speed {move.speed_mm_s} mm/s")
+                words = (move.speed_mm_s * 60.0, self.s_word(move.power_w))
+                head = f"G1 X{fmt(move.x_mm)} Y{fmt(move.y_mm)}"
+                lines.append(
+                    head if words == feed_s else f"{head} F{fmt(words[0])} S{fmt(words[1])}"
+                )
+                feed_s = words
+            else:
+                if not (move.seconds >= 0 and math.isfinite(move.seconds)):
+                    raise ValueError(f"block {block.index}: dwell of {move.seconds} s")
+                lines += ["M5", f"G4 P{fmt(move.seconds)}"]
+                feed_s = None
+        if self.line_numbers:
+            lines = [f"N{line_number(block.index, k)} {text}" for k, text in enumerate(lines)]
+        return lines
+
+    def encode(self, blocks: Sequence[MotionBlock]) -> bytes:
+        """The bytes a run streams for ``blocks``: every line ended by ``\\n`` only (``\\r\\n``
+        would earn two ``ok`` and break character counting)."""
+        return "".join(f"{line}\n" for b in blocks for line in self.block_lines(b)).encode("ascii")
+
+    def listing(self, blocks: Sequence[MotionBlock]) -> str:
+        """The encoded lines read back by :func:`interpret` (the parser the simulator runs),
+        each beside what GRBL does with it: a decoded check of :meth:`encode`, not a restating
+        of the blocks."""
+        out = [
+            f"; GRBL 1.1 laser mode ($32=1), $30={fmt(self.spindle_max_s)} "
+            f"(S{fmt(self.spindle_max_s)} = {self.max_power_w:g} W); {len(blocks)} blocks"
+        ]
+        state = ModalState()
+        for line in self.encode(blocks).decode("ascii").splitlines():
+            action, state = interpret(line, state)
+            if action.line_number is not None and (action.line_number - 1) % LINES_PER_BLOCK == 0:
+                out.append(f"; block {index_of_line(action.line_number)}")
+            out.append(f"{line:<44} ; {self._describe(action)}")
+        return "\n".join(out) + "\n"
+
+    def _describe(self, action: Action) -> str:
+        x, y, feed = action.end[0], action.end[1], action.feed_mm_s
+        if action.kind == "dwell":
+            return f"dwell {action.dwell_s:g} s (GRBL: {dwell_duration(action.dwell_s):g} s)"
+        if action.kind == "motion" and feed is None:
+            return f"travel to ({x:g}, {y:g}) mm, beam off"
+        if action.kind == "motion" and feed is not None:
+            watts = action.power_s / self.spindle_max_s * self.max_power_w if action.lit else 0.0
+            return (
+                f"mark to ({x:g}, {y:g}) mm at {watts:g} W, {feed:g} mm/s, "
+                f"{action.length_mm / feed:.3f} s"
+            )
+        return f"mm, absolute, mm/min; {_SPINDLE[action.spindle]}"
 
 
-def tag_of_line(n: int) -> int:
-    """The block tag a line number from :func:`line_number` belongs to."""
-    return (n - 1) // LINES_PER_TAG
+_SPINDLE = {
+    3: "beam on at constant power (M3)",
+    4: "beam follows motion, off when it stops (M4)",
+    5: "beam off (M5)",
+}
 
 
 # --- reading --------------------------------------------------------------------------------

@@ -10,8 +10,12 @@ reports polled at ``status_hz`` of the clock: the number of used planner blocks 
 connect switches on through ``$10`` when it is off) says how many accepted motions are still
 queued, and the reported position dates the motion that is running. From those
 :mod:`.grbl_timeline` dates when each block started and finished, in ``clock()`` seconds.
-Every line carries an ``N`` number that encodes its block (:func:`.gcode.line_number`), so a
-controller's log (or the simulator's) ties what ran back to the plan command.
+Blocks arrive as motion (:class:`.interfaces.MotionBlock`) and become lines through the one
+GRBL encoder (:class:`.gcode.GrblEncoder`) the driver is given, the same that ``export-gcode``
+writes, so the export is what is streamed. Every line carries an ``N`` number that encodes its
+block (:func:`.gcode.line_number`), so a controller's log (or the simulator's) ties what ran
+back to the plan command. After a crash, :meth:`GrblMarker.executed_prefix` tells from the
+firmware's position which blocks in flight ran (:mod:`.grbl_resume`).
 
 Safety, because GRBL keeps a laser on when the host disappears:
 
@@ -30,7 +34,7 @@ import math
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -40,10 +44,10 @@ from .gcode import (
     MAX_LINE_CHARS,
     Action,
     GcodeError,
+    GrblEncoder,
     ModalState,
     dwell_duration,
     interpret,
-    line_number,
 )
 from .grbl_protocol import (
     CYCLE_START,
@@ -63,15 +67,17 @@ from .grbl_protocol import (
     parse_setting,
     parse_status,
 )
+from .grbl_resume import executed_prefix
 from .grbl_timeline import LineKind, LineRef, Timeline
 from .interfaces import (
+    ExecutedPrefix,
     Marker,
-    MarkerBlock,
     MarkerError,
     MarkerEvent,
     MarkerEventKind,
     MarkerInfo,
     MarkerStatus,
+    MotionBlock,
 )
 
 #: how long the streaming thread waits for input before it looks at its queue and the clock
@@ -88,7 +94,7 @@ _REALTIME_NAMES = {
 class _Line:
     data: bytes
     ref: LineRef
-    tag: int
+    index: int
     laser_s: float
     #: position in the motion sequence of a lit motion (its laser time is released when done)
     ordinal: int | None
@@ -97,18 +103,20 @@ class _Line:
 
 
 class GrblMarker(Marker):
-    """A GRBL 1.1 controller in laser mode at ``url`` (device path or any pyserial URL)."""
+    """A GRBL 1.1 controller in laser mode at ``url`` (device path or any pyserial URL),
+    streaming what ``encoder`` makes of each block; connect refuses a firmware whose ``$30``
+    is not the encoder's S scale (power would be wrong)."""
 
     def __init__(
         self,
         url: str,
         *,
+        encoder: GrblEncoder,
         clock: Callable[[], float] = time.monotonic,
         baud: int = 115200,
         status_hz: float = 5.0,
         max_queued_laser_s: float = 2.0,
         send_response: bool = False,
-        line_numbers: bool = True,
         expect_settings: Mapping[int, float] | None = None,
         connect_timeout_s: float = 5.0,
         stall_timeout_s: float = 2.0,
@@ -123,8 +131,8 @@ class GrblMarker(Marker):
         self._poll_s = 1.0 / status_hz
         self.max_queued_laser_s = max_queued_laser_s
         self._send_response = send_response
-        self._line_numbers = line_numbers
-        self._expect = dict(expect_settings or {})
+        self.encoder = encoder
+        self._expect = {30: encoder.spindle_max_s, **(expect_settings or {})}
         self._connect_timeout_s = connect_timeout_s
         self._stall_timeout_s = stall_timeout_s
         self._traffic: deque[str] = deque(maxlen=traffic_lines)
@@ -203,41 +211,44 @@ class GrblMarker(Marker):
         self._thread.start()
         return info
 
-    def submit(self, block: MarkerBlock) -> None:
-        """Queue a block; it is streamed in the background. Bad G-code is a ValueError."""
+    def submit(self, block: MotionBlock) -> None:
+        """Queue a block; it is streamed in the background. A block the encoder cannot write
+        or GRBL would refuse is a ValueError, and nothing of it is queued."""
         with self._lock:
             self._check_usable()
-            if not block.lines:
-                raise ValueError(f"block {block.tag} has no lines")
+            lines = self.encoder.block_lines(block)
+            if not lines:
+                raise ValueError(f"block {block.index} has no motion")
             modal = self._modal
             kinds: list[LineKind] = []
             encoded: list[tuple[bytes, float]] = []
-            for k, text in enumerate(block.lines):
-                self._check_text(block.tag, k, text)
+            for k, text in enumerate(lines):
+                self._check_text(block.index, k, text)
                 try:
                     action, modal = interpret(text, modal)
                 except GcodeError as e:
-                    raise ValueError(f"block {block.tag} line {k} {text!r}: {e}") from None
+                    raise ValueError(f"block {block.index} line {k} {text!r}: {e}") from None
                 laser_s = action.laser_on_s(self._rapid_mm_s)
                 if laser_s > self.max_queued_laser_s:
                     raise ValueError(
-                        f"block {block.tag} line {k} keeps the laser on for {laser_s:.2f} s, over "
-                        f"the {self.max_queued_laser_s:g} s bound on queued laser time: split the pass"
+                        f"block {block.index} line {k} keeps the laser on for {laser_s:.2f} s, "
+                        f"over the {self.max_queued_laser_s:g} s bound on queued laser time: "
+                        "split the pass"
                     )
-                prefix = f"N{line_number(block.tag, k)} " if self._line_numbers else ""
-                data = (prefix + text + "\n").encode("ascii")
+                data = (text + "\n").encode("ascii")
                 if len(data) - 1 > MAX_LINE_CHARS:
                     raise ValueError(
-                        f"block {block.tag} line {k} is longer than GRBL's {MAX_LINE_CHARS} characters"
+                        f"block {block.index} line {k} is longer than GRBL's {MAX_LINE_CHARS} "
+                        "characters"
                     )
                 kinds.append(self._line_kind(action))
                 encoded.append((data, laser_s))
             self._modal = modal
-            refs = self._timeline.add_block(block.tag, kinds)
+            refs = self._timeline.add_block(block.index, kinds)
             last = len(encoded) - 1
             for k, (ref, (data, laser_s)) in enumerate(zip(refs, encoded, strict=True)):
                 ordinal = self._timeline.motion_ordinal(ref) if laser_s > 0 else None
-                self._pending.append(_Line(data, ref, block.tag, laser_s, ordinal, k == last))
+                self._pending.append(_Line(data, ref, block.index, laser_s, ordinal, k == last))
         self._wake_io()
 
     def _wake_io(self) -> None:
@@ -310,6 +321,16 @@ class GrblMarker(Marker):
                 pass
             self._port = None
 
+    def executed_prefix(
+        self, uncertain: Sequence[MotionBlock], before: MotionBlock | None
+    ) -> ExecutedPrefix:
+        """Read from where the firmware stands after connecting (GRBL keeps its position
+        across the soft reset of a connect; an alarm loses it, and then all count run)."""
+        status = self.status()
+        here = None if status is None else status.position_mm[:2]
+        where = "unknown" if here is None else f"({here[0]:.3f}, {here[1]:.3f}) mm"
+        return ExecutedPrefix(executed_prefix(uncertain, before, here), f"firmware at {where}")
+
     # --- extras -----------------------------------------------------------------------------
     @property
     def queued_laser_s(self) -> float:
@@ -330,11 +351,11 @@ class GrblMarker(Marker):
             raise MarkerError(f"marker {self.url} is not connected")
 
     @staticmethod
-    def _check_text(tag: int, k: int, text: str) -> None:
+    def _check_text(index: int, k: int, text: str) -> None:
         bad = [c for c in text if not (" " <= c <= "~") or ord(c) in REALTIME_BYTES]
         if bad:
             raise ValueError(
-                f"block {tag} line {k} {text!r} contains {bad[0]!r}: line ends and realtime "
+                f"block {index} line {k} {text!r} contains {bad[0]!r}: line ends and realtime "
                 "characters (? ! ~) would break the stream"
             )
 
@@ -479,7 +500,16 @@ class GrblMarker(Marker):
         position = self._work_position(report)
         self._modal = ModalState(position=position)
         self._on_status(report, self._clock())
-        return MarkerInfo(banner, build.planner_blocks, build.rx_buffer_bytes, settings)
+        return MarkerInfo(
+            f"{banner}: {build.planner_blocks} planner blocks, "
+            f"{build.rx_buffer_bytes}-byte receive buffer",
+            {
+                "banner": banner,
+                "planner_blocks": build.planner_blocks,
+                "rx_buffer_bytes": build.rx_buffer_bytes,
+                "settings": settings,
+            },
+        )
 
     def _query_status(self) -> StatusReport:
         self._realtime(STATUS_QUERY)
@@ -621,8 +651,8 @@ class GrblMarker(Marker):
         elif message.kind is Kind.ERROR:
             sent = self._in_flight[0] if self._in_flight else None
             what = sent.data.decode().strip() if sent else "an unknown line"
-            tag = f" (block {sent.tag})" if sent else ""
-            self._fail(f"marker refused {what!r}{tag}: {describe_error(message.code or 0)}")
+            block = f" (block {sent.index})" if sent else ""
+            self._fail(f"marker refused {what!r}{block}: {describe_error(message.code or 0)}")
         elif message.kind is Kind.ALARM:
             self._fail(f"marker alarm: {describe_alarm(message.code or 0)}")
         elif message.kind is Kind.BANNER:
@@ -677,13 +707,13 @@ class GrblMarker(Marker):
         With nothing left to send, the poll asks right after that moment, so that a caller
         feeding one block at a time learns of the end without waiting a poll period.
         """
-        for kind, t, tag in self._timeline.events():
-            self._emit(kind, t, tag)
+        for kind, t, index in self._timeline.events():
+            self._emit(kind, t, index)
         self._expected_end = None if self._pending else self._timeline.expected_end()
 
-    def _emit(self, kind: MarkerEventKind, t: float, tag: int | None, detail: str = "") -> None:
+    def _emit(self, kind: MarkerEventKind, t: float, index: int | None, detail: str = "") -> None:
         with self._events_ready:
-            self._events.append(MarkerEvent(kind, t, tag, detail))
+            self._events.append(MarkerEvent(kind, t, index, detail))
             self._events_ready.notify_all()
 
     # --- faults -----------------------------------------------------------------------------

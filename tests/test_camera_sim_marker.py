@@ -5,8 +5,8 @@ import numpy as np
 
 from laserfold.controller.camera_urls import open_camera, registration_for
 from laserfold.controller.marker_urls import open_marker
-from laserfold.hw import gcode
-from laserfold.hw.interfaces import MarkerBlock, MarkerEventKind
+from laserfold.controller.plan_motion import mark_moves
+from laserfold.hw.interfaces import MarkerEventKind, MotionBlock
 from laserfold.planner.profiles import Machine, Material
 from laserfold.sim_hw.camera import SimThermalCamera
 
@@ -22,19 +22,17 @@ def test_a_pass_on_the_simulated_marker_shows_up_in_the_camera() -> None:
     try:
         marker.connect()
         # three fold passes (2 W at 30 mm/s) along y = 40 from x = 30 to 80
-        for tag in range(3):
-            lines, laser_on = gcode.pass_lines(
-                (30.0, 40.0), (80.0, 40.0), 100.0, 30.0, max_piece_s=0.5
-            )
-            marker.submit(MarkerBlock(tag, tuple(lines), laser_on))
+        for index in range(3):
+            moves, laser_on = mark_moves((30.0, 40.0), (80.0, 40.0), 2.0, 30.0, max_piece_s=0.5)
+            marker.submit(MotionBlock(index, tuple(moves), laser_on))
         camera.open()
         finished: dict[int, float] = {}
         frames = []
         while len(finished) < 3:
             for event in marker.events(0.0):
                 assert event.kind is not MarkerEventKind.FAULT, event.detail
-                if event.kind is MarkerEventKind.FINISHED and event.tag is not None:
-                    finished[event.tag] = event.time_s
+                if event.kind is MarkerEventKind.FINISHED and event.index is not None:
+                    finished[event.index] = event.time_s
             frame = camera.read(0.5)
             if frame is not None:
                 frames.append(frame)

@@ -23,7 +23,7 @@ import pytest
 from test_plan_check import GOOD, make_plan
 
 from laserfold.controller.rpc import BAD_INPUT, METHOD_NOT_FOUND, RpcClient, RpcError
-from laserfold.hw.gcode import tag_of_line
+from laserfold.hw.gcode import index_of_line
 from laserfold.planner.planfile import Plan
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
 
@@ -44,9 +44,9 @@ def executions(log: Path | list[Path], plan: Plan = PLAN) -> dict[int, float]:
     for path in log if isinstance(log, list) else [log]:
         for r in read_log(path):
             if isinstance(r, MotionSegment) and r.power_w > 0 and r.line is not None:
-                lit[tag_of_line(r.line)] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
+                lit[index_of_line(r.line)] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
             elif isinstance(r, DeviceEvent) and r.event == "dwell" and r.line is not None:
-                dwells[tag_of_line(r.line)] += 1
+                dwells[index_of_line(r.line)] += 1
     out: dict[int, float] = {}
     for cmd in plan.commands:
         if cmd.op == "delay":

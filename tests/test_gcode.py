@@ -1,4 +1,4 @@
-"""The G-code dialect: writing passes and dwells, reading lines back, and plan → G-code."""
+"""The G-code dialect: motion blocks → lines (the GRBL encoder), lines read back, plan → blocks."""
 
 import math
 
@@ -7,9 +7,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 from runlog_support import two_face_plan
 
-from laserfold.controller.plan_gcode import blocks_for_plan, power_s, program_text
+from laserfold.controller.plan_motion import mark_moves, motion_blocks
 from laserfold.hw import gcode
-from laserfold.hw.gcode import GcodeError, ModalState, interpret
+from laserfold.hw.gcode import GcodeError, GrblEncoder, ModalState, interpret
+from laserfold.hw.interfaces import Dwell, MotionBlock, Travel
 from laserfold.planner.errors import InputError
 
 
@@ -30,6 +31,15 @@ def test_numbers_are_short_and_never_negative_zero(value, text):
     assert gcode.fmt(value) == text
 
 
+ENCODER = GrblEncoder(max_power_w=20.0, spindle_max_s=1000.0)
+BARE = GrblEncoder(max_power_w=20.0, spindle_max_s=1000.0, line_numbers=False)
+
+
+def pass_lines(start, end, power_w, speed, piece_s, encoder=BARE):
+    moves, laser_on = mark_moves(start, end, power_w, speed, max_piece_s=piece_s)
+    return encoder.block_lines(MotionBlock(0, tuple(moves), laser_on)), laser_on
+
+
 @given(
     st.tuples(st.floats(0, 100), st.floats(0, 100)),
     st.tuples(st.floats(0, 100), st.floats(0, 100)),
@@ -37,7 +47,7 @@ def test_numbers_are_short_and_never_negative_zero(value, text):
     st.floats(0.05, 1.0),
 )
 def test_pass_pieces_are_bounded_and_reach_the_end(start, end, speed, piece):
-    lines, laser_on = gcode.pass_lines(start, end, 100.0, speed, max_piece_s=piece)
+    lines, laser_on = pass_lines(start, end, 2.0, speed, piece)
     actions, state = run(lines)
     rapid = 1000.0
     assert actions[1].kind == "motion" and actions[1].feed_mm_s is None and not actions[1].lit
@@ -51,15 +61,22 @@ def test_pass_pieces_are_bounded_and_reach_the_end(start, end, speed, piece):
 
 
 def test_pass_in_laser_mode_lights_only_the_g1_pieces():
-    lines, laser_on = gcode.pass_lines((0, 0), (30, 0), 500, 30, max_piece_s=0.5)
+    lines, laser_on = pass_lines((0, 0), (30, 0), 10.0, 30, 0.5)
     assert lines[0] == "G21 G90 G94 M4" and lines[1] == "G0 X0 Y0 S0"
     assert lines[2] == "G1 X15 Y0 F1800 S500" and lines[3] == "G1 X30 Y0"
     assert laser_on == pytest.approx(1.0)
 
 
+def test_line_numbers_name_the_block_on_every_line():
+    moves, laser_on = mark_moves((0, 0), (30, 0), 10.0, 30, max_piece_s=0.5)
+    lines = ENCODER.block_lines(MotionBlock(7, (*moves, Travel(30.02, 0)), laser_on))
+    assert lines[0] == "N701 G21 G90 G94 M4" and lines[-1] == "N705 G0 X30.02 Y0 S0"
+    assert [gcode.index_of_line(a.line_number) for a in run(lines)[0]] == [7] * 5
+
+
 def test_dry_run_moves_the_same_with_the_beam_off():
-    wet, _ = gcode.pass_lines((1, 2), (40, 2), 500, 30, max_piece_s=0.5)
-    dry, laser_on = gcode.pass_lines((1, 2), (40, 2), 500, 30, max_piece_s=0.5, dry_run=True)
+    wet, _ = pass_lines((1, 2), (40, 2), 10.0, 30, 0.5)
+    dry, laser_on = pass_lines((1, 2), (40, 2), 0.0, 30, 0.5)
     (wet_actions, _), (dry_actions, _) = run(wet), run(dry)
     assert [(a.start, a.end, a.feed_mm_s) for a in wet_actions] == [
         (a.start, a.end, a.feed_mm_s) for a in dry_actions
@@ -68,12 +85,12 @@ def test_dry_run_moves_the_same_with_the_beam_off():
 
 
 def test_dwell_turns_the_laser_off_first_and_rounds_to_50ms_steps():
-    assert gcode.dwell_lines(1.23) == ["M5", "G4 P1.23"]
+    assert BARE.block_lines(MotionBlock(0, (Dwell(1.23),))) == ["M5", "G4 P1.23"]
     assert gcode.dwell_duration(1.23) == pytest.approx(1.25)
     assert gcode.dwell_duration(1.25) == pytest.approx(1.25)
     assert gcode.dwell_duration(0) == 0
     with pytest.raises(ValueError):
-        gcode.dwell_lines(-1)
+        BARE.block_lines(MotionBlock(0, (Dwell(-1.0),)))
 
 
 def test_m3_keeps_the_beam_on_during_a_dwell_m4_and_m5_do_not():
@@ -118,9 +135,9 @@ def test_zero_step_moves_never_enter_the_planner():
 
 
 @given(st.integers(0, 99_998), st.integers(0, 98))
-def test_line_numbers_encode_the_block(tag, k):
-    n = gcode.line_number(tag, k)
-    assert 1 <= n <= gcode.MAX_LINE_NUMBER and gcode.tag_of_line(n) == tag
+def test_line_numbers_encode_the_block(index, k):
+    n = gcode.line_number(index, k)
+    assert 1 <= n <= gcode.MAX_LINE_NUMBER and gcode.index_of_line(n) == index
 
 
 def test_line_numbers_out_of_range_are_refused():
@@ -130,39 +147,60 @@ def test_line_numbers_out_of_range_are_refused():
         gcode.line_number(3, 99)
 
 
-def test_plan_blocks_are_tagged_scaled_and_bounded():
+def test_plan_blocks_are_indexed_scaled_and_bounded():
     plan = two_face_plan(fold_passes=2, delay_s=1.5)
-    blocks = blocks_for_plan(plan)
-    assert [b.tag for b in blocks] == [c.index for c in plan.commands]
-    cut, fold, delay = blocks[0], blocks[6], blocks[7]
-    assert "S1000" in cut.lines[2]  # 20 W of 20 W at $30 = 1000
-    assert "S100" in fold.lines[2] and "F1800" in fold.lines[2]  # 2 W at 30 mm/s
-    assert delay.lines == ("M5", "G4 P1.5") and delay.laser_on_s == 0
-    assert fold.laser_on_s == pytest.approx(20 / 30)
+    blocks = motion_blocks(plan.commands, plan.machine)
+    assert [b.index for b in blocks] == [c.index for c in plan.commands]
+    cut, fold, delay = (BARE.block_lines(blocks[i]) for i in (0, 6, 7))
+    assert "S1000" in cut[2]  # 20 W of 20 W at $30 = 1000
+    assert "S100" in fold[2] and "F1800" in fold[2]  # 2 W at 30 mm/s
+    assert delay[1:] == ["M5", "G4 P1.5"] and blocks[7].laser_on_s == 0
+    assert blocks[6].laser_on_s == pytest.approx(20 / 30)
     bound = plan.machine.marker.max_queued_laser_s
     for block in blocks:
-        actions, _ = run(block.lines)
+        actions, _ = run(BARE.block_lines(block))
         assert all(a.laser_on_s(1000) <= bound / 4 + 1e-6 for a in actions)
-    assert all(b.laser_on_s == 0 for b in blocks_for_plan(plan, dry_run=True))
+    dry = motion_blocks(plan.commands, plan.machine, dry_run=True)
+    assert all(b.laser_on_s == 0 for b in dry)
 
 
-def test_program_text_uses_newlines_only_and_turns_the_beam_off_before_dwells():
+def test_the_program_has_newlines_only_and_leaves_the_beam_off_after_every_block():
     plan = two_face_plan(fold_passes=2)
-    text = program_text(plan)
-    assert "\r" not in text and text.endswith("M2\n")
+    blocks = motion_blocks(plan.commands, plan.machine)
+    text = ENCODER.encode(blocks).decode("ascii")
+    assert "\r" not in text and text.endswith("\n")
     lines = text.splitlines()
     for i, line in enumerate(lines):
-        if line.startswith("G4"):
-            assert lines[i - 1] == "M5"
-    _, state = run(lines)
-    assert state.spindle == 5
-    assert text.count("G4 P") == 2 and "DRY RUN" in program_text(plan, dry_run=True)
+        if " G4 " in line:
+            assert lines[i - 1].endswith(" M5")
+    state = ModalState()
+    for block in blocks:
+        for line in ENCODER.block_lines(block):
+            _, state = interpret(line, state)
+        assert state.s == 0 or state.spindle == 5  # no block leaves a lit modal state
+    assert text.count("G4 P") == 2
 
 
-def test_power_outside_the_machine_is_refused():
+def test_the_listing_decodes_the_bytes():
+    plan = two_face_plan(fold_passes=1, delay_s=0.5)
+    blocks = motion_blocks(plan.commands, plan.machine)
+    listing = ENCODER.listing(blocks)
+    coded = [line.split(" ;")[0].rstrip() for line in listing.splitlines() if line[0] != ";"]
+    assert "\n".join(coded) + "\n" == ENCODER.encode(blocks).decode("ascii")
+    assert "mark to (30, 30) mm at 2 W, 30 mm/s, 0.333 s" in listing
+    assert "dwell 0.5 s (GRBL: 0.5 s)" in listing and listing.count("; block ") == len(blocks)
+
+
+def test_power_or_speed_outside_the_machine_is_refused():
     plan = two_face_plan()
-    with pytest.raises(InputError, match="outside"):
-        power_s(25.0, plan.machine)
+    hot = plan.commands[0].model_copy(update={"power_w": 25.0})
+    with pytest.raises(InputError, match="command 0: power 25 W is outside"):
+        motion_blocks([hot, *plan.commands[1:]], plan.machine)
+    fast = plan.commands[0].model_copy(update={"speed_mm_s": 1e6})
+    with pytest.raises(InputError, match="speed"):
+        motion_blocks([fast], plan.machine)
+    with pytest.raises(ValueError, match="outside"):
+        ENCODER.s_word(25.0)
 
 
 @given(st.text(alphabet="GMXYZFSPN0123456789.-+ ;()", max_size=60))

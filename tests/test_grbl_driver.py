@@ -5,17 +5,26 @@ MarkerError carrying the recent traffic; the simulator checks that the bytes in 
 overflow its receive buffer and reports how much laser-on motion it holds.
 """
 
+import math
 import threading
 import time
 
 import pytest
 from runlog_support import two_face_plan
 
+from laserfold.controller.encoders import grbl_encoder
 from laserfold.controller.marker_urls import open_marker
-from laserfold.controller.plan_gcode import blocks_for_plan
+from laserfold.controller.plan_motion import mark_moves, motion_blocks
 from laserfold.hw import gcode
 from laserfold.hw.grbl import GrblMarker
-from laserfold.hw.interfaces import MarkerBlock, MarkerError, MarkerEventKind
+from laserfold.hw.interfaces import (
+    Dwell,
+    Mark,
+    MarkerError,
+    MarkerEventKind,
+    MotionBlock,
+    Travel,
+)
 from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import Machine
 from laserfold.sim_hw import execution_log as xlog
@@ -23,13 +32,21 @@ from laserfold.sim_hw import execution_log as xlog
 SCALE = 20.0
 
 
-def pass_block(tag: int, y: float, length: float = 30.0, speed: float = 30.0) -> MarkerBlock:
-    lines, laser_on = gcode.pass_lines((10.0, y), (10.0 + length, y), 100.0, speed, max_piece_s=0.5)
-    return MarkerBlock(tag, tuple(lines), laser_on)
+ENCODER = grbl_encoder(Machine())
 
 
-def dwell_block(tag: int, seconds: float) -> MarkerBlock:
-    return MarkerBlock(tag, tuple(gcode.dwell_lines(seconds)))
+def pass_block(index: int, y: float, length: float = 30.0, speed: float = 30.0) -> MotionBlock:
+    """A 2 W pass along y (S100 at $30 = 1000 for 20 W) in pieces of at most 0.5 s."""
+    moves, laser_on = mark_moves((10.0, y), (10.0 + length, y), 2.0, speed, max_piece_s=0.5)
+    return MotionBlock(index, tuple(moves), laser_on)
+
+
+def dwell_block(index: int, seconds: float) -> MotionBlock:
+    return MotionBlock(index, (Dwell(seconds),))
+
+
+def line_numbers(block: MotionBlock) -> list[int]:
+    return [gcode.line_number(block.index, k) for k in range(len(ENCODER.block_lines(block)))]
 
 
 @pytest.fixture
@@ -72,11 +89,11 @@ def faulted(evs):
 def test_connect_reads_buffers_settings_and_enables_buffer_reports(sim):
     marker, device, _ = sim()
     info = marker._info
-    assert info.banner.startswith("Grbl 1.1") and (info.planner_blocks, info.rx_buffer_bytes) == (
-        15,
-        128,
-    )
-    assert info.settings[32] == 1 and info.settings[30] == 1000 and info.settings[10] == 3
+    details = info.details
+    assert details["banner"].startswith("Grbl 1.1") and info.description.startswith("Grbl 1.1")
+    assert (details["planner_blocks"], details["rx_buffer_bytes"]) == (15, 128)
+    settings = details["settings"]
+    assert settings[32] == 1 and settings[30] == 1000 and settings[10] == 3
     assert device.settings[10] == 3  # written once through send-response
 
 
@@ -94,29 +111,29 @@ def test_blocks_are_dated_from_status_reports_like_the_device_executed_them(sim)
     events = collect(marker, finished(5))
     assert device.wait_idle(2.0)
     kinds = [
-        (e.kind, e.tag)
+        (e.kind, e.index)
         for e in events
         if e.kind in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
     ]
     assert kinds == [
         (k, t) for t in range(5) for k in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
     ]
-    times = [e.time_s for e in events if e.tag is not None]
+    times = [e.time_s for e in events if e.index is not None]
     assert times == sorted(times)
     records = xlog.read_log(log)
     lit = xlog.lit_segments(records)
-    by_tag: dict[int, list] = {}
+    by_index: dict[int, list] = {}
     for seg in lit:
-        by_tag.setdefault(gcode.tag_of_line(seg.line), []).append(seg)
-    assert sorted(by_tag) == [0, 2, 4]
+        by_index.setdefault(gcode.index_of_line(seg.line), []).append(seg)
+    assert sorted(by_index) == [0, 2, 4]
     tolerance = 0.25  # machine s: one status period at 5 Hz, plus thread jitter at 20x
     for e in events:
-        if e.tag in by_tag and e.kind is MarkerEventKind.FINISHED:
-            assert e.time_s == pytest.approx(max(s.t1 for s in by_tag[e.tag]), abs=tolerance)
-        if e.tag in by_tag and e.kind is MarkerEventKind.STARTED:
-            assert e.time_s <= min(s.t0 for s in by_tag[e.tag]) + tolerance
+        if e.index in by_index and e.kind is MarkerEventKind.FINISHED:
+            assert e.time_s == pytest.approx(max(s.t1 for s in by_index[e.index]), abs=tolerance)
+        if e.index in by_index and e.kind is MarkerEventKind.STARTED:
+            assert e.time_s <= min(s.t0 for s in by_index[e.index]) + tolerance
     dwells = xlog.events(records, "dwell")
-    starts = {e.tag: e.time_s for e in events if e.kind is MarkerEventKind.STARTED}
+    starts = {e.index: e.time_s for e in events if e.kind is MarkerEventKind.STARTED}
     assert starts[1] == pytest.approx(dwells[0].t, abs=tolerance)
     assert starts[3] == pytest.approx(dwells[1].t, abs=tolerance)
     assert sum(s.t1 - s.t0 for s in lit) == pytest.approx(3.0, abs=1e-5)
@@ -127,8 +144,8 @@ def test_blocks_are_dated_from_status_reports_like_the_device_executed_them(sim)
 def test_queued_laser_time_never_exceeds_the_bound(sim):
     marker, device, _ = sim()
     bound = marker.max_queued_laser_s
-    for tag in range(12):
-        marker.submit(pass_block(tag, 10 + tag, length=40))
+    for index in range(12):
+        marker.submit(pass_block(index, 10 + index, length=40))
     samples, stop = [], threading.Event()
 
     def watch():
@@ -156,7 +173,7 @@ def test_a_block_goes_to_the_firmware_whole_in_one_write(sim):
     writes: list[bytes] = []
     marker._wire_tap = lambda data, _t: writes.append(data)
     marker.connect()
-    blocks = [pass_block(tag, 10 + tag, length=40) for tag in range(4)]
+    blocks = [pass_block(index, 10 + index, length=40) for index in range(4)]
     blocks.append(pass_block(4, 20, length=100))
     for block in blocks:
         marker.submit(block)
@@ -166,22 +183,20 @@ def test_a_block_goes_to_the_firmware_whole_in_one_write(sim):
         for data in writes
         if data.startswith(b"N")
     ]
-    whole = [gcode.line_number(b.tag, k) for b in blocks[:4] for k in range(len(b.lines))]
+    whole = [n for b in blocks[:4] for n in line_numbers(b)]
     assert [n for chunk in sent[:4] for n in chunk] == whole
     for chunk, block in zip(sent[:4], blocks[:4], strict=True):
-        assert chunk == [gcode.line_number(block.tag, k) for k in range(len(block.lines))]
+        assert chunk == line_numbers(block)
     # the long pass starts line by line (its remainder goes whole once it fits) and completes
     long = blocks[4]
-    assert [n for chunk in sent[4:] for n in chunk] == [
-        gcode.line_number(long.tag, k) for k in range(len(long.lines))
-    ]
-    assert sent[4][0] == gcode.line_number(long.tag, 0) and len(sent[4]) == 1
+    assert [n for chunk in sent[4:] for n in chunk] == line_numbers(long)
+    assert sent[4][0] == gcode.line_number(long.index, 0) and len(sent[4]) == 1
 
 
 def test_character_counting_keeps_the_receive_buffer_from_overflowing(sim):
     marker, device, _ = sim()
-    lines = ("M5", *(f"G1 X{i % 2} Y{i % 3} F600" for i in range(60)))
-    marker.submit(MarkerBlock(0, lines))
+    moves = tuple(Mark(i % 2, i % 3, 0.0, 10.0) for i in range(60))
+    marker.submit(MotionBlock(0, moves))
     collect(marker, finished(1))
     assert device.violations == []
     assert 90 <= device.max_rx_fill <= 127  # it filled the buffer, and no more
@@ -190,15 +205,15 @@ def test_character_counting_keeps_the_receive_buffer_from_overflowing(sim):
 def test_send_response_mode_has_one_line_in_flight(sim):
     marker, device, _ = sim(send_response=True)
     marker._send_response = True
-    marker.submit(MarkerBlock(0, tuple(f"G0 X{i} Y1" for i in range(20))))
+    marker.submit(MotionBlock(0, tuple(Travel(i, 1) for i in range(20))))
     collect(marker, finished(1))
-    assert device.max_rx_fill <= len("N20 G0 X19 Y1\n")
+    assert device.max_rx_fill <= len("N20 G0 X19 Y1 S0\n")
 
 
 def test_emergency_stop_reaches_the_wire_ahead_of_queued_lines(sim):
     marker, device, log = sim()
-    for tag in range(10):
-        marker.submit(pass_block(tag, 10 + tag))
+    for index in range(10):
+        marker.submit(pass_block(index, 10 + index))
     collect(marker, lambda evs: any(e.kind is MarkerEventKind.STARTED for e in evs))
     marker.emergency_stop()
     events = collect(marker, faulted)
@@ -246,8 +261,8 @@ def test_hold_and_resume_are_reported_and_the_beam_is_off_while_held(sim):
 
 def fault_case(sim, query, submit=8):
     marker, device, log = sim(query)
-    for tag in range(submit):
-        marker.submit(pass_block(tag, 10 + tag))
+    for index in range(submit):
+        marker.submit(pass_block(index, 10 + index))
     events = collect(marker, faulted, timeout=15)
     fault = next(e for e in events if e.kind is MarkerEventKind.FAULT)
     with pytest.raises(MarkerError) as error:
@@ -310,7 +325,7 @@ def test_dry_run_moves_identically_with_the_beam_off(sim):
     durations = []
     for dry in (False, True):
         marker, device, log = sim()
-        for block in blocks_for_plan(plan, dry_run=dry):
+        for block in motion_blocks(plan.commands, plan.machine, dry_run=dry):
             marker.submit(block)
         events = collect(marker, finished(len(plan.commands)), timeout=20)
         assert device.wait_idle(2.0)
@@ -342,7 +357,7 @@ def test_alarm_at_power_up_is_cleared_only_when_allowed(sim):
     with pytest.raises(MarkerError, match="alarm state"):
         marker.connect()
     info = marker.connect(unlock_alarm=True)
-    assert info.settings[32] == 1 and device.snapshot()["state"] == "Idle"
+    assert info.details["settings"][32] == 1 and device.snapshot()["state"] == "Idle"
 
 
 def test_power_scaling_must_match_the_machine_profile(tmp_path):
@@ -357,21 +372,22 @@ def test_power_scaling_must_match_the_machine_profile(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("lines", "words"),
+    ("moves", "words"),
     [
-        (("G0 X1 ?",), "realtime"),
-        (("G0 X1\nG0 X2",), "line ends"),
-        (("G2 X1 Y1 I1",), "unsupported"),
-        (("G21 G90 G94 M4", "G1 X100 F600 S100"), "split the pass"),
-        (("G0 X1 Y1" + " " * 75,), "79"),
-        ((), "no lines"),
+        ((Travel(0, 0), Mark(100, 0, 2.0, 10.0)), "split the pass"),
+        ((Travel(0, 0), Mark(10, 0, 25.0, 10.0)), "outside 0..20 W"),
+        ((Travel(0, 0), Mark(10, 0, 2.0, 0.0)), "speed"),
+        ((Travel(math.nan, 0),), "move to"),
+        ((Travel(2e9, 0),), "out of range"),
+        ((Dwell(-1.0),), "dwell"),
+        ((), "no motion"),
     ],
 )
-def test_bad_blocks_are_refused_before_anything_is_sent(sim, lines, words):
+def test_bad_blocks_are_refused_before_anything_is_sent(sim, moves, words):
     marker, device, _ = sim()
     before = len(device.wire)
     with pytest.raises(ValueError, match=words):
-        marker.submit(MarkerBlock(0, lines))
+        marker.submit(MotionBlock(0, moves))
     time.sleep(0.05)
     assert [w for w in device.wire[before:] if w[1] == "line"] == []
 
@@ -386,7 +402,7 @@ def test_shutdown_is_idempotent_and_safe_without_a_line(sim):
 
 
 def test_unreachable_port_is_a_marker_error():
-    marker = GrblMarker("/dev/nonexistent-laserfold-tty")
+    marker = GrblMarker("/dev/nonexistent-laserfold-tty", encoder=ENCODER)
     with pytest.raises(MarkerError, match="cannot open"):
         marker.connect()
     marker.shutdown()
@@ -419,8 +435,8 @@ def test_pyserial_urls_reach_the_marker_spy_and_socket(tmp_path):
     port = device.start()
     dump = tmp_path / "spy.txt"
     try:
-        spy = GrblMarker(f"spy://{port}?file={dump}")
-        assert spy.connect().rx_buffer_bytes == 128
+        spy = GrblMarker(f"spy://{port}?file={dump}", encoder=ENCODER)
+        assert spy.connect().details["rx_buffer_bytes"] == 128
         spy.shutdown()
         assert "$I" in dump.read_text()
 
@@ -443,7 +459,7 @@ def test_pyserial_urls_reach_the_marker_spy_and_socket(tmp_path):
 
         thread = threading.Thread(target=bridge, daemon=True)
         thread.start()
-        marker = GrblMarker(f"socket://127.0.0.1:{server.getsockname()[1]}")
+        marker = GrblMarker(f"socket://127.0.0.1:{server.getsockname()[1]}", encoder=ENCODER)
         marker.connect()
         marker.submit(pass_block(0, 10, length=10))
         assert finished(1)(collect(marker, finished(1)))
@@ -461,17 +477,25 @@ def test_a_whole_plan_submitted_at_once_is_dated_closely(sim):
     block within a few milliseconds of what the device's own log says (machine time, 10x)."""
     plan = two_face_plan(fold_passes=6, delay_s=0.3)
     marker, device, log = sim(scale=10)  # the host has 10 ms (wall) to refill a 0.1 s cut
-    for block in blocks_for_plan(plan):
+    for block in motion_blocks(plan.commands, plan.machine):
         marker.submit(block)
     events = collect(marker, finished(len(plan.commands)), timeout=30)
     assert device.wait_idle(2.0)
     ends: dict[int, float] = {}
     for r in xlog.read_log(log):
-        if isinstance(r, xlog.MotionSegment) and r.line is not None:
-            tag = gcode.tag_of_line(r.line)
-            ends[tag] = max(ends.get(tag, 0.0), r.t1)
-    finishes = {e.tag: e.time_s for e in events if e.kind is MarkerEventKind.FINISHED}
-    errors = sorted(abs(finishes[tag] - end) for tag, end in ends.items())
+        if r.line is None:
+            continue
+        # a block ends with its last motion, or with its dwell (a delay steps aside first)
+        if isinstance(r, xlog.MotionSegment):
+            end = r.t1
+        elif r.event == "dwell":
+            end = r.t + float(r.detail)
+        else:
+            continue
+        index = gcode.index_of_line(r.line)
+        ends[index] = max(ends.get(index, 0.0), end)
+    finishes = {e.index: e.time_s for e in events if e.kind is MarkerEventKind.FINISHED}
+    errors = sorted(abs(finishes[index] - end) for index, end in ends.items())
     assert errors[len(errors) // 2] < 0.05 and errors[-1] < 0.25
     span = max(finishes.values()) - min(
         e.time_s for e in events if e.kind is MarkerEventKind.STARTED

@@ -11,9 +11,11 @@ import time
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from laserfold.controller.encoders import grbl_encoder
 from laserfold.controller.marker_urls import open_marker
+from laserfold.controller.plan_motion import mark_moves
 from laserfold.hw import gcode
-from laserfold.hw.interfaces import MarkerBlock, MarkerEventKind
+from laserfold.hw.interfaces import Dwell, MarkerEventKind, MotionBlock
 from laserfold.planner.profiles import Machine
 from laserfold.sim_hw import execution_log as xlog
 
@@ -23,21 +25,22 @@ pass_spec = st.tuples(
     st.tuples(coordinate, coordinate),
     st.tuples(coordinate, coordinate),
     st.floats(20.0, 600.0),  # speed mm/s
-    st.floats(10.0, 1000.0),  # S
+    st.floats(0.2, 20.0),  # W (S 10 to 1000 at $30 = 1000 for 20 W)
 )
 dwell_spec = st.tuples(st.just("dwell"), st.floats(0.0, 0.6))
 job = st.lists(st.one_of(pass_spec, pass_spec, dwell_spec), min_size=1, max_size=12)
+ENCODER = grbl_encoder(Machine())
 
 
 def blocks_of(specs):
     blocks = []
-    for tag, spec in enumerate(specs):
+    for index, spec in enumerate(specs):
         if spec[0] == "pass":
-            _, a, b, speed, s = spec
-            lines, laser_on = gcode.pass_lines(a, b, s, speed, max_piece_s=0.5)
-            blocks.append(MarkerBlock(tag, tuple(lines), laser_on))
+            _, a, b, speed, watts = spec
+            moves, laser_on = mark_moves(a, b, watts, speed, max_piece_s=0.5)
+            blocks.append(MotionBlock(index, tuple(moves), laser_on))
         else:
-            blocks.append(MarkerBlock(tag, tuple(gcode.dwell_lines(spec[1]))))
+            blocks.append(MotionBlock(index, (Dwell(spec[1]),)))
     return blocks
 
 
@@ -72,21 +75,22 @@ def test_any_job_runs_exactly_once_in_order_within_the_bounds(tmp_path_factory, 
             watcher.join()
         marker.shutdown()
     order = [
-        (e.kind, e.tag)
+        (e.kind, e.index)
         for e in events
         if e.kind in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
     ]
     assert order == [
-        (k, b.tag) for b in blocks for k in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
+        (k, b.index) for b in blocks for k in (MarkerEventKind.STARTED, MarkerEventKind.FINISHED)
     ]
     assert not [e for e in events if e.kind is MarkerEventKind.FAULT]
-    times = [e.time_s for e in events if e.tag is not None]
+    times = [e.time_s for e in events if e.index is not None]
     assert times == sorted(times)
     assert device.violations == [] and max(samples) <= marker.max_queued_laser_s + 1e-6
     lit: dict[int, float] = {}
     for seg in xlog.lit_segments(xlog.read_log(log)):
-        tag = gcode.tag_of_line(seg.line)
-        lit[tag] = lit.get(tag, 0.0) + seg.t1 - seg.t0
+        index = gcode.index_of_line(seg.line)
+        lit[index] = lit.get(index, 0.0) + seg.t1 - seg.t0
     for block in blocks:
         # laser time as streamed (coordinates rounded to µm) against the block's nominal time
-        assert abs(lit.get(block.tag, 0.0) - block.laser_on_s) <= 1e-3 * len(block.lines)
+        lines = len(ENCODER.block_lines(block))
+        assert abs(lit.get(block.index, 0.0) - block.laser_on_s) <= 1e-3 * lines

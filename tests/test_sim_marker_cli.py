@@ -10,9 +10,9 @@ from typer.testing import CliRunner
 
 import laserfold.controller.cli_hw  # noqa: F401  (registers the commands)
 from laserfold.controller.cli_common import app
-from laserfold.hw.gcode import ModalState, interpret
+from laserfold.hw.gcode import GrblEncoder, ModalState, interpret
 from laserfold.hw.grbl import GrblMarker
-from laserfold.hw.interfaces import MarkerBlock, MarkerEventKind
+from laserfold.hw.interfaces import Mark, MarkerEventKind, MotionBlock, Travel
 from laserfold.planner.planfile import save_plan
 from laserfold.sim_hw import execution_log as xlog
 
@@ -33,10 +33,10 @@ def test_simhw_serves_a_real_driver_from_another_process(tmp_path):
     try:
         started = json.loads(child.stdout.readline())
         assert started["port"].startswith("/dev/") and started["time_scale"] == 20
-        marker = GrblMarker(started["port"])
+        marker = GrblMarker(started["port"], encoder=GrblEncoder(20.0, 1000.0))
         info = marker.connect()
-        assert info.settings[32] == 1
-        marker.submit(MarkerBlock(0, ("G21 G90 G94 M4", "G0 X5 Y5 S0", "G1 X15 Y5 F1800 S100")))
+        assert info.details["settings"][32] == 1
+        marker.submit(MotionBlock(0, (Travel(5, 5), Mark(15, 5, 2.0, 30.0)), 10 / 30))
         events = []
         while not any(e.kind is MarkerEventKind.FINISHED for e in events):
             events += marker.events(0.1)

@@ -112,7 +112,7 @@ def main() -> None:
     machine = Machine()
     net = net_for("open-cube", machine)
     planner = Planner(net, Material(), machine, samples=8, k=6)
-    plan_text = planner.plan("uniform", "astar").plan.model_dump_json()
+    plan_text = planner.plan("uniform", "astar", 2.0).plan.model_dump_json()
     laserfold = str(Path(sys.executable).with_name("laserfold"))
     results = {}
     with tempfile.TemporaryDirectory() as tmpdir:

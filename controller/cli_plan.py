@@ -45,8 +45,13 @@ PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
     "machine": (Path | None, typer.Option(None, "--machine", help="Machine profile (TOML).")),
     "seed": (int, typer.Option(0, "--seed", help="Seed of the roadmap sampling.")),
     "uniform_delay": (
-        float,
-        typer.Option(2.0, "--uniform-delay", help="Delay of the uniform strategy (s)."),
+        float | None,
+        typer.Option(
+            None,
+            "--uniform-delay",
+            help="Fixed delay of the uniform strategy (s); by default the shortest that keeps "
+            "the job at or below T_u, found on the thermal model.",
+        ),
     ),
 }
 
@@ -88,7 +93,7 @@ def _planner(
     material: Path | None,
     machine: Path | None,
     seed: int,
-    uniform_delay: float,
+    uniform_delay: float | None,
 ) -> tuple[PlannerSettings, Machine, Net, Planner]:
     """The checked settings, the machine, the net and its roadmap planner, from the options."""
     from laserfold.planner.profiles import load_machine, load_material
@@ -111,7 +116,7 @@ def _settings(
     k: int,
     grid: int,
     seed: int,
-    uniform_delay: float,
+    uniform_delay: float | None,
     search_grid: int,
 ) -> PlannerSettings:
     """Planner settings from the options, every bad value an InputError naming the option."""
@@ -129,7 +134,7 @@ def _settings(
         raise InputError(f"--grid must be between 4 and 1024 cells, not {grid}")
     if not 4 <= search_grid <= 1024:
         raise InputError(f"--search-grid must be between 4 and 1024 cells, not {search_grid}")
-    if not 0 <= uniform_delay <= 600:
+    if uniform_delay is not None and not 0 <= uniform_delay <= 600:
         raise InputError(f"--uniform-delay must be between 0 and 600 s, not {uniform_delay}")
     return PlannerSettings(  # type: ignore[arg-type]
         strategy, search, samples, k, grid, seed, uniform_delay, search_grid
@@ -162,6 +167,8 @@ def _row(plan: Plan) -> dict[str, Any]:
     return {
         "strategy": plan.strategy,
         "search": plan.parameters.get("search"),
+        "uniform_delay_s": plan.parameters.get("uniform_delay_s"),
+        "uniform_delay_tuned": bool(plan.parameters.get("uniform_delay_tuned", False)),
         "fabrication_time_s": s.fabrication_time_s,
         "path_length_rad": s.path_length_rad,
         "avg_max_temp_c": s.avg_max_temp_c,
@@ -205,10 +212,14 @@ def plan_command(
         edges_evaluated=outcome.search.edges_evaluated,
         search_grid=plan.parameters.get("search_grid"),
     )
+    delay = ""
+    if plan.strategy == "uniform":
+        tuned = ", the shortest that keeps T_u" if result["uniform_delay_tuned"] else ""
+        delay = f" ({result['uniform_delay_s']:g} s delays{tuned})"
     emit(
         result,
         as_json,
-        f"{output}: {plan.strategy} plan of {net.name}, {len(plan.commands)} commands, "
+        f"{output}: {plan.strategy}{delay} plan of {net.name}, {len(plan.commands)} commands, "
         f"{plan.summary.fabrication_time_s:.1f} s, peak {plan.summary.peak_temp_c:.1f} °C "
         f"(T_u {mach.t_upper_c:g} °C), planned in {plan.summary.planning_time_s:.2f} s",
     )
@@ -234,31 +245,48 @@ def compare_command(
     from laserfold.planner.strategies import COMPARE_RUNS
 
     settings, mach, net, planner = _planner(source, search=search, **options)
-    runs = [*COMPARE_RUNS, ("adaptive", "exact")] if search == "exact" else list(COMPARE_RUNS)
+    fixed = settings.uniform_delay_s
+    runs = [
+        (strategy, run_search, fixed if delay is not None and fixed is not None else delay)
+        for strategy, run_search, delay in COMPARE_RUNS
+    ]
+    if search == "exact":
+        runs.append(("adaptive", "exact", None))
     rows, written = [], []
     with progress(len(runs), f"comparing strategies on {net.name}", as_json) as advance:
-        for strategy, run_search in runs:
+        for strategy, run_search, delay in runs:
+            name = _name(strategy, run_search, delay)
             try:
-                outcome = planner.plan(strategy, run_search, settings.uniform_delay_s)
+                outcome = planner.plan(strategy, run_search, delay)
             except (NoPath, SearchLimit) as e:
-                raise fail(f"{net.name}: {strategy} ({run_search}): {e}", 1) from None
+                raise fail(f"{net.name}: {name}: {e}", 1) from None
             plan = _checked(outcome.plan)
             if plans is not None:
                 plans.mkdir(parents=True, exist_ok=True)
-                written.append(plans / f"{net.name}-{strategy}-{run_search}.json")
+                written.append(plans / f"{net.name}-{_name(strategy, run_search, delay, '-')}.json")
                 save_plan(plan, written[-1])
             rows.append(_row(plan))
-            advance(1.0, f"{strategy} ({run_search})")
+            advance(1.0, name)
     result = {"model": net.name, "faces": len(net.faces), "t_upper_c": mach.t_upper_c, "rows": rows}
     result["plans"] = [str(w) for w in written]
     human = _table(result) + (f"\nwrote {len(written)} plans to {plans}" if written else "")
     emit(result, as_json, human)
 
 
+def _name(strategy: str, search: str, fixed_delay: float | None, sep: str = "/") -> str:
+    """A run of ``compare``: ``adaptive/astar``, ``uniform`` (tuned delay), ``uniform/2s``."""
+    if strategy == "adaptive":
+        return f"{strategy}{sep}{search}"
+    if strategy == "uniform" and fixed_delay is not None:
+        return f"{strategy}{sep}{fixed_delay:g}s"
+    return strategy
+
+
 def _table(result: dict[str, Any]) -> str:
     head = f"{result['model']} ({result['faces']} faces), T_u = {result['t_upper_c']:g} °C"
     cols = [
         "strategy",
+        "delay s",
         "fabrication s",
         "path rad",
         "avg max °C",
@@ -268,9 +296,11 @@ def _table(result: dict[str, Any]) -> str:
     ]
     lines = [head, "  ".join(f"{c:>14}" for c in cols)]
     for r in result["rows"]:
-        name = r["strategy"] if r["strategy"] != "adaptive" else f"adaptive/{r['search']}"
+        delay = r["uniform_delay_s"] if r["strategy"] == "uniform" else None
+        name = _name(r["strategy"], r["search"], None if r["uniform_delay_tuned"] else delay)
         values = [
             name,
+            "-" if delay is None else f"{delay:g}" + (" tuned" if r["uniform_delay_tuned"] else ""),
             f"{r['fabrication_time_s']:.1f}",
             f"{r['path_length_rad']:.2f}",
             f"{r['avg_max_temp_c']:.1f}",

@@ -3,7 +3,10 @@
 - ``adaptive``: the roadmap searched with the thermal cost d* (A* per Algorithm 1, or the exact
   label-setting search), the local planner inserting the minimal waits that keep every pass at
   or below ``T_u``.
-- ``uniform``: a fixed delay before every pass but the first (default 2 s), no thermal check.
+- ``uniform``: a fixed delay before every pass but the first, no thermal check in the loop: by
+  default the shortest delay (to :data:`UNIFORM_DELAY_STEP_S`) that keeps the whole job at or
+  below ``T_u``, found by bisection on the thermal model as a lab would tune its marker's delay
+  on test sheets; or a delay given by the user (the paper's 2 s, ``--uniform-delay 2``).
 - ``no-delay``: no delay at all.
 
 **Search grid (multi-fidelity).** The adaptive A* only has to *rank* the roadmap's edges; every
@@ -34,6 +37,7 @@ isolates the delays.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -56,7 +60,7 @@ from .planfile import (
 from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
-from .search import Evaluate, Label, SearchResult, astar, exact_search, refine
+from .search import Evaluate, Label, NoPath, SearchResult, astar, exact_search, refine
 from .thermal import ThermalGrid, ThermalModel, net_model
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
@@ -69,12 +73,20 @@ EXACT_MAX_LABELS = 2_000
 #: cells along the sheet's longer side of the adaptive A*'s proxy grid (see the module
 #: docstring): 2.5 mm cells on the antenna, about the heat source's 2σ footprint
 SEARCH_GRID = 25
-#: the runs of ``compare`` (the paper's Table I), on one roadmap; ``--search exact`` adds the
-#: exact search, whose cost can grow exponentially with the roadmap
-COMPARE_RUNS: tuple[tuple[Strategy, SearchName], ...] = (
-    ("uniform", "astar"),
-    ("no-delay", "astar"),
-    ("adaptive", "astar"),
+#: the tuned uniform delay's resolution (s): the bisection stops when the shortest safe delay
+#: is known to within this
+UNIFORM_DELAY_STEP_S = 0.01
+#: the tuning's first guess (the paper's delay, s), doubled until it is safe, up to the next
+UNIFORM_FIRST_DELAY_S = 2.0
+UNIFORM_MAX_DELAY_S = 600.0
+#: the runs of ``compare`` (the paper's Table I), on one roadmap: strategy, search, and for
+#: ``uniform`` a fixed delay (None: tuned); ``--search exact`` adds the exact search, whose
+#: cost can grow exponentially with the roadmap; ``--uniform-delay`` replaces the fixed delay
+COMPARE_RUNS: tuple[tuple[Strategy, SearchName, float | None], ...] = (
+    ("uniform", "astar", None),
+    ("uniform", "astar", UNIFORM_FIRST_DELAY_S),
+    ("no-delay", "astar", None),
+    ("adaptive", "astar", None),
 )
 
 
@@ -97,7 +109,8 @@ class PlannerSettings:
     k: int = 10
     grid: int = 50
     seed: int = 0
-    uniform_delay_s: float = 2.0
+    #: the uniform strategy's fixed delay (s); None: tuned (the shortest that keeps T_u)
+    uniform_delay_s: float | None = None
     #: the adaptive A*'s proxy grid (cells along the sheet); None: the default
     search_grid: int | None = None
 
@@ -176,7 +189,7 @@ class Planner:
 
     # --- planning -----------------------------------------------------------------------------
     def local_planner(
-        self, strategy: Strategy, uniform_delay_s: float = 2.0, thermal: ThermalModel | None = None
+        self, strategy: Strategy, uniform_delay_s: float = 0.0, thermal: ThermalModel | None = None
     ) -> LocalPlanner:
         """The local planner of ``strategy`` on ``thermal`` (default: the requested grid)."""
         return LocalPlanner(
@@ -193,13 +206,19 @@ class Planner:
         self,
         strategy: Strategy = "adaptive",
         search: SearchName = "astar",
-        uniform_delay_s: float = 2.0,
+        uniform_delay_s: float | None = None,
         on_edge: Callable[[], None] | None = None,
         max_labels: int = EXACT_MAX_LABELS,
     ) -> PlanOutcome:
-        """Plan with one strategy; ``on_edge`` is called after every edge the search evaluates."""
+        """Plan with one strategy; ``on_edge`` is called after every edge the search evaluates.
+
+        ``uniform_delay_s`` is the uniform strategy's fixed delay; None tunes it
+        (:meth:`_tuned_uniform`). The other strategies do not read it.
+        """
         started = time.perf_counter()
-        local = self.local_planner(strategy, uniform_delay_s)
+        if strategy == "uniform" and uniform_delay_s is None:
+            return self._tuned_uniform(search, on_edge, started)
+        local = self.local_planner(strategy, 0.0 if uniform_delay_s is None else uniform_delay_s)
         roadmap = self.roadmap
         simulate = strategy == "adaptive"
         evaluate = self.evaluator(local, simulate, on_edge)
@@ -222,12 +241,25 @@ class Planner:
                 )
             )  # fmt: skip
             result.edges_evaluated += first.edges_evaluated
-        extra.update(
-            motion_checks=len(roadmap.checked), blocked_motions=[list(e) for e in roadmap.blocked]
-        )
         edges: list[EdgePlan] = result.payloads
         if not simulate:
             edges = self._simulate_path(local, result.path)
+        return self._outcome(strategy, search, uniform_delay_s, edges, started, result, extra)
+
+    def _outcome(
+        self,
+        strategy: Strategy,
+        search: SearchName,
+        uniform_delay_s: float | None,
+        edges: list[EdgePlan],
+        started: float,
+        result: SearchResult[Arrival],
+        extra: dict[str, Any],
+    ) -> PlanOutcome:
+        roadmap = self.roadmap
+        extra.update(
+            motion_checks=len(roadmap.checked), blocked_motions=[list(e) for e in roadmap.blocked]
+        )
         settings = PlannerSettings(
             strategy, search, self.samples, self.k, self.grid_cells, self.seed, uniform_delay_s,
             self.search_grid_cells,
@@ -235,6 +267,55 @@ class Planner:
         elapsed = self.setup_seconds + time.perf_counter() - started
         plan = assemble_plan(self, settings, edges, elapsed, result, extra)
         return PlanOutcome(plan, result, roadmap)
+
+    def _tuned_uniform(
+        self, search: SearchName, on_edge: Callable[[], None] | None, started: float
+    ) -> PlanOutcome:
+        """The uniform strategy with the shortest fixed delay that keeps the job at or below
+        ``T_u``, to :data:`UNIFORM_DELAY_STEP_S`.
+
+        The path does not depend on the delay: every plan has one delay per pass but the
+        first, and the passes are the same on every path, so the roadmap path is chosen once
+        by timing alone. The delay is then bracketed (0, then the paper's 2 s doubled until
+        safe) and bisected in whole steps on the simulated job's peak; a run stops at the
+        first edge that exceeds ``T_u``. The bisection assumes a longer delay is never less
+        safe (true of the sheet maximum under pure cooling, and in every job measured); the
+        delay it returns is one whose job was simulated and found safe, whatever it assumes.
+        """
+        timing = self.local_planner("uniform", 0.0)
+        start = Arrival(None, None)
+        result = self._checked(lambda: self._astar(start, self.evaluator(timing, False, on_edge)))
+        t_upper = self.machine.t_upper_c
+        runs = 0
+
+        def safe(steps: int) -> list[EdgePlan] | None:
+            nonlocal runs
+            runs += 1
+            local = self.local_planner("uniform", steps * UNIFORM_DELAY_STEP_S)
+            edges = self._simulate_path(local, result.path, stop_above_c=t_upper)
+            return edges if all(e.peak_c <= t_upper for e in edges) else None
+
+        best, steps = safe(0), 0
+        if best is None:
+            lo, hi = 0, round(UNIFORM_FIRST_DELAY_S / UNIFORM_DELAY_STEP_S)
+            while (best := safe(hi)) is None:
+                lo, hi = hi, 2 * hi
+                if hi * UNIFORM_DELAY_STEP_S > UNIFORM_MAX_DELAY_S:
+                    raise NoPath(
+                        f"no fixed delay up to {UNIFORM_MAX_DELAY_S:g} s keeps the uniform "
+                        f"job at or below T_u = {t_upper:g} °C"
+                    )
+            while hi - lo > 1:
+                mid = (lo + hi) // 2
+                edges = safe(mid)
+                if edges is None:
+                    lo = mid
+                else:
+                    hi, best = mid, edges
+            steps = hi
+        delay = steps * UNIFORM_DELAY_STEP_S
+        extra: dict[str, Any] = {"uniform_delay_tuned": True, "uniform_delay_runs": runs}
+        return self._outcome("uniform", search, delay, best, started, result, extra)
 
     def _astar(self, start: Arrival, evaluate: Evaluate[Arrival]) -> SearchResult[Arrival]:
         """Algorithm 1 on the roadmap, with ``d`` as the heuristic and the edges' lower bound."""
@@ -309,8 +390,11 @@ class Planner:
 
         return evaluate
 
-    def _simulate_path(self, local: LocalPlanner, path: list[int]) -> list[EdgePlan]:
-        """Run the thermal model over a path chosen without it (the baselines)."""
+    def _simulate_path(
+        self, local: LocalPlanner, path: list[int], stop_above_c: float = math.inf
+    ) -> list[EdgePlan]:
+        """Run the thermal model over a path chosen without it (the baselines), up to the
+        first edge that peaks above ``stop_above_c``."""
         arrival = Arrival(self.thermal.initial_state(), None)
         out = []
         for u, v in zip(path, path[1:], strict=False):
@@ -318,6 +402,8 @@ class Planner:
             if edge is None:
                 raise RuntimeError(f"edge {u} -> {v} of the chosen path cannot be run")
             out.append(edge)
+            if edge.peak_c > stop_above_c:
+                break
             arrival = edge.arrival
         return out
 

@@ -103,12 +103,15 @@ def test_compare_prints_the_table_as_json_and_writes_checked_plans(tmp_path):
         "strategy", "fabrication_time_s", "path_length_rad", "avg_max_temp_c",
         "peak_temp_c", "delays", "planning_time_s",
     }  # fmt: skip
-    assert [row["strategy"] for row in table["rows"]] == ["uniform", "no-delay", "adaptive"]
+    strategies = ["uniform", "uniform", "no-delay", "adaptive"]
+    assert [row["strategy"] for row in table["rows"]] == strategies
+    assert [row["uniform_delay_tuned"] for row in table["rows"]] == [True, False, False, False]
+    assert table["rows"][1]["uniform_delay_s"] == 2.0
     assert all(keys <= set(row) for row in table["rows"])
     rows = {row["strategy"]: row for row in table["rows"]}
     assert rows["adaptive"]["peak_temp_c"] <= T_UPPER < rows["no-delay"]["peak_temp_c"]
     written = sorted(tmp_path.glob("*.json"))
-    assert len(written) == 3
+    assert len(written) == 4
     assert all(check_plan(load_plan(p)) == [] for p in written)
 
 
@@ -116,5 +119,7 @@ def test_compare_human_table():
     r = invoke("compare", "tetrahedron", *SMALL)
     assert r.exit_code == 0, r.output
     lines = r.stdout.strip().splitlines()
-    assert f"T_u = {T_UPPER:g}" in lines[0] and len(lines) == 5
-    assert lines[2].split()[0] == "uniform" and lines[4].split()[0] == "adaptive/astar"
+    assert f"T_u = {T_UPPER:g}" in lines[0] and len(lines) == 6
+    names = [line.split()[0] for line in lines[2:]]
+    assert names == ["uniform", "uniform/2s", "no-delay", "adaptive/astar"]
+    assert lines[2].split()[1:3] != ["2", "tuned"] and lines[2].split()[2] == "tuned"

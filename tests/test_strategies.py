@@ -16,7 +16,7 @@ from laserfold.planner.plan_check import check_plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
 from laserfold.planner.search import Label, brute_force
-from laserfold.planner.strategies import Planner
+from laserfold.planner.strategies import UNIFORM_DELAY_STEP_S, Planner
 from laserfold.planner.thermal import simulate_commands
 from laserfold.planner.unfold import net_for
 
@@ -37,11 +37,14 @@ def planner(model: str, samples: int = 8, k: int = 4, grid: int = 50, seed: int 
 @cache
 def plans(model: str, samples: int = 8, k: int = 4):
     p = planner(model, samples, k)
-    return {s: p.plan(s).plan for s in ("adaptive", "uniform", "no-delay")}
+    out = {s: p.plan(s).plan for s in ("adaptive", "uniform", "no-delay")}
+    out["uniform-2s"] = p.plan("uniform", uniform_delay_s=2.0).plan
+    return out
 
 
 def assert_targets(result, t_upper: float) -> None:
-    adaptive, uniform, none = result["adaptive"], result["uniform"], result["no-delay"]
+    adaptive, tuned, none = result["adaptive"], result["uniform"], result["no-delay"]
+    uniform = result["uniform-2s"]
     for plan in result.values():
         assert check_plan(plan) == []
     assert adaptive.summary.peak_temp_c <= t_upper + 1e-6
@@ -51,6 +54,9 @@ def assert_targets(result, t_upper: float) -> None:
     ratio_none = adaptive.summary.fabrication_time_s / none.summary.fabrication_time_s
     ratio_uniform = adaptive.summary.fabrication_time_s / uniform.summary.fabrication_time_s
     assert ratio_none <= 1.3 and ratio_uniform <= 0.6
+    # the tuned uniform delay is safe and still slower than the adaptive plan
+    assert tuned.summary.peak_temp_c <= t_upper
+    assert adaptive.summary.fabrication_time_s < tuned.summary.fabrication_time_s
 
 
 def test_open_cube_meets_the_targets():
@@ -86,12 +92,30 @@ def test_summary_matches_the_commands():
 
 
 def test_uniform_waits_before_every_pass_but_the_first():
-    plan = plans("open-cube")["uniform"]
+    plan = plans("open-cube")["uniform-2s"]
     passes = [c for c in plan.commands if c.op != "delay"]
     delays = [c for c in plan.commands if c.op == "delay"]
     assert len(delays) == len(passes) - 1
     assert all(d.seconds == 2.0 for d in delays)
     assert plan.commands[0].op != "delay"
+
+
+def test_the_tuned_uniform_delay_is_the_shortest_safe_one():
+    tuned = plans("open-cube")["uniform"]
+    delay = tuned.parameters["uniform_delay_s"]
+    assert tuned.parameters["uniform_delay_tuned"] and delay > 0
+    delays = [c.seconds for c in tuned.commands if c.op == "delay"]
+    assert delays and all(d == delay for d in delays)
+    assert tuned.summary.peak_temp_c <= MACHINE.t_upper_c
+    p = planner("open-cube")
+    shorter = p.plan("uniform", uniform_delay_s=delay - UNIFORM_DELAY_STEP_S).plan
+    assert shorter.summary.peak_temp_c > MACHINE.t_upper_c
+    # a path as fast as the fixed-delay baseline's once the delays are taken out (the
+    # delays are one per pass but the first on every path, so they do not choose it)
+    fixed = plans("open-cube")["uniform-2s"]
+    assert tuned.summary.fabrication_time_s - delay * len(delays) == pytest.approx(
+        fixed.summary.fabrication_time_s - 2.0 * len(delays)
+    )
 
 
 def test_baselines_run_one_crease_at_a_time_and_each_cut_whole():

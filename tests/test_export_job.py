@@ -17,35 +17,54 @@ from laserfold.controller.executor import Control, RunOptions, execute_job
 from laserfold.controller.jobs import JobState
 from laserfold.controller.journal import Journal
 from laserfold.controller.marker_urls import open_marker
+from laserfold.controller.plan_motion import motion_blocks
 from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Plan, save_plan
 from laserfold.planner.profiles import Machine
 
+MACHINE = Machine().model_copy(
+    update={"marker": Machine().marker.model_copy(update={"url": "sim://?time_scale=50"})}
+)
 
-def _received(plan: Plan, tmp: Path, *, dry_run: bool = False) -> bytes:
-    """Run ``plan`` through the executor on the simulated device; the G-code lines it received
-    (the handshake's ``$`` commands left out), each with the ``\\n`` it arrived with."""
-    machine = Machine()
-    machine = machine.model_copy(
-        update={"marker": machine.marker.model_copy(update={"url": "sim://?time_scale=50"})}
-    )
-    devices = []
 
-    def opener(m: Machine):
-        opened = open_marker(m.marker.url, m)
-        devices.append(opened.marker.device)  # type: ignore[attr-defined]
+class _Runs:
+    """Runs of one journalled job through the executor on simulated devices, keeping each
+    device so that what it received can be read back."""
+
+    def __init__(self, plan: Plan, tmp: Path, *, dry_run: bool = False) -> None:
+        self.journal = Journal(tmp / "journal.sqlite3")
+        self.job = self.journal.create_job(
+            "plan", plan.model_dump_json(), len(plan.commands), dry_run=dry_run, submitted_by=None
+        )
+        self.devices: list = []
+
+    def _open(self, machine: Machine):
+        opened = open_marker(machine.marker.url, machine)
+        self.devices.append(opened.marker.device)  # type: ignore[attr-defined]
         return opened
 
-    journal = Journal(tmp / "journal.sqlite3")
-    job = journal.create_job(
-        "plan", plan.model_dump_json(), len(plan.commands), dry_run=dry_run, submitted_by=None
-    )
-    options = RunOptions(open_marker=opener, open_camera=lambda *a: None, watch_cooling_s=0)
-    final = execute_job(journal, job.id, machine, Control(), options)
-    assert final.state is JobState.COMPLETED, final.reason
-    (device,) = devices
-    lines = [text for _, kind, text in device.wire if kind == "line" and not text.startswith("$")]
-    return "".join(f"{text}\n" for text in lines).encode("ascii")
+    def run(self, control: Control, on_tick=None) -> JobState:
+        options = RunOptions(
+            open_marker=self._open,
+            open_camera=lambda *a: None,
+            watch_cooling_s=0,
+            lookahead=0,
+            on_tick=on_tick,
+        )
+        return execute_job(self.journal, self.job.id, MACHINE, control, options).state
+
+    def received(self, run: int) -> bytes:
+        """The G-code lines the device of run ``run`` received (the handshake's ``$``
+        commands left out), each with the ``\\n`` it arrived with."""
+        wire = self.devices[run].wire
+        lines = [text for _, kind, text in wire if kind == "line" and not text.startswith("$")]
+        return "".join(f"{text}\n" for text in lines).encode("ascii")
+
+
+def _received(plan: Plan, tmp: Path, *, dry_run: bool = False) -> bytes:
+    runs = _Runs(plan, tmp, dry_run=dry_run)
+    assert runs.run(Control()) is JobState.COMPLETED
+    return runs.received(0)
 
 
 @pytest.mark.parametrize("dry_run", [False, True])
@@ -85,3 +104,24 @@ def test_an_unknown_marker_kind_is_exit_2_and_writes_nothing(tmp_path):
     with pytest.raises(InputError, match="expected one of grbl"):
         encoder_for("ezcad9", Machine())
     assert "grbl" in marker_kinds()
+
+
+def test_a_resumed_run_sends_the_tail_of_the_export(tmp_path):
+    """Stopped after a few commands and resumed: the second run sends exactly the export's
+    blocks from the first command the journal does not hold executed."""
+    plan = two_face_plan(fold_passes=2, delay_s=0.2)
+    runs = _Runs(plan, tmp_path)
+    control = Control()
+
+    def stop_after_three(snap):
+        if snap["done"] >= 3:
+            control.request("stop", "test stop")
+
+    assert runs.run(control, stop_after_three) is JobState.INTERRUPTED
+    executed = {r.index for r in runs.journal.executed(runs.job.id)}
+    assert 3 <= len(executed) < len(plan.commands)
+    first = max(executed) + 1
+    assert runs.run(Control()) is JobState.COMPLETED
+    blocks = motion_blocks(plan.commands, MACHINE)
+    encoder = encoder_for("grbl", MACHINE)
+    assert runs.received(1) == encoder.encode(blocks[first:])

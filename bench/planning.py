@@ -23,6 +23,7 @@ import time
 from typing import Any
 
 from _common import bench_parser, report
+from cli_startup import cli_startup
 
 from laserfold.planner.local_planner import Arrival
 from laserfold.planner.plan_check import check_plan
@@ -149,6 +150,8 @@ def main() -> int:
     out["t_upper_c"] = machine.t_upper_c
     if not args.skip_optimality:
         out["optimality"] = optimality(material)
+    # `laserfold --help` / `models` in fresh processes, min of 5 (bench/cli_startup.py)
+    out["cli_startup_s"] = cli_startup(5)["cli_startup_s"]
     report(out, args.json)
     return 0
 

@@ -11,8 +11,9 @@ the plan as a wall of JSON. :func:`blueprint` answers the question that matters 
   range (ambient … hard limit, :func:`heat_range`) and the measured − predicted map on a
   symmetric one (:func:`difference_range`), each next to a labelled colour bar drawn in the
   scene (``sheet/scale/...``), over the net's outline;
-- the camera frame (same scale), the laser path so far over the net, the events log, the
-  folded shape, and a short summary of the plan (:func:`plan_summary`).
+- the camera frame (same scale), the laser path so far over the net, the events log, and a
+  short summary of the plan (:func:`plan_summary`). (``model/folded`` has no view: nothing
+  in the controller logs the folded shape yet.)
 
 The maps hold °C (float16: hovering reads °C), see :mod:`runlog`.
 """
@@ -93,7 +94,7 @@ def log_scales(rec: rr.RecordingStream, plan: Plan) -> None:
                 [[left + width + _LABEL_OFFSET * w, y] for y in ys],
                 labels=[text for _, text in ticks],
                 radii=[0.01],
-                colors=[(220, 220, 220)],
+                colors=[(20, 20, 20)],
                 show_labels=True,
             ),
             static=True,
@@ -185,8 +186,7 @@ def blueprint(plan: Plan) -> rrb.Blueprint:
                     visual_bounds=sheet_bounds,
                 ),
                 rrb.TextLogView(name="Events", origin="/events"),
-                rrb.Spatial3DView(name="Folded shape", origin="/model"),
-                column_shares=[1, 1, 1.4, 1],
+                column_shares=[1, 1, 1.6],
             ),
             row_shares=[2, 2.2, 1.8],
         ),

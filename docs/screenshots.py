@@ -176,7 +176,9 @@ def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
                           text=True)  # fmt: skip
 
 
-def shoot_model(browser: Chromium, model: str, port: int, live_after_s: float) -> list[Path]:
+def shoot_model(
+    browser: Chromium, model: str, port: int, live_after_s: float, time_scale: float
+) -> list[Path]:
     """Every screenshot of ``model``; returns the files written."""
     from laserfold.controller.live_view import LiveView
 
@@ -185,7 +187,7 @@ def shoot_model(browser: Chromium, model: str, port: int, live_after_s: float) -
         out = Path(tmp)
         demo = subprocess.Popen(
             [str(BIN / "laserfold"), "demo", "--model", model, "-o", str(out),
-             "--live-port", str(port), "--json"],
+             "--live-port", str(port), "--time-scale", str(time_scale), "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )  # fmt: skip
         url = LiveView(port).web_url
@@ -198,9 +200,13 @@ def shoot_model(browser: Chromium, model: str, port: int, live_after_s: float) -
         browser.hover(0.12 * 1600, 0.52 * 1000)
         written.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
         stdout, stderr = demo.communicate(timeout=900)
-        if demo.returncode != 0:
+        if not stdout.strip():
             raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
-        rrd = Path(json.loads(stdout)["rrd"])
+        result = json.loads(stdout)
+        # software WebGL takes a core: a guard trip (late camera frames) is reported, and the
+        # recording of the job as it went is reviewed all the same
+        print(f"{model}: job {result['state']}: {result['reason']}")
+        rrd = Path(result["rrd"])
         html, plot = out / "review.html", DOCS / f"{model}-review.png"
         laserfold("review", str(rrd), "--html", str(html), "--plot", str(plot))
         written.append(plot)
@@ -218,13 +224,15 @@ def main() -> None:
     ap.add_argument("--models", default="tetrahedron,antenna")
     ap.add_argument("--port", type=int, default=9470, help="live view port (and port + 1)")
     ap.add_argument("--live-after", type=float, default=25.0, help="seconds into the run")
+    ap.add_argument("--time-scale", type=float, default=5.0, help="demo's machine speed-up")
     args = ap.parse_args()
     if chromium_path() is None:
         print("screenshots: chromium is not installed (apt-get install chromium)", file=sys.stderr)
         raise SystemExit(2)
     with Chromium() as browser:
         for model in args.models.split(","):
-            for path in shoot_model(browser, model, args.port, args.live_after):
+            shots = shoot_model(browser, model, args.port, args.live_after, args.time_scale)
+            for path in shots:
                 print(f"wrote {path}")
 
 

@@ -44,7 +44,7 @@ def test_the_recording_carries_its_layout_with_the_views_and_their_entities(tmp_
         assert f"{lo:g} … {hi:g}" in maps[image].name and "°C" in maps[image].name
     assert "/sheet/scale/difference/**" in maps["/sheet/difference"].contents
     origins = {v.origin for v in views}
-    assert {"/camera", "/events", "/plan/summary", "/model"} <= origins
+    assert {"/camera", "/events", "/plan/summary"} <= origins
     laser = next(v for v in by_kind["2D"] if "/laser/**" in v.contents)
     assert "/sheet/outline" in laser.contents
     assert [v.kind for v in views if v.origin == "/plan/summary"] == ["TextDocument"]

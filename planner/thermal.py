@@ -168,6 +168,8 @@ class Links:
     wy: np.ndarray
     #: (ny + 2, nx + 2) 0 on the part's cells, -inf elsewhere: what the kernels' maxima see
     watch: np.ndarray
+    #: whether some sheet is not part (isolated scrap): only then the kernels apply ``watch``
+    masked: bool
 
     @property
     def part(self) -> np.ndarray:
@@ -305,6 +307,17 @@ def _advanced(
     return new
 
 
+class _Scrap(NamedTuple):
+    """A cut pattern's masks beside the part: where the hard limit holds, all isolated
+    scrap, the scrap the hard limit covers, and the last two in the kernels' ``watch`` form
+    ((2, ny + 2, nx + 2); None while nothing is isolated)."""
+
+    guarded: np.ndarray
+    scrap: np.ndarray
+    guarded_scrap: np.ndarray
+    watch: np.ndarray | None
+
+
 class _Pass(NamedTuple):
     """What a pass needs besides the state, computed once per (segment, power, speed): a
     planner scans the same few hundred segments hundreds of thousands of times."""
@@ -378,7 +391,7 @@ class ThermalModel:
             if faces
             else np.zeros(grid.shape, dtype=bool)
         )
-        self._scrap_masks: dict[int, tuple[weakref.ref[Links], np.ndarray]] = {}
+        self._scrap: dict[int, tuple[weakref.ref[Links], _Scrap]] = {}
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._passes: dict[Any, _Pass | None] = {}
@@ -424,26 +437,37 @@ class ThermalModel:
     def guarded_mask(self, state: ThermalState) -> np.ndarray:
         """(ny, nx) bool: the cells the hard limit covers in this state: the part and the
         isolated scrap pieces large enough to matter (:mod:`thermal_mask`)."""
-        return self._guarded(state.links)
+        return self._scrap_of(state.links).guarded
 
-    def _guarded(self, links: Links) -> np.ndarray:
-        entry = self._scrap_masks.get(id(links))
+    def _scrap_of(self, links: Links) -> _Scrap:
+        """The scrap masks of a cut pattern, kept for the last few (a replay's)."""
+        entry = self._scrap.get(id(links))
         if entry is not None and entry[0]() is links:
             return entry[1]
         g = self.grid
-        mask = guarded_mask(links.wx, links.wy, g.sheet, links.part, g.cell_mm)
-        if len(self._scrap_masks) >= FACTOR_CACHE:
-            self._scrap_masks.clear()
-        self._scrap_masks[id(links)] = (weakref.ref(links), mask)
-        return mask
-
-    def _extra_masks(self, links: Links) -> np.ndarray:
-        """(2, ny + 2, nx + 2) in the kernels' ``watch`` form: all isolated scrap, and the
-        scrap the hard limit covers (a replay reports the maxima over both)."""
         part = links.part
-        scrap = self.grid.sheet & ~part
-        guarded = self._guarded(links) & ~part
-        return np.stack([self._watch(scrap), self._watch(guarded)])
+        guarded = guarded_mask(links.wx, links.wy, g.sheet, part, g.cell_mm)
+        scrap = g.sheet & ~part
+        watch = None
+        if scrap.any():
+            watch = np.stack([self._watch(scrap), self._watch(guarded & ~part)])
+        result = _Scrap(guarded, scrap, guarded & ~part, watch)
+        if len(self._scrap) >= FACTOR_CACHE:
+            self._scrap.clear()
+        self._scrap[id(links)] = (weakref.ref(links), result)
+        return result
+
+    def _extra(self, links: Links, step_extra: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The kernel's further masks and rows for ``step_extra`` (steps, 2): the scrap
+        maxima when a replay asks for them and there is scrap; otherwise none, and
+        ``step_extra`` says -inf (nothing isolated)."""
+        if not len(step_extra):
+            return _NO_MASKS, _NO_EXTRA
+        watch = self._scrap_of(links).watch
+        if watch is None:
+            step_extra[:] = -np.inf
+            return _NO_MASKS, _NO_EXTRA
+        return watch, step_extra
 
     def _watch(self, mask: np.ndarray) -> np.ndarray:
         ny, nx = mask.shape
@@ -516,12 +540,12 @@ class ThermalModel:
         step_extra: np.ndarray = _NO_EXTRA,
     ) -> tuple[ThermalState, float]:
         """The pass; ``step_max`` (steps,) and ``step_extra`` (steps, 2), when not empty,
-        receive the part's maximum and the scrap maxima (:meth:`_extra_masks`) per step."""
+        receive the part's maximum and the scrap maxima (:meth:`_scrap_of`) per step."""
         out = np.empty_like(state.padded)
         links = state.links
-        extra = self._extra_masks(links) if len(step_extra) else _NO_MASKS
+        extra, step_extra = self._extra(links, step_extra)
         _, _, deposited, loss, last_max, peak = k.run_pass(
-            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch,
+            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch, links.masked,
             extra, step_extra, self._ta, *self._no_wait, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
@@ -561,7 +585,7 @@ class ThermalModel:
         out = np.empty_like(state.padded)
         links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
-            state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy, links.watch,
+            state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy, links.watch, links.masked,
             _NO_MASKS, _NO_EXTRA, self._ta, *cooling.args, *p.args,
         )  # fmt: skip
         c = self.cell_capacity_j_k
@@ -619,17 +643,25 @@ class ThermalModel:
         return p
 
     def _scan_history(
-        self, state: ThermalState, segment: Segment, power_w: float, speed_mm_s: float
+        self,
+        state: ThermalState,
+        segment: Segment,
+        power_w: float,
+        speed_mm_s: float,
+        scrap: bool = True,
     ) -> tuple[ThermalState, float, float, np.ndarray]:
         """:meth:`scan` plus the step length and, after each step, the part's maximum and
-        the two scrap maxima of :meth:`_extra_masks` ((steps, 3), a replay)."""
+        the two scrap maxima of :meth:`_scrap_of` ((steps, 3), a replay; -inf without
+        ``scrap``, which saves two thirds of a fine replay's time)."""
         p = self._pass(segment, power_w, speed_mm_s)
         if p is None:
             return state, state.max_c, 0.0, np.zeros((0, 3))
-        maxima = np.empty((p.n, 3))
-        step_max, step_extra = np.empty(p.n), np.empty((p.n, 2))
+        maxima = np.full((p.n, 3), -np.inf)
+        step_max, step_extra = np.empty(p.n), np.empty((p.n if scrap else 0, 2))
         new, peak = self._run_pass(state, p, step_max, step_extra)
-        maxima[:, 0], maxima[:, 1:] = step_max, step_extra
+        maxima[:, 0] = step_max
+        if scrap:
+            maxima[:, 1:] = step_extra
         return new, peak, p.dt, maxima
 
     # --- waits ---------------------------------------------------------------------------
@@ -647,7 +679,7 @@ class ThermalModel:
             return last[2]
         cooling = self._cooling(seconds)
         if cooling is None:
-            result = self._cool(state, seconds)[0]
+            result = self._cool(state, seconds, scrap=False)[0]
         else:
             result = self._cool_steps(state, seconds, cooling, _NO_HISTORY)
         self._last_cool = (state, seconds, result)
@@ -713,9 +745,9 @@ class ThermalModel:
     ) -> ThermalState:
         out = np.empty_like(state.padded)
         links = state.links
-        extra = self._extra_masks(links) if len(step_extra) else _NO_MASKS
+        extra, step_extra = self._extra(links, step_extra)
         loss, last_max, _, _, _, _ = k.run_pass(
-            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch,
+            state.padded, out, self._scratch, step_max, links.wx, links.wy, links.watch, links.masked,
             extra, step_extra, self._ta, *cooling.args,
             0, self._zero, self._zero, self._zero, *_NO_PATTERN, 0.0,
         )  # fmt: skip
@@ -728,11 +760,11 @@ class ThermalModel:
         )
 
     def _cool(
-        self, state: ThermalState, seconds: float, samples: int = 0
+        self, state: ThermalState, seconds: float, samples: int = 0, scrap: bool = True
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
         """:meth:`cool`, plus at relative times (explicit path: after every step; fast path:
         at ``samples`` evenly spaced times and the end) the part's maximum and the two scrap
-        maxima of :meth:`_extra_masks` ((times, 3))."""
+        maxima of :meth:`_scrap_of` ((times, 3); -inf without ``scrap``)."""
         if not seconds > 0:
             return state, np.zeros(0), np.zeros((0, 3))
         cooling = self._cooling(seconds)
@@ -741,12 +773,17 @@ class ThermalModel:
             field_t = krylov.at(seconds)
             if field_t is not None:
                 times = seconds * np.arange(1, samples + 2) / (samples + 1)
-                extra = self._extra_masks(state.links)[:, 1:-1, 1:-1] == 0
-                masks = [state.links.part, *extra]
+                none = np.zeros(self.grid.shape, dtype=bool)
+                pieces = self._scrap_of(state.links) if scrap else None
+                masks = [
+                    state.links.part,
+                    pieces.scrap if pieces else none,
+                    pieces.guarded_scrap if pieces else none,
+                ]
                 fields = [krylov.at(t) for t in times[:-1]] + [field_t]
                 maxima = np.array([[_masked(f, m) for m in masks] for f in fields if f is not None])
                 if len(maxima) < len(times):  # a sample the basis could not reach
-                    return self._cool_recorded(state, seconds, self._explicit(seconds))
+                    return self._cool_recorded(state, seconds, self._explicit(seconds), scrap)
                 decay = math.exp(-self.beta * seconds)
                 padded = np.zeros_like(state.padded)
                 padded[1:-1, 1:-1] = field_t
@@ -754,18 +791,20 @@ class ThermalModel:
                 new = _advanced(state, padded, seconds, 0.0, lost, maxima[-1, 0])
                 return new, times, maxima
             cooling = self._explicit(seconds)
-        return self._cool_recorded(state, seconds, cooling)
+        return self._cool_recorded(state, seconds, cooling, scrap)
 
     def _cool_recorded(
-        self, state: ThermalState, seconds: float, cooling: _Cooling
+        self, state: ThermalState, seconds: float, cooling: _Cooling, scrap: bool = True
     ) -> tuple[ThermalState, np.ndarray, np.ndarray]:
         """The wait's steps with the maxima after each ((steps, 3), as :meth:`_cool`) and
         when they were reached."""
         n = cooling.n_full + cooling.n_rem
-        maxima = np.empty((n, 3))
-        step_max, step_extra = np.empty(n), np.empty((n, 2))
+        maxima = np.full((n, 3), -np.inf)
+        step_max, step_extra = np.empty(n), np.empty((n if scrap else 0, 2))
         new = self._cool_steps(state, seconds, cooling, step_max, step_extra)
-        maxima[:, 0], maxima[:, 1:] = step_max, step_extra
+        maxima[:, 0] = step_max
+        if scrap:
+            maxima[:, 1:] = step_extra
         times = cooling.dt_full * np.arange(1, cooling.n_full + 1)
         if cooling.n_rem:
             times = np.append(times, seconds)
@@ -970,7 +1009,7 @@ class ThermalModel:
         """The links with the part mask they leave (without faces: the whole sheet)."""
         sheet = self.grid.sheet
         part = part_mask(wx, wy, sheet, self.face_cells) if self.face_cells.any() else sheet
-        return Links(wx, wy, self._watch(part))
+        return Links(wx, wy, self._watch(part), bool((sheet & ~part).any()))
 
     def _crossed_links(self, segment: Segment) -> tuple[np.ndarray, np.ndarray]:
         """Flat indices into ``wx`` and ``wy`` of the links ``segment`` crosses.
@@ -1154,9 +1193,10 @@ def simulate_commands(
     start_times: Sequence[float] | None = None,
     state: ThermalState | None = None,
     observe: Callable[[int, float, ThermalState], None] | None = None,
+    scrap: bool = True,
 ) -> ThermalHistory:
-    """Replay plan commands on the model: the part's maximum (and the isolated scrap's)
-    over time and per command.
+    """Replay plan commands on the model: the part's maximum (and, with ``scrap``, the
+    isolated scrap's) over time and per command.
 
     Commands start at their plan ``start_s`` or, for the controller's twin, at the actual
     ``start_times``; the sheet cools in any gap between a command's end and the next start.
@@ -1191,7 +1231,7 @@ def simulate_commands(
         nonlocal current, t
         gap = until - t
         if gap > 0:
-            current, ts, ms = model._cool(current, gap, COOL_SAMPLES)
+            current, ts, ms = model._cool(current, gap, COOL_SAMPLES, scrap)
             times.append(t + ts)
             maxima.append(ms)
             t = until
@@ -1206,7 +1246,7 @@ def simulate_commands(
             peaks[i] = start_max
         else:
             current, peaks[i], dt, ms = model._scan_history(
-                current, cmd.segment, cmd.power_w, cmd.speed_mm_s
+                current, cmd.segment, cmd.power_w, cmd.speed_mm_s, scrap
             )
             if len(ms):
                 times.append(t + dt * np.arange(1, len(ms) + 1))
@@ -1229,10 +1269,10 @@ def simulate_commands(
 
 def _start_maxima(model: ThermalModel, state: ThermalState) -> np.ndarray:
     """(1, 3): the part's maximum and the two scrap maxima of a replay's starting state."""
-    field_c = state.field
-    scrap = model.grid.sheet & ~state.links.part
-    guarded = model.guarded_mask(state) & ~state.links.part
-    return np.array([[state.max_c, _masked(field_c, scrap), _masked(field_c, guarded)]])
+    field_c, scrap = state.field, model._scrap_of(state.links)
+    return np.array(
+        [[state.max_c, _masked(field_c, scrap.scrap), _masked(field_c, scrap.guarded_scrap)]]
+    )
 
 
 # --- the one replay of a plan ---------------------------------------------------------------
@@ -1289,7 +1329,10 @@ def replay(
     grid: ThermalGrid | None = None,
     start_times: Sequence[float] | None = None,
     observe: Callable[[int, float, ThermalState], None] | None = None,
+    scrap: bool = True,
 ) -> ThermalHistory:
     """The plan's commands replayed on ``grid`` (default: its own): the one replay that
-    ``simulate``, validation and the convergence check share (:func:`simulate_commands`)."""
-    return simulate_commands(plan_model(plan, grid), plan.commands, start_times, observe=observe)
+    ``simulate``, validation and the convergence check share (:func:`simulate_commands`;
+    ``scrap=False`` skips the scrap maxima, a third of the time)."""
+    model = plan_model(plan, grid)
+    return simulate_commands(model, plan.commands, start_times, observe=observe, scrap=scrap)

@@ -11,6 +11,8 @@ Layout shared by every kernel (all arrays C-contiguous):
 - ``watch`` (ny + 2, nx + 2): 0 on the cells whose maximum the kernels report, -inf on the
   others and on the halo: the maximum is taken over ``T + watch`` (the part mask of
   :mod:`thermal_mask`; all 0 inside for the whole sheet, which gives the plain maximum).
+  While it watches every cell (``masked`` false) the stencil's own maximum is used, so the
+  mask costs nothing until a cut isolates scrap; then :func:`masked_max` adds a tenth.
 
 Void cells (outside the sheet) have all their links at 0 and start at ambient, so the
 explicit step leaves them at ambient without a mask.
@@ -44,14 +46,13 @@ FAST = {"reassoc", "contract", "arcp", "nsz"}
 
 # --- explicit diffusion step ------------------------------------------------------------------
 @numba.njit(cache=True, fastmath=FAST)
-def diffuse_step(src, dst, wx, wy, watch, ta, r, decay, rad, colmax):  # noqa: ANN001, ANN201
+def diffuse_step(src, dst, wx, wy, ta, r, decay, rad, colmax):  # noqa: ANN001, ANN201
     """One explicit step from ``src`` into ``dst`` (padded fields).
 
     The scalars come in the field's dtype so that a float32 field is stepped in float32;
     ``colmax`` (nx) is scratch for a per-column running maximum, which vectorises where a
     scalar maximum would not. Returns ``(loss, max_dst)``: the sum over cells of the
-    temperature lost to the surroundings (K·cells) and the maximum after the step over the
-    watched cells.
+    temperature lost to the surroundings (K·cells) and the maximum after the step.
     """
     ny = src.shape[0] - 2
     nx = src.shape[1] - 2
@@ -77,7 +78,7 @@ def diffuse_step(src, dst, wx, wy, watch, ta, r, decay, rad, colmax):  # noqa: A
                 v = ta + decay * u - q
                 dst[i + 1, j + 1] = v
                 loss += omd * u + q
-                colmax[j] = max(colmax[j], v + watch[i + 1, j + 1])
+                colmax[j] = max(colmax[j], v)
     else:
         for i in range(ny):
             for j in range(nx):
@@ -92,7 +93,7 @@ def diffuse_step(src, dst, wx, wy, watch, ta, r, decay, rad, colmax):  # noqa: A
                 v = ta + decay * u
                 dst[i + 1, j + 1] = v
                 loss += omd * u
-                colmax[j] = max(colmax[j], v + watch[i + 1, j + 1])
+                colmax[j] = max(colmax[j], v)
     max_dst = -np.inf
     for j in range(nx):
         max_dst = max(max_dst, colmax[j])
@@ -227,21 +228,26 @@ def _zero_halo(field):  # noqa: ANN001, ANN202
     field[:, -1] = 0
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=FAST)
 def masked_max(field, watch):  # noqa: ANN001, ANN201
     """The maximum of ``field + watch`` over the cells (both padded): the maximum over the
-    cells ``watch`` marks with 0, -inf when it marks none."""
-    m = -np.inf
+    cells ``watch`` marks with 0, -inf when it marks none. Per-column running maxima, as in
+    :func:`diffuse_step`, so that it vectorises."""
+    nx = field.shape[1] - 2
+    colmax = np.full(nx, -np.inf)
     for i in range(1, field.shape[0] - 1):
-        for j in range(1, field.shape[1] - 1):
-            m = max(m, field[i, j] + watch[i, j])
+        for j in range(nx):
+            colmax[j] = max(colmax[j], field[i, j + 1] + watch[i, j + 1])
+    m = -np.inf
+    for j in range(nx):
+        m = max(m, colmax[j])
     return m
 
 
 # --- a whole pass -----------------------------------------------------------------------------
 @numba.njit(cache=True)
 def run_pass(
-    src, out, scratch, step_max, wx, wy, watch, extra, step_extra, ta,
+    src, out, scratch, step_max, wx, wy, watch, masked, extra, step_extra, ta,
     n_full, r_full, decay_full, rad_full,
     n_rem, r_rem, decay_rem, rad_rem,
     n, r, decay, rad, ptr, index, weight, amount_per_step,
@@ -259,7 +265,8 @@ def run_pass(
     ``n_full + n_rem + n`` steps, or nothing when it is empty (a planner needs only the peak);
     ``step_extra`` (steps, m) the maxima over the ``m`` further masks ``extra`` (m, ny + 2,
     nx + 2, in ``watch``'s form), when it has rows (a replay's scrap maxima). Maxima are
-    over the watched cells throughout. Returns ``(cool_loss,
+    over the watched cells throughout (``masked``: ``watch`` leaves some sheet out).
+    Returns ``(cool_loss,
     cool_max, deposited, loss, last_max, peak)``: the heat lost during the wait and the
     maximum at its end (-inf without a wait), the energy bookkeeping of the pass steps
     (K·cells), the maximum after the last step and the largest maximum over the pass steps.
@@ -279,20 +286,22 @@ def run_pass(
     for s in range(total):
         dst = out if (total - 1 - s) % 2 == 0 else scratch
         if s < n_full:
-            lost, m_dst = diffuse_step(
-                cur, dst, wx, wy, watch, ta, r_full, decay_full, rad_full, colmax
-            )
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_full, decay_full, rad_full, colmax)
+            if masked:
+                m_dst = masked_max(dst, watch)
             cool_loss += lost
             cool_max = m_dst
         elif s < n_cool:
-            lost, m_dst = diffuse_step(
-                cur, dst, wx, wy, watch, ta, r_rem, decay_rem, rad_rem, colmax
-            )
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r_rem, decay_rem, rad_rem, colmax)
+            if masked:
+                m_dst = masked_max(dst, watch)
             cool_loss += lost
             cool_max = m_dst
         else:
             k = s - n_cool
-            lost, m_dst = diffuse_step(cur, dst, wx, wy, watch, ta, r, decay, rad, colmax)
+            lost, m_dst = diffuse_step(cur, dst, wx, wy, ta, r, decay, rad, colmax)
+            if masked:
+                m_dst = masked_max(dst, watch)
             loss += lost
             if amount_per_step > 0.0:
                 flat = dst.ravel()
@@ -348,3 +357,66 @@ def run_pass_ref(
     step_max = np.array(maxima)
     peak = float(step_max[len(step_max) - nsteps :].max())
     return cur, step_max, cool_loss, deposited, loss, peak
+
+
+# --- connected pieces -------------------------------------------------------------------------
+@numba.njit(cache=True)
+def label_pieces(wx, wy, sheet):  # noqa: ANN001, ANN201
+    """The connected pieces of sheet through the links that conduct (``w > 0``): labels
+    (ny, nx) numbered 0, 1, … in the order of their first cell (row-major), -1 on void.
+    Returns ``(count, labels)``. A flood fill with an explicit stack: linear in the cells,
+    where building a sparse graph for ``scipy.sparse.csgraph`` (the reference,
+    :func:`thermal_mask.pieces`) costs twenty times more at 200²."""
+    ny, nx = sheet.shape
+    labels = np.full((ny, nx), -1, dtype=np.int64)
+    stack = np.empty(ny * nx, dtype=np.int64)
+    count = 0
+    for i0 in range(ny):
+        for j0 in range(nx):
+            if not sheet[i0, j0] or labels[i0, j0] >= 0:
+                continue
+            labels[i0, j0] = count
+            top = 0
+            stack[top] = i0 * nx + j0
+            top += 1
+            while top > 0:
+                top -= 1
+                c = stack[top]
+                i = c // nx
+                j = c - i * nx
+                if wx[i, j] > 0 and labels[i, j - 1] < 0:
+                    labels[i, j - 1] = count
+                    stack[top] = c - 1
+                    top += 1
+                if wx[i, j + 1] > 0 and labels[i, j + 1] < 0:
+                    labels[i, j + 1] = count
+                    stack[top] = c + 1
+                    top += 1
+                if wy[i, j] > 0 and labels[i - 1, j] < 0:
+                    labels[i - 1, j] = count
+                    stack[top] = c - nx
+                    top += 1
+                if wy[i + 1, j] > 0 and labels[i + 1, j] < 0:
+                    labels[i + 1, j] = count
+                    stack[top] = c + nx
+                    top += 1
+            count += 1
+    return count, labels
+
+
+def label_pieces_ref(wx, wy, sheet):  # noqa: ANN001, ANN201
+    """Reference of :func:`label_pieces` by ``scipy.sparse.csgraph`` (labels in its own
+    numbering): ``(count, labels)``."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    ny, nx = sheet.shape
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    hx = wx[:, 1:-1] > 0
+    vy = wy[1:-1, :] > 0
+    p = np.concatenate([idx[:, :-1][hx], idx[:-1, :][vy]])
+    q = np.concatenate([idx[:, 1:][hx], idx[1:, :][vy]])
+    graph = sp.coo_matrix((np.ones(len(p), dtype=np.int8), (p, q)), shape=(ny * nx, ny * nx))
+    _, labels = connected_components(graph, directed=False)
+    labels = np.where(sheet, labels.reshape(ny, nx), -1)
+    return len(np.unique(labels[sheet])), labels

@@ -33,6 +33,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .thermal_kernels import label_pieces
+
 Point = Sequence[float]
 
 #: isolated scrap pieces of at least this area (mm²) count for the hard limit: about a
@@ -69,27 +71,6 @@ def face_cells(
     return inside
 
 
-def pieces(wx: np.ndarray, wy: np.ndarray, sheet: np.ndarray) -> tuple[int, np.ndarray]:
-    """The connected pieces of sheet through the links that conduct.
-
-    ``wx`` (ny, nx + 1) and ``wy`` (ny + 1, nx) are the link factors in the thermal kernels'
-    layout. Returns ``(count, labels)``: labels (ny, nx) int, -1 on void cells.
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
-
-    ny, nx = sheet.shape
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    hx = wx[:, 1:-1] > 0
-    vy = wy[1:-1, :] > 0
-    p = np.concatenate([idx[:, :-1][hx], idx[:-1, :][vy]])
-    q = np.concatenate([idx[:, 1:][hx], idx[1:, :][vy]])
-    graph = sp.coo_matrix((np.ones(len(p), dtype=np.int8), (p, q)), shape=(ny * nx, ny * nx))
-    count, labels = connected_components(graph, directed=False)
-    labels = labels.reshape(ny, nx)
-    return count, np.where(sheet, labels, -1)
-
-
 def part_mask(wx: np.ndarray, wy: np.ndarray, sheet: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(ny, nx) bool: the sheet cells in a piece that holds a face cell (module docstring).
 
@@ -98,7 +79,7 @@ def part_mask(wx: np.ndarray, wy: np.ndarray, sheet: np.ndarray, faces: np.ndarr
     """
     if not faces.any():
         return sheet.copy()
-    _, labels = pieces(wx, wy, sheet)
+    _, labels = label_pieces(wx, wy, sheet)
     keep = np.unique(labels[faces & sheet])
     return np.isin(labels, keep[keep >= 0])
 
@@ -113,7 +94,7 @@ def guarded_mask(
 ) -> np.ndarray:
     """(ny, nx) bool: where the hard limit holds: the part and every isolated scrap piece of
     at least ``min_scrap_mm2`` (module docstring)."""
-    _, labels = pieces(wx, wy, sheet)
+    _, labels = label_pieces(wx, wy, sheet)
     scrap = sheet & ~part
     if not scrap.any():
         return part.copy()

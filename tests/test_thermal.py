@@ -77,7 +77,8 @@ def test_pass_kernel_equals_numpy_reference(
     watch, extra = _watch(mask), np.stack([_watch(mask), _watch(np.ones((ny, nx), bool))])
     step_max, step_extra = np.empty(n_cool + n), np.empty((n_cool + n, 2))
     cool_loss, cool_max, deposited, loss, last, peak = k.run_pass(
-        field, out, scratch, step_max, wx, wy, watch, extra, step_extra, 25.0, *waits, n,
+        field, out, scratch, step_max, wx, wy, watch, watched, extra, step_extra, 25.0,
+        *waits, n,
         *args, ptr, index, weight, 3.5,
     )  # fmt: skip
     ref = k.run_pass_ref(
@@ -102,7 +103,7 @@ def test_pass_kernel_equals_numpy_reference(
     assert 0 < deposited < 3.5 * n  # some of the footprint fell off the grid or on void
     # without a history array the results are the same
     again = k.run_pass(
-        field, np.empty_like(field), scratch, np.empty(0), wx, wy, watch,
+        field, np.empty_like(field), scratch, np.empty(0), wx, wy, watch, watched,
         np.zeros((0, 1, 1)), np.zeros((0, 0)), 25.0, *waits, n, *args, ptr, index, weight, 3.5,
     )  # fmt: skip
     assert again == (cool_loss, cool_max, deposited, loss, last, peak)
@@ -377,7 +378,7 @@ def test_min_wait_runs_few_passes_and_cools_once(monkeypatch: pytest.MonkeyPatch
     run_pass = k.run_pass
 
     def counting(*args):  # noqa: ANN002, ANN202
-        n_full, n_rem, n = args[10], args[14], args[18]
+        n_full, n_rem, n = args[11], args[15], args[19]
         count["passes"] += n > 0
         count["cooling_steps"] += n_full + n_rem
         return run_pass(*args)

@@ -4,6 +4,7 @@ the cuts isolate, and where the hard limit holds."""
 import numpy as np
 import pytest
 
+from laserfold.planner import thermal_kernels as k
 from laserfold.planner import thermal_mask as tm
 from laserfold.planner.planfile import CutCommand, DelayCommand
 from laserfold.planner.profiles import Material
@@ -61,11 +62,11 @@ def test_pieces_follow_the_links() -> None:
     wx[:, 1:3] = 1.0  # rows joined left to right
     wy[1, 0] = 1.0  # the two rows joined at the left column only
     sheet = np.ones((2, 3), dtype=bool)
-    count, labels = tm.pieces(wx, wy, sheet)
-    assert count == 1 and (labels == labels[0, 0]).all()
+    count, labels = k.label_pieces(wx, wy, sheet)
+    assert count == 1 and (labels == 0).all()
     wy[1, 0] = 0.0
-    count, labels = tm.pieces(wx, wy, sheet)
-    assert count == 2 and labels[0, 0] != labels[1, 0]
+    count, labels = k.label_pieces(wx, wy, sheet)
+    assert count == 2 and np.array_equal(labels, [[0, 0, 0], [1, 1, 1]])
     faces = np.zeros((2, 3), dtype=bool)
     faces[1, 2] = True
     assert np.array_equal(tm.part_mask(wx, wy, sheet, faces), [[False] * 3, [True] * 3])
@@ -121,3 +122,23 @@ def test_replay_reports_the_part_and_the_scrap_apart() -> None:
     assert history.peak_scrap_c > history.peak_c + 30
     assert history.peak_sheet_c == history.peak_scrap_c
     assert history.peak_c <= history.peak_guarded_c < history.peak_scrap_c
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_label_kernel_equals_the_graph_reference(seed: int) -> None:
+    """The flood fill against scipy's connected components on random link patterns with
+    void cells: the same partition of the sheet."""
+    rng = np.random.default_rng(seed)
+    ny, nx = 37, 29
+    sheet = rng.random((ny, nx)) > 0.15
+    wx = np.zeros((ny, nx + 1))
+    wy = np.zeros((ny + 1, nx))
+    wx[:, 1:-1] = (sheet[:, 1:] & sheet[:, :-1]) * (rng.random((ny, nx - 1)) > 0.45)
+    wy[1:-1, :] = (sheet[1:, :] & sheet[:-1, :]) * (rng.random((ny - 1, nx)) > 0.45)
+    count, labels = k.label_pieces(wx, wy, sheet)
+    ref_count, ref = k.label_pieces_ref(wx, wy, sheet)
+    assert count == ref_count > 10
+    assert np.array_equal(labels < 0, ~sheet)
+    # the same partition: each kernel piece is exactly one reference piece
+    pairs = {(int(a), int(b)) for a, b in zip(labels[sheet], ref[sheet], strict=True)}
+    assert len(pairs) == count

@@ -50,7 +50,7 @@ from laserfold.hw.registration import Registration
 from laserfold.planner.planfile import DelayCommand, Plan, parse_plan
 from laserfold.planner.profiles import Machine
 
-from .guard import Guard, Trip
+from .guard import Guard, Trip, watched_maximum
 from .jobs import Job, JobState
 from .journal import Journal
 from .lookahead import DEFAULT_LOOKAHEAD
@@ -432,16 +432,26 @@ class _Run:
             frame, spec.origin_mm, spec.cell_mm, spec.shape
         )
         on_sheet = mask & self.twin.sheet_mask
-        measured = float(np.max(grid[on_sheet])) if on_sheet.any() else None
-        # saturated pixels are invalid but certainly hot: at least the saturation level
-        if np.any(frame.celsius >= self.machine.camera.saturation_c):
-            measured = max(measured or -math.inf, self.machine.camera.saturation_c)
+        # saturated pixels are invalid but certainly hot: the guard counts them at the
+        # saturation level unless they fall only on scrap it ignores
+        saturation_c = self.machine.camera.saturation_c
+        hot = (frame.celsius >= saturation_c).ravel()
+        saturated, elsewhere = None, False
+        if hot.any():
+            matrix = self.registration.sampler(
+                frame.celsius.shape, spec.origin_mm, spec.cell_mm, spec.shape
+            ).matrix
+            saturated = (matrix @ hot.astype(np.float32) > 0).reshape(spec.shape)
+            elsewhere = bool((hot & (np.asarray(matrix.sum(axis=0)).ravel() == 0)).any())
+        measured = watched_maximum(
+            grid, on_sheet, self.twin.guarded_mask, saturated, elsewhere, saturation_c
+        )
         t = self.fab_of(frame.timestamp_s)
         self.frames += 1
         self.measured_max = measured
         if measured is not None:
             self.measured_peak = max(self.measured_peak, measured)
-        predicted = self.twin.max_c_at(t)
+        predicted = self.twin.guarded_max_c_at(t)
         self.guard.frame(measured, predicted, t)
         if self.runlog is not None:
             self._set_time(t)
@@ -453,7 +463,7 @@ class _Run:
     def _twin_tick(self) -> None:
         t = self.fab_now()
         field_now = self.twin.field_at(t)
-        predicted = float(np.max(field_now[self.twin.sheet_mask]))
+        predicted = self.twin.guarded_max_c_at(t)
         self.predicted_peak = max(self.predicted_peak, predicted)
         self.guard.predicted(predicted, t)
         if self.runlog is not None:

@@ -1,11 +1,14 @@
 """The guard: decides from temperatures alone when a running job must stop. Pure logic.
 
-It trips when
+Where it looks: the hard limit holds on the part and on the isolated scrap pieces large enough
+to matter (``thermal_mask``: the twin's ``guarded_mask``); a hot sliver of scrap the cuts have
+freed is not the part's business, so :func:`watched_maximum` leaves out the cells it was told to
+ignore, in the measured frame and in the prediction alike. It trips when
 
-- the measured sheet maximum exceeds the machine's hard limit ``t_limit_c`` (one frame is
-  enough: the camera saw it),
-- the twin's predicted maximum exceeds the hard limit (the model says the sheet is too hot even
-  if the camera is blind there),
+- the measured maximum over the watched cells exceeds the machine's hard limit ``t_limit_c``
+  (one frame is enough: the camera saw it),
+- the twin's predicted maximum there exceeds the hard limit (the model says the sheet is too hot
+  even if the camera is blind there),
 - the measured maximum is above the predicted one by more than ``margin_c`` for ``frames``
   consecutive frames: the model no longer describes the sheet, so its waits are not to be
   trusted (a single noisy frame does not trip it),
@@ -20,7 +23,32 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 from laserfold.planner.profiles import GuardProfile
+
+
+def watched_maximum(
+    field_c: np.ndarray,
+    measured: np.ndarray,
+    watched: np.ndarray,
+    saturated: np.ndarray | None = None,
+    saturated_elsewhere: bool = False,
+    saturation_c: float = float("inf"),
+) -> float | None:
+    """The measured maximum the guard judges: over the cells both ``measured`` and
+    ``watched`` (all (ny, nx)); None when no such cell was measured.
+
+    Saturated pixels are invalid, so they are in no cell's average, yet certainly hot: a
+    watched cell they touch (``saturated``, (ny, nx) bool) reads at least ``saturation_c``,
+    and so does ``saturated_elsewhere`` (saturated pixels that fall on no grid cell: nobody
+    told the guard to ignore them). Saturated pixels only on ignored cells do not count.
+    """
+    seen = measured & watched
+    values = [float(np.max(field_c[seen]))] if seen.any() else []
+    if saturated_elsewhere or (saturated is not None and bool((saturated & watched).any())):
+        values.append(saturation_c)
+    return max(values) if values else None
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,17 @@ class Twin:
         """(ny, nx) cells that are sheet (the rest is void)."""
         return self.grid.sheet
 
+    @property
+    def part_mask(self) -> np.ndarray:
+        """(ny, nx) the cells T_u protects now: the part (``planner.thermal_mask``)."""
+        return self.model.part_mask(self.state)
+
+    @property
+    def guarded_mask(self) -> np.ndarray:
+        """(ny, nx) the cells the hard limit covers now: the part and the large isolated
+        scrap; the guard ignores the rest (``planner.thermal_mask``)."""
+        return self.model.guarded_mask(self.state)
+
     def cool_to(self, t_s: float) -> None:
         if t_s > self.t_s:
             self.state = self.model.cool(self.state, t_s - self.t_s)
@@ -82,10 +93,16 @@ class Twin:
         return self._at(t_s).field
 
     def max_c_at(self, t_s: float) -> float:
+        """The part's predicted maximum (``peak_part_c``) at job time ``t_s``."""
         return float(self._at(t_s).max_c)
 
+    def guarded_max_c_at(self, t_s: float) -> float:
+        """The predicted maximum over :attr:`guarded_mask` at job time ``t_s``: what the
+        guard holds against the hard limit and compares the camera with."""
+        return float(np.max(self.field_at(t_s)[self.guarded_mask]))
+
     def wait_before(self, cmd: CutCommand | FoldCommand | DelayCommand, t_s: float) -> float:
-        """How long to wait from ``t_s`` before ``cmd`` so that it keeps the sheet at or below
+        """How long to wait from ``t_s`` before ``cmd`` so that it keeps the part at or below
         the plan's T_u (0 for a delay: waiting is what it does)."""
         if isinstance(cmd, DelayCommand) or self.dry_run:
             return 0.0

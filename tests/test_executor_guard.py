@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
-from laserfold.controller.guard import Guard
+import numpy as np
+from thermal_support import cut_all, freed_square_model
+
+from laserfold.controller.guard import Guard, watched_maximum
 from laserfold.planner.profiles import GuardProfile
 
 
@@ -56,3 +59,55 @@ def test_camera_that_stops_trips() -> None:
     assert g.camera_alive(11.4) is None
     trip = g.camera_alive(11.6)
     assert trip is not None and trip.reason == "camera stopped: no frame for 1.1 s"
+
+
+# --- where the guard looks: the part and the large scrap, not freed slivers ----------------
+def _freed_square():  # noqa: ANN202
+    """A 40 mm square cut free from an 80 mm sheet at 0.4 mm cells, with a 0.96 mm² sliver of
+    scrap under one corner (the thermal mask tests' layout): the model, the state after
+    every cut, and the masks of the part, the sliver and the guarded cells."""
+    m = freed_square_model()
+    state = cut_all(m)
+    x, y = m.grid.cell_centers()[..., 0], m.grid.cell_centers()[..., 1]
+    sliver = (y > 19.2) & (y < 20) & (x > 20) & (x < 21.2)
+    return m, state, m.part_mask(state), sliver, m.guarded_mask(state)
+
+
+def test_hot_isolated_scrap_does_not_trip_the_guard_and_the_part_does() -> None:
+    _, _, part, sliver, guarded = _freed_square()
+    assert not guarded[sliver].any() and guarded[part].all()
+    measured = np.ones(part.shape, dtype=bool)
+    hot_sliver = np.where(sliver, 200.0, 30.0)
+    g = _guard()
+    reading = watched_maximum(hot_sliver, measured, guarded)
+    assert reading == 30.0 and g.frame(reading, 30.0, 1.0) is None
+    # the same 200 °C on one cell of the part trips it at once
+    hot_part = hot_sliver.copy()
+    hot_part[np.argwhere(part)[0][0], np.argwhere(part)[0][1]] = 200.0
+    reading = watched_maximum(hot_part, measured, guarded)
+    trip = g.frame(reading, 30.0, 1.1)
+    assert reading == 200.0 and trip is not None and "200.0 °C over the hard limit" in trip.reason
+
+
+def test_saturated_pixels_count_unless_they_fall_only_on_ignored_scrap() -> None:
+    _, _, part, sliver, guarded = _freed_square()
+    field = np.full(part.shape, 30.0)
+    measured = np.ones(part.shape, dtype=bool)
+    assert watched_maximum(field, measured, guarded, sliver, False, 150.0) == 30.0
+    corner = np.zeros_like(part)
+    corner[np.argwhere(part)[0][0], np.argwhere(part)[0][1]] = True
+    assert watched_maximum(field, measured, guarded, corner | sliver, False, 150.0) == 150.0
+    # saturated pixels off the grid: nobody said to ignore them
+    assert watched_maximum(field, measured, guarded, None, True, 150.0) == 150.0
+    # nothing measured where the guard looks: no reading
+    assert watched_maximum(field, sliver, guarded) is None
+
+
+def test_the_twin_predicts_over_the_guarded_cells() -> None:
+    """The model's guarded mask with a hot sliver: the part's maximum (T_u's) and the guarded
+    maximum leave it out, the field still holds it."""
+    m, state, part, sliver, guarded = _freed_square()
+    state = m.with_field(state, np.where(sliver, 200.0, 40.0))
+    assert state.max_c == 40.0
+    assert float(np.max(state.field[guarded])) == 40.0
+    assert float(state.field.max()) == 200.0

@@ -3,37 +3,16 @@ the cuts isolate, and where the hard limit holds."""
 
 import numpy as np
 import pytest
+from thermal_support import cut_all
+from thermal_support import freed_square_model as model
 
 from laserfold.planner import thermal_kernels as k
 from laserfold.planner import thermal_mask as tm
 from laserfold.planner.planfile import CutCommand, DelayCommand
 from laserfold.planner.profiles import Material
-from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
+from laserfold.planner.thermal import simulate_commands
 
 MAT = Material()
-SQUARE = [(20.0, 20.0), (60.0, 20.0), (60.0, 60.0), (20.0, 60.0)]
-#: a 1.2 x 0.8 mm sliver of scrap under the square's corner, between three cuts and the
-#: square's edge: 0.96 mm², below the hard limit's smallest scrap piece
-
-
-def square_cuts() -> dict[int, tuple[tuple[float, float], tuple[float, float]]]:
-    cuts = {i: (SQUARE[i], SQUARE[(i + 1) % 4]) for i in range(4)}
-    cuts[4] = ((20.0, 19.2), (21.2, 19.2))
-    cuts[5] = ((20.0, 19.2), (20.0, 20.0))
-    cuts[6] = ((21.2, 19.2), (21.2, 20.0))
-    return cuts
-
-
-def model(cells: int = 200, size: float = 80.0) -> ThermalModel:
-    grid = ThermalGrid.for_rect((0, 0), (size, size), size / cells)
-    return ThermalModel(grid, MAT, cuts=square_cuts(), faces=[SQUARE])
-
-
-def cut_all(m: ThermalModel, ids=range(7)):  # noqa: ANN001, ANN201
-    state = m.initial_state()
-    for cid in ids:
-        state = m.complete_cut(state, cid)
-    return state
 
 
 def test_the_part_is_the_whole_sheet_until_the_cuts_isolate_scrap() -> None:

@@ -63,6 +63,13 @@ def _extent(plan: Plan) -> tuple[float, float, float, float]:
     return spec.origin_mm[0], spec.origin_mm[1], nx * spec.cell_mm, ny * spec.cell_mm
 
 
+def log_sheet_frame(rec: rr.RecordingStream) -> None:
+    """Mirror ``sheet/**`` and ``laser/**`` about y: rerun's 2D views point y down, the sheet's
+    y points up (DESIGN.md), so without this the viewer would show the sheet mirrored."""
+    for root in ("sheet", "laser"):
+        rec.log(root, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
+
+
 def log_scales(rec: rr.RecordingStream, plan: Plan) -> None:
     """Static colour bars beside the sheet, one per scale, with their ticks labelled in °C."""
     x0, y0, w, h = _extent(plan)
@@ -136,16 +143,17 @@ def blueprint(plan: Plan) -> rrb.Blueprint:
     x0, y0, w, h = _extent(plan)
     lo, hi = heat_range(plan)
     d_lo, d_hi = difference_range(plan)
-    margin = 0.04 * max(w, h)
+    margin = 0.08 * max(w, h)
     bar_right = x0 + w * (1 + _BAR_GAP + _BAR_WIDTH + 2 * _LABEL_OFFSET)  # room for the labels
+    # in the views' space, which is the sheet's mirrored about y (log_sheet_frame)
     sheet_bounds = rrb.VisualBounds2D(
-        x_range=[x0 - margin, bar_right], y_range=[y0 - margin, y0 + h + margin]
+        x_range=[x0 - margin, bar_right], y_range=[-(y0 + h + margin), -(y0 - margin)]
     )
 
     def heat_map(name: str, image: str, scale: str) -> rrb.Spatial2DView:
         return rrb.Spatial2DView(
             name=name,
-            origin="/sheet",
+            origin="/",
             contents=[f"/{image}", f"/{OUTLINE}", f"/{scale}/**"],
             visual_bounds=sheet_bounds,
         )

@@ -291,6 +291,7 @@ class RunLog:
             rr.DepthImage.from_fields(meter=1.0, colormap=run_view.HEAT_COLORMAP, depth_range=heat),
             static=True,
         )
+        run_view.log_sheet_frame(rec)
         run_view.log_scales(rec, plan)
         # passes over the outline they follow, not under it
         rec.log("laser/path", rr.LineStrips2D.from_fields(draw_order=40.0), static=True)

@@ -32,8 +32,9 @@ def test_the_recording_carries_its_layout_with_the_views_and_their_entities(tmp_
     # one plot for maxima and thresholds together, not a plot per series
     (series,) = by_kind["TimeSeries"]
     assert series.origin == "/temperature" and series.contents == ("$origin/**",)
-    maps = {v.contents[0]: v for v in by_kind["2D"] if v.origin == "/sheet"}
-    assert set(maps) == {"/sheet/predicted", "/sheet/measured", "/sheet/difference"}
+    images = {"/sheet/predicted", "/sheet/measured", "/sheet/difference"}
+    maps = {c: v for v in by_kind["2D"] for c in v.contents if c in images}
+    assert set(maps) == images and len({id(v) for v in maps.values()}) == 3
     lo, hi = run_view.heat_range(plan)
     assert lo == plan.material.ambient_c and hi == plan.machine.t_limit_c
     for image in ("/sheet/predicted", "/sheet/measured"):

@@ -199,6 +199,8 @@ def shoot_model(
         # the predicted map is the left one of the middle row (run_view.blueprint's layout)
         browser.hover(0.12 * 1600, 0.52 * 1000)
         written.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
+        # software WebGL takes a core the job's twin and camera need: leave the page now
+        browser.goto("about:blank", settle_s=0.5)
         stdout, stderr = demo.communicate(timeout=900)
         if not stdout.strip():
             raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
@@ -224,7 +226,7 @@ def main() -> None:
     ap.add_argument("--models", default="tetrahedron,antenna")
     ap.add_argument("--port", type=int, default=9470, help="live view port (and port + 1)")
     ap.add_argument("--live-after", type=float, default=25.0, help="seconds into the run")
-    ap.add_argument("--time-scale", type=float, default=5.0, help="demo's machine speed-up")
+    ap.add_argument("--time-scale", type=float, default=3.0, help="demo's machine speed-up")
     args = ap.parse_args()
     if chromium_path() is None:
         print("screenshots: chromium is not installed (apt-get install chromium)", file=sys.stderr)

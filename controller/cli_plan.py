@@ -175,6 +175,7 @@ def _row(plan: Plan) -> dict[str, Any]:
         "peak_temp_c": s.peak_temp_c,
         "delays": s.delays,
         "planning_time_s": s.planning_time_s,
+        "lower_bound_s": plan.parameters.get("lower_bound_s"),
     }
 
 

@@ -324,17 +324,31 @@ class LocalPlanner:
                     decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
                     break
             else:
-                j, task = 0, tasks[0]
-                travel = line.travel(task)
-                ready = line.ready(travel)
-                wait = model.min_wait(ready, task.segment, task.power_w, task.speed_mm_s, t_upper)
+                j, wait, travel, ready = self._least_wait(line, tasks)
                 if not math.isfinite(wait):
                     return None
+                task = tasks[j]
                 scanned = self._after_wait(line, task, wait, ready)
-                decisions.append(_Decision(tasks, 0, True, wait))
+                decisions.append(_Decision(tasks, j, True, wait))
             tour.take(lanes[j])
             line.run(task, scanned, travel)
         return None if tour.hidden else line.edge()
+
+    def _least_wait(
+        self, line: _Timeline, tasks: tuple[Task, ...]
+    ) -> tuple[int, float, float, Any]:
+        """Of the tried lanes, the one whose pass is safe soonest (travel and wait), with its
+        wait, travel and the travelled state: ``(index, wait, travel, state)``."""
+        best: tuple[int, float, float, Any] = (0, math.inf, 0.0, None)
+        for j, task in enumerate(tasks):
+            travel = line.travel(task)
+            ready = line.ready(travel)
+            wait = self.thermal.min_wait(
+                ready, task.segment, task.power_w, task.speed_mm_s, self.t_upper_c
+            )
+            if wait + travel < best[1] + best[2]:
+                best = (j, wait, travel, ready)
+        return best
 
     def _after_wait(self, line: _Timeline, task: Task, wait: float, ready: Any) -> Any:
         """Wait, then the pass exactly as min_wait proved it: from the travelled state,

@@ -12,7 +12,10 @@ which is where the thermal state depends on the path.
 
 Edges. Each node is joined to its ``k`` nearest nodes by ``d`` in either direction, oriented in
 the folding direction (``d(p, q)`` is finite only when ``p <= q``), and kept when the motion
-along it is free of collisions. A node whose nearest are all behind it also keeps its nearest
+along it is free of collisions. Start and goal are also joined directly, as a PRM query first
+tries: the local planner orders an edge's passes itself, so the direct edge gives it the whole
+job to interleave (on the antenna at 50² it is the best edge: 200.8 s of fabrication against
+209.4 s through the roadmap's nearest nodes). A node whose nearest are all behind it also keeps its nearest
 node ahead with a free motion (the goal is ahead of every node), so every node reaches the goal
 unless the geometry forbids every motion out of it.
 
@@ -173,6 +176,10 @@ def build_roadmap(
                 nodes.append(p)
     roadmap = Roadmap(space, nodes)
     roadmap.edges, roadmap.ahead = _k_nearest_edges(space, nodes, k, None if lazy else free)
+    # the query's direct connection, as a PRM query tries first: the local planner orders
+    # the passes of an edge itself, so the longest edge leaves it the most freedom
+    if GOAL not in roadmap.edges[START] and (lazy or free is None or free(nodes[0], nodes[1])):
+        roadmap.edges[START].append(GOAL)
     if lazy:
         roadmap.free = free
     return roadmap

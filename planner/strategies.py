@@ -46,6 +46,7 @@ from typing import Any, Literal
 
 import numpy as np
 
+from .bounds import LowerBound, fabrication_lower_bound
 from .configuration import ConfigurationSpace, Progress
 from .constraints import GeometryChecker
 from .local_planner import Arrival, EdgePlan, LocalPlanner, Step
@@ -153,6 +154,8 @@ class Planner:
         started = time.perf_counter()
         self.process = ProcessModel(material, machine)
         self.space = ConfigurationSpace.from_process(net, self.process)
+        #: no plan of this net can be faster (beam time and the least travel, no heat)
+        self.lower_bound: LowerBound = fabrication_lower_bound(self.space, self.process)
         self.geometry = GeometryChecker(net, machine)
         self.roadmap = build_roadmap(
             self.space, samples, k, seed,
@@ -449,6 +452,7 @@ def assemble_plan(
         expansions=result.expansions,
         path=result.path,
         t_upper_c=planner.machine.t_upper_c,
+        lower_bound_s=planner.lower_bound.seconds,
     )
     parameters.update(extra or {})
     start_c = planner.thermal.max_c(planner.thermal.initial_state())

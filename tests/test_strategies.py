@@ -285,3 +285,31 @@ def test_planning_checks_its_paths_motions_and_searches_around_a_blocked_one():
         p.roadmap.checked[e]
         for e in zip(again.parameters["path"], again.parameters["path"][1:], strict=False)
     )
+
+
+def test_the_lower_bound_is_below_every_plan_and_counts_every_pass():
+    result = plans("open-cube")
+    bound = planner("open-cube").lower_bound
+    for plan in result.values():
+        assert plan.parameters["lower_bound_s"] == pytest.approx(bound.seconds)
+        assert bound.seconds <= plan.summary.fabrication_time_s
+        beam = sum(c.duration_s for c in plan.commands if c.op != "delay")
+        assert bound.beam_s == pytest.approx(beam)  # every plan runs every pass once
+        travel = (
+            plan.summary.fabrication_time_s
+            - beam
+            - sum(c.duration_s for c in plan.commands if c.op == "delay")
+        )
+        assert 0 < bound.travel_s <= travel + 1e-9
+
+
+def test_the_travel_bound_on_two_segments():
+    # one pass along each of two parallel 10 mm lines 3 mm apart, both left to right: the one
+    # move goes from a right end to the other line's left end (10.44 mm); the bound sends each
+    # unit to its nearest point of the other kind (10 mm each) and drops the longest move
+    from collections import Counter
+
+    from laserfold.planner.bounds import _nearest_travel
+
+    balance = Counter({(10.0, 0.0): 1, (0.0, 0.0): -1, (10.0, 3.0): 1, (0.0, 3.0): -1})
+    assert _nearest_travel(balance) == pytest.approx(10.0)  # each unit to its nearest: 10 mm

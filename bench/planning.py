@@ -10,14 +10,26 @@ models and small roadmaps where every path can be enumerated, it counts how ofte
 paper's single-label A* misses the brute-force optimum and checks that the exact search never
 does.
 
+Then ``growth``: the adaptive A* on shallow domes ``dome(50, 8, rings=R)`` of 50, 191, 519,
+1007 and 2039 triangles at 50 and 200 cells (20 samples, K 10), one row each with the plan's
+fabrication time, the no-delay baseline's (the same roadmap; its timing does not depend on the
+grid), the lower bound (beam time + least travel, ``planner/bounds.py``), their ratio and the
+peak; ``growth_slope`` is the log-log slope of planning time over triangles from 191 to 2039
+per grid. ``--quick`` leaves out 2039 triangles (CI). ``cli_startup_s`` is
+``bench/cli_startup.py``'s figure (min of 5 fresh processes).
+
     .venv/bin/python bench/planning.py [--json] [--model antenna] [--skip-optimality]
+                                       [--quick] [--skip-growth]
 
 The paper reports 175 s of planning in single-threaded C++ at 50 x 50 for its antenna; the
-targets here are <= 1 s at 50 x 50 and <= 10 s at 200 x 200 on one core.
+targets (issue #14) are <= 1 s at 50 x 50 for the antenna, <= 10 s at 200 x 200 for 1007
+triangles, <= 30 s for 2039, a growth slope <= 1.2, and adaptive / no-delay <= 1.15 on the
+antenna and <= 1.30 at 1007 triangles.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from typing import Any
@@ -26,12 +38,14 @@ from _common import bench_parser, report
 from cli_startup import cli_startup
 
 from laserfold.planner.local_planner import Arrival
+from laserfold.planner.mesh_io import validate_mesh
+from laserfold.planner.models import dome
 from laserfold.planner.plan_check import check_plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
 from laserfold.planner.search import SearchLimit, brute_force
 from laserfold.planner.strategies import Planner
-from laserfold.planner.unfold import net_for
+from laserfold.planner.unfold import net_for, unfold
 
 #: small models, seeds and roadmap sizes for the optimality count (brute force is exponential),
 #: with a low T_u so that the delays, which make the cost depend on the path, are not rare
@@ -41,6 +55,11 @@ OPTIMALITY_SAMPLES, OPTIMALITY_K, OPTIMALITY_GRID = 5, 3, 12
 OPTIMALITY_T_UPPER_C, OPTIMALITY_T_LOWER_C = 70.0, 60.0
 #: label budget of the exact search on the antenna (each label is one edge's thermal run)
 EXACT_LABELS = 400
+#: the growth rows: triangles -> rings of ``dome(50, 8, rings=R)``, and the grids
+GROWTH_RINGS = {50: 3, 191: 6, 519: 10, 1007: 14, 2039: 20}
+GROWTH_GRIDS = (50, 200)
+#: the largest model ``--quick`` runs
+QUICK_TRIANGLES = 1007
 
 
 #: the plan parameters a row reports about how the search ran
@@ -53,10 +72,17 @@ SEARCH_PARAMETERS = (
 )
 
 
-def run(planner: Planner, strategy: str, search: str = "astar") -> dict[str, Any]:
+def run(
+    planner: Planner, strategy: str, search: str = "astar", uniform_delay_s: float | None = None
+) -> dict[str, Any]:
     started = time.perf_counter()
     try:
-        outcome = planner.plan(strategy, search, max_labels=EXACT_LABELS)  # type: ignore[arg-type]
+        outcome = planner.plan(
+            strategy,  # type: ignore[arg-type]
+            search,  # type: ignore[arg-type]
+            uniform_delay_s,
+            max_labels=EXACT_LABELS,
+        )
     except SearchLimit as e:
         return {"failed": str(e), "planning_time_s": round(time.perf_counter() - started, 4)}
     wall = time.perf_counter() - started + planner.setup_seconds
@@ -114,6 +140,55 @@ def optimality(material: Material) -> dict[str, Any]:
     }
 
 
+def growth(material: Material, machine: Machine, quick: bool) -> list[dict[str, Any]]:
+    """One row per dome and grid: planning time, fabrication time, baseline, bound, peak."""
+    rows = []
+    for triangles, rings in GROWTH_RINGS.items():
+        if quick and triangles > QUICK_TRIANGLES:
+            continue
+        name = f"dome-{triangles}"
+        net = unfold(validate_mesh(dome(50.0, 8.0, rings=rings), name), name, machine)
+        no_delay_s = None
+        for grid in GROWTH_GRIDS:
+            started = time.perf_counter()
+            planner = Planner(net, material, machine, samples=20, k=10, grid=grid, seed=0)
+            plan = planner.plan("adaptive", "astar").plan
+            planning = time.perf_counter() - started
+            if no_delay_s is None:  # a timing: the same on every grid
+                no_delay_s = planner.plan("no-delay", "astar").plan.summary.fabrication_time_s
+            s = plan.summary
+            rows.append(
+                {
+                    "triangles": triangles,
+                    "grid": grid,
+                    "planning_time_s": round(planning, 3),
+                    "fabrication_time_s": round(s.fabrication_time_s, 3),
+                    "no_delay_s": round(no_delay_s, 3),
+                    "lower_bound_s": round(planner.lower_bound.seconds, 3),
+                    "ratio_vs_no_delay": round(s.fabrication_time_s / no_delay_s, 4),
+                    "peak_temp_c": round(s.peak_temp_c, 2),
+                    "checker_problems": len(check_plan(plan)),
+                }
+            )
+            print(rows[-1], file=sys.stderr, flush=True)
+    return rows
+
+
+def growth_slope(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Per grid: the least-squares slope of log planning time over log triangles, 191 up."""
+    out = {}
+    for grid in GROWTH_GRIDS:
+        pts = [(r["triangles"], r["planning_time_s"]) for r in rows if r["grid"] == grid]
+        pts = [(math.log(n), math.log(t)) for n, t in pts if n >= 191]
+        if len(pts) < 2:
+            continue
+        mx = sum(x for x, _ in pts) / len(pts)
+        my = sum(y for _, y in pts) / len(pts)
+        slope = sum((x - mx) * (y - my) for x, y in pts) / sum((x - mx) ** 2 for x, _ in pts)
+        out[str(grid)] = round(slope, 3)
+    return out
+
+
 def warm_up(material: Material, machine: Machine) -> None:
     """Plan a small model once, untimed: numba compiles the thermal and geometry kernels on
     first use (about 10 s, once per install thanks to its cache), which is not planning."""
@@ -125,6 +200,8 @@ def main() -> int:
     ap = bench_parser(__doc__)
     ap.add_argument("--model", default="antenna")
     ap.add_argument("--skip-optimality", action="store_true")
+    ap.add_argument("--skip-growth", action="store_true", help="leave out the growth rows")
+    ap.add_argument("--quick", action="store_true", help="growth rows up to 1007 triangles")
     args = ap.parse_args()
     material, machine = Material(), Machine()
     warm_up(material, machine)
@@ -140,16 +217,23 @@ def main() -> int:
     )
     out["exact_50"] = run(p50, "adaptive", "exact")
     out["no_delay_50"] = run(p50, "no-delay")
-    out["uniform_50"] = run(p50, "uniform")
+    out["uniform_50"] = run(p50, "uniform")  # the tuned delay
+    out["uniform_2s_50"] = run(p50, "uniform", uniform_delay_s=2.0)
+    out["lower_bound_s"] = round(p50.lower_bound.seconds, 3)
     out["astar_200"] = run(
         Planner(net, material, machine, samples=20, k=10, grid=200, seed=0), "adaptive"
     )
     adaptive = out["astar_50"]["fabrication_time_s"]
     out["ratio_vs_no_delay"] = round(adaptive / out["no_delay_50"]["fabrication_time_s"], 4)
     out["ratio_vs_uniform"] = round(adaptive / out["uniform_50"]["fabrication_time_s"], 4)
+    out["ratio_vs_uniform_2s"] = round(adaptive / out["uniform_2s_50"]["fabrication_time_s"], 4)
+    out["ratio_vs_lower_bound"] = round(adaptive / out["lower_bound_s"], 4)
     out["t_upper_c"] = machine.t_upper_c
     if not args.skip_optimality:
         out["optimality"] = optimality(material)
+    if not args.skip_growth:
+        out["growth"] = growth(material, machine, args.quick)
+        out["growth_slope"] = growth_slope(out["growth"])
     # `laserfold --help` / `models` in fresh processes, min of 5 (bench/cli_startup.py)
     out["cli_startup_s"] = cli_startup(5)["cli_startup_s"]
     report(out, args.json)

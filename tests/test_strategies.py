@@ -313,3 +313,22 @@ def test_the_travel_bound_on_two_segments():
 
     balance = Counter({(10.0, 0.0): 1, (0.0, 0.0): -1, (10.0, 3.0): 1, (0.0, 3.0): -1})
     assert _nearest_travel(balance) == pytest.approx(10.0)  # each unit to its nearest: 10 mm
+
+
+@pytest.mark.parametrize("rings", [3, 6])
+def test_every_strategy_plans_the_benchmark_domes_validly(rings):
+    # bench/planning.py's growth models (dome(50, 8, rings=R): 50 and 191 triangles) on a
+    # small roadmap and grid; the bench checks its full-size plans with check_plan too
+    from laserfold.planner.mesh_io import validate_mesh
+    from laserfold.planner.models import dome
+    from laserfold.planner.unfold import unfold
+
+    name = f"dome-{rings}"
+    dome_net = unfold(validate_mesh(dome(50.0, 8.0, rings=rings), name), name, MACHINE)
+    p = Planner(dome_net, MATERIAL, MACHINE, samples=6, k=4, grid=16, seed=0)
+    for strategy, delay in (("adaptive", None), ("no-delay", None), ("uniform", None),
+                            ("uniform", 2.0)):  # fmt: skip
+        plan = p.plan(strategy, uniform_delay_s=delay).plan
+        assert check_plan(plan) == [], (strategy, delay)
+        assert plan.summary.fabrication_time_s >= p.lower_bound.seconds
+    assert p.plan("adaptive").plan.summary.peak_temp_c <= MACHINE.t_upper_c

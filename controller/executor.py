@@ -562,7 +562,7 @@ class _Run:
             except MarkerError:
                 return
             status = self.marker.status()
-            if status is not None and status.time_s > asked and status.state == "Hold:0":
+            if status is not None and status.time_s > asked and status.held:
                 self._marker_events(self.marker.events(timeout_s=0.0))
                 return
 

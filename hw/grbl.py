@@ -683,7 +683,9 @@ class GrblMarker(Marker):
         position = self._work_position(report)
         state = report.state + (f":{report.substate}" if report.substate is not None else "")
         feed = (report.feed or 0.0) / 60.0
-        self._status = MarkerStatus(state, position, feed, report.speed or 0.0, now)
+        watts = (report.speed or 0.0) / self.encoder.spindle_max_s * self.encoder.max_power_w
+        held = report.state == "Hold" and report.substate == 0
+        self._status = MarkerStatus(state, position, feed, watts, now, held)
         if report.state in ("Hold", "Door") and not self._held:
             self._held = True
             self._emit(MarkerEventKind.HOLD, now, None, state)

@@ -149,11 +149,18 @@ class MarkerInfo:
 
 @dataclass(frozen=True)
 class MarkerStatus:
-    state: str  # Idle, Run, Hold:0, Alarm, Door, Check, …
+    """The device's latest report, in the interface's units; ``held`` is what the executor
+    acts on, ``state`` the device's own word for logs (GRBL: Idle, Run, Hold:1, Hold:0, …)."""
+
+    state: str
     position_mm: tuple[float, float, float]
     feed_mm_s: float
-    power_s: float
+    #: beam power now (W)
+    power_w: float
     time_s: float
+    #: a hold has stopped the motion (the beam is off) and nothing runs until ``resume``;
+    #: not while it is still braking
+    held: bool
 
 
 class MarkerError(RuntimeError):

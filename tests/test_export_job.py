@@ -109,7 +109,9 @@ def test_an_unknown_marker_kind_is_exit_2_and_writes_nothing(tmp_path):
 def test_a_resumed_run_sends_the_tail_of_the_export(tmp_path):
     """Stopped after a few commands and resumed: the second run sends exactly the export's
     blocks from the first command the journal does not hold executed."""
-    plan = two_face_plan(fold_passes=2, delay_s=0.2)
+    # 5 s delays (0.1 s of wall time each at 50x): the stop, asked at the twin's 10 Hz tick,
+    # lands well before the end
+    plan = two_face_plan(fold_passes=4, delay_s=5.0)
     runs = _Runs(plan, tmp_path)
     control = Control()
 

@@ -241,9 +241,15 @@ def test_hold_and_resume_are_reported_and_the_beam_is_off_while_held(sim):
     time.sleep(0.02)
     marker.hold()
     events = collect(marker, lambda evs: any(e.kind is MarkerEventKind.HOLD for e in evs))
+    deadline = time.monotonic() + 2.0
+    while not marker.status().held and time.monotonic() < deadline:
+        events += marker.events(0.02)
+    held = marker.status()
+    assert held.held and held.state == "Hold:0" and held.power_w == 0
     time.sleep(0.05)
     marker.resume()
     events += collect(marker, finished(1))
+    assert not marker.status().held
     kinds = [e.kind for e in events]
     assert (
         kinds.index(MarkerEventKind.HOLD)

@@ -8,15 +8,16 @@ An edge goes from configuration ``p`` to ``q >= p``. Its passes are the fold pas
 finished; an open crease first gets the passes of the cuts that free it (cut as late as
 possible), then its fold passes. The ``adaptive`` rule keeps every open *lane* -- a cut
 segment, or a crease whose freeing cuts are done -- on a tour in Hilbert-curve order of the
-lane midpoints and visits the tour cyclically, one pass per visit: each line is revisited only
-after every other open line had a pass (it cools meanwhile), and consecutive passes are close
-on the sheet (short travel moves). The fixed-delay rules run what a plain marker job runs: one
+lane midpoints and visits the tour cyclically: a line is left for the next ones on the tour
+as soon as its next pass would not be safe (it cools meanwhile), and consecutive passes are
+close on the sheet (short travel moves). The fixed-delay rules run what a plain marker job runs: one
 crease at a time, the nearest ready one next, each cut's passes back to back.
 
 **Waits (how long to let it cool).** Before each pass the beam travels from where it is. The
-``adaptive`` rule simulates the next ``TRY_LANES`` lanes of the tour from the current state and
-takes the first whose pass keeps the sheet at or below ``T_u``; when none does, it asks the
-thermal model for the shortest wait after which the first of them does. Skipping a hot lane
+``adaptive`` rule simulates the lane it is on and the next ``TRY_LANES`` lanes of the tour from
+the current state and takes the first whose pass keeps the sheet at or below ``T_u``; when none
+does, it asks the thermal model for each of them for the shortest wait after which it does, and
+takes the lane that is safe soonest (travel and wait). Skipping a hot lane
 instead of waiting for it is what keeps the delays small; it also makes the order depend on
 the temperatures, so the exact search's dominance rule (a cooler, earlier arrival continues at
 least as cheaply) is checked against brute force rather than proven. ``uniform`` waits a fixed
@@ -575,17 +576,23 @@ class _Tour:
         self._waiting: dict[int, set[int]] = {}
         #: sorts right after the last lane visited (and before the lanes following it)
         self._after_last = -1
+        self._last: Lane = -1
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
 
     def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
-        """The next ``limit`` lanes in rotation order after the last one visited, and the
-        pass each of them would run next."""
+        """The lane visited last, if it is still open, then the next ``limit`` lanes in
+        rotation order after it, and the pass each of them would run next. Staying on a lane
+        whose next pass is safe saves the travel to another one (the move back along it is
+        short): antenna, start to goal at 50², 199.8 -> 196.0 s, 24.2 -> 21.2 s of travel."""
         lanes = self.lanes
         start = bisect.bisect_right(lanes, self._after_last)
         out = lanes[start : start + limit]
         if len(out) < limit:
             out += lanes[: min(limit, len(lanes)) - len(out)]
+        last = self._last
+        if last in self._next and last not in out:
+            out.insert(0, last)
         return out, tuple(map(self._next.__getitem__, out))
 
     def take(self, lane: Lane) -> Task:
@@ -593,6 +600,7 @@ class _Tour:
         following = self._next
         task = following[lane]
         self._after_last = lane | _IDENT_MASK
+        self._last = lane
         left = self._left[lane] - 1
         ident = lane & _IDENT_MASK
         f = self.f

@@ -170,7 +170,7 @@ def _sim_camera(
                 origin,
                 size,
                 material or Material(),
-                cell_mm=world_options.pop("cell_mm", 1.0),
+                cell_mm=world_options.pop("cell_mm", None),
                 perturb=Perturbation(**world_options),
             )
         elif world_options:
@@ -190,7 +190,7 @@ def _sim_camera(
             machine.camera,
             clock,
             noise_c=options.get("noise", 0.3),
-            psf_px=options.get("psf", 0.5),
+            psf_px=options.get("psf"),
             faults=faults,
             seed=options.get("seed", 0),
             max_wall_hz=wall if wall > 0 else None,

@@ -55,6 +55,11 @@ def calibrate_command(
         "conductivity_w_mk, heat_source_sigma_mm.",
     ),
     max_frames: int = typer.Option(240, "--max-frames", min=3, help="Measured grids used per run."),
+    model_cell_mm: float = typer.Option(
+        0.5,
+        "--model-cell-mm",
+        help="Largest cell (mm) of the model replay: the plan's grid is refined to it.",
+    ),
     as_json: bool = JsonOption,
 ) -> None:
     """Fit the thermal model to logged runs and write a material profile for ``plan --material``."""
@@ -64,10 +69,18 @@ def calibrate_command(
     _output(output, "material profile")
     names = [n.strip() for n in fit.split(",") if n.strip()]
     recordings = [read_recording(path) for path in rrd]
-    result = calibrate(recordings, names, max_frames)
+    result = calibrate(recordings, names, max_frames, model_cell_mm)
     write_material(result, output)
     data = result.to_json() | {"output": str(output)}
-    lines = [f"{k}: {result.initial[k]:.4g} -> {v:.4g}" for k, v in result.fitted.items()]
+    lines = [
+        f"{k}: {result.initial[k]:.4g} -> {v:.4g} ± {result.std_errors[k]:.2g} "
+        f"(95 %: {result.intervals[k][0]:.4g} to {result.intervals[k][1]:.4g})"
+        for k, v in result.fitted.items()
+    ]
+    lines.append(
+        f"standard errors from {result.blocks} time blocks (the model on "
+        f"{result.model_cell_mm:.3g} mm cells, seen through the camera's optics)"
+    )
     lines.append(
         f"field RMSE: {result.rmse_before_c:.2f} °C before, {result.rmse_after_c:.2f} °C after"
     )

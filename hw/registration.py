@@ -168,7 +168,7 @@ class Registration:
         y_mm = origin_mm[1] + (jj[:, :, None] + sub_y.ravel()[None, None, :]) * cell_mm
         px = self.mm_to_px(np.column_stack([x_mm.ravel(), y_mm.ravel()]))
         cell = np.repeat(np.arange(ny * nx), k * k)
-        rows, cols, weights = _bilinear_weights(px, cell, w, h)
+        rows, cols, weights = bilinear_weights(px, cell, w, h)
         matrix = sp.csr_matrix(
             (weights / (k * k), (rows, cols)), shape=(ny * nx, h * w), dtype=np.float32
         )
@@ -217,7 +217,7 @@ def _subsamples_per_side(
     return int(min(_MAX_SUBSAMPLES, max(1, math.ceil(largest / _SUBSAMPLE_PX))))
 
 
-def _bilinear_weights(
+def bilinear_weights(
     px: np.ndarray, owner: np.ndarray, width: int, height: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, columns, weights) of bilinear interpolation at ``px`` for a (height, width) image.

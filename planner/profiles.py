@@ -181,6 +181,9 @@ class CameraProfile(StrictModel):
     reflected_c: FiniteFloat = 25.0
     #: readings at or above this are saturated (FLIR ONE Pro: 150 °C)
     saturation_c: FiniteFloat = 150.0
+    #: standard deviation of the lens blur (pixels): what the simulated camera blurs by and what
+    #: ``laserfold calibrate`` renders the model through (a Lepton's lens: about half a pixel)
+    psf_px: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.5
 
 
 class GuardProfile(StrictModel):

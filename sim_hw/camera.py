@@ -1,8 +1,9 @@
 """The simulated thermal camera: the true sheet of a :class:`SimWorld`, seen as a camera sees it.
 
-Each frame is the world's field at the frame's machine time, drawn through the perspective
-view of the profile's reference points (the same homography registration inverts), blurred by
-the optics, with sensor noise, turned into the raw frame the profile's camera would send
+Each frame is the world's field at the frame's machine time, drawn through the camera's optics
+(:class:`~laserfold.hw.optics.CameraOptics`: each pixel the mean over its footprint on the
+sheet, through the perspective view of the profile's reference points, the homography
+registration inverts; then the lens blur), with sensor noise, turned into the raw frame the profile's camera would send
 (Lepton centi-kelvin, or FLIR counts of a grey sheet) and decoded by the real
 :class:`~laserfold.hw.radiometry.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
 exactly as a real frame would. Outside the sheet the camera sees the table at ambient.
@@ -25,11 +26,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from laserfold.hw.cameras import ClockPacer
 from laserfold.hw.interfaces import CameraError, Frame, ThermalCamera
+from laserfold.hw.optics import CameraOptics
 from laserfold.hw.radiometry import KELVIN_OFFSET, RawDecoder, centikelvin
 from laserfold.hw.registration import Registration
 from laserfold.planner.profiles import CameraProfile
@@ -67,7 +68,7 @@ class SimThermalCamera(ThermalCamera):
     clock : machine seconds (the simulated marker's clock)
     noise_c : standard deviation of the sensor noise (°C); a Lepton's NETD is about 0.05 °C,
         its radiometric accuracy a few °C; the default lies between
-    psf_px : standard deviation of the optical blur (pixels)
+    psf_px : standard deviation of the optical blur (pixels); default the profile's ``psf_px``
     max_wall_hz : cap on frames per wall-clock second (None: no cap)
     decoder : how the camera's raw frames are read (default: Lepton centi-kelvin). With a
         ``flir_raw`` decoder the camera produces raw counts of a FLIR sensor looking at a grey
@@ -85,7 +86,7 @@ class SimThermalCamera(ThermalCamera):
         clock: Callable[[], float] = time.monotonic,
         *,
         noise_c: float = 0.3,
-        psf_px: float = 0.5,
+        psf_px: float | None = None,
         faults: SimCameraFaults | None = None,
         seed: int = 0,
         max_wall_hz: float | None = 30.0,
@@ -94,8 +95,7 @@ class SimThermalCamera(ThermalCamera):
     ) -> None:
         if not (noise_c >= 0 and math.isfinite(noise_c)):
             raise ValueError(f"noise_c must be a non-negative number, got {noise_c}")
-        if not (psf_px >= 0 and math.isfinite(psf_px)):
-            raise ValueError(f"psf_px must be a non-negative number, got {psf_px}")
+        psf_px = profile.psf_px if psf_px is None else psf_px
         if not (latency_s >= 0 and math.isfinite(latency_s)):
             raise ValueError(f"latency_s must be a non-negative number, got {latency_s}")
         if max_wall_hz is not None and not (max_wall_hz > 0 and math.isfinite(max_wall_hz)):
@@ -113,13 +113,9 @@ class SimThermalCamera(ThermalCamera):
         self.width, self.height = profile.resolution_px
         self.registration = Registration(profile.reference_mm, profile.reference_px)
         self.decoder = decoder or RawDecoder("centikelvin", saturation_c=profile.saturation_c)
-        map_x, map_y = self.registration.grid_maps(
-            (self.height, self.width), world.origin_mm, world.cell_mm
-        )
-        # fixed-point maps: the same bilinear interpolation, about twice as fast per frame
-        self._map_xy, self._map_frac = cv2.convertMaps(map_x, map_y, cv2.CV_16SC2)
+        self.optics = CameraOptics(self.registration, (self.height, self.width), psf_px)
+        self.optics.footprint(world.origin_mm, world.cell_mm, world.shape)  # built once, now
         self._rng = np.random.default_rng(seed)
-        self._noise = self._noise_bank()
         self._pacer = ClockPacer(clock)
         self._open = False
         self._index = 0
@@ -129,7 +125,6 @@ class SimThermalCamera(ThermalCamera):
 
     def open(self) -> None:
         self._rng = np.random.default_rng(self.seed)
-        self._noise = self._noise_bank()
         self._pacer = ClockPacer(self.clock)
         self._index, self._delivered, self._last = 0, 0, None
         self._due = self.clock()
@@ -167,23 +162,15 @@ class SimThermalCamera(ThermalCamera):
 
     def render(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The (h, w) image (°C, valid) the camera makes of the world at machine time ``t``."""
-        field = self.world.field_at(t).astype(np.float32)
-        image = cv2.remap(
-            field,
-            self._map_xy,
-            self._map_frac,
-            interpolation=cv2.INTER_LINEAR,
-            borderMode=cv2.BORDER_CONSTANT,
-            borderValue=float(self.world.ambient_c),
+        world = self.world
+        image = self.optics.image(
+            world.field_at(t), world.origin_mm, world.cell_mm, world.ambient_c
         )
-        if self.psf_px > 0:
-            image = cv2.GaussianBlur(
-                image, (0, 0), sigmaX=self.psf_px, borderType=cv2.BORDER_REPLICATE
-            )
         if self.noise_c > 0:
-            dy = int(self._rng.integers(self.height))
-            dx = int(self._rng.integers(self.width))
-            image = image + self._noise[dy : dy + self.height, dx : dx + self.width]
+            # fresh white noise every frame: windows of one shared noise field (cheaper) made
+            # frames' noise correlated, which a calibration's error bars then had to absorb
+            noise = self._rng.standard_normal(image.shape, dtype=np.float32)
+            image = image + noise * np.float32(self.noise_c)
         planck = self.decoder.planck
         saturation = self.decoder.saturation_c
         if planck is None:
@@ -202,18 +189,6 @@ class SimThermalCamera(ThermalCamera):
             ) * planck.raw_of_kelvin(planck.reflected_c + KELVIN_OFFSET)
             raw = np.clip(np.rint(counts), 0, min(math.ceil(limit), 65535)).astype(np.uint16)
         return self.decoder.decode(raw)
-
-    def _noise_bank(self) -> np.ndarray:
-        """Sensor noise for every frame: a random window of one (2h, 2w) white-noise field.
-
-        Drawing h·w normal numbers per frame would cost more than the rest of the frame; each
-        window is white noise of the right level, and two frames share a pattern only when
-        they draw the same offset (one chance in h·w).
-        """
-        shape = (2 * self.height, 2 * self.width)
-        return (self._rng.standard_normal(shape, dtype=np.float32) * self.noise_c).astype(
-            np.float32
-        )
 
     def _frame(self, index: int, stamp: float) -> Frame:
         freeze_at = self.faults.freeze_at

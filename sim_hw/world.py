@@ -6,6 +6,19 @@ marker really executed, at the times it executed it. So measurement and predicti
 way they do at a real machine: other parameters, another resolution, real execution times, and
 cuts that go through when the physics says so rather than when the plan says so.
 
+Resolution (:func:`world_cell_mm`: 0.25 mm everywhere on a sheet up to 64 mm square): the world
+must not share the planner's blind spot. A plan made on 1.27 mm cells cannot see a scrap sliver a few tenths of a millimetre
+wide between two cuts, nor the beam's 1 mm Gaussian at its true height; the world resolves
+both (four cells per standard deviation of the default heat source, three per pixel of the
+default camera, whose pixels then average resolved physics), so a plan that is safe only at its
+own resolution shows it on the simulated camera. One global grid rather than refinement near
+the beam path: the antenna's 331 s job costs the world 8.6 s of one core at 0.25 mm (0.7 s at
+1 mm; ``bench/calibration.py`` reports it), well inside what a 10x time-scaled demo leaves, and
+a uniform grid keeps conduction, cuts and the camera's footprint one simple operator. The
+cost grows as the cell's inverse fourth power (cells times explicit steps), so a larger sheet
+keeps :data:`WORLD_MAX_CELLS` and coarser cells (0.43 mm on the 110 mm work area, still 2.3 per
+standard deviation of the beam): every built-in model's sheet gets the full 0.25 mm.
+
 Inputs are the marker's execution records (``sim_hw.execution_log``): lit
 :class:`MotionSegment` slices heat the sheet along their path at their speed; everything else
 (travel, device events) carries no heat. Records arrive on the device's thread through
@@ -51,6 +64,15 @@ _DWELL_LENGTH_MM = 1e-3
 _KERF_TOLERANCE_MM = 0.02
 #: records that start this much before the committed time are late (s)
 _LATE_S = 1e-9
+#: the world's finest default cell (mm) and its cell budget: see the module docstring
+WORLD_CELL_MM = 0.25
+WORLD_MAX_CELLS = 256 * 256
+
+
+def world_cell_mm(size_mm: Sequence[float]) -> float:
+    """The default cell (mm) of a world over a sheet of ``size_mm``: :data:`WORLD_CELL_MM`, or
+    coarser where that would take more than :data:`WORLD_MAX_CELLS` cells."""
+    return max(WORLD_CELL_MM, math.sqrt(float(size_mm[0]) * float(size_mm[1]) / WORLD_MAX_CELLS))
 
 
 @dataclass(frozen=True)
@@ -184,8 +206,8 @@ class SimWorld:
     ----------
     sheet_origin_mm, sheet_size_mm : the sheet's lower-left corner and size (mm)
     material : the profile the plan was made with; the world uses ``perturb.apply(material)``
-    cell_mm : the world's grid step, finer than the planner's (default 1 mm: 110 × 110 cells
-        on the default work area, against the planner's 50 × 50)
+    cell_mm : the world's grid step, finer than the planner's (default :func:`world_cell_mm`:
+        254 × 254 cells over the antenna's 63 mm sheet, against the planner's 50 × 50)
     perturb : the true parameters' factors
     cut_power_fraction : a pass at this fraction of the cut power or more cuts material
     """
@@ -196,10 +218,12 @@ class SimWorld:
         sheet_size_mm: Sequence[float],
         material: Material,
         *,
-        cell_mm: float = 1.0,
+        cell_mm: float | None = None,
         perturb: Perturbation | None = None,
         cut_power_fraction: float = 0.5,
     ) -> None:
+        if cell_mm is None:
+            cell_mm = world_cell_mm(sheet_size_mm)
         if not (cell_mm > 0 and math.isfinite(cell_mm)):
             raise ValueError(f"cell_mm must be positive, got {cell_mm}")
         if not (0 < cut_power_fraction <= 1):

@@ -135,12 +135,16 @@ def write_world_run(
     frame_hz: float = 2.0,
     noise_c: float = 0.3,
     seed: int = 0,
-    world_cell_mm: float = 1.0,
+    world_cell_mm: float | None = None,
 ) -> None:
     """A run of ``plan`` on its own timeline in the simulated world (``sim_hw.world``: its own
     finer grid over the plan's sheet, as the controller sets it up, the material perturbed by
-    ``perturb``), its field sampled onto the plan's grid with camera-like noise as the
-    measurement, through :class:`RunLog` (each pass's laser path logged when it ends)."""
+    ``perturb``), measured as the controller measures it: the simulated camera's frame
+    (footprint, blur, ``noise_c``, seeded) registered onto the plan's grid, through
+    :class:`RunLog` (each pass's laser path logged when it ends)."""
+    from laserfold.hw.interfaces import Frame
+    from laserfold.hw.registration import Registration
+    from laserfold.sim_hw.camera import SimThermalCamera
     from laserfold.sim_hw.execution_log import MotionSegment
     from laserfold.sim_hw.world import SimWorld
 
@@ -162,12 +166,9 @@ def write_world_run(
                     cmd.index,
                 )
             )
-    ny, nx = spec.shape
-    xs = spec.origin_mm[0] + (np.arange(nx) + 0.5) * spec.cell_mm
-    ys = spec.origin_mm[1] + (np.arange(ny) + 0.5) * spec.cell_mm
-    col = np.floor((xs - world.origin_mm[0]) / world.cell_mm).astype(int)
-    row = np.floor((ys - world.origin_mm[1]) / world.cell_mm).astype(int)
-    rng = np.random.default_rng(seed)
+    profile = plan.machine.camera
+    camera = SimThermalCamera(world, profile, lambda: 0.0, noise_c=noise_c, seed=seed)
+    registration = Registration(profile.reference_mm, profile.reference_px)
     log = RunLog(path, job_id="world", plan=plan, grid_interval_s=0.0)
     end = plan.summary.fabrication_time_s
     timeline = [(c.start_s, 0, c) for c in plan.commands]
@@ -181,7 +182,10 @@ def write_world_run(
             else:
                 log.laser_path(np.asarray(cmd.segment), cmd.power_w)
             continue
-        field = world.field_at(t)[np.ix_(row, col)] + rng.normal(0.0, noise_c, (ny, nx))
+        celsius, valid = camera.render(t)
+        field, _ = registration.sample_to_grid(
+            Frame(t, celsius, valid, 0), spec.origin_mm, spec.cell_mm, spec.shape
+        )
         log.set_time(t)
-        log.measured(field, float(field.max()))
+        log.measured(field, float(np.nanmax(field)))
     log.close("completed")

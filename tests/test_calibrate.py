@@ -44,16 +44,26 @@ def test_calibration_recovers_the_world_parameters(world_run: Path) -> None:
     rec = read_recording(world_run)
     result = calibrate([rec], max_frames=60)
     base = rec.plan.material
-    assert result.fitted["absorptivity"] == pytest.approx(base.absorptivity * 1.25, rel=0.05)
-    assert result.fitted["convection_w_m2k"] == pytest.approx(base.convection_w_m2k * 0.7, rel=0.05)
-    assert result.fitted["conductivity_w_mk"] == pytest.approx(
-        base.conductivity_w_mk * 1.3, rel=0.05
-    )
+    truth = {
+        "absorptivity": base.absorptivity * 1.25,
+        "convection_w_m2k": base.convection_w_m2k * 0.7,
+        "conductivity_w_mk": base.conductivity_w_mk * 1.3,
+    }
+    # the model seen through the camera's optics on 0.5 mm cells: unbiased to well under 1 %
+    # (it was 2 % low on absorptivity compared with the registered cells directly)
+    # and the standard errors cover the error actually made: within 3 of them (the old
+    # ones were 30 times too small); coverage over seeded runs is bench/calibration.py's
+    for name, value in truth.items():
+        assert result.fitted[name] == pytest.approx(value, rel=0.005), name
+        assert abs(result.fitted[name] - value) < 3 * result.std_errors[name], name
+        low, high = result.intervals[name]
+        assert low < result.fitted[name] < high
+    assert result.model_cell_mm == 0.5 and result.blocks == 12
     assert result.rmse_after_c < 0.5 * result.rmse_before_c
     assert result.material.absorptivity == result.fitted["absorptivity"]
     assert result.material.density_kg_m3 == base.density_kg_m3  # not fitted: unchanged
-    # the formal errors are small next to the parameters the runs pin down
-    assert all(result.std_errors[k] < 0.02 * v for k, v in result.fitted.items())
+    # the errors are small next to the parameters the runs pin down
+    assert all(result.std_errors[k] < 0.01 * v for k, v in result.fitted.items())
 
 
 def test_a_parameter_left_out_biases_the_others(world_run: Path) -> None:

@@ -173,7 +173,7 @@ def test_sim_url_builds_the_world_and_the_camera() -> None:
     assert camera.noise_c == 0.1 and camera.faults.drop_every == 5 and camera.seed == 3
     assert camera.world.material.absorptivity == pytest.approx(0.385)
     assert camera.world.material.convection_w_m2k == pytest.approx(9.0)
-    assert camera.world.shape == (110, 110)
+    assert camera.world.shape == (256, 256)  # the default work area in the cell budget
     camera.open()
     frame = camera.read(0.0)
     assert frame is not None and frame.celsius.shape == (120, 160)

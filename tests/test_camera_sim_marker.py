@@ -15,7 +15,9 @@ def test_a_pass_on_the_simulated_marker_shows_up_in_the_camera() -> None:
     machine = Machine()
     opened = open_marker("sim://?time_scale=20", machine)
     marker, clock = opened.marker, opened.clock
-    camera = open_camera("sim://?noise=0.2&seed=1", machine, clock=clock, material=Material())
+    camera = open_camera(
+        "sim://?noise=0.2&seed=1&cell_mm=0.5", machine, clock=clock, material=Material()
+    )
     assert isinstance(camera, SimThermalCamera)
     marker.device.add_listener(camera.world.on_record)  # type: ignore[attr-defined]
     registration = registration_for(machine.camera)
@@ -51,10 +53,12 @@ def test_a_pass_on_the_simulated_marker_shows_up_in_the_camera() -> None:
     assert world.peak_c > 40.0 and world.late_records == 0
     truth = world.field_at(after.timestamp_s)  # the last frame's moment: nothing after it
     j, i = np.unravel_index(np.argmax(truth), truth.shape)
-    assert 29.0 <= i + 0.5 <= 81.0 and abs(j + 0.5 - 40.0) <= 2.0
-    # and the camera's last frame, registered, shows that field (2 mm blocks of the 1 mm world)
+    cell = world.cell_mm
+    assert 29.0 <= (i + 0.5) * cell <= 81.0 and abs((j + 0.5) * cell - 40.0) <= 2.0
+    # and the camera's last frame, registered, shows that field (2 mm blocks of the world)
     field, mask = registration.sample_to_grid(after, (0.0, 0.0), 2.0, (55, 55))
-    blocks = truth.reshape(55, 2, 55, 2).mean(axis=(1, 3))
+    k = round(2.0 / cell)
+    blocks = truth.reshape(55, k, 55, k).mean(axis=(1, 3))
     assert mask.all()
     rise = float(blocks.max()) - 25.0
     assert rise > 1.0

@@ -23,24 +23,29 @@ matrix per run, and only then compared.
 
 The model must also resolve what the camera resolves: on the plan's own cells (1.27 mm for
 the antenna) the heat source and the fields just after a pass are smeared over a cell, and the
-fit pays for it in conductivity and absorptivity. The replay runs on the plan's grid refined by
-an integer factor until its cells are at most ``model_cell_mm`` (:data:`MODEL_CELL_MM`); the
-fitted material is then the one that, on a converged grid, matches the camera.
+fit pays for it in conductivity and absorptivity (0.3 % and 0.1 % on 1 mm cells against the
+0.25 mm world). The replay runs on the plan's grid refined by an integer factor until its
+cells are at most ``model_cell_mm`` (:data:`MODEL_CELL_MM`, 0.7 mm: every default plan's cells
+halved, four times the replay work of the plan's grid); what is left of the discretisation
+error is estimated and reported (below).
 
 Uncertainty: the residuals are correlated in space (the optics) and in time (a model error
 lasts as long as the heat it concerns), so the textbook ``(JᵀJ)⁻¹ s²`` treats ~10⁵ correlated
-cells as independent and comes out tens of times too small. The reported standard errors are
-a cluster-robust ("sandwich") covariance over blocks of consecutive frames (:data:`BLOCKS`
-per run), the linearised form of a block bootstrap over time, with the 95 % interval from
-Student's t on (blocks − 1) degrees of freedom: cheap (no refits) and honest about few blocks.
-``bench/calibration.py`` checks bias and coverage over seeded simulated runs.
+cells as independent and comes out tens of times too small. The reported standard errors
+combine two parts. The statistical one is a cluster-robust ("sandwich") covariance over blocks
+of consecutive frames (:data:`BLOCKS` per run), the linearised form of a block bootstrap over
+time, its 95 % interval from Student's t on (blocks − 1) degrees of freedom: cheap (no refits)
+and honest about few blocks. The systematic one is the model's own discretisation error, which
+no resampling of the residuals sees: the shift of the fit when the replay's cells double (one
+more replay and a Gauss-Newton step from the solution, :func:`other_grid`), taken as one
+standard deviation. ``bench/calibration.py`` checks bias and coverage over seeded runs.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -71,7 +76,7 @@ MAX_FRAMES = 240
 #: soft-L1 loss scale (°C): residuals beyond this count less than quadratically
 LOSS_SCALE_C = 2.0
 #: the replay's cells are at most this size (mm): see the module docstring
-MODEL_CELL_MM = 0.5
+MODEL_CELL_MM = 0.7
 #: blocks of consecutive frames per run for the standard errors (module docstring)
 BLOCKS = 12
 #: a frame whose maximum comes this close to the camera's saturation is left out: saturated
@@ -115,6 +120,8 @@ class Calibration:
     intervals: dict[str, tuple[float, float]]
     #: what the textbook least-squares covariance would say (cells independent): for comparison
     naive_std_errors: dict[str, float]
+    #: the discretisation part of ``std_errors``: the fit's shift on the other grid
+    grid_errors: dict[str, float]
     #: time blocks the errors were estimated from, and the replay's cell (mm)
     blocks: int
     model_cell_mm: float
@@ -139,6 +146,7 @@ class Calibration:
             "std_errors": self.std_errors,
             "intervals_95": {k: list(v) for k, v in self.intervals.items()},
             "naive_std_errors": self.naive_std_errors,
+            "grid_errors": self.grid_errors,
             "blocks": self.blocks,
             "model_cell_mm": self.model_cell_mm,
             "factors": {k: self.fitted[k] / self.initial[k] for k in self.fitted},
@@ -185,17 +193,7 @@ def prepare(
         )
     if len(keep) > max_frames:
         keep = keep[np.linspace(0, len(keep) - 1, max_frames).round().astype(int)]
-    spec = rec.plan.thermal
-    model_grid = refined(spec, model_cell_mm)
-    optics = CameraOptics(
-        Registration(camera.reference_mm, camera.reference_px),
-        (camera.resolution_px[1], camera.resolution_px[0]),
-        camera.psf_px,
-    )
-    seen, _ = optics.as_measured(
-        (model_grid.origin_mm, model_grid.cell_mm, model_grid.shape),
-        (spec.origin_mm, spec.cell_mm, spec.shape),
-    )
+    model_grid = refined(rec.plan.thermal, model_cell_mm)
     blocks = min(BLOCKS, len(keep))
     return RunData(
         name=str(rec.path),
@@ -206,9 +204,37 @@ def prepare(
         frame_t=t[keep],
         frames=rec.measured.fields[keep],
         model_grid=model_grid,
-        seen=seen,
+        seen=seen_by_camera(rec.plan, model_grid),
         block=np.arange(len(keep)) * blocks // len(keep),
     )
+
+
+def seen_by_camera(plan: Plan, model_grid: ThermalGridSpec) -> sp.csr_matrix:
+    """(ny·nx, my·mx): ``model_grid``'s excess over ambient as the plan's camera measures it
+    on the plan's grid."""
+    camera, spec = plan.machine.camera, plan.thermal
+    optics = CameraOptics(
+        Registration(camera.reference_mm, camera.reference_px),
+        (camera.resolution_px[1], camera.resolution_px[0]),
+        camera.psf_px,
+    )
+    seen, _ = optics.as_measured(
+        (model_grid.origin_mm, model_grid.cell_mm, model_grid.shape),
+        (spec.origin_mm, spec.cell_mm, spec.shape),
+    )
+    return seen
+
+
+def with_model_grid(run: RunData, model_grid: ThermalGridSpec) -> RunData:
+    """``run`` replayed on another grid (for the discretisation error)."""
+    return replace(run, model_grid=model_grid, seen=seen_by_camera(run.plan, model_grid))
+
+
+def other_grid(spec: ThermalGridSpec, model_grid: ThermalGridSpec) -> ThermalGridSpec:
+    """The grid the discretisation error is estimated against: cells twice as large (half the
+    refinement), or, for a replay on the plan's own cells, half as large."""
+    k = round(spec.cell_mm / model_grid.cell_mm)
+    return refined(spec, spec.cell_mm / (k // 2 if k >= 2 else 2))
 
 
 def refined(spec: ThermalGridSpec, max_cell_mm: float) -> ThermalGridSpec:
@@ -363,9 +389,20 @@ def calibrate(
         x[i] += step
         jac[:, i] = (fun(x) - r1) / step
     errors = block_errors(jac, r1, block_labels(runs))
-    std_errors = {n: fitted[n] * errors.log_std[i] for i, n in enumerate(fit)}
+    # the discretisation error: how far the fit would move on the other grid, by one
+    # Gauss-Newton step from the solution (one more replay instead of a second fit)
+    others = [with_model_grid(run, other_grid(run.plan.thermal, run.model_grid)) for run in runs]
+    moved = field_residuals(others, fitted) - r1
+    w = 1.0 / np.sqrt(1.0 + (r1 / LOSS_SCALE_C) ** 2)
+    try:
+        shift = -np.linalg.solve(jac.T @ (w[:, None] * jac), jac.T @ (w * moved))
+    except np.linalg.LinAlgError:
+        shift = np.full(len(fit), math.inf)
+    log_std = np.hypot(errors.log_std, shift)
+    half = np.hypot(errors.half_width, 1.96 * shift)
+    std_errors = {n: fitted[n] * log_std[i] for i, n in enumerate(fit)}
     intervals = {
-        n: (fitted[n] * math.exp(-errors.half_width[i]), fitted[n] * math.exp(errors.half_width[i]))
+        n: (fitted[n] * math.exp(-half[i]), fitted[n] * math.exp(half[i]))
         for i, n in enumerate(fit)
     }
     max_before, max_after = max_errors(runs, initial), max_errors(runs, fitted)
@@ -376,6 +413,7 @@ def calibrate(
         std_errors=std_errors,
         intervals=intervals,
         naive_std_errors={n: fitted[n] * errors.naive_log_std[i] for i, n in enumerate(fit)},
+        grid_errors={n: fitted[n] * abs(float(shift[i])) for i, n in enumerate(fit)},
         blocks=errors.blocks,
         model_cell_mm=runs[0].model_grid.cell_mm,
         rmse_before_c=float(np.sqrt(np.mean(r0**2))),

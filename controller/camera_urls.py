@@ -159,19 +159,25 @@ def _sim_camera(
 ) -> SimThermalCamera:
     # imported here: a real camera needs none of the simulation (nor its numba start-up)
     from laserfold.sim_hw.camera import SimCameraFaults, SimThermalCamera
-    from laserfold.sim_hw.world import Perturbation, SimWorld
+    from laserfold.sim_hw.clock import SimClock
+    from laserfold.sim_hw.world import Perturbation, SimWorld, world_cell_mm
 
     options = _sim_options(url)
     world_options = {k: options.pop(k) for k in list(options) if k in _WORLD_OPTIONS}
     try:
         if world is None:
             origin, size = sheet_mm or (machine.work_area_origin_mm, machine.work_area_size_mm)
+            perturb = Perturbation(**{k: v for k, v in world_options.items() if k != "cell_mm"})
+            true_material = perturb.apply(material or Material())
+            # a time-scaled simulation must keep up: the world's cell follows the clock's scale
+            scale = clock.time_scale if isinstance(clock, SimClock) else 1.0
+            cell = world_options.get("cell_mm")
             world = SimWorld(
                 origin,
                 size,
                 material or Material(),
-                cell_mm=world_options.pop("cell_mm", None),
-                perturb=Perturbation(**world_options),
+                cell_mm=world_cell_mm(size, true_material, scale) if cell is None else cell,
+                perturb=perturb,
             )
         elif world_options:
             raise InputError(

@@ -56,7 +56,7 @@ def calibrate_command(
     ),
     max_frames: int = typer.Option(240, "--max-frames", min=3, help="Measured grids used per run."),
     model_cell_mm: float = typer.Option(
-        0.5,
+        0.7,
         "--model-cell-mm",
         help="Largest cell (mm) of the model replay: the plan's grid is refined to it.",
     ),

@@ -17,7 +17,11 @@ the beam path: the antenna's 331 s job costs the world 8.6 s of one core at 0.25
 a uniform grid keeps conduction, cuts and the camera's footprint one simple operator. The
 cost grows as the cell's inverse fourth power (cells times explicit steps), so a larger sheet
 keeps :data:`WORLD_MAX_CELLS` and coarser cells (0.43 mm on the 110 mm work area, still 2.3 per
-standard deviation of the beam): every built-in model's sheet gets the full 0.25 mm.
+standard deviation of the beam): every built-in model's sheet gets the full 0.25 mm. A
+simulation run faster than real time (the simulated marker's ``time_scale``) must also keep up,
+so the cell grows until the world's explicit steps fit :data:`WORLD_UPDATES_PER_S`: the demo
+(10x, antenna) gets 0.30 mm, a 50x open-cube run 0.49 mm (:func:`world_cell_mm`); a run in real
+time, or any world made without a clock (tests, benchmarks), 0.25 mm.
 
 Inputs are the marker's execution records (``sim_hw.execution_log``): lit
 :class:`MotionSegment` slices heat the sheet along their path at their speed; everything else
@@ -64,15 +68,27 @@ _DWELL_LENGTH_MM = 1e-3
 _KERF_TOLERANCE_MM = 0.02
 #: records that start this much before the committed time are late (s)
 _LATE_S = 1e-9
-#: the world's finest default cell (mm) and its cell budget: see the module docstring
+#: the world's finest default cell (mm), its cell budget, and its work budget (cell updates
+#: per wall-clock second: about a tenth of an idle core, so that it keeps up on a loaded
+#: machine too; a world that falls behind takes ever longer frames and starves the simulated
+#: marker's thread): see the module docstring
 WORLD_CELL_MM = 0.25
 WORLD_MAX_CELLS = 256 * 256
+WORLD_UPDATES_PER_S = 1e8
 
 
-def world_cell_mm(size_mm: Sequence[float]) -> float:
+def world_cell_mm(size_mm: Sequence[float], material: Material, time_scale: float = 1.0) -> float:
     """The default cell (mm) of a world over a sheet of ``size_mm``: :data:`WORLD_CELL_MM`, or
-    coarser where that would take more than :data:`WORLD_MAX_CELLS` cells."""
-    return max(WORLD_CELL_MM, math.sqrt(float(size_mm[0]) * float(size_mm[1]) / WORLD_MAX_CELLS))
+    coarser where that would take more than :data:`WORLD_MAX_CELLS` cells or, run
+    ``time_scale`` times faster than real, more cell updates than the work budget.
+
+    Explicit steps: ``A / c²`` cells, each stepped ``4·α / (0.8·c²)`` times per second of
+    machine time (the order-preserving step), so ``5·α·A / c⁴`` updates per machine second.
+    """
+    area = float(size_mm[0]) * float(size_mm[1])
+    alpha = material.conductivity_w_mk / (material.density_kg_m3 * material.specific_heat_j_kgk)
+    work = 5 * alpha * 1e6 * area * time_scale / WORLD_UPDATES_PER_S
+    return max(WORLD_CELL_MM, math.sqrt(area / WORLD_MAX_CELLS), work**0.25)
 
 
 @dataclass(frozen=True)
@@ -222,14 +238,14 @@ class SimWorld:
         perturb: Perturbation | None = None,
         cut_power_fraction: float = 0.5,
     ) -> None:
+        self.perturbation = perturb or Perturbation()
+        self.material = self.perturbation.apply(material)
         if cell_mm is None:
-            cell_mm = world_cell_mm(sheet_size_mm)
+            cell_mm = world_cell_mm(sheet_size_mm, self.material)
         if not (cell_mm > 0 and math.isfinite(cell_mm)):
             raise ValueError(f"cell_mm must be positive, got {cell_mm}")
         if not (0 < cut_power_fraction <= 1):
             raise ValueError(f"cut_power_fraction must be in (0, 1], got {cut_power_fraction}")
-        self.perturbation = perturb or Perturbation()
-        self.material = self.perturbation.apply(material)
         self.grid = ThermalGrid.for_rect(
             (float(sheet_origin_mm[0]), float(sheet_origin_mm[1])),
             (float(sheet_size_mm[0]), float(sheet_size_mm[1])),

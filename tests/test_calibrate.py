@@ -58,7 +58,7 @@ def test_calibration_recovers_the_world_parameters(world_run: Path) -> None:
         assert abs(result.fitted[name] - value) < 3 * result.std_errors[name], name
         low, high = result.intervals[name]
         assert low < result.fitted[name] < high
-    assert result.model_cell_mm == 0.5 and result.blocks == 12
+    assert result.model_cell_mm == 0.5 and result.blocks == 12  # the 1 mm plan grid halved
     assert result.rmse_after_c < 0.5 * result.rmse_before_c
     assert result.material.absorptivity == result.fitted["absorptivity"]
     assert result.material.density_kg_m3 == base.density_kg_m3  # not fitted: unchanged
@@ -157,6 +157,7 @@ def _laserfold(*args: str, cwd: Path) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # two runs and a calibration on 0.67 mm cells: minutes when loaded
 def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     """The issue's test: plan, run on the simulated marker and camera whose world has known
     perturbed parameters, calibrate from the recording, plan again with the fitted profile, run
@@ -172,9 +173,11 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     _laserfold("run", "p0.json", *machine, "--marker", marker, "--camera", world,
                "--rrd", "r1.rrd", "--state-dir", "s1", cwd=tmp_path)  # fmt: skip
     fit = _laserfold("calibrate", "r1.rrd", "-o", "fitted.toml", cwd=tmp_path)
-    assert fit["factors"]["absorptivity"] == pytest.approx(1.25, rel=0.10)
-    assert fit["factors"]["convection_w_m2k"] == pytest.approx(0.7, rel=0.10)
-    assert fit["factors"]["conductivity_w_mk"] == pytest.approx(1.3, rel=0.10)
+    # within 3 % through the real driver's timing (0.5-0.9 % measured; the world on 0.49 mm
+    # cells at this time scale, the model on 0.67 mm seen through the camera's optics)
+    assert fit["factors"]["absorptivity"] == pytest.approx(1.25, rel=0.03)
+    assert fit["factors"]["convection_w_m2k"] == pytest.approx(0.7, rel=0.03)
+    assert fit["factors"]["conductivity_w_mk"] == pytest.approx(1.3, rel=0.03)
     assert fit["rmse_after_c"] < fit["rmse_before_c"]
 
     _laserfold("plan", "open-cube", *machine, "--material", "fitted.toml", "-o", "p1.json",

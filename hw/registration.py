@@ -77,25 +77,6 @@ class Registration:
         """(n, 2) pixel coordinates → (n, 2) sheet points (mm)."""
         return _apply(self.px_to_mm_matrix, points_px)
 
-    def grid_maps(
-        self, image_shape: tuple[int, int], origin_mm: Sequence[float], cell_mm: float
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Where every pixel centre falls on a grid: the inverse view, for rendering.
-
-        Returns ``(map_x, map_y)``, each (h, w) float32: the fractional column and row of the
-        grid (cell centres at integers), as ``cv2.remap`` takes them to draw a grid field as
-        the camera would see it.
-        """
-        h, w = image_shape
-        v, u = np.mgrid[0:h, 0:w]
-        mm = self.px_to_mm(np.column_stack([u.ravel(), v.ravel()]))
-        map_x = (mm[:, 0] - origin_mm[0]) / cell_mm - 0.5
-        map_y = (mm[:, 1] - origin_mm[1]) / cell_mm - 0.5
-        return (
-            map_x.reshape(h, w).astype(np.float32),
-            map_y.reshape(h, w).astype(np.float32),
-        )
-
     def mm_per_px(self, point_mm: Sequence[float]) -> float:
         """The size of one pixel on the sheet near ``point_mm`` (mm, the larger of x and y)."""
         p = self.mm_to_px([point_mm])[0]

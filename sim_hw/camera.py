@@ -3,8 +3,9 @@
 Each frame is the world's field at the frame's machine time, drawn through the camera's optics
 (:class:`~laserfold.hw.optics.CameraOptics`: each pixel the mean over its footprint on the
 sheet, through the perspective view of the profile's reference points, the homography
-registration inverts; then the lens blur), with sensor noise, turned into the raw frame the profile's camera would send
-(Lepton centi-kelvin, or FLIR counts of a grey sheet) and decoded by the real
+registration inverts; then the lens blur), with sensor noise, turned into the raw frame the
+profile's camera would send (Lepton centi-kelvin, or FLIR counts of a grey sheet) and decoded
+by the real
 :class:`~laserfold.hw.radiometry.RawDecoder`, so it saturates (at ``saturation_c``, ``valid=False``)
 exactly as a real frame would. Outside the sheet the camera sees the table at ambient.
 

@@ -70,8 +70,12 @@ def test_rendered_frame_registers_back_onto_the_world_within_noise(
     error = field - truth
     assert abs(float(np.mean(error))) < 0.1  # no bias
     assert float(np.sqrt(np.mean(error**2))) < 0.3 + 0.05 * rise  # noise plus the optics' blur
+    # the hottest reading lies on the hottest line, where the truth is within noise of its
+    # maximum (along the line the field is nearly flat: the noise picks the cell)
     hottest = np.unravel_index(np.argmax(truth), truth.shape)
-    assert np.hypot(*np.subtract(np.unravel_index(np.argmax(field), field.shape), hottest)) <= 1.5
+    seen = np.unravel_index(np.argmax(field), field.shape)
+    assert abs(int(seen[0]) - int(hottest[0])) <= 1
+    assert truth[seen] >= truth.max() - 0.5
 
 
 def test_saturated_pixels_read_the_limit_and_are_invalid() -> None:

@@ -31,7 +31,15 @@ SourceArg = typer.Argument(..., help="A built-in model name, a mesh file, or a n
 PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
     "samples": (int, typer.Option(20, "--samples", help="Sampled roadmap configurations.")),
     "k": (int, typer.Option(10, "--k", help="Nearest neighbours per roadmap node (by d).")),
-    "grid": (int, typer.Option(50, "--grid", help="Thermal grid cells per side.")),
+    "grid": (
+        int | None,
+        typer.Option(
+            None,
+            "--grid",
+            help="Thermal grid cells along the sheet's longer side; by default cells of "
+            "heat_source_sigma_mm / 2.5 (the resolution rule, README).",
+        ),
+    ),
     "search_grid": (
         int,
         typer.Option(
@@ -88,7 +96,7 @@ def _planner(
     search: str = "astar",
     samples: int,
     k: int,
-    grid: int,
+    grid: int | None,
     search_grid: int,
     material: Path | None,
     machine: Path | None,
@@ -114,7 +122,7 @@ def _settings(
     search: str,
     samples: int,
     k: int,
-    grid: int,
+    grid: int | None,
     seed: int,
     uniform_delay: float | None,
     search_grid: int,
@@ -130,7 +138,7 @@ def _settings(
         raise InputError(f"--samples must be between 0 and 1000, not {samples}")
     if not 1 <= k <= 1000:
         raise InputError(f"--k must be between 1 and 1000, not {k}")
-    if not 4 <= grid <= 1024:
+    if grid is not None and not 4 <= grid <= 1024:
         raise InputError(f"--grid must be between 4 and 1024 cells, not {grid}")
     if not 4 <= search_grid <= 1024:
         raise InputError(f"--search-grid must be between 4 and 1024 cells, not {search_grid}")
@@ -186,6 +194,12 @@ def plan_command(
     output: Path = typer.Option(..., "-o", "--output", help="Plan file to write."),
     strategy: str = typer.Option("adaptive", "--strategy", help="adaptive | uniform | no-delay"),
     search: str = typer.Option("astar", "--search", help="astar (the paper's) | exact"),
+    check_refine: int = typer.Option(
+        2,
+        "--check-refine",
+        help="Replay the plan on cells this many times smaller to estimate the discretisation "
+        "error of its peak; the plan is called safe only when it is within 2 °C (0: skip).",
+    ),
     as_json: bool = JsonOption,
     **options: Any,
 ) -> None:
@@ -193,6 +207,8 @@ def plan_command(
     from laserfold.planner.planfile import save_plan
     from laserfold.planner.search import NoPath, SearchLimit
 
+    if not 0 <= check_refine <= 8:
+        raise InputError(f"--check-refine must be between 0 and 8, not {check_refine}")
     settings, mach, net, planner = _planner(source, strategy=strategy, search=search, **options)
     with progress(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
         try:
@@ -204,15 +220,32 @@ def plan_command(
         except SearchLimit as e:
             raise fail(f"{net.name}: {e} (use --search astar or a smaller roadmap)", 1) from None
     plan = _checked(outcome.plan)
+    check = _discretisation(plan, check_refine, as_json)
     save_plan(plan, output)
     result = {"output": str(output), "model": net.name, "faces": len(net.faces), **_row(plan)}
     result.update(
         t_upper_c=mach.t_upper_c,
         exceeds_t_upper=plan.summary.peak_temp_c > mach.t_upper_c,
+        peak_part_c=plan.summary.peak_temp_c,
         commands=len(plan.commands),
         edges_evaluated=outcome.search.edges_evaluated,
         search_grid=plan.parameters.get("search_grid"),
+        grid=list(plan.thermal.shape),
+        cell_mm=plan.thermal.cell_mm,
+        discretisation=check,
+        safe=check["safe"] if check else None,
     )
+    verdict = ""
+    if check and check["replayed"]:
+        verdict = (
+            f"; on {check['refine']}x finer cells the part peaks at "
+            f"{check['fine_peak_part_c']:.1f} °C ({check['error_c']:+.1f} °C): "
+            + ("safe" if check["safe"] else "NOT SAFE")
+        )
+    elif check:
+        verdict = f"; {check['margin_c']:g} °C or more below T_u: " + (
+            "safe" if check["safe"] else "NOT SAFE"
+        )
     delay = ""
     if plan.strategy == "uniform":
         tuned = ", the shortest that keeps T_u" if result["uniform_delay_tuned"] else ""
@@ -222,8 +255,36 @@ def plan_command(
         as_json,
         f"{output}: {plan.strategy}{delay} plan of {net.name}, {len(plan.commands)} commands, "
         f"{plan.summary.fabrication_time_s:.1f} s, peak {plan.summary.peak_temp_c:.1f} °C "
-        f"(T_u {mach.t_upper_c:g} °C), planned in {plan.summary.planning_time_s:.2f} s",
+        f"(T_u {mach.t_upper_c:g} °C), planned in {plan.summary.planning_time_s:.2f} s" + verdict,
     )
+
+
+def _discretisation(plan: Plan, refine: int, quiet: bool) -> dict[str, Any] | None:
+    """The plan's peak against a replay on ``refine`` times finer cells (when its part comes
+    within ``CHECK_MARGIN_C`` of T_u), recorded in the plan's parameters
+    (``discretisation_check``); a plan whose peak rises by more than the bound there is not
+    called safe, and stderr says so. None when ``refine`` is 0."""
+    from laserfold.planner.thermal import CHECK_MARGIN_C, discretisation_check
+
+    if refine == 0:
+        return None
+    with progress(len(plan.commands), f"checking on {refine}x finer cells", quiet) as advance:
+        check = discretisation_check(
+            plan, refine, margin_c=CHECK_MARGIN_C, observe=lambda *_: advance()
+        )
+    found = check.as_dict()
+    plan.parameters["discretisation_check"] = found
+    if not check.safe:
+        if check.peak_part_c > check.t_upper_c + 1e-6:
+            over = f"its part peaks at {check.peak_part_c:.1f} °C, over T_u {check.t_upper_c:g} °C"
+        else:
+            over = (
+                f"its part peaks at {check.fine_peak_part_c:.1f} °C on {refine}x finer cells, "
+                f"{check.error_c:+.1f} °C from its own {check.peak_part_c:.1f} °C (bound "
+                f"{check.bound_c:g} °C)"
+            )
+        typer.echo(f"warning: the plan is not safe: {over}", err=True)
+    return found
 
 
 @command("compare")

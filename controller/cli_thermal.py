@@ -3,6 +3,10 @@
 The replay uses the grid, material and cuts the plan itself records, so its numbers are what
 the planner predicted, recomputed independently of the planner's bookkeeping: a plan whose
 recorded ``predicted_max_c`` disagrees with the replay is reported (``max_deviation_c``).
+``--refine K`` or ``--cell-mm X`` replays the same timeline on finer (or other) cells over the
+same sheet: the outside reference for the plan's promise, whose error the plan's own grid
+cannot show. The numbers are the part's (``peak_part_c``, ``planner.thermal_mask``) beside
+the isolated scrap's and the whole sheet's.
 """
 
 from __future__ import annotations
@@ -22,21 +26,42 @@ if TYPE_CHECKING:
 
 PlanArg = typer.Argument(..., help="A plan file (laserfold.plan/1).")
 RrdOption = typer.Option(None, "--rrd", help="Write the predicted history as a rerun .rrd.")
-PlotOption = typer.Option(None, "--plot", help="Write a PNG of the sheet maximum over time.")
+PlotOption = typer.Option(None, "--plot", help="Write a PNG of the part's maximum over time.")
+RefineOption = typer.Option(
+    None, "--refine", help="Replay on cells this many times smaller than the plan's (1 to 8)."
+)
+CellOption = typer.Option(
+    None, "--cell-mm", help="Replay on cells of this size (mm) over the plan's sheet."
+)
 
 
-def make_model(plan: Plan) -> ThermalModel:
-    """The thermal model of the plan's own grid, material, cuts and part mask."""
-    from laserfold.planner.thermal import plan_model
+def make_model(plan: Plan, refine: int | None = None, cell_mm: float | None = None) -> ThermalModel:
+    """The thermal model of the plan's material, cuts and part mask on its own grid, or on
+    cells ``refine`` times smaller, or of ``cell_mm``."""
+    from laserfold.planner.thermal import plan_model, replay_grid
 
+    if refine is not None and cell_mm is not None:
+        raise InputError("give --refine or --cell-mm, not both")
+    if refine is not None and not 1 <= refine <= 8:
+        raise InputError(f"--refine must be between 1 and 8, not {refine}")
+    longest = max(plan.thermal.shape) * plan.thermal.cell_mm
+    if cell_mm is not None and not (cell_mm > 0 and longest / cell_mm <= 4096):
+        raise InputError(
+            f"--cell-mm must be positive and give at most 4096 cells along the sheet, "
+            f"not {cell_mm:g}"
+        )
     try:
-        return plan_model(plan)
+        return plan_model(plan, replay_grid(plan.thermal, refine, cell_mm))
     except ValueError as e:
         raise InputError(str(e)) from None
 
 
-def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
-    """The numbers ``simulate --json`` prints."""
+def summarize(plan: Plan, history: ThermalHistory, model: ThermalModel) -> dict[str, Any]:
+    """The numbers ``simulate --json`` prints: the part's (what T_u bounds), the isolated
+    scrap's, the whole sheet's (``peak_temp_c``), and the peak where the hard limit holds (the
+    part and the large scrap, ``peak_guarded_c``), on the grid ``model`` replayed on."""
+    import math
+
     import numpy as np
 
     from laserfold.planner.planfile import DelayCommand
@@ -44,16 +69,27 @@ def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
     machine = plan.machine
     recorded = np.array([c.predicted_max_c for c in plan.commands])
     deviation = float(np.abs(recorded - history.command_end_c).max()) if len(recorded) else 0.0
+    grid = model.grid
+    scrap = history.peak_scrap_c
     return {
         "plan": plan.net.name,
         "strategy": plan.strategy,
-        "grid": list(plan.thermal.shape),
-        "peak_temp_c": history.peak_c,
+        "grid": {
+            "origin_mm": list(grid.origin_mm),
+            "cell_mm": grid.cell_mm,
+            "shape": list(grid.shape),
+        },
+        "plan_grid": {"cell_mm": plan.thermal.cell_mm, "shape": list(plan.thermal.shape)},
+        "peak_part_c": history.peak_c,
+        # JSON has no infinity: null while no scrap was isolated
+        "peak_scrap_c": scrap if math.isfinite(scrap) else None,
+        "peak_temp_c": history.peak_sheet_c,
+        "peak_guarded_c": history.peak_guarded_c,
         "avg_max_temp_c": history.avg_max_c,
         "fabrication_time_s": history.duration_s,
-        "seconds_above_t_upper": history.seconds_above(machine.t_upper_c),
+        "seconds_above_t_upper_part": history.seconds_above(machine.t_upper_c),
         "exceeds_t_upper": bool(history.peak_c > machine.t_upper_c),
-        "exceeds_t_limit": bool(history.peak_c > machine.t_limit_c),
+        "exceeds_t_limit": bool(history.peak_guarded_c > machine.t_limit_c),
         "t_upper_c": machine.t_upper_c,
         "t_lower_c": machine.t_lower_c,
         "t_limit_c": machine.t_limit_c,
@@ -69,7 +105,7 @@ def summarize(plan: Plan, history: ThermalHistory) -> dict[str, Any]:
 
 
 def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
-    """Sheet maximum over time with the thresholds, cut passes and fold passes marked."""
+    """The part's maximum over time with the thresholds, cut passes and fold passes marked."""
     import matplotlib
     import numpy as np
 
@@ -78,7 +114,7 @@ def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
 
     m = plan.machine
     fig, ax = plt.subplots(figsize=(10, 4.5), dpi=110)
-    ax.plot(history.times, history.max_c, color="black", lw=0.8, label="sheet maximum")
+    ax.plot(history.times, history.max_c, color="black", lw=0.8, label="part maximum")
     for value, name, color in (
         (m.t_limit_c, "hard limit", "darkred"),
         (m.t_upper_c, "T_u", "red"),
@@ -142,30 +178,40 @@ def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> Therm
 @command("simulate")
 def simulate(
     plan_file: Path = PlanArg,
+    refine: int = RefineOption,
+    cell_mm: float = CellOption,
     rrd: Path = RrdOption,
     plot: Path = PlotOption,
     as_json: bool = JsonOption,
 ) -> None:
-    """Replay a plan on the thermal model: peak and time-averaged sheet maximum."""
+    """Replay a plan on the thermal model (its own grid, or finer cells): the part's peak,
+    the scrap's and the sheet's, and the time above T_u."""
     from laserfold.planner.planfile import load_plan
     from laserfold.planner.thermal import simulate_commands
 
     plan = load_plan(plan_file)
-    model = make_model(plan)
+    model = make_model(plan, refine, cell_mm)
     if rrd is not None:
         history = write_rrd(plan, model, rrd, as_json)
     else:
-        history = simulate_commands(model, plan.commands)
-    result = summarize(plan, history)
+        with progress(len(plan.commands), "simulating", as_json) as advance:
+            history = simulate_commands(model, plan.commands, observe=lambda *_: advance())
+    result = summarize(plan, history, model)
     if plot is not None:
         write_plot(plan, history, plot)
         result["plot"] = str(plot)
     if rrd is not None:
         result["rrd"] = str(rrd)
+    scrap = result["peak_scrap_c"]
     human = (
-        f"{plan.net.name} ({plan.strategy}): {result['fabrication_time_s']:.1f} s, "
-        f"peak {result['peak_temp_c']:.1f} °C, mean maximum {result['avg_max_temp_c']:.1f} °C, "
-        f"{result['seconds_above_t_upper']:.1f} s above T_u {plan.machine.t_upper_c:g} °C"
+        f"{plan.net.name} ({plan.strategy}) on {model.grid.cell_mm:.3g} mm cells "
+        f"{model.grid.shape[1]}x{model.grid.shape[0]}: {result['fabrication_time_s']:.1f} s, "
+        f"part peak {result['peak_part_c']:.1f} °C, mean part maximum "
+        f"{result['avg_max_temp_c']:.1f} °C, {result['seconds_above_t_upper_part']:.1f} s "
+        f"above T_u {plan.machine.t_upper_c:g} °C; isolated scrap peak "
+        + (f"{scrap:.1f} °C" if scrap is not None else "none")
+        + f", hard-limit peak {result['peak_guarded_c']:.1f} °C (limit "
+        f"{plan.machine.t_limit_c:g} °C)"
     )
     written = [str(p) for p in (rrd, plot) if p is not None]
     if written:

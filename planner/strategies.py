@@ -62,7 +62,7 @@ from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
 from .search import Evaluate, Label, NoPath, SearchResult, astar, exact_search, refine
-from .thermal import ThermalGrid, ThermalModel, net_model
+from .thermal import ThermalGrid, ThermalModel, net_model, resolved_cells
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
 SearchName = Literal["astar", "exact"]
@@ -108,7 +108,8 @@ class PlannerSettings:
     search: SearchName = "astar"
     samples: int = 20
     k: int = 10
-    grid: int = 50
+    #: thermal grid cells along the sheet; None: the resolution rule (thermal.resolved_cells)
+    grid: int | None = None
     seed: int = 0
     #: the uniform strategy's fixed delay (s); None: tuned (the shortest that keeps T_u)
     uniform_delay_s: float | None = None
@@ -143,11 +144,14 @@ class Planner:
         machine: Machine,
         samples: int = 20,
         k: int = 10,
-        grid: int = 50,
+        grid: int | None = None,
         seed: int = 0,
         search_grid: int | None = None,
     ) -> None:
         self.net, self.material, self.machine = net, material, machine
+        # the plan's grid: given, or by the resolution rule (converged on the part's peak)
+        if grid is None:
+            grid = resolved_cells(net, material)
         self.samples, self.k, self.grid_cells, self.seed = samples, k, grid, seed
         self.search_grid_cells = search_cells(grid, search_grid)
         self._scannable_memo: dict[tuple[bytes, int], bool] = {}

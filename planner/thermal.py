@@ -72,6 +72,14 @@ WAIT_RESOLUTION_S = 1e-3
 #: 3 to 70 °C/s in the antenna's plans at 50², 20 typical. It only sets where the search
 #: starts, not what it finds.
 WAIT_GUESS_RATE_C_S = 20.0
+#: the resolution rule: cells per heat-source standard deviation (see :func:`resolved_cells`)
+CELLS_PER_SIGMA = 2.5
+#: the documented bound on a plan's discretisation error (°C): the peak on the part of a
+#: replay at cells half as large may exceed the plan's own by at most this much
+DISCRETISATION_BOUND_C = 2.0
+#: ``laserfold plan`` replays a plan on finer cells only when its part comes within this much
+#: of T_u (°C): five times the largest error measured at the rule's cells (README)
+CHECK_MARGIN_C = 5.0
 #: passes (segment, power, speed with their deposit pattern) and waits kept per model
 PASS_CACHE = 4096
 #: fast-path factorisations kept per model (one per link pattern)
@@ -84,6 +92,30 @@ _NO_EXTRA = np.zeros((0, 0))
 
 Point = Sequence[float]
 Segment = Sequence[Point]
+
+#: the scrap frame of sheet around a net's bounding box (mm)
+MARGIN_MM = 5.0
+
+
+def resolved_cells(net: Net, material: Material, margin_mm: float = MARGIN_MM) -> int:
+    """The resolution rule: cells along the sheet's longer side such that a cell is at most
+    ``heat_source_sigma_mm / CELLS_PER_SIGMA`` (0.4 mm for the default 1 mm source).
+
+    Why that size. What the part's peak depends on at a finer scale than the beam's σ is
+    where a cut line falls between cells: a completed cut is a line of removed links, so it
+    sits up to half a cell from its true place, and the share of a pass's heat that lands on
+    the part's side of it (where, the cut being through, it cannot flow away) is off by up to
+    ``φ(0)·h/(2σ)`` of the pass; and the footprint's cell average under-reads its peak by
+    ``h²/(24σ²)``. The kerf itself (~30 µm) is far below any affordable cell and is not
+    modelled: a cut is a line. Measured on the antenna's plans (README, "thermal
+    resolution"): 1.27 mm cells (the paper's 50²) under-read the part's peak by 4-6 °C,
+    0.63 mm by 4 °C, 0.42 mm by 1 °C against a replay at cells half as large, so
+    σ/2.5 keeps it within :data:`DISCRETISATION_BOUND_C`. The adaptive A* still ranks edges
+    on its coarse proxy grid, so planning pays the fine grid only along the chosen path.
+    """
+    pts = np.array([p for f in net.faces for p in f.polygon], dtype=float)
+    size = float((pts.max(axis=0) - pts.min(axis=0)).max()) + 2 * margin_mm
+    return max(2, math.ceil(size * CELLS_PER_SIGMA / material.heat_source_sigma_mm - 1e-9))
 
 
 # --- grid ------------------------------------------------------------------------------------
@@ -115,7 +147,7 @@ class ThermalGrid:
         )
 
     @classmethod
-    def for_net(cls, net: Net, cells: int = 50, margin_mm: float = 5.0) -> ThermalGrid:
+    def for_net(cls, net: Net, cells: int = 50, margin_mm: float = MARGIN_MM) -> ThermalGrid:
         """The net's bounding box plus a margin of surrounding sheet (the scrap frame), with
         ``cells`` cells along its longer side and the shorter side centred."""
         if cells < 2:
@@ -1336,3 +1368,74 @@ def replay(
     ``scrap=False`` skips the scrap maxima, a third of the time)."""
     model = plan_model(plan, grid)
     return simulate_commands(model, plan.commands, start_times, observe=observe, scrap=scrap)
+
+
+@dataclass(frozen=True)
+class DiscretisationCheck:
+    """A plan's part peak against the same timeline replayed on finer cells: the estimated
+    discretisation error of its promise ``peak_part_c ≤ T_u``. ``fine_peak_part_c`` is None
+    when the plan stayed more than ``margin_c`` below T_u and the replay was skipped."""
+
+    refine: int
+    cell_mm: float
+    #: the part's peak on the plan's grid and on the finer one (°C)
+    peak_part_c: float
+    fine_peak_part_c: float | None
+    t_upper_c: float
+    bound_c: float
+    margin_c: float = 0.0
+
+    @property
+    def error_c(self) -> float | None:
+        """How much finer cells raise the part's peak (negative: they lower it)."""
+        return None if self.fine_peak_part_c is None else self.fine_peak_part_c - self.peak_part_c
+
+    @property
+    def safe(self) -> bool:
+        """The plan keeps T_u on its grid, and finer cells raise its peak by at most the
+        bound (or it kept the margin below T_u, which is larger than any error measured at
+        the resolution rule's cells)."""
+        if self.peak_part_c > self.t_upper_c + 1e-6:
+            return False
+        if self.error_c is None:
+            return self.peak_part_c <= self.t_upper_c - self.margin_c
+        return self.error_c <= self.bound_c
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "refine": self.refine,
+            "cell_mm": self.cell_mm,
+            "replayed": self.fine_peak_part_c is not None,
+            "peak_part_c": self.peak_part_c,
+            "fine_peak_part_c": self.fine_peak_part_c,
+            "error_c": self.error_c,
+            "bound_c": self.bound_c,
+            "margin_c": self.margin_c,
+            "safe": self.safe,
+        }
+
+
+def discretisation_check(
+    plan: Plan,
+    refine: int = 2,
+    bound_c: float = DISCRETISATION_BOUND_C,
+    margin_c: float = 0.0,
+    observe: Callable[[int, float, ThermalState], None] | None = None,
+) -> DiscretisationCheck:
+    """Replay ``plan`` on cells ``refine`` times smaller (part maxima only) and compare its
+    part peak with the plan's own replay: the plan is called safe only when finer cells raise
+    the peak by at most ``bound_c`` (:data:`DISCRETISATION_BOUND_C`). A plan whose own peak
+    stays ``margin_c`` or more below T_u is not replayed (``laserfold plan`` uses
+    :data:`CHECK_MARGIN_C`: the fine replay costs 16 times its own)."""
+    own = replay(plan, scrap=False)
+    grid = replay_grid(plan.thermal, refine=refine)
+    t_upper = plan.machine.t_upper_c
+    fine_peak = None
+    if margin_c <= 0 or own.peak_c > t_upper - margin_c:
+        # float32 halves the time of the fine replay and moves its peak by ~0.002 °C
+        fine_model = plan_model(plan, grid, dtype=np.float32)
+        fine = simulate_commands(fine_model, plan.commands, observe=observe, scrap=False)
+        fine_peak = fine.peak_c
+    return DiscretisationCheck(
+        refine, grid.cell_mm, own.peak_c, fine_peak, t_upper, bound_c, margin_c
+    )

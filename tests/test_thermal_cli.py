@@ -13,7 +13,7 @@ from laserfold.controller.cli_common import app
 from laserfold.planner.planfile import Plan, PlanSummary, save_plan
 from laserfold.planner.process import ProcessModel, fixed_order_commands
 from laserfold.planner.profiles import Machine, Material
-from laserfold.planner.thermal import ThermalGrid, ThermalModel, simulate_commands
+from laserfold.planner.thermal import ThermalGrid, net_model, simulate_commands
 
 register_commands()
 runner = CliRunner()
@@ -24,7 +24,7 @@ def fixed_order_plan(delay_s: float) -> Plan:
     net, material, machine = two_square_net(), Material(), Machine()
     commands = fixed_order_commands(net, ProcessModel(material, machine), delay_s)
     grid = ThermalGrid.for_net(net, 40)
-    model = ThermalModel(grid, material, cuts={c.id: c.segment for c in net.cuts})
+    model = net_model(net, grid, material)
     history = simulate_commands(model, commands)
     for cmd, end_max in zip(commands, history.command_end_c, strict=True):
         cmd.predicted_max_c = float(end_max)
@@ -65,7 +65,7 @@ def test_simulate_reports_the_history(plans: dict[str, Path]) -> None:
         assert 25 < out["avg_max_temp_c"] < out["peak_temp_c"]
         assert out["folds"] == 87 and out["cuts"] == 72
     # back to back the cut passes overheat the small part; 2 s after every pass does not
-    assert fast["exceeds_t_upper"] and fast["seconds_above_t_upper"] > 0
+    assert fast["exceeds_t_upper"] and fast["seconds_above_t_upper_part"] > 0
     assert not slow["exceeds_t_upper"]
     assert slow["fabrication_time_s"] > fast["fabrication_time_s"] + 2 * 146
     assert slow["avg_max_temp_c"] < fast["avg_max_temp_c"]
@@ -82,7 +82,43 @@ def test_simulate_writes_plot_and_recording(plans: dict[str, Path], tmp_path: Pa
     assert len(rec.predicted_max) == out["commands"]
     assert float(np.max(rec.predicted_max.value)) <= out["peak_temp_c"] + 1e-9
     assert len(rec.passes) == out["cuts"] + out["folds"]
-    assert rec.predicted.fields.shape[1:] == tuple(out["grid"])
+    assert rec.predicted.fields.shape[1:] == tuple(out["grid"]["shape"])
+
+
+def test_simulate_replays_on_finer_cells(plans: dict[str, Path]) -> None:
+    """The same timeline on cells half and a third as large (--refine, --cell-mm): the
+    grid used is reported, the part's peak moves by less than the rise it bounds, and the
+    whole sheet's peak is the part's or the isolated scrap's."""
+    own = run_json(str(plans["uniform"]))
+    fine = run_json(str(plans["uniform"]), "--refine", "2")
+    ny, nx = own["grid"]["shape"]
+    assert fine["grid"]["shape"] == [2 * ny, 2 * nx]
+    assert fine["grid"]["cell_mm"] == pytest.approx(own["grid"]["cell_mm"] / 2)
+    assert fine["grid"]["origin_mm"] == own["grid"]["origin_mm"]
+    assert fine["fabrication_time_s"] == pytest.approx(own["fabrication_time_s"])
+    for out in (own, fine):
+        assert out["peak_temp_c"] == max(out["peak_part_c"], out["peak_scrap_c"])
+        assert out["peak_part_c"] <= out["peak_guarded_c"] <= out["peak_temp_c"]
+    rise = own["peak_part_c"] - 25.0
+    assert abs(fine["peak_part_c"] - own["peak_part_c"]) < 0.2 * rise
+    assert fine["max_deviation_c"] > 0  # other cells, other numbers than recorded
+    third = run_json(str(plans["uniform"]), "--cell-mm", str(own["grid"]["cell_mm"] / 3))
+    assert third["grid"]["shape"] == [3 * ny, 3 * nx]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--refine", "0"],
+        ["--refine", "9"],
+        ["--cell-mm", "-1"],
+        ["--refine", "2", "--cell-mm", "1"],
+    ],
+)
+def test_bad_replay_grid_exits_2(plans: dict[str, Path], args: list[str]) -> None:
+    result = runner.invoke(app, ["simulate", str(plans["uniform"]), *args, "--json"])
+    assert result.exit_code == 2 and result.stdout == ""
+    assert len(result.stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.parametrize(

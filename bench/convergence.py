@@ -1,0 +1,117 @@
+"""Thermal convergence: default plans replayed on cells 2x and 4x finer, and the planning price.
+
+For each model, the adaptive A* plan at default settings (its grid from the resolution rule,
+``thermal.resolved_cells``: cells of ``heat_source_sigma_mm / 2.5``) is replayed unchanged on
+its own grid and on cells split 2 and 4 times (``thermal.replay_grid``, float32: ~0.002 °C from
+float64), the outside reference for its promise ``peak_part_c <= T_u``. Reported per model and
+refinement: the part's peak, the peak where the hard limit holds (part and large isolated
+scrap), the isolated scrap's peak, the seconds the part spends above T_u. Then the price: the
+planning time at the rule's grid against the previous default (50 cells), the same model and
+roadmap, measured in one run (min of ``--repeat``), and the 50-cell plan's own replays for the
+comparison (the convergence table of the README).
+
+    .venv/bin/python bench/convergence.py [--json] [--models antenna,tetrahedron,open-cube]
+        [--refine 1,2,4] [--repeat 1]
+
+``convergence`` is ``{model: {refine: peak_part_c}}``. A 4x replay of the antenna is about
+4·10^5 cells for 4·10^5 steps: minutes on a free core.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from _common import bench_parser, report
+
+from laserfold.planner.planfile import Plan
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.strategies import Planner
+from laserfold.planner.thermal import plan_model, replay_grid, simulate_commands
+from laserfold.planner.unfold import net_for
+
+MODELS = ("antenna", "tetrahedron", "open-cube")
+#: the grid every plan was made on before the resolution rule (the paper's 50²)
+OLD_GRID = 50
+
+
+def replays(plan: Plan, refinements: list[int]) -> dict[str, dict[str, Any]]:
+    """The plan on its grid and on finer cells: peaks, time above T_u, grid, seconds."""
+    out: dict[str, dict[str, Any]] = {}
+    for k in refinements:
+        grid = replay_grid(plan.thermal, refine=k)
+        model = plan_model(plan, grid, dtype=np.float32 if k > 1 else np.float64)
+        started = time.perf_counter()
+        h = simulate_commands(model, plan.commands)
+        out[str(k)] = {
+            "cell_mm": grid.cell_mm,
+            "shape": list(grid.shape),
+            "peak_part_c": h.peak_c,
+            "peak_guarded_c": h.peak_guarded_c,
+            "peak_scrap_c": h.peak_scrap_c if np.isfinite(h.peak_scrap_c) else None,
+            "seconds_above_t_upper_part": h.seconds_above(plan.machine.t_upper_c),
+            "replay_s": time.perf_counter() - started,
+        }
+    return out
+
+
+def plan_timed(net: Any, material: Material, machine: Machine, grid: int | None, repeat: int):  # noqa: ANN201
+    """The default adaptive A* plan on ``grid`` (None: the rule) and its best planning time."""
+    best, plan = float("inf"), None
+    for _ in range(repeat):
+        started = time.perf_counter()
+        plan = Planner(net, material, machine, grid=grid).plan("adaptive").plan
+        best = min(best, time.perf_counter() - started)
+    return plan, best
+
+
+def main() -> None:
+    ap = bench_parser(__doc__)
+    ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--refine", default="1,2,4")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--skip-old", action="store_true", help="skip the 50-cell comparison")
+    args = ap.parse_args()
+    refinements = [int(k) for k in args.refine.split(",")]
+    material, machine = Material(), Machine()
+    result: dict[str, Any] = {
+        "t_upper_c": machine.t_upper_c,
+        "t_limit_c": machine.t_limit_c,
+        "convergence": {},
+        "models": {},
+    }
+    for name in args.models.split(","):
+        net = net_for(name, machine)
+        plan, seconds = plan_timed(net, material, machine, None, args.repeat)
+        row: dict[str, Any] = {
+            "grid": list(plan.thermal.shape),
+            "cell_mm": plan.thermal.cell_mm,
+            "planning_s": seconds,
+            "fabrication_time_s": plan.summary.fabrication_time_s,
+            "replays": replays(plan, refinements),
+        }
+        if not args.skip_old:
+            old, old_seconds = plan_timed(net, material, machine, OLD_GRID, args.repeat)
+            row["old_grid"] = {
+                "grid": list(old.thermal.shape),
+                "cell_mm": old.thermal.cell_mm,
+                "planning_s": old_seconds,
+                "fabrication_time_s": old.summary.fabrication_time_s,
+                "replays": replays(old, [k for k in refinements if k <= 2]),
+            }
+            row["planning_price"] = seconds / old_seconds
+        reps = row["replays"]
+        row["within_t_upper_plus_2"] = all(
+            r["peak_part_c"] <= machine.t_upper_c + 2.0 for r in reps.values()
+        )
+        row["hard_limit_holds"] = all(
+            r["peak_guarded_c"] <= machine.t_limit_c for r in reps.values()
+        )
+        result["models"][name] = row
+        result["convergence"][name] = {k: r["peak_part_c"] for k, r in reps.items()}
+    report(result, args.json)
+
+
+if __name__ == "__main__":
+    main()

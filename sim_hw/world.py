@@ -20,8 +20,8 @@ keeps :data:`WORLD_MAX_CELLS` and coarser cells (0.43 mm on the 110 mm work area
 standard deviation of the beam): every built-in model's sheet gets the full 0.25 mm. A
 simulation run faster than real time (the simulated marker's ``time_scale``) must also keep up,
 so the cell grows until the world's explicit steps fit :data:`WORLD_UPDATES_PER_S`: the demo
-(10x, antenna) gets 0.30 mm, a 50x open-cube run 0.49 mm (:func:`world_cell_mm`); a run in real
-time, or any world made without a clock (tests, benchmarks), 0.25 mm.
+(10x, antenna) gets 0.45 mm, a 50x open-cube run 0.73 mm (:func:`world_cell_mm`); a run in real
+time (a real marker's clock), or any world made without one (tests, benchmarks), 0.25 mm.
 
 Inputs are the marker's execution records (``sim_hw.execution_log``): lit
 :class:`MotionSegment` slices heat the sheet along their path at their speed; everything else
@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -53,7 +54,12 @@ from pathlib import Path
 import numpy as np
 
 from laserfold.planner.profiles import Material
-from laserfold.planner.thermal import ThermalGrid, ThermalModel, ThermalState
+from laserfold.planner.thermal import (
+    FAST_COOL_FROM_S,
+    ThermalGrid,
+    ThermalModel,
+    ThermalState,
+)
 
 from .execution_log import ExecutionRecord, MotionSegment, read_log
 
@@ -68,13 +74,15 @@ _DWELL_LENGTH_MM = 1e-3
 _KERF_TOLERANCE_MM = 0.02
 #: records that start this much before the committed time are late (s)
 _LATE_S = 1e-9
+#: the longest piece of explicit cooling between two chances for other threads (machine s)
+_COOL_PIECE_S = 0.25
 #: the world's finest default cell (mm), its cell budget, and its work budget (cell updates
-#: per wall-clock second: about a tenth of an idle core, so that it keeps up on a loaded
-#: machine too; a world that falls behind takes ever longer frames and starves the simulated
-#: marker's thread): see the module docstring
+#: per wall-clock second: a few per cent of an idle core, so that it keeps up on a machine
+#: loaded ten times over too, where 0.30 mm at 10x made the demo fail: a world that falls
+#: behind takes ever longer frames and starves the simulated marker): see the module docstring
 WORLD_CELL_MM = 0.25
 WORLD_MAX_CELLS = 256 * 256
-WORLD_UPDATES_PER_S = 1e8
+WORLD_UPDATES_PER_S = 2e7
 
 
 def world_cell_mm(size_mm: Sequence[float], material: Material, time_scale: float = 1.0) -> float:
@@ -312,7 +320,7 @@ class SimWorld:
             since, base = self._time, self._state
             if self._preview is not None and since <= self._preview[0] <= t:
                 since, base = self._preview
-            state = self.model.cool(base, t - since)
+            state = self._cool(base, t - since)
             self._preview = (t, state)
             return np.array(state.field, dtype=np.float64, copy=True)
 
@@ -345,7 +353,7 @@ class SimWorld:
                 self._time, self._state = preview
             if self._time is not None and start > self._time:
                 self._flush_cuts()
-                self._state = self.model.cool(self._state, start - self._time)
+                self._state = self._cool(self._state, start - self._time)
             if end > t:
                 # still running at t: heat the part done by t, keep the rest for later
                 fraction = (t - start) / (end - start)
@@ -356,6 +364,19 @@ class SimWorld:
                 end = t
             self._heat(record, end - start)
             self._time = end
+
+    def _cool(self, state: ThermalState, seconds: float) -> ThermalState:
+        """``model.cool`` in pieces of at most :data:`_COOL_PIECE_S` with the GIL given up
+        between them: a compiled kernel holds it while it runs, and one long wait on fine
+        cells would keep the simulated marker's thread from answering its host. Waits long
+        enough for the fast path (bounded work) stay one call."""
+        if seconds >= FAST_COOL_FROM_S:
+            return self.model.cool(state, seconds)
+        while seconds > _COOL_PIECE_S:
+            state = self.model.cool(state, _COOL_PIECE_S)
+            seconds -= _COOL_PIECE_S
+            time.sleep(0)
+        return self.model.cool(state, seconds)
 
     def _heat(self, record: MotionSegment, duration: float) -> None:
         if duration <= 0:

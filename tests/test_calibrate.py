@@ -173,8 +173,9 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     _laserfold("run", "p0.json", *machine, "--marker", marker, "--camera", world,
                "--rrd", "r1.rrd", "--state-dir", "s1", cwd=tmp_path)  # fmt: skip
     fit = _laserfold("calibrate", "r1.rrd", "-o", "fitted.toml", cwd=tmp_path)
-    # within 3 % through the real driver's timing (0.5-0.9 % measured; the world on 0.49 mm
-    # cells at this time scale, the model on 0.67 mm seen through the camera's optics)
+    # within 3 % through the real driver's timing (0.5-0.9 % measured with the world on
+    # 0.49 mm cells; 0.74 mm at this time scale now, the model on 0.67 mm seen through the
+    # camera's optics)
     assert fit["factors"]["absorptivity"] == pytest.approx(1.25, rel=0.03)
     assert fit["factors"]["convection_w_m2k"] == pytest.approx(0.7, rel=0.03)
     assert fit["factors"]["conductivity_w_mk"] == pytest.approx(1.3, rel=0.03)

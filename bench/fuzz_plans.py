@@ -352,9 +352,11 @@ def main() -> None:
         "accepted_hostile": len(accepted),
         "tracebacks": len(tracebacks),
         "bytes_sent_for_rejected": sent_rejected,
-        "rejection_ms_p50": round(1e3 * statistics.median(times), 1),
-        "rejection_ms_p99": round(1e3 * times[min(len(times) - 1, int(0.99 * len(times)))], 1),
-        "rejection_ms_max": round(1e3 * times[-1], 1),
+        "rejection_ms_p50": round(1e3 * statistics.median(times), 1) if times else None,
+        "rejection_ms_p99": (
+            round(1e3 * times[min(len(times) - 1, int(0.99 * len(times)))], 1) if times else None
+        ),
+        "rejection_ms_max": round(1e3 * times[-1], 1) if times else None,
         "load_average_1min": round(os.getloadavg()[0], 1),
         "mutations": dict(sorted(kinds.items())),
         "accepted_examples": accepted[:5],

@@ -219,9 +219,16 @@ class Journal:
         self._db.execute("PRAGMA foreign_keys=ON")
         # executescript commits on its own; the statements are idempotent
         self._db.executescript(SCHEMA)
+        # reads on a connection of their own: WAL lets them run while a write waits for its
+        # fsync, so `status` never queues behind the executor's commits
+        self._read_lock = threading.Lock()
+        self._reader = sqlite3.connect(
+            self.path, isolation_level=None, check_same_thread=False, timeout=10.0
+        )
 
     def close(self) -> None:
-        with self._lock:
+        with self._lock, self._read_lock:
+            self._reader.close()
             self._db.close()
 
     def _keep_reserve(self) -> None:
@@ -293,8 +300,8 @@ class Journal:
         return self.job(job_id)
 
     def job(self, job_id: int) -> Job:
-        with self._lock:
-            row = self._db.execute(
+        with self._read_lock:
+            row = self._reader.execute(
                 f"SELECT {_JOB_COLUMNS} FROM jobs WHERE id = ?", (job_id,)
             ).fetchone()
         if row is None:
@@ -303,14 +310,14 @@ class Journal:
 
     def jobs(self, states: tuple[JobState, ...] = ()) -> list[Job]:
         """Jobs in submission order, optionally only those in ``states``."""
-        with self._lock:
-            rows = self._db.execute(f"SELECT {_JOB_COLUMNS} FROM jobs ORDER BY id").fetchall()
+        with self._read_lock:
+            rows = self._reader.execute(f"SELECT {_JOB_COLUMNS} FROM jobs ORDER BY id").fetchall()
         found = [_job(r) for r in rows]
         return [j for j in found if not states or j.state in states]
 
     def plan_text(self, job_id: int) -> str:
-        with self._lock:
-            row = self._db.execute("SELECT plan FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        with self._read_lock:
+            row = self._reader.execute("SELECT plan FROM jobs WHERE id = ?", (job_id,)).fetchone()
         if row is None:
             raise JournalError(f"no job {job_id}")
         return str(row[0])
@@ -340,8 +347,8 @@ class Journal:
 
     def transitions(self, job_id: int) -> list[tuple[float, str | None, str, str]]:
         """``(at_s, old, new, reason)`` in order."""
-        with self._lock:
-            rows = self._db.execute(
+        with self._read_lock:
+            rows = self._reader.execute(
                 "SELECT at_s, old, new, reason FROM transitions WHERE job_id = ? ORDER BY id",
                 (job_id,),
             ).fetchall()
@@ -454,8 +461,8 @@ class Journal:
             )
 
     def executed(self, job_id: int) -> list[Executed]:
-        with self._lock:
-            rows = self._db.execute(
+        with self._read_lock:
+            rows = self._reader.execute(
                 "SELECT idx, status, run, sent_s, started_fab_s, finished_fab_s FROM executed"
                 " WHERE job_id = ? ORDER BY idx",
                 (job_id,),
@@ -468,8 +475,8 @@ class Journal:
 
     def next_run(self, job_id: int) -> int:
         """The number of the next run of this job (0 for the first, +1 per resume)."""
-        with self._lock:
-            row = self._db.execute(
+        with self._read_lock:
+            row = self._reader.execute(
                 "SELECT COALESCE(MAX(run) + 1, 0) FROM executed WHERE job_id = ?", (job_id,)
             ).fetchone()
         return int(row[0])

@@ -138,7 +138,9 @@ _LONG = "9" * 5000
 
 
 def wrong_number(data: dict[str, Any], rng: random.Random) -> str | None:
-    path = _pick(rng, _numbers(data))
+    # not in ``parameters``: a free-form record of how the plan was made that nothing acts on
+    # (its numbers are still held finite and bounded: non_finite, long_integer)
+    path = _pick(rng, [p for p in _numbers(data) if p[0] != "parameters"])
     value = rng.choice([True, False, "12", None, [1.0], {"x": 1}])
     _set(data, path, value)
     return _dump(data)
@@ -314,6 +316,7 @@ def main() -> None:
     accepted: list[str] = []
     tracebacks: list[str] = []
     times: list[float] = []
+    by_kind: dict[str, list[float]] = {}
     sent_rejected = 0
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -344,6 +347,7 @@ def main() -> None:
                 accepted.append(f"{kind}: exit {code}: {out[-200:]}")
             else:
                 times.append(seconds)
+                by_kind.setdefault(kind, []).append(seconds)
                 sent_rejected += sent
     times.sort()
     result = {
@@ -359,6 +363,7 @@ def main() -> None:
         "rejection_ms_max": round(1e3 * times[-1], 1) if times else None,
         "load_average_1min": round(os.getloadavg()[0], 1),
         "mutations": dict(sorted(kinds.items())),
+        "rejection_ms_max_by_kind": {k: round(1e3 * max(v), 1) for k, v in sorted(by_kind.items())},
         "accepted_examples": accepted[:5],
         "traceback_examples": tracebacks[:3],
     }

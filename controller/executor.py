@@ -17,7 +17,12 @@ those are counted executed, the rest sent again. When the device cannot tell, th
 counted executed: skipped rather than doubled.
 On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
 firmware, so the commands that had not started are known *not* executed and are sent again on
-resume, and the one cut short is recorded as partial (never repeated).
+resume, and the one cut short is recorded as partial (never repeated). A shutdown ("stop":
+SIGTERM, Ctrl-C) first lets the passes already in the firmware finish, sending nothing more,
+so that no pass is cut short (a crease folded short cannot be completed): at most the
+marker's ``max_queued_laser_s`` of beam and their travel, bounded by their planned time plus
+``DRAIN_MARGIN_S``; a dwell is cut short at once (laser off: harmless), and a second stop or an
+abort holds at once.
 
 Time. Execution times are machine seconds of the marker's clock (a :class:`SimClock` runs
 faster than real for simulated hardware); ``fab_time`` is the job's machine time, continued
@@ -52,7 +57,7 @@ from laserfold.planner.profiles import Machine
 
 from .guard import Guard, Trip, watched_maximum
 from .jobs import Job, JobState
-from .journal import Journal
+from .journal import Journal, JournalFull
 from .lookahead import DEFAULT_LOOKAHEAD
 from .plan_motion import motion_blocks
 from .twin import Twin
@@ -185,6 +190,9 @@ class _Run:
         self.in_flight: list[int] = []
         self.next_index = 0
         self.paused = False
+        #: a shutdown letting the passes in the firmware finish: its reason, and the wall
+        #: deadline after which it holds anyway
+        self.finishing: tuple[str, float] | None = None
         self.measured_max: float | None = None
         self.measured_peak = -math.inf
         self.predicted_peak = -math.inf
@@ -225,6 +233,10 @@ class _Run:
         except (MarkerError, CameraError) as e:
             self._fail_uncertain()
             self._end(JobState.FAILED, str(e))
+        except JournalFull as e:
+            # the host's disk, not the job: hold and record it (the journal freed its reserve
+            # for this), resumable once there is room again
+            self._end(JobState.INTERRUPTED, str(e))
         except BaseException as e:
             self._laser_off()
             self._fail_uncertain()
@@ -329,6 +341,8 @@ class _Run:
         next_tick = time.monotonic()
         while self.next_index < len(self.commands) or self.in_flight:
             self._requests()
+            if self.finishing is not None:
+                self._finished_yet()
             self._top_up()
             wait = max(next_tick - time.monotonic(), 0.0)
             self._marker_events(self.marker.events(timeout_s=wait))
@@ -369,7 +383,8 @@ class _Run:
         """Hand the marker the next block(s), journalled as sent first, in the same commit as
         the block that just finished (``done``) when there is one."""
         assert self.marker is not None
-        room = 0 if self.paused else self.options.lookahead + 1 - len(self.in_flight)
+        sending = not self.paused and self.finishing is None
+        room = self.options.lookahead + 1 - len(self.in_flight) if sending else 0
         indices = list(
             range(self.next_index, min(self.next_index + max(room, 0), len(self.blocks)))
         )
@@ -492,7 +507,36 @@ class _Run:
             elif kind == "abort":
                 raise _Stopped(JobState.ABORTED, reason)
             elif kind == "stop":
-                raise _Stopped(JobState.INTERRUPTED, reason)
+                self._finish_then_stop(reason)
+
+    def _finish_then_stop(self, reason: str) -> None:
+        """A shutdown: send nothing more and let the passes in the firmware end; a second stop,
+        a pause, or nothing lit in flight stops at once."""
+        lit = [i for i in self.in_flight if not isinstance(self.commands[i], DelayCommand)]
+        if self.finishing is not None or self.paused or not lit:
+            raise _Stopped(JobState.INTERRUPTED, reason)
+        planned = sum(self.commands[i].duration_s for i in self._until_delay())
+        deadline = time.monotonic() + (planned + DRAIN_MARGIN_S) / self.time_scale
+        self.finishing = (reason, deadline)
+        note = f"stop: letting {len(lit)} pass(es) in the marker finish ({reason})"
+        log.info("job %d: %s", self.job.id, note)
+        self._log_event(note)
+
+    def _until_delay(self) -> list[int]:
+        """The commands in flight up to the first delay."""
+        out = []
+        for i in self.in_flight:
+            if isinstance(self.commands[i], DelayCommand):
+                break
+            out.append(i)
+        return out
+
+    def _finished_yet(self) -> None:
+        """Stop once the passes in flight before any dwell have ended (or time is up)."""
+        assert self.finishing is not None
+        reason, deadline = self.finishing
+        if not self._until_delay() or time.monotonic() > deadline:
+            raise _Stopped(JobState.INTERRUPTED, reason)
 
     def _pause(self, reason: str) -> None:
         self.paused = True

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -276,6 +277,43 @@ def test_sigterm_holds_records_and_resume_finishes(
     assert len(cut_short) <= 1
     if cut_short:
         assert f"command {cut_short[0]} cut short" in info["reason"]
+
+
+@pytest.mark.slow
+def test_sigterm_during_a_fold_pass_lets_it_finish_and_resume_runs_the_rest_once(
+    tmp_path: Path, plan_file: Path
+) -> None:
+    """The pass being marked when SIGTERM comes ends whole (a crease folded short cannot be
+    mended); the resumed job runs everything else: every pass exactly once over both runs."""
+    d = DaemonProcess(tmp_path, f"sim://?time_scale=2&log={tmp_path / 'exec.jsonl'}")
+    folds = {c.index for c in PLAN.commands if c.op == "fold"}
+    try:
+        d.start()
+        job = d.call("submit", plan=plan_file.read_text(), name="plan.json")
+        deadline = time.monotonic() + 240
+        while d.call("status").get("progress", {}).get("command") not in folds:
+            assert time.monotonic() < deadline, d.log()
+            time.sleep(0.02)
+        assert d.stop(signal.SIGTERM) == 0
+        assert "pass(es) in the marker finish" in d.log()
+        first_log = tmp_path / "exec-run0.jsonl"
+        (tmp_path / "exec.jsonl").rename(first_log)
+        assert laser_ends_off(first_log)
+        d.start()
+        info = d.call("status", job=job["id"])["job"]
+        assert info["state"] == "interrupted", info
+        # only a dwell may be cut short (the laser is off in it)
+        short = re.search(r"command (\d+) cut short", info["reason"])
+        assert short is None or PLAN.commands[int(short[1])].op == "delay", info["reason"]
+        assert d.cli("resume", str(job["id"])).returncode == 0
+        d.wait_state(job["id"], {"completed"}, timeout_s=240)
+        counts = executions([first_log, tmp_path / "exec.jsonl"])
+        assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), {
+            i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)
+        }
+    finally:
+        if d.proc is not None and d.proc.poll() is None:
+            d.stop(signal.SIGKILL)
 
 
 @pytest.mark.slow

@@ -199,3 +199,61 @@ def test_another_local_user_reads_no_plan(other_user: str) -> None:
         j.close()
     finally:
         shutil.rmtree(base)
+
+
+@pytest.mark.slow
+def test_the_disk_filling_up_mid_run_interrupts_with_the_laser_off_and_resume_finishes(
+    tiny_disk: Path, tmp_path: Path
+) -> None:
+    """A real full disk under a running job: the job holds (laser off) and is recorded
+    interrupted in one line; with room again, ``run --resume`` runs the rest: over both runs
+    (the simulator's log) no command twice, each once but the one the hold may cut short."""
+    import json
+    import sqlite3
+    import time
+
+    from test_daemon import LASERFOLD, PLAN, executions, laser_ends_off
+
+    plan = tmp_path / "plan.json"
+    plan.write_text(PLAN.model_dump_json())
+    state = tiny_disk / "state"
+    log = tmp_path / "exec.jsonl"
+
+    def run(*args: str) -> subprocess.Popen[str]:
+        return subprocess.Popen(
+            [*LASERFOLD, "run", *args, "--marker", f"sim://?time_scale=4&log={log}",
+             "--camera", "none", "--state-dir", str(state), "--json"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+
+    first = run(str(plan))
+    deadline = time.monotonic() + 120
+    checkpoint = -1
+    while checkpoint < 20:
+        assert time.monotonic() < deadline and first.poll() is None, first.communicate()
+        time.sleep(0.1)
+        try:
+            with sqlite3.connect(f"file:{state / 'journal.sqlite3'}?mode=ro", uri=True) as db:
+                row = db.execute("SELECT checkpoint FROM jobs").fetchone()
+        except sqlite3.Error:
+            continue
+        checkpoint = row[0] if row else -1
+    _fill(tiny_disk)
+    out, err = first.communicate(timeout=120)
+    assert first.returncode == 1, err
+    result = json.loads(out)
+    assert result["state"] == "interrupted" and "disk is full" in result["reason"], result
+    assert "Traceback" not in err
+    first_log = tmp_path / "exec-run0.jsonl"
+    log.rename(first_log)
+    assert laser_ends_off(first_log)
+    (tiny_disk / "filler").unlink()
+    second = run("--resume", str(result["job"]))
+    out, err = second.communicate(timeout=300)
+    assert second.returncode == 0, err
+    assert json.loads(out)["state"] == "completed"
+    counts = executions([first_log, log])
+    # never twice; at most the one pass the hold cut short, which the journal names
+    assert all(c <= 1.0 + 1e-3 for c in counts.values()), counts
+    short = [i for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)]
+    assert len(short) <= 1 and all(f"command {i} cut short" in result["reason"] for i in short)

@@ -40,7 +40,7 @@ from laserfold.planner.errors import InputError
 from .config import DaemonConfig
 from .executor import Control, RunOptions, execute_job
 from .jobs import JobState, TransitionError
-from .journal import Journal, JournalError, StateLock
+from .journal import Journal, JournalError, StateLock, check_free_space
 from .live_view import LiveView
 from .rpc import BAD_INPUT, CONFLICT, NOT_FOUND, Peer, RpcFault, RpcServer
 from .validate import validate_plan_text
@@ -123,6 +123,7 @@ class Daemon:
         for job in self.journal.recover():
             log.warning("job %d interrupted: %s", job.id, job.reason)
         self._wake = threading.Condition()
+        self._validating = threading.Lock()
         self._stopping = threading.Event()
         self._current: tuple[int, Control] | None = None
         self._heartbeat = time.monotonic()
@@ -149,7 +150,11 @@ class Daemon:
         if not isinstance(dry_run, bool):
             raise RpcFault(BAD_INPUT, "dry_run must be true or false")
         try:
-            plan = validate_plan_text(plan_text, name, self.machine)
+            # one plan at a time: a parsed plan and its replay take memory a parallel flood of
+            # submissions would multiply
+            with self._validating:
+                plan = validate_plan_text(plan_text, name, self.machine)
+            check_free_space(self.config.state_dir, len(plan_text.encode()), len(plan.commands))
         except InputError as e:
             raise RpcFault(BAD_INPUT, str(e)) from None
         job = self.journal.create_job(

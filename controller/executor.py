@@ -18,11 +18,11 @@ counted executed: skipped rather than doubled.
 On a stop that the executor handles itself (SIGTERM, Ctrl-C, abort), it holds, then resets the
 firmware, so the commands that had not started are known *not* executed and are sent again on
 resume, and the one cut short is recorded as partial (never repeated). A shutdown ("stop":
-SIGTERM, Ctrl-C) first lets the passes already in the firmware finish, sending nothing more,
-so that no pass is cut short (a crease folded short cannot be completed): at most the
-marker's ``max_queued_laser_s`` of beam and their travel, bounded by their planned time plus
-``DRAIN_MARGIN_S``; a dwell is cut short at once (laser off: harmless), and a second stop or an
-abort holds at once.
+SIGTERM, Ctrl-C) first lets the blocks already in the firmware finish, sending nothing more,
+so that no pass is cut short (a crease folded short cannot be completed): at most
+``lookahead + 1`` blocks, whose beam time the driver bounds by ``max_queued_laser_s``, waited
+for at most their planned time plus ``HOLD_SETTLE_S`` (and never over ``MAX_STOP_DRAIN_S``);
+a second stop or an abort holds at once.
 
 Time. Execution times are machine seconds of the marker's clock (a :class:`SimClock` runs
 faster than real for simulated hardware); ``fab_time`` is the job's machine time, continued
@@ -66,6 +66,9 @@ log = logging.getLogger("laserfold.executor")
 
 #: extra wait for the firmware to finish what it held, beyond the planned time (s)
 DRAIN_MARGIN_S = 1.0
+#: the longest a shutdown waits for the blocks in the firmware to finish (wall s): under the
+#: service's TimeoutStopSec=60 with the hold and the journal after it
+MAX_STOP_DRAIN_S = 45.0
 #: how long a hold may take to stop the motion and be reported (wall s)
 HOLD_SETTLE_S = 2.0
 
@@ -510,32 +513,25 @@ class _Run:
                 self._finish_then_stop(reason)
 
     def _finish_then_stop(self, reason: str) -> None:
-        """A shutdown: send nothing more and let the passes in the firmware end; a second stop,
-        a pause, or nothing lit in flight stops at once."""
+        """A shutdown: send nothing more and let every block in the firmware end (holding
+        between two of them would race the firmware into the next one); a second stop, a pause,
+        or no pass in flight stops at once."""
         lit = [i for i in self.in_flight if not isinstance(self.commands[i], DelayCommand)]
         if self.finishing is not None or self.paused or not lit:
             raise _Stopped(JobState.INTERRUPTED, reason)
-        planned = sum(self.commands[i].duration_s for i in self._until_delay())
-        deadline = time.monotonic() + (planned + DRAIN_MARGIN_S) / self.time_scale
-        self.finishing = (reason, deadline)
-        note = f"stop: letting {len(lit)} pass(es) in the marker finish ({reason})"
+        planned = sum(self.commands[i].duration_s for i in self.in_flight)
+        wait_s = min(planned / self.time_scale + HOLD_SETTLE_S, MAX_STOP_DRAIN_S)
+        self.finishing = (reason, time.monotonic() + wait_s)
+        note = f"stop: letting the {len(self.in_flight)} block(s) in the marker finish ({reason})"
         log.info("job %d: %s", self.job.id, note)
         self._log_event(note)
 
-    def _until_delay(self) -> list[int]:
-        """The commands in flight up to the first delay."""
-        out = []
-        for i in self.in_flight:
-            if isinstance(self.commands[i], DelayCommand):
-                break
-            out.append(i)
-        return out
-
     def _finished_yet(self) -> None:
-        """Stop once the passes in flight before any dwell have ended (or time is up)."""
+        """Stop once the blocks in flight have ended (or time is up: the one running is then
+        cut short, as any hold cuts it)."""
         assert self.finishing is not None
         reason, deadline = self.finishing
-        if not self._until_delay() or time.monotonic() > deadline:
+        if not self.in_flight or time.monotonic() > deadline:
             raise _Stopped(JobState.INTERRUPTED, reason)
 
     def _pause(self, reason: str) -> None:

@@ -295,7 +295,7 @@ def test_sigterm_during_a_fold_pass_lets_it_finish_and_resume_runs_the_rest_once
             assert time.monotonic() < deadline, d.log()
             time.sleep(0.02)
         assert d.stop(signal.SIGTERM) == 0
-        assert "pass(es) in the marker finish" in d.log()
+        assert "block(s) in the marker finish" in d.log()
         first_log = tmp_path / "exec-run0.jsonl"
         (tmp_path / "exec.jsonl").rename(first_log)
         assert laser_ends_off(first_log)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import configparser
 from pathlib import Path
 
+from laserfold.controller.executor import HOLD_SETTLE_S, MAX_STOP_DRAIN_S
 from laserfold.planner.profiles import MarkerProfile
 
 UNIT = Path(__file__).resolve().parents[1] / "packaging" / "laserfold.service"
@@ -24,8 +25,9 @@ def test_the_unit_makes_state_private() -> None:
     assert service["RuntimeDirectoryMode"] == "0750"
 
 
-def test_stop_timeout_covers_the_longest_pass_the_profile_allows() -> None:
+def test_stop_timeout_covers_the_drain_the_daemon_allows() -> None:
     longest = MarkerProfile.model_fields["max_queued_laser_s"].metadata
     bound = next(m.le for m in longest if getattr(m, "le", None) is not None)
-    # the pass finishes, then hold (2 s) and the journal: the unit must not kill it first
-    assert float(_service()["TimeoutStopSec"]) >= bound + 10
+    # the blocks in flight finish, then hold and the journal: the unit must not kill it first
+    assert MAX_STOP_DRAIN_S >= bound
+    assert float(_service()["TimeoutStopSec"]) >= MAX_STOP_DRAIN_S + HOLD_SETTLE_S + 10

@@ -588,23 +588,25 @@ class _Run:
             except MarkerError:
                 pass
 
-    def _hold_settled(self) -> None:
+    def _hold_settled(self) -> bool:
         """Hold, then wait until the marker reports the motion stopped and has dated what ran
-        before it, so that what is in flight afterwards is known started or not."""
+        before it, so that what is in flight afterwards is known started or not. False when
+        it did not settle in time (a loaded host, a fault): then nothing is known."""
         self._hold()
         if self.marker is None or not self.in_flight:
-            return
+            return True
         asked = self.clock() if self.clock is not None else 0.0
         deadline = time.monotonic() + HOLD_SETTLE_S
         while time.monotonic() < deadline:
             try:
                 self._marker_events(self.marker.events(timeout_s=0.02))
             except MarkerError:
-                return
+                return False
             status = self.marker.status()
             if status is not None and status.time_s > asked and status.held:
                 self._marker_events(self.marker.events(timeout_s=0.0))
-                return
+                return True
+        return False
 
     def _laser_off(self) -> None:
         """The one path to a safe state: reset the firmware (laser off), then let go of it."""
@@ -634,9 +636,15 @@ class _Run:
     def _end(self, state: JobState, reason: str) -> None:
         if state in (JobState.INTERRUPTED, JobState.ABORTED):
             self.paused = True
-            self._hold_settled()
+            settled = self._hold_settled()
             self._laser_off()
-            reason += self._settle_stopped()
+            if settled:
+                reason += self._settle_stopped()
+            else:
+                # a block not yet seen starting may have run: unsending it could run it twice,
+                # so the blocks in flight stay uncertain, for the resume to ask the marker
+                reason += f"; {len(self.in_flight)} command(s) in flight left uncertain"
+                self.in_flight = []
         elif state is JobState.FAILED:
             self._laser_off()
         elif self.marker is not None:

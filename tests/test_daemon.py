@@ -173,7 +173,9 @@ def test_submit_run_to_completion_from_the_cli(daemon: DaemonProcess, plan_file:
     listed = json.loads(daemon.cli("jobs", "--json").stdout)["jobs"]
     assert [(j["id"], j["state"]) for j in listed] == [(job["id"], "completed")]
     counts = executions(daemon.tmp / "exec.jsonl")
-    assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), counts
+    assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), {
+        i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)
+    }
     assert laser_ends_off(daemon.tmp / "exec.jsonl")
     status = json.loads(daemon.cli("status", "--json").stdout)
     assert status["running"] is None and status["queued"] == []

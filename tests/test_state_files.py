@@ -256,4 +256,8 @@ def test_the_disk_filling_up_mid_run_interrupts_with_the_laser_off_and_resume_fi
     # never twice; at most the one pass the hold cut short, which the journal names
     assert all(c <= 1.0 + 1e-3 for c in counts.values()), counts
     short = [i for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)]
-    assert len(short) <= 1 and all(f"command {i} cut short" in result["reason"] for i in short)
+    assert len(short) <= 1, short
+    if short:  # the journal said so: cut short by the hold, or left uncertain for the resume
+        assert (
+            f"command {short[0]} cut short" in result["reason"] or "uncertain" in result["reason"]
+        )

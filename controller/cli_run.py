@@ -209,6 +209,8 @@ def run_cmd(
     if view is not None:
         result["live_url"] = view.web_url
     human = f"job {final.id} {final.state.value}: {final.reason}"
+    if final.rrd:
+        human += f"\nwrote {final.rrd} (view: {view_command(Path(final.rrd))})"
     if final.state is JobState.INTERRUPTED:
         human += "\n" + resume_hint(final.id, state_dir, machine_file)
     emit(result, as_json, human)

@@ -234,7 +234,7 @@ def _png_base64(rec: Recording, rev: Review) -> str:
 
 def _fmt(value: Any) -> str:
     if value is None:
-        return "not measured"
+        return "none recorded"
     if isinstance(value, float):
         return f"{value:.2f}"
     return str(value)
@@ -328,7 +328,8 @@ def write_html(rec: Recording, rev: Review, path: str | Path) -> None:
         f"<tr><th>{esc(label)}</th><td>{esc(_fmt(data[key]))}</td></tr>"
         for key, label in SUMMARY_ROWS
     )
-    state = esc(f"{rev.final_state or 'not closed'} {rev.final_reason}")
+    reason = f" ({rev.final_reason})" if rev.final_reason else ""
+    state = esc(f"{rev.final_state or 'not closed'}{reason}")
     problems = "".join(f"<li>{esc(p)}</li>" for p in rev.problems)
     page = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title(rec, rev))}</title>

@@ -172,8 +172,8 @@ class Chromium:
 
 
 def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([str(BIN / "laserfold"), *args], check=True, capture_output=True,
-                          text=True)  # fmt: skip
+    """``laserfold ARGS`` to completion (a failed job still prints its JSON, exit 1)."""
+    return subprocess.run([str(BIN / "laserfold"), *args], capture_output=True, text=True)
 
 
 def shoot_model(
@@ -205,9 +205,14 @@ def shoot_model(
         if not stdout.strip():
             raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
         result = json.loads(stdout)
-        # software WebGL takes a core: a guard trip (late camera frames) is reported, and the
-        # recording of the job as it went is reviewed all the same
-        print(f"{model}: job {result['state']}: {result['reason']}")
+        print(f"{model}, live: job {result['state']}: {result['reason']}")
+        if result["state"] != "completed":
+            # software WebGL takes the cores the job's twin needs: on a loaded machine the guard
+            # can trip (the twin learns of passes late); the review then shows a run made
+            # without a browser drawing beside it
+            again = laserfold("demo", "--model", model, "-o", str(out / "again"), "--json")
+            result = json.loads(again.stdout)
+            print(f"{model}, without the viewer: job {result['state']}: {result['reason']}")
         rrd = Path(result["rrd"])
         html, plot = out / "review.html", DOCS / f"{model}-review.png"
         laserfold("review", str(rrd), "--html", str(html), "--plot", str(plot))

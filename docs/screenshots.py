@@ -145,6 +145,19 @@ class Chromium:
         path.write_bytes(base64.b64decode(data))
         return path
 
+    def screenshot_document(self, path: Path, scale: float) -> Path:
+        """The document's own box (an SVG at its mm size) magnified ``scale`` times."""
+        box = self.call(
+            "Runtime.evaluate",
+            expression="JSON.stringify(document.documentElement.getBoundingClientRect())",
+            returnByValue=True,
+        )["result"]["value"]
+        rect = json.loads(box)
+        clip = {"x": 0, "y": 0, "width": rect["width"], "height": rect["height"], "scale": scale}
+        data = self.call("Page.captureScreenshot", format="png", clip=clip)["data"]
+        path.write_bytes(base64.b64decode(data))
+        return path
+
     def close(self) -> None:
         try:
             self._call("Browser.close")
@@ -222,7 +235,7 @@ def shoot_model(
         svg = out / "net.svg"
         laserfold("net", model, "--svg", str(svg))
         browser.goto(svg.as_uri(), settle_s=1.0)
-        written.append(browser.screenshot(DOCS / f"{model}-net.png"))
+        written.append(browser.screenshot_document(DOCS / f"{model}-net.png", scale=3.0))
     return written
 
 

@@ -129,6 +129,17 @@ class Chromium:
         self.call("Page.navigate", url=url)
         time.sleep(settle_s)
 
+    def screenshot_drawn(self, path: Path, min_bytes: int, timeout_s: float) -> Path:
+        """A screenshot once the page has drawn something: the viewer's first frames are its
+        empty shell (about 60 kB of PNG) until the recording has arrived, which takes longer
+        the larger the recording and the busier the machine."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self.screenshot(path)
+            if path.stat().st_size >= min_bytes or time.monotonic() > deadline:
+                return path
+            time.sleep(3.0)
+
     def hover(self, x: float, y: float, settle_s: float = 1.5) -> None:
         self.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
         time.sleep(settle_s)
@@ -208,7 +219,7 @@ def shoot_model(
         while not (out / "run.rrd").exists() and time.monotonic() < deadline:
             time.sleep(0.5)  # planning first; the live view starts with the run
         browser.goto(url, settle_s=live_after_s)
-        written.append(browser.screenshot(DOCS / f"{model}-live.png"))
+        written.append(browser.screenshot_drawn(DOCS / f"{model}-live.png", 150_000, 120.0))
         # the predicted map is the left one of the middle row (run_view.blueprint's layout)
         browser.hover(0.12 * 1600, 0.52 * 1000)
         written.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))

@@ -133,8 +133,8 @@ def _timeline(ax: Any, rec: Recording, rev: Review) -> None:
     ax.set_ylim(low - 0.12 * (rev.t_limit_c - low), rev.t_limit_c + 0.08 * (rev.t_limit_c - low))
     ax.set_xlabel("fabrication time (s, from the job's start)")
     ax.set_ylabel("sheet maximum (°C)")
-    ax.set_title("Sheet maximum: how close the run came to T_u", fontsize=11)
-    ax.legend(loc="upper right", fontsize=8, ncol=2, framealpha=0.9)
+    # the legend above the axes: inside, it hides the late curves and the faults at the limit
+    ax.legend(loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=8, ncol=5, frameon=False)
     ax.grid(alpha=0.3)
 
 
@@ -191,7 +191,7 @@ def _crease_peaks(ax: Any, rev: Review) -> None:
     key = _rank_key(rows)
     for i, r in enumerate(order[:_NAMED_IN_FIGURE]):
         value = getattr(r, key)
-        ax.annotate(f"crease {r.id}", (i + 1, value), xytext=(6, -3 - 9 * i),
+        ax.annotate(f"crease {r.id}", (i + 1, value), xytext=(40 + 6 * i, 6 - 11 * i),
                     textcoords="offset points", fontsize=7,
                     arrowprops={"arrowstyle": "-", "lw": 0.5, "color": "0.4"})  # fmt: skip
     ax.set_xlim(0.5, len(order) + 0.5)

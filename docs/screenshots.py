@@ -200,36 +200,61 @@ def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(BIN / "laserfold"), *args], capture_output=True, text=True)
 
 
+def _viewer_shots(browser: Chromium, model: str, url: str, live_after_s: float) -> list[Path]:
+    """The viewer at ``url``: once drawn, then with the mouse on the predicted heat map (the
+    left map of the middle row in ``run_view.blueprint``'s layout)."""
+    browser.goto(url, settle_s=live_after_s)
+    shots = [browser.screenshot_drawn(DOCS / f"{model}-live.png", 150_000, 120.0)]
+    browser.hover(0.12 * 1600, 0.52 * 1000)
+    shots.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
+    # software WebGL takes a core the job's twin and camera need: leave the page now
+    browser.goto("about:blank", settle_s=0.5)
+    return shots
+
+
+def _serve_file(rrd: Path, port: int) -> subprocess.Popen[bytes]:
+    """rerun's web viewer on ``port`` and its gRPC server on ``port + 1`` serving ``rrd``,
+    loopback only, analytics off (the live view's own set-up, :mod:`live_view`)."""
+    from laserfold.controller.live_view import _listening, rerun_env, rerun_executable
+
+    exe = rerun_executable()
+    home = Path(tempfile.mkdtemp(prefix="laserfold-shots-"))
+    proc = subprocess.Popen(
+        [str(exe), "--serve-web", "--bind", "127.0.0.1", "--port", str(port + 1),
+         "--web-viewer-port", str(port), str(rrd)],
+        env=rerun_env(exe, home), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    deadline = time.monotonic() + 60
+    while not (_listening(port) and _listening(port + 1)) and time.monotonic() < deadline:
+        time.sleep(0.5)
+    return proc
+
+
 def shoot_model(
-    browser: Chromium, model: str, port: int, live_after_s: float, time_scale: float
+    browser: Chromium, model: str, port: int, live_after_s: float, time_scale: float, live: bool
 ) -> list[Path]:
-    """Every screenshot of ``model``; returns the files written."""
+    """Every screenshot of ``model``; returns the files written. ``live``: photograph the
+    viewer while the demo runs (``--live-port``), else the finished recording served from
+    its file (the same layout; on a loaded machine a large live job reaches the page late)."""
     from laserfold.controller.live_view import LiveView
 
     written = []
     with tempfile.TemporaryDirectory(prefix=f"laserfold-{model}-") as tmp:
         out = Path(tmp)
-        demo = subprocess.Popen(
-            [str(BIN / "laserfold"), "demo", "--model", model, "-o", str(out),
-             "--live-port", str(port), "--time-scale", str(time_scale), "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        url = LiveView(port).web_url
-        deadline = time.monotonic() + 300
-        while not (out / "run.rrd").exists() and time.monotonic() < deadline:
-            time.sleep(0.5)  # planning first; the live view starts with the run
-        browser.goto(url, settle_s=live_after_s)
-        written.append(browser.screenshot_drawn(DOCS / f"{model}-live.png", 150_000, 120.0))
-        # the predicted map is the left one of the middle row (run_view.blueprint's layout)
-        browser.hover(0.12 * 1600, 0.52 * 1000)
-        written.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
-        # software WebGL takes a core the job's twin and camera need: leave the page now
-        browser.goto("about:blank", settle_s=0.5)
+        argv = [str(BIN / "laserfold"), "demo", "--model", model, "-o", str(out), "--json"]
+        if live:
+            argv += ["--live-port", str(port), "--time-scale", str(time_scale)]
+        demo = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        if live:
+            deadline = time.monotonic() + 300
+            while not (out / "run.rrd").exists() and time.monotonic() < deadline:
+                time.sleep(0.5)  # planning first; the live view starts with the run
+            written += _viewer_shots(browser, model, LiveView(port).web_url, live_after_s)
         stdout, stderr = demo.communicate(timeout=900)
         if not stdout.strip():
             raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
         result = json.loads(stdout)
-        print(f"{model}, live: job {result['state']}: {result['reason']}")
+        print(f"{model}{', live' if live else ''}: job {result['state']}: {result['reason']}")
         if result["state"] != "completed":
             # software WebGL takes the cores the job's twin needs: on a loaded machine the guard
             # can trip (the twin learns of passes late); the review then shows a run made
@@ -238,6 +263,14 @@ def shoot_model(
             result = json.loads(again.stdout)
             print(f"{model}, without the viewer: job {result['state']}: {result['reason']}")
         rrd = Path(result["rrd"])
+        if not live:
+            server = _serve_file(rrd, port)
+            try:
+                url = LiveView(port).web_url
+                written += _viewer_shots(browser, model, url, live_after_s)
+            finally:
+                server.terminate()
+                server.wait(10)
         html, plot = out / "review.html", DOCS / f"{model}-review.png"
         laserfold("review", str(rrd), "--html", str(html), "--plot", str(plot))
         written.append(plot)
@@ -253,6 +286,9 @@ def shoot_model(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--models", default="tetrahedron,antenna")
+    ap.add_argument(
+        "--live", default="tetrahedron", help="models photographed live (the others from file)"
+    )
     ap.add_argument("--port", type=int, default=9470, help="live view port (and port + 1)")
     ap.add_argument("--live-after", type=float, default=25.0, help="seconds into the run")
     ap.add_argument("--time-scale", type=float, default=3.0, help="demo's machine speed-up")
@@ -262,7 +298,8 @@ def main() -> None:
         raise SystemExit(2)
     with Chromium() as browser:
         for model in args.models.split(","):
-            shots = shoot_model(browser, model, args.port, args.live_after, args.time_scale)
+            live = model in args.live.split(",")
+            shots = shoot_model(browser, model, args.port, args.live_after, args.time_scale, live)
             for path in shots:
                 print(f"wrote {path}")
 

@@ -26,18 +26,23 @@ def review_command(
     as_json: bool = JsonOption,
 ) -> None:
     """Post-run thermal review: planned vs actual, predicted vs measured, per crease, faults."""
-    from . import review_report
     from .review import review
     from .rrd_read import read_recording
 
     plot, html = _output(plot, "plot"), _output(html, "HTML report")
     rec = read_recording(rrd)
     rev = review(rec)
+    written = [str(p) for p in (plot, html) if p is not None]
+    if as_json and not written:
+        # the report module imports matplotlib (seconds on a busy machine): only when drawn
+        emit(rev.to_json() | {"written": written}, as_json)
+        return
+    from . import review_report
+
     if plot is not None:
         review_report.save_png(rec, rev, plot)
     if html is not None:
         review_report.write_html(rec, rev, html)
-    written = [str(p) for p in (plot, html) if p is not None]
     lines = review_report.summary_lines(rev) + ([f"wrote {', '.join(written)}"] if written else [])
     emit(rev.to_json() | {"written": written}, as_json, "\n".join(lines))
 

@@ -19,6 +19,8 @@ comparison (the convergence table of the README).
 
 from __future__ import annotations
 
+import json
+import sys
 import time
 from typing import Any
 
@@ -110,6 +112,8 @@ def main() -> None:
         )
         result["models"][name] = row
         result["convergence"][name] = {k: r["peak_part_c"] for k, r in reps.items()}
+        # each model's row as soon as it is done: a 4x replay takes minutes
+        print(json.dumps({name: row}), file=sys.stderr, flush=True)
     report(result, args.json)
 
 

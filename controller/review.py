@@ -90,6 +90,10 @@ class Review:
     stopped_at: dict[str, Any] | None
     planned_peak_c: float
     predicted_peak_c: float | None
+    #: the part's predicted peak (what T_u bounds, ``planner.thermal_mask``): the commands that
+    #: ran replayed at their recorded starts (``thermal.replay``); the recorded maximum above
+    #: is where the hard limit holds (the part and large isolated scrap)
+    peak_part_c: float | None
     measured_peak_c: float | None
     predicted_avg_max_c: float | None
     measured_avg_max_c: float | None
@@ -311,6 +315,22 @@ def _field_rmse(rec: Recording) -> float | None:
     return float(np.sqrt(np.mean(diff[valid] ** 2))) if valid.any() else None
 
 
+def _peak_part(rec: Recording) -> float | None:
+    """The part's predicted peak over the commands that ran, each pass at the end of its
+    recorded interval as the twin places it (None when none ran or the run was dry: the beam
+    never heated the part)."""
+    from laserfold.planner.thermal import replay
+
+    commands, starts, ends = executed(rec)
+    if not commands or rec.dry_run:
+        return None
+    lit = np.array([c.op != "delay" for c in commands])
+    durations = np.array([c.duration_s for c in commands])
+    at = np.where(lit, np.maximum(ends - durations, starts), starts)
+    at = np.maximum.accumulate(at)
+    return replay(rec.plan, start_times=list(at), scrap=False, commands=commands).peak_c
+
+
 def _event_dict(e: Any) -> dict[str, Any]:
     return {"t": e.t, "command": e.command, "level": e.level, "text": e.text}
 
@@ -392,6 +412,7 @@ def review(rec: Recording) -> Review:
         stopped_at=stopped_at,
         planned_peak_c=plan.summary.peak_temp_c,
         predicted_peak_c=float(rec.predicted_max.value.max()) if len(rec.predicted_max) else None,
+        peak_part_c=_peak_part(rec),
         measured_peak_c=float(rec.measured_max.value.max()) if len(rec.measured_max) else None,
         predicted_avg_max_c=time_average(rec.predicted_max),
         measured_avg_max_c=time_average(rec.measured_max),

@@ -1362,12 +1362,16 @@ def replay(
     start_times: Sequence[float] | None = None,
     observe: Callable[[int, float, ThermalState], None] | None = None,
     scrap: bool = True,
+    commands: Sequence[CutCommand | FoldCommand | DelayCommand] | None = None,
 ) -> ThermalHistory:
-    """The plan's commands replayed on ``grid`` (default: its own): the one replay that
-    ``simulate``, validation and the convergence check share (:func:`simulate_commands`;
-    ``scrap=False`` skips the scrap maxima, a third of the time)."""
+    """The plan's commands (or those of them that ran, ``commands``, at the times they
+    started, ``start_times``) replayed on ``grid`` (default: its own): the one replay that
+    ``simulate``, validation, the review and the convergence check share
+    (:func:`simulate_commands`; ``scrap=False`` skips the scrap maxima, a third of the time).
+    Its ``peak_c`` is the part's peak, ``peak_part_c``."""
     model = plan_model(plan, grid)
-    return simulate_commands(model, plan.commands, start_times, observe=observe, scrap=scrap)
+    ran = plan.commands if commands is None else commands
+    return simulate_commands(model, ran, start_times, observe=observe, scrap=scrap)
 
 
 @dataclass(frozen=True)

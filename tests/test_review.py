@@ -74,6 +74,7 @@ def test_review_of_a_complete_run(tmp_path: Path) -> None:
         "planned_time_s",
         "actual_time_s",
         "predicted_peak_c",
+        "peak_part_c",
         "measured_peak_c",
         "rmse_max_c",
         "bias_max_c",

@@ -55,6 +55,8 @@ def replays(plan: Plan, refinements: list[int]) -> dict[str, dict[str, Any]]:
             "seconds_above_t_upper_part": h.seconds_above(plan.machine.t_upper_c),
             "replay_s": time.perf_counter() - started,
         }
+        # each replay as soon as it is done: a 4x replay takes minutes
+        print(json.dumps({"refine": k, **out[str(k)]}), file=sys.stderr, flush=True)
     return out
 
 

@@ -151,14 +151,18 @@ def main() -> None:
             while True:
                 try:
                     with RpcClient(sock, timeout_s=2) as c:
-                        job = c.call("submit", plan=plan_text, name="open-cube.json")
+                        c.call("status")
                     break
                 except Exception:
                     if time.monotonic() > deadline or daemon.poll() is not None:
                         raise SystemExit((tmp / "daemon.log").read_text()) from None
                     time.sleep(0.1)
+            with RpcClient(sock, timeout_s=120) as c:  # validation may take seconds
+                job = c.call("submit", plan=plan_text, name="open-cube.json")
             with RpcClient(sock) as c:  # load only once the job runs
-                while c.call("status", job=job["id"])["job"]["checkpoint"] < 5:
+                while (info := c.call("status", job=job["id"])["job"])["checkpoint"] < 5:
+                    if info["state"] not in ("queued", "running"):
+                        raise SystemExit(f"the job ended before the load: {info['reason']}")
                     time.sleep(0.1)
             t_quiet = _last_t(log)
             time.sleep(args.seconds)  # the same window without clients: the baseline

@@ -145,6 +145,40 @@ class GrblKinematics(StrictModel):
     junction_deviation_mm: Annotated[float, Field(ge=0, le=10, allow_inf_nan=False)] = 0.01
 
 
+class LmcProfile(StrictModel):
+    """A BJJCZ "LMC" galvo board (EZCAD2): its lens field, wiring and laser source settings.
+
+    Read by ``laserfold.hw.lmc`` for ``lmc://`` and ``sim-lmc://`` markers only; a GRBL machine
+    leaves the section out.
+    """
+
+    #: side of the square lens field that galvo units 0..0xFFFF span (mm)
+    lens_field_mm: Positive = 110.0
+    #: the sheet point under the field centre (0x8000, 0x8000); default: the work area's centre
+    centre_mm: Point2 | None = None
+    swap_xy: bool = False
+    flip_x: bool = False
+    flip_y: bool = False
+    #: EZCAD ``.cor`` correction file (float or int layout), relative to the profile's folder;
+    #: uploaded on connect. Without one the board is told to run uncorrected
+    correction_file: str | None = None
+    #: fiber source pulse repetition rate (kHz) and, for a MOPA source, the pulse width (ns)
+    frequency_khz: Annotated[float, Field(ge=1, le=4000, allow_inf_nan=False)] = 30.0
+    pulse_width_ns: Annotated[int, Field(ge=1, le=2000)] | None = None
+    #: galvo timing (µs): laser on after a jump, laser off after a mark, at a corner, after a jump
+    laser_on_delay_us: Annotated[float, Field(ge=-32767, le=32767, allow_inf_nan=False)] = 100.0
+    laser_off_delay_us: Annotated[float, Field(ge=-32767, le=32767, allow_inf_nan=False)] = 100.0
+    polygon_delay_us: Annotated[float, Field(ge=0, le=655350, allow_inf_nan=False)] = 100.0
+    jump_delay_us: Annotated[float, Field(ge=0, le=32767, allow_inf_nan=False)] = 200.0
+    #: output port bits: laser enable and the red aiming light
+    laser_bit: Annotated[int, Field(ge=0, le=15)] = 0
+    light_bit: Annotated[int, Field(ge=0, le=15)] = 8
+    #: list status polling rate (a USB round trip takes well under a millisecond)
+    status_hz: Annotated[float, Field(gt=0, le=1000, allow_inf_nan=False)] = 100.0
+    #: the aiming light's tracing speed for ``laserfold frame``
+    light_speed_mm_s: Positive = 1000.0
+
+
 class CameraProfile(StrictModel):
     """The thermal camera and how its pixels map onto the sheet."""
 
@@ -239,13 +273,22 @@ class Machine(StrictModel):
     #: a stepper GRBL machine's kinematics (``[grbl]``); absent for a galvo, and then left out
     #: of the plan's copy of the profile, so galvo plans are unchanged
     grbl: GrblKinematics | None = None
+    #: the LMC galvo board, when the marker is one (``lmc://``, ``sim-lmc://``); left out of the
+    #: plan's copy of the profile when absent, so other plans are unchanged
+    lmc: LmcProfile | None = None
 
     @model_serializer(mode="wrap")
     def _drop_absent_sections(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
         data: dict[str, Any] = handler(self)
-        if self.grbl is None:
-            data.pop("grbl", None)
+        for section in ("grbl", "lmc"):
+            if getattr(self, section) is None:
+                data.pop(section, None)
         return data
+
+    @property
+    def lmc_profile(self) -> LmcProfile:
+        """The ``[lmc]`` section, or its defaults when the profile has none."""
+        return self.lmc if self.lmc is not None else LmcProfile()
 
     @model_validator(mode="after")
     def _thresholds(self) -> Machine:
@@ -311,6 +354,9 @@ def _load_toml(path: str | Path, model: type[StrictModel], what: str) -> StrictM
     if model is Material and isinstance(data.get("fold_calibration"), str):
         csv_path = path.parent / data["fold_calibration"]
         data["fold_calibration"] = load_fold_calibration(csv_path).model_dump()
+    lmc = data.get("lmc") if model is Machine else None
+    if isinstance(lmc, dict) and isinstance(lmc.get("correction_file"), str):
+        lmc["correction_file"] = str(path.parent / lmc["correction_file"])
     try:
         return model.model_validate(data)
     except ValidationError as e:

@@ -37,7 +37,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from .grbl_resume import executed_prefix
@@ -87,14 +87,36 @@ LEFTOVER_WAIT_S = 30.0
 
 @dataclass
 class _Running:
+    """The list on the board: when it started and how long it was held, so that an offset
+    into its run (``Part.start_s`` / ``end_s``) has a time on the marker's clock."""
+
     lst: LmcList
     started: float
     busy_seen: float
-    held_s: float = 0.0
+    #: (offset into the run where a hold began, its length) of each hold so far
+    holds: list[tuple[float, float]] = field(default_factory=list)
     held_since: float | None = None
+    #: starts and ends of its parts reported so far (2k: part k's start, 2k+1: its end)
+    edges: int = 0
+
+    def time_at(self, offset_s: float) -> float:
+        return self.started + offset_s + sum(d for at, d in self.holds if at < offset_s)
+
+    def elapsed(self, now: float) -> float:
+        """Seconds of the list run by ``now`` (holds left out)."""
+        t = (now if self.held_since is None else self.held_since) - self.started
+        return t - sum(d for _, d in self.holds)
 
     def predicted_end(self) -> float:
-        return self.started + self.held_s + self.lst.duration_s
+        return self.time_at(self.lst.duration_s)
+
+    def next_edge_time(self) -> float:
+        """When the next unreported end of a part (or the list's end) is due."""
+        parts = self.lst.parts
+        k = max(self.edges // 2, 0)
+        while k < len(parts) - 1 and not parts[k].last:
+            k += 1
+        return self.time_at(parts[k].end_s) if k < len(parts) else self.predicted_end()
 
 
 class LmcMarker(Marker):
@@ -129,6 +151,8 @@ class LmcMarker(Marker):
         self._lock = threading.RLock()
         self._usb_lock = threading.Lock()
         self._events_ready = threading.Condition(self._lock)
+        #: wakes the poll thread when there is new work
+        self._wake = threading.Condition(threading.Lock())
         self._device: Any = None
         self._thread: threading.Thread | None = None
         self._closed = False
@@ -147,7 +171,7 @@ class LmcMarker(Marker):
         self._mo_open = False
         self._held = False
         self._last_poll = 0.0
-        self._started_index: int | None = None
+        self._hold_asked: float | None = None
         #: observations for benchmarks: (machine time of ExecuteList, list) per list sent
         self.lists_sent = 0
 
@@ -179,6 +203,8 @@ class LmcMarker(Marker):
             self._check_usable()
             lists = self.encoder.lists(block)
             self._pending.extend(lists)
+        with self._wake:
+            self._wake.notify_all()
 
     def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
         with self._events_ready:
@@ -196,11 +222,15 @@ class LmcMarker(Marker):
         with self._lock:
             self._check_usable()
         self._guarded(lambda: self._command(Cmd.STOP_LIST))
+        with self._lock:
+            self._hold_asked = self._clock()
 
     def resume(self) -> None:
         with self._lock:
             self._check_usable()
         self._guarded(lambda: self._command(Cmd.RESTART_LIST))
+        with self._lock:
+            self._hold_asked = None
 
     def emergency_stop(self) -> None:
         """Laser off now; never raises (the line may be gone)."""
@@ -232,6 +262,17 @@ class LmcMarker(Marker):
         return ExecutedPrefix(count, f"galvo at {where} before reset")
 
     # --- extras -----------------------------------------------------------------------------
+    def aim(self, points_mm: Sequence[tuple[float, float]], speed_mm_s: float, loops: int) -> float:
+        """Trace ``points_mm`` ``loops`` times with the red aiming light (laser enable off, no
+        block events); returns the machine seconds it takes. :meth:`idle` says when it is done."""
+        with self._lock:
+            self._check_usable()
+            lists = [self.encoder.aiming_list(points_mm, speed_mm_s) for _ in range(loops)]
+            self._pending.extend(lists)
+        with self._wake:
+            self._wake.notify_all()
+        return sum(lst.duration_s for lst in lists)
+
     @property
     def queued_laser_s(self) -> float:
         """Laser-on seconds on the board and not yet known executed (one list at most)."""
@@ -344,23 +385,43 @@ class LmcMarker(Marker):
 
     def _step(self) -> None:
         with self._lock:
-            nxt = self._pending[0] if self._running is None and self._pending else None
-        if nxt is not None and not self._held and not self._stopping:
+            nxt = self._next_list() if self._running is None and not self._held else None
+        if nxt is not None and not self._stopping:
             self._send_list(nxt)
             return
         now = self._clock()
-        due = self._last_poll + self._poll_s * self._time_scale
+        period = self._poll_s * self._time_scale
         running = self._running
         if running is not None and running.held_since is None:
-            due = min(due, max(running.predicted_end(), self._last_poll))
+            # right after the predicted end, then as fast as the line allows until it is seen
+            # at the next part's predicted end (so the controller hears of each block and tops
+            # the queue up while the list runs), at the list's end, then as fast as the line
+            # allows until the board is seen idle
+            end = running.next_edge_time()
+            due = end if self._last_poll < end else self._last_poll
+        else:
+            due = self._last_poll + period
         if now < due:
-            time.sleep(min((due - now) / self._time_scale, self._poll_s, 0.01))
+            with self._wake:
+                self._wake.wait(min((due - now) / self._time_scale, self._poll_s))
             return
         self._poll()
 
+    def _next_list(self) -> LmcList | None:
+        """The pending lists that fit together in one, taken off the queue (None: no work)."""
+        if not self._pending:
+            return None
+        lst = self._pending.popleft()
+        while self._pending:
+            merged = self.encoder.merge(lst, self._pending[0])
+            if merged is None:
+                break
+            lst = merged
+            self._pending.popleft()
+        return lst
+
     def _send_list(self, lst: LmcList) -> None:
-        lit = lst.laser_on_s > 0
-        if lit and not self._mo_open:
+        if lst.laser_on_s > 0 and not self._mo_open:
             self._command(Cmd.FIBER_SET_MO, 1)
             self._mo_open = True
         transfers = lst.transfers()
@@ -374,16 +435,36 @@ class LmcMarker(Marker):
                 return
             reply = parse_reply(self._transfer(transfers[-1], answer=True) or b"")
             started = self._clock()
-            self._pending.popleft()
-            first = self._started_index != lst.index
             self._running = _Running(lst, started, started)
             self.lists_sent += 1
             self._last_poll = started
             self._check_status(reply)
-            if first:
-                self._emit(MarkerEventKind.STARTED, started, lst.index)
-                self._started_index = lst.index
+            self._report(self._running, started, done=False)
             self._status = MarkerStatus("Run", self._status_position(), 0.0, 0.0, started)
+
+    def _report(self, running: _Running, now: float, *, done: bool) -> None:
+        """STARTED / FINISHED for the parts the list has reached by ``now`` by its timing; with
+        ``done`` (the board no longer BUSY) for all of them, the last dated within the poll
+        bracket."""
+        parts = running.lst.parts
+        run = running.lst.duration_s if done else running.elapsed(now)
+        end = min(max(running.predicted_end(), running.busy_seen), now) if done else now
+        while running.edges < 2 * len(parts):
+            part = parts[running.edges // 2]
+            if running.edges % 2 == 0:
+                if part.start_s > run:
+                    break
+                if part.first:
+                    t = min(running.time_at(part.start_s), end)
+                    self._emit(MarkerEventKind.STARTED, t, part.index)
+            else:
+                last_of_list = running.edges == 2 * len(parts) - 1
+                if not done and (last_of_list or part.end_s > run):
+                    break
+                if part.last:
+                    t = end if last_of_list else min(running.time_at(part.end_s), end)
+                    self._emit(MarkerEventKind.FINISHED, t, part.index)
+            running.edges += 1
 
     def _status_position(self) -> tuple[float, float, float]:
         s = self._status
@@ -400,36 +481,37 @@ class LmcMarker(Marker):
         with self._lock:
             self._last_poll = now
             running = self._running
+            state = "Hold:0" if reply.paused else ("Run" if reply.busy else "Idle")
             if reply.paused and not self._held:
                 self._held = True
-            state = "Hold:0" if reply.paused else ("Run" if reply.busy else "Idle")
-            if reply.paused and running is not None and running.held_since is None:
-                running.held_since = now
                 self._emit(MarkerEventKind.HOLD, now, None, state)
             elif not reply.paused and self._held:
                 self._held = False
-                if running is not None and running.held_since is not None:
-                    running.held_s += now - running.held_since
-                    running.held_since = None
                 self._emit(MarkerEventKind.RESUMED, now, None, state)
+            if running is not None:
+                if reply.paused and running.held_since is None:
+                    running.held_since = self._hold_asked or now
+                elif not reply.paused and running.held_since is not None:
+                    at = running.elapsed(running.held_since)
+                    running.holds.append((at, now - running.held_since))
+                    running.held_since = None
             self._status = MarkerStatus(state, self._status_position(), 0.0, 0.0, now)
             if running is None:
                 return
             if reply.busy:
                 running.busy_seen = now
-                if running.held_since is None:
-                    late = now - running.predicted_end()
-                    if late > OVERDUE_S + 0.1 * running.lst.duration_s:
-                        raise MarkerError(
-                            f"{self.name} still BUSY {late:.2f} s after list of block "
-                            f"{running.lst.index} should have ended (board stuck?)",
-                            self._traffic,
-                        )
+                self._report(running, now, done=False)
+                late = now - running.predicted_end()
+                if running.held_since is None and late > OVERDUE_S + 0.1 * running.lst.duration_s:
+                    raise MarkerError(
+                        f"{self.name} still BUSY {late:.2f} s after its list (blocks "
+                        f"{running.lst.parts[0].index}..{running.lst.parts[-1].index}) should "
+                        "have ended (board stuck?)",
+                        self._traffic,
+                    )
                 return
-            end = min(max(running.predicted_end(), running.busy_seen), now)
+            self._report(running, now, done=True)
             self._running = None
-            if running.lst.last:
-                self._emit(MarkerEventKind.FINISHED, end, running.lst.index)
 
     def _emit(self, kind: MarkerEventKind, t: float, index: int | None, detail: str = "") -> None:
         with self._events_ready:

@@ -69,16 +69,27 @@ class LmcSettings:
     light_bit: int = 8
 
 
+@dataclass(frozen=True)
+class Part:
+    """The piece of one block that a list carries, at its offsets into the list's run (s)."""
+
+    index: int
+    start_s: float
+    end_s: float
+    #: the block's first / last piece: its start / end is the block's
+    first: bool
+    last: bool
+
+
 @dataclass
 class LmcList:
-    """One list: its commands, the block it belongs to, and what it does."""
+    """One list: its commands, the pieces of blocks it carries, and what it does."""
 
     index: int
     commands: list[ListCommand] = field(default_factory=list)
     laser_on_s: float = 0.0
     duration_s: float = 0.0
-    #: the last list of its block (the block is finished when it has run)
-    last: bool = False
+    parts: tuple[Part, ...] = ()
 
     def transfers(self) -> list[bytes]:
         """The USB transfers that load and run it, in order."""
@@ -235,7 +246,7 @@ class LmcEncoder:
             current = open_list(False)
         self._end_marks(current, state)
         for lst in out:
-            self._close(lst, lst is out[-1])
+            self._close(lst, lst is out[0], lst is out[-1])
         return out
 
     def _end_marks(self, lst: LmcList, state: dict[str, int | bool | None]) -> None:
@@ -243,16 +254,54 @@ class LmcEncoder:
             lst.duration_s += max(self.settings.laser_off_delay_us, 0) * 1e-6
             state["marks"] = False
 
-    def _close(self, lst: LmcList, last: bool) -> None:
+    def _close(self, lst: LmcList, first: bool, last: bool) -> None:
         lst.commands.append(ListCommand(ListOp.WRITE_PORT, (0,)))
         lst.commands.append(ListCommand(ListOp.END_OF_LIST))
-        lst.last = last
+        lst.parts = (Part(lst.index, 0.0, lst.duration_s, first, last),)
+
+    def merge(self, a: LmcList, b: LmcList) -> LmcList | None:
+        """``a`` then ``b`` as one list, when that fits one packet and the bound on laser time;
+        else None. Fewer, longer lists spare the board an idle poll between tiny blocks (a cut
+        pass is a few milliseconds); each block in it is still dated by its offset."""
+        commands = [*a.commands[:-1], *b.commands[1:]]  # a's end of list, b's ready mark
+        laser = a.laser_on_s + b.laser_on_s
+        if len(commands) > PACKET_COMMANDS or laser > self.settings.max_queued_laser_s + 1e-9:
+            return None
+        shifted = tuple(
+            Part(p.index, p.start_s + a.duration_s, p.end_s + a.duration_s, p.first, p.last)
+            for p in b.parts
+        )
+        return LmcList(a.index, commands, laser, a.duration_s + b.duration_s, a.parts + shifted)
 
     def _units(self, index: int, x_mm: float, y_mm: float) -> tuple[int, int]:
         try:
             return self.settings.field.to_units(x_mm, y_mm)
         except ValueError as e:
             raise ValueError(f"block {index}: {e}") from None
+
+    def aiming_list(self, points_mm: Sequence[tuple[float, float]], speed_mm_s: float) -> LmcList:
+        """One loop along ``points_mm`` with the red aiming light on and the laser enable off:
+        jumps at ``speed_mm_s`` (the light shows where the beam would go; nothing is marked)."""
+        s = self.settings
+        word = self._speed(speed_mm_s, "aiming light speed")
+        units = [self._units(-1, x, y) for x, y in points_mm]
+        commands = [
+            ListCommand(ListOp.READY_MARK),
+            ListCommand(ListOp.JUMP_SPEED, (word,)),
+            ListCommand(ListOp.JUMP_DELAY, signed_delay(s.jump_delay_us)),
+            ListCommand(ListOp.WRITE_PORT, (1 << s.light_bit,)),
+        ]
+        if len(units) + len(commands) + _FOOTER > PACKET_COMMANDS:
+            raise ValueError(f"an outline of {len(units)} points does not fit one list packet")
+        duration = 0.0
+        for target in units:
+            commands.append(
+                ListCommand(ListOp.JUMP_TO, (*target, 0, distance_word(self.position, target)))
+            )
+            duration += math.dist(self.position, target) / (word * 1000.0) + s.jump_delay_us * 1e-6
+            self.position = target
+        commands += [ListCommand(ListOp.WRITE_PORT, (0,)), ListCommand(ListOp.END_OF_LIST)]
+        return LmcList(-1, commands, 0.0, duration, ())
 
     # --- the BlockEncoder protocol (export-job) ---------------------------------------------
     def transfers(self, blocks: Sequence[MotionBlock]) -> list[bytes]:

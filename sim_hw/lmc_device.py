@@ -189,6 +189,7 @@ class LmcBoard:
         field: GalvoField,
         rated_power_w: float = 20.0,
         laser_bit: int = 0,
+        light_bit: int = 8,
         clock: SimClock | None = None,
     ) -> None:
         self.options = options or LmcSimOptions()
@@ -196,6 +197,7 @@ class LmcBoard:
         self.field = field
         self.rated_power_w = rated_power_w
         self.laser_bit = laser_bit
+        self.light_bit = light_bit
         self.usb = LmcUsbDevice(self)
         self._lock = threading.RLock()
         self._listeners: list[Callable[[ExecutionRecord], None]] = []
@@ -411,10 +413,13 @@ class LmcBoard:
         self._reply()
 
     def _set_port(self, now: float, bits: int) -> None:
-        was = bool(self.port & (1 << self.laser_bit))
+        was, light = (bool(self.port & (1 << b)) for b in (self.laser_bit, self.light_bit))
         self.port = bits
         if was and not bits & (1 << self.laser_bit):
             self._record(DeviceEvent(now, "laser_off", self._list_no or None, "laser-enable bit"))
+        if light != bool(bits & (1 << self.light_bit)):
+            state = "off" if light else "on"
+            self._record(DeviceEvent(now, "aiming_light", self._list_no or None, state))
 
     def _on_packet(self, now: float, data: bytes) -> None:
         if self._packets_queued >= PACKET_SLOTS:

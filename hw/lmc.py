@@ -223,7 +223,14 @@ class LmcMarker(Marker):
             self._check_usable()
         self._guarded(lambda: self._command(Cmd.STOP_LIST))
         with self._lock:
-            self._hold_asked = self._clock()
+            now = self._hold_asked = self._clock()
+            if self._running is None and not self._held:
+                # nothing on the board: held at once (no list is sent until resume)
+                self._held = True
+                self._status = MarkerStatus("Hold:0", self._status_position(), 0.0, 0.0, now)
+                self._emit(MarkerEventKind.HOLD, now, None, "Hold:0")
+        with self._wake:
+            self._wake.notify_all()
 
     def resume(self) -> None:
         with self._lock:
@@ -231,6 +238,13 @@ class LmcMarker(Marker):
         self._guarded(lambda: self._command(Cmd.RESTART_LIST))
         with self._lock:
             self._hold_asked = None
+            if self._running is None and self._held:
+                now = self._clock()
+                self._held = False
+                self._status = MarkerStatus("Idle", self._status_position(), 0.0, 0.0, now)
+                self._emit(MarkerEventKind.RESUMED, now, None, "Idle")
+        with self._wake:
+            self._wake.notify_all()
 
     def emergency_stop(self) -> None:
         """Laser off now; never raises (the line may be gone)."""
@@ -385,15 +399,17 @@ class LmcMarker(Marker):
 
     def _step(self) -> None:
         with self._lock:
-            nxt = self._next_list() if self._running is None and not self._held else None
+            free = self._running is None and not self._held and self._hold_asked is None
+            nxt = self._next_list() if free else None
         if nxt is not None and not self._stopping:
             self._send_list(nxt)
             return
         now = self._clock()
         period = self._poll_s * self._time_scale
         running = self._running
-        if running is not None and running.held_since is None:
-            # right after the predicted end, then as fast as the line allows until it is seen
+        if running is not None and (self._hold_asked is not None) != self._held:
+            due = now  # a hold or resume was asked: see it take effect
+        elif running is not None and running.held_since is None:
             # at the next part's predicted end (so the controller hears of each block and tops
             # the queue up while the list runs), at the list's end, then as fast as the line
             # allows until the board is seen idle

@@ -392,7 +392,7 @@ class LmcBoard:
             self._stop(now, "stop_execute")
         elif op == Cmd.STOP_LIST:
             if self.executing and not self.paused:
-                self._cut(now)
+                self._cut(now, keep_rest=True)
                 self.paused = True
                 self._record(DeviceEvent(now, "hold", self._list_no))
         elif op == Cmd.RESTART_LIST:
@@ -457,14 +457,20 @@ class LmcBoard:
             self._flush_dwell()
         self._record(DeviceEvent(now, "laser_off", self._list_no or None, why))
 
-    def _cut(self, now: float) -> None:
-        """Stop the head phase where it is at ``now`` (what ran of it is written)."""
+    def _cut(self, now: float, *, keep_rest: bool = False) -> None:
+        """Stop the head phase where it is at ``now`` (what ran of it is written); with
+        ``keep_rest`` (a pause) what is left of it stays queued, from where the mirrors stopped."""
         self._advance(now)
         if self._phases:
             head = self._phases[0]
             self._emit(head, head.done_s, final=True)
             self._phases.popleft()
             self._emitted_to = 0.0
+            if keep_rest and head.duration_s - head.done_s > 1e-12:
+                rest = _Phase(
+                    head.duration_s - head.done_s, self.position, head.p1, head.lit, head.list_no
+                )
+                self._phases.appendleft(rest)
             if head.lit:
                 self._record(DeviceEvent(now, "laser_off", head.list_no))
 

@@ -309,3 +309,33 @@ def test_no_board_on_the_bus_is_a_one_line_error_with_the_fix() -> None:
     text = str(e.value)
     assert "\n" not in text
     assert "lsusb" in text or "libusb" in text
+
+
+def test_hold_stops_the_beam_and_resume_finishes_the_pass(tmp_path: Path) -> None:
+    log = tmp_path / "exec.jsonl"
+    opened = open_marker(f"sim-lmc://?time_scale=10&log={log}", Machine())
+    marker = opened.marker
+    marker.connect()
+    marker.submit(MotionBlock(0, (Travel(10, 50), Mark(55, 50, 2.0, 30.0)), 1.5))
+    while not any(e.kind is MarkerEventKind.STARTED for e in marker.events(0.2)):
+        pass
+    time.sleep(0.05)
+    marker.hold()
+    held: list = []
+    while not any(e.kind is MarkerEventKind.HOLD for e in held):
+        held += marker.events(0.2)
+    status = marker.status()
+    assert status is not None and status.state == "Hold:0"
+    time.sleep(0.1)  # 1 s of machine time held
+    marker.resume()
+    events = _wait_finished(marker, 0)
+    marker.shutdown()
+    records = read_log(log)
+    (hold,) = [r for r in records if isinstance(r, DeviceEvent) and r.event == "hold"]
+    (resume,) = [r for r in records if isinstance(r, DeviceEvent) and r.event == "resume"]
+    lit = [r for r in records if isinstance(r, MotionSegment) and r.power_w > 0]
+    assert not [r for r in lit if r.t1 > hold.t + 1e-9 and r.t0 < resume.t - 1e-9]
+    assert sum(r.x1 - r.x0 for r in lit) == pytest.approx(45.0, abs=0.01)
+    (finished,) = [e for e in events if e.kind is MarkerEventKind.FINISHED]
+    assert finished.time_s == pytest.approx(max(r.t1 for r in lit), abs=0.05)
+    assert any(e.kind is MarkerEventKind.RESUMED for e in events)

@@ -76,7 +76,9 @@ def _write_job(
 def export_job(
     plan_file: Path = typer.Argument(..., help="plan.json"),
     marker_kind: str = typer.Option(
-        "grbl", "--marker-kind", help="Marker wire format: grbl (G-code for GRBL 1.1)."
+        "grbl",
+        "--marker-kind",
+        help="Marker wire format: grbl (G-code for GRBL 1.1) or lmc (list packets for a BJJCZ galvo board).",
     ),
     output: Path = typer.Option(..., "-o", "--output", help="File for the marker's bytes."),
     listing: Path = typer.Option(

@@ -432,6 +432,8 @@ def jobs_cmd(
 
 # --- the demo ----------------------------------------------------------------------------------
 DEMO_MODEL = "antenna"
+#: --marker-kind → the simulated marker's URL scheme
+DEMO_MARKERS = {"grbl": "sim", "lmc": "sim-lmc"}
 
 
 @command("demo")
@@ -444,6 +446,12 @@ def demo_cmd(
         10.0, "--time-scale", help="Simulated machine seconds per real second."
     ),
     samples: int = typer.Option(20, "--samples", help="Roadmap samples of the planner."),
+    marker_kind: str = typer.Option(
+        "grbl",
+        "--marker-kind",
+        help="The simulated marker: grbl (G-code over a serial line) or lmc (a BJJCZ galvo "
+        "board over USB).",
+    ),
     live_port: int = LivePortOption,
     as_json: bool = JsonOption,
 ) -> None:
@@ -466,6 +474,10 @@ def demo_cmd(
     # would come further apart in machine time than the guard's camera timeout allows
     if not (1.0 <= time_scale <= 50.0):
         raise InputError(f"--time-scale must be between 1 and 50, not {time_scale:g}")
+    if marker_kind not in DEMO_MARKERS:
+        raise InputError(
+            f"--marker-kind must be one of {', '.join(DEMO_MARKERS)}, not {marker_kind!r}"
+        )
     if live_port is not None:
         from .live_view import LiveView
 
@@ -473,10 +485,11 @@ def demo_cmd(
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "execution.jsonl"
     base = load_machine(None)
+    scheme = DEMO_MARKERS[marker_kind]
     machine = base.model_copy(
         update={
             "marker": base.marker.model_copy(
-                update={"url": f"sim://?time_scale={time_scale:g}&log={log_path}"}
+                update={"url": f"{scheme}://?time_scale={time_scale:g}&log={log_path}"}
             ),
             "camera": base.camera.model_copy(update={"url": "sim://"}),
         }
@@ -507,7 +520,13 @@ def demo_cmd(
     rec = read_recording(final.rrd or rrd)
     review_report.save_png(rec, review(rec), plot)
     result = job_summary(final, journal, snap)
-    result.update(plan=str(plan_path), plot=str(plot), model=net.name, execution_log=str(log_path))
+    result.update(
+        plan=str(plan_path),
+        plot=str(plot),
+        model=net.name,
+        execution_log=str(log_path),
+        marker_kind=marker_kind,
+    )
     if view is not None:
         result["live_url"] = view.web_url
     human = (

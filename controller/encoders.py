@@ -22,7 +22,14 @@ def grbl_encoder(machine: Machine) -> GrblEncoder:
     return GrblEncoder(max_power_w=machine.max_power_w, spindle_max_s=machine.spindle_max_s)
 
 
-ENCODERS: dict[str, Callable[[Machine], BlockEncoder]] = {"grbl": grbl_encoder}
+def lmc_encoder(machine: Machine) -> BlockEncoder:
+    """List packets for a BJJCZ LMC galvo board, from the profile's ``[lmc]`` section."""
+    from .marker_urls import LmcExportEncoder
+
+    return LmcExportEncoder(machine)
+
+
+ENCODERS: dict[str, Callable[[Machine], BlockEncoder]] = {"grbl": grbl_encoder, "lmc": lmc_encoder}
 
 
 def marker_kinds() -> list[str]:

@@ -25,23 +25,22 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 from urllib.parse import parse_qsl, urlsplit
 
 from laserfold.hw.grbl import GrblMarker
-from laserfold.hw.interfaces import Marker
+from laserfold.hw.interfaces import Marker, MotionBlock
 from laserfold.hw.lmc import LmcMarker, release_usb_device, usb_marker_device
 from laserfold.hw.lmc_encoder import LmcEncoder, LmcSettings
 from laserfold.hw.lmc_field import CorrectionError, CorrectionTable, GalvoField, load_correction
 from laserfold.planner.errors import InputError
+from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine
 from laserfold.sim_hw.clock import SimClock
 from laserfold.sim_hw.faults import parse_sim_url
 from laserfold.sim_hw.grbl_device import GrblDevice
 from laserfold.sim_hw.lmc_device import LmcBoard, parse_sim_lmc_url
-
-from .encoders import grbl_encoder
 
 from .encoders import grbl_encoder
 
@@ -156,7 +155,7 @@ def lmc_correction(machine: Machine) -> CorrectionTable | None:
         raise InputError(str(e)) from None
 
 
-_LMC_QUERY = ({"serial"}, {"bus", "address"}, set())
+_LMC_QUERY: tuple[set[str], ...] = ({"serial"}, {"bus", "address"}, set())
 
 
 def _lmc_query(url: str) -> dict[str, str]:
@@ -274,3 +273,35 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
         encoder=grbl_encoder(machine),
     )
     return OpenedMarker(driver, clock)
+
+
+class LmcExportEncoder:
+    """The machine's LMC encoder for ``export-job``: what the board cannot run is an
+    :class:`InputError` naming the block, as for a run (:func:`check_plan_for_marker`)."""
+
+    kind = "lmc"
+
+    def __init__(self, machine: Machine) -> None:
+        self._encoder = lmc_encoder(machine)
+
+    def encode(self, blocks: Sequence[MotionBlock]) -> bytes:
+        try:
+            return self._encoder.encode(blocks)
+        except ValueError as e:
+            raise InputError(f"the LMC board cannot run this plan: {e}") from None
+
+    def listing(self, blocks: Sequence[MotionBlock]) -> str:
+        return self._encoder.listing(blocks)
+
+
+def check_plan_for_marker(plan: Plan, machine: Machine) -> None:
+    """The checks that depend on the marker's wire format, before a byte is sent: for an LMC
+    board (``lmc://``, ``sim-lmc://``) the lens field holds the work area, the correction file
+    reads, and every block encodes (speeds and powers the board can express, marks within the
+    laser bound). :class:`InputError` names the first problem; GRBL has nothing to add here."""
+    if marker_kind(machine.marker.url) != "lmc":
+        return
+    from .plan_motion import motion_blocks
+
+    lmc_correction(machine)
+    LmcExportEncoder(machine).encode(motion_blocks(plan.commands, machine))

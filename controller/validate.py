@@ -20,7 +20,9 @@ naming the first offending command:
    (``thermal.replay``: the plan's grid, material and part mask) must reproduce every recorded
    ``predicted_max_c`` (the part's maximum) within :data:`PREDICTION_TOL_C`, keep the part at
    or under this machine's T_u, and keep the part and the scrap the hard limit covers under
-   this machine's ``t_limit_c``.
+   this machine's ``t_limit_c``;
+7. what the marker's wire format needs (an LMC board: its lens field, correction file, and
+   speeds and powers it can express; ``marker_urls.check_plan_for_marker``).
 
 Validation is pure: it never opens a device, so refusal costs no traffic.
 """
@@ -81,6 +83,9 @@ def validate_plan_text(text: str, source: str, machine: Machine) -> Plan:
         problem = check(plan, machine)
         if problem is not None:
             raise InputError(f"{source}: {problem}")
+    from .marker_urls import check_plan_for_marker
+
+    check_plan_for_marker(plan, machine)
     return plan
 
 

@@ -306,7 +306,10 @@ class LmcEncoder:
     # --- the BlockEncoder protocol (export-job) ---------------------------------------------
     def transfers(self, blocks: Sequence[MotionBlock]) -> list[bytes]:
         """Every transfer that carries ``blocks`` (from the field centre), in the order a run
-        sends them; the status polls a run makes between lists are not part of the job."""
+        sends them; the status polls a run makes between lists are not part of the job. A run
+        joins consecutive lists into one packet when they fit (:meth:`merge`: the inner end of
+        list and ready mark go, and its framing commands with them); its list commands are
+        otherwise these, in this order."""
         self.reset()
         return [t for b in blocks for lst in self.lists(b) for t in lst.transfers()]
 
@@ -316,7 +319,10 @@ class LmcEncoder:
     def listing(self, blocks: Sequence[MotionBlock]) -> str:
         """The transfers of :meth:`encode` decoded back to text, one command a line."""
         self.reset()
-        lines: list[str] = []
+        lines = [
+            "# LMC transfers: single commands, then list packets indented (up to their end of"
+            " list); a run may join consecutive lists into one packet"
+        ]
         for b in blocks:
             for k, lst in enumerate(self.lists(b)):
                 lines.append(f"# block {b.index} list {k + 1}")

@@ -127,3 +127,56 @@ def test_a_resumed_run_sends_the_tail_of_the_export(tmp_path):
     blocks = motion_blocks(plan.commands, MACHINE)
     encoder = encoder_for("grbl", MACHINE)
     assert runs.received(1) == encoder.encode(blocks[first:])
+
+
+def _list_commands(transfers: list[bytes]) -> list[bytes]:
+    """The list commands in list packets, without the framing a run may share between blocks
+    (a list's ready mark and end of list, the padding after it)."""
+    out = []
+    for data in transfers:
+        if len(data) != 0xC00:
+            continue
+        for k in range(0, 0xC00, 12):
+            word = data[k : k + 12]
+            if word[:2] == b"\x02\x80":  # listEndOfList: the rest is padding
+                break
+            if word[:2] != b"\x51\x80":  # listReadyMark
+                out.append(word)
+    return out
+
+
+def test_the_lmc_export_is_the_list_commands_the_board_received(tmp_path):
+    plan = two_face_plan(fold_passes=2, delay_s=0.2)
+    plan_file, out = tmp_path / "plan.json", tmp_path / "job.bin"
+    save_plan(plan, plan_file)
+    args = ["export-job", str(plan_file), "--marker-kind", "lmc", "-o", str(out), "--json"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    exported = out.read_bytes()
+    transfers, k = [], 0
+    while k < len(exported):  # 12-byte single commands and 0xC00-byte packets, in order
+        size = 0xC00 if exported[k + 1] & 0x80 else 12
+        transfers.append(exported[k : k + size])
+        k += size
+    machine = Machine()
+    machine = machine.model_copy(
+        update={"marker": machine.marker.model_copy(update={"url": "sim-lmc://?time_scale=50"})}
+    )
+    boards = []
+
+    def opener(m: Machine):
+        opened = open_marker(m.marker.url, m)
+        boards.append(opened.marker.device)  # type: ignore[attr-defined]
+        return opened
+
+    journal = Journal(tmp_path / "journal.sqlite3")
+    job = journal.create_job(
+        "plan", plan.model_dump_json(), len(plan.commands), dry_run=False, submitted_by=None
+    )
+    options = RunOptions(open_marker=opener, open_camera=lambda *a: None, watch_cooling_s=0)
+    final = execute_job(journal, job.id, machine, Control(), options)
+    assert final.state is JobState.COMPLETED, final.reason
+    received = [data for _, data in boards[0].wire]
+    assert _list_commands(received) == _list_commands(transfers)
+    listing = Path(json.loads(result.output)["listing"]).read_text()
+    assert listing.count("# block ") >= len(plan.commands) and "MARK_TO" in listing

@@ -117,8 +117,14 @@ def export_gcode(
     )
 
 
-@command("simhw", help="Run the simulated GRBL marker on a pty and print its path.")
+@command("simhw", help="Run a simulated marker on its own and print where to reach it.")
 def simhw(
+    kind: str = typer.Option(
+        "grbl",
+        "--kind",
+        help="grbl (a GRBL device on a pty) or lmc (an LMC board on a Unix socket, for "
+        "sim-lmc://?connect=PATH).",
+    ),
     options: str = typer.Option(
         "",
         "--options",
@@ -135,10 +141,15 @@ def simhw(
     from laserfold.sim_hw.faults import parse_query
     from laserfold.sim_hw.grbl_device import GrblDevice
 
-    sim = parse_query(options.lstrip("?"))
     if seconds < 0:
         raise InputError(f"--seconds must be >= 0, not {seconds}")
     machine = load_machine(machine_file)
+    if kind == "lmc":
+        _simhw_lmc(options, machine, seconds, as_json)
+        return
+    if kind != "grbl":
+        raise InputError(f"--kind must be grbl or lmc, not {kind!r}")
+    sim = parse_query(options.lstrip("?"))
     device = GrblDevice(
         sim,
         max_power_w=machine.max_power_w,
@@ -160,3 +171,38 @@ def simhw(
     device.close(drain_timeout_s=5.0)
     if not as_json:
         print(f"simhw stopped; {len(device.violations)} protocol violations", file=sys.stderr)
+
+
+def _simhw_lmc(options: str, machine: Any, seconds: float, as_json: bool) -> None:
+    """An LMC board on a Unix socket until signalled (its lists run to their end first)."""
+    import tempfile
+
+    from laserfold.sim_hw.clock import SimClock
+    from laserfold.sim_hw.lmc_device import LmcBoard, parse_sim_lmc_url
+    from laserfold.sim_hw.lmc_remote import BoardServer
+
+    from .marker_urls import lmc_field
+
+    sim = parse_sim_lmc_url("sim-lmc://?" + options.lstrip("?"))
+    board = LmcBoard(
+        sim,
+        field=lmc_field(machine),
+        rated_power_w=machine.max_power_w,
+        laser_bit=machine.lmc_profile.laser_bit,
+        light_bit=machine.lmc_profile.light_bit,
+        clock=SimClock(sim.time_scale),
+    )
+    path = str(Path(tempfile.mkdtemp(prefix="laserfold-lmc-")) / "board.sock")
+    board.start()
+    server = BoardServer(board, path)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    url = f"sim-lmc://?connect={path}"
+    emit({"url": url, "socket": path, "time_scale": sim.time_scale, "log": sim.log}, as_json, url)
+    sys.stdout.flush()
+    stop.wait(seconds if seconds > 0 else None)
+    server.close()
+    board.close(drain_timeout_s=5.0)
+    if not as_json:
+        print(f"simhw stopped; {len(board.violations)} protocol violations", file=sys.stderr)

@@ -97,6 +97,31 @@ class SimulatedLmcMarker(LmcMarker):
         self.device.close(drain_timeout_s=10.0)
 
 
+def _served_lmc(url: str, path: str, machine: Machine) -> OpenedMarker:
+    """The backend on a board served by ``simhw --kind lmc``, with a clock at its rate."""
+    import usb.core
+
+    from laserfold.sim_hw.lmc_remote import RemoteLmcDevice
+
+    try:
+        probe = RemoteLmcDevice(path)
+    except usb.core.USBError as e:
+        raise InputError(f"marker URL {url!r}: {e}") from None
+    probe.close()
+    clock = SimClock(probe.time_scale)
+    lmc = LmcMarker(
+        url,
+        lambda: RemoteLmcDevice(path),
+        lmc_encoder(machine),
+        correction=lmc_correction(machine),
+        clock=clock,
+        time_scale=clock.time_scale,
+        status_hz=machine.lmc_profile.status_hz,
+        release_device=lambda device: device.close(),
+    )
+    return OpenedMarker(lmc, clock)
+
+
 def lmc_field(machine: Machine) -> GalvoField:
     """The lens field of the machine's LMC board; :class:`InputError` when the work area does
     not fit inside it."""
@@ -213,6 +238,8 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
     check_marker_url(url)
     if url.startswith("sim-lmc:"):
         lmc_options = parse_sim_lmc_url(url)
+        if lmc_options.connect is not None:
+            return _served_lmc(url, lmc_options.connect, machine)
         if clock is not None and not (
             isinstance(clock, SimClock) and clock.time_scale == lmc_options.time_scale
         ):

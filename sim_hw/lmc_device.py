@@ -42,6 +42,8 @@ unplug_at=N         the N-th list packet finds the cable pulled: every transfer 
 busy_stuck_at=N     from the N-th list packet on, the status word says BUSY for ever
 status_garbage=P    each reply is replaced by 8 random bytes with probability P
 seed                seed of the garbage generator (default 0)
+connect=PATH        the board served by ``laserfold simhw --kind lmc`` on this Unix socket, in
+                    its own process (it outlives the host, as a board does); stands alone
 time_scale          machine seconds per wall second (default 1)
 log=PATH            write the execution log to PATH
 =================== ==========================================================================
@@ -105,6 +107,8 @@ class LmcSimOptions:
     busy_stuck_at: int | None = None
     status_garbage: float = 0.0
     seed: int = 0
+    #: a board served by ``laserfold simhw --kind lmc`` on this Unix socket (no other option)
+    connect: str | None = None
 
 
 def parse_sim_lmc_url(url: str) -> LmcSimOptions:
@@ -127,9 +131,9 @@ def parse_sim_lmc_url(url: str) -> LmcSimOptions:
             raise InputError(f"unknown sim-lmc option {name!r} (known: {', '.join(sorted(known))})")
         if name in values:
             raise InputError(f"sim-lmc option {name!r} given twice")
-        if name == "log":
+        if name in ("log", "connect"):
             if not text:
-                raise InputError("sim-lmc option log needs a path")
+                raise InputError(f"sim-lmc option {name} needs a path")
             values[name] = text
             continue
         kind = float if name in ("time_scale", "status_garbage") else int
@@ -140,6 +144,10 @@ def parse_sim_lmc_url(url: str) -> LmcSimOptions:
         if not math.isfinite(value):
             raise InputError(f"sim-lmc option {name}={text!r} must be finite")
         values[name] = value
+    if "connect" in values and len(values) > 1:
+        raise InputError(
+            "sim-lmc option connect stands alone: the served board has its own options"
+        )
     options = LmcSimOptions(**values)  # type: ignore[arg-type]
     if not options.time_scale > 0:
         raise InputError(f"sim-lmc option time_scale must be > 0, got {options.time_scale:g}")

@@ -83,6 +83,9 @@ _SETUP = (
 OVERDUE_S = 0.5
 #: how long connect waits for a list left running by a host that died (machine s)
 LEFTOVER_WAIT_S = 30.0
+#: stale replies read away on connect, at most, and how long each read waits (ms)
+REPLY_SLOTS = 8
+DRAIN_READ_MS = 20
 
 
 @dataclass
@@ -344,7 +347,24 @@ class LmcMarker(Marker):
             raise MarkerError(str(e), self._traffic) from None
 
     # --- connect ----------------------------------------------------------------------------
+    def _drain_stale_replies(self) -> None:
+        """Answers a host that died never read are still in the board's IN endpoint: read them
+        away (each read waits at most ``DRAIN_READ_MS``) so every reply from now on is ours."""
+        import usb.core
+
+        for _ in range(REPLY_SLOTS):
+            try:
+                with self._usb_lock:
+                    stale = bytes(self._device.read(ENDPOINT_IN, REPLY_BYTES, DRAIN_READ_MS))
+            except usb.core.USBTimeoutError:
+                return
+            except usb.core.USBError as e:
+                self._line_dead = True
+                raise MarkerError(f"{self.name} USB error: {e}", self._traffic) from None
+            self._note("< (stale) " + stale.hex(" "))
+
     def _handshake(self) -> MarkerInfo:
+        self._drain_stale_replies()
         serial = self._transfer(single(Cmd.GET_SERIAL_NO), answer=True) or b""
         version = self._command(Cmd.GET_VERSION)
         deadline = self._clock() + LEFTOVER_WAIT_S

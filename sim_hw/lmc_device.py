@@ -41,6 +41,7 @@ unplug_at=N         the N-th list packet finds the cable pulled: every transfer 
                     ``USBError`` errno 19; the list already running finishes
 busy_stuck_at=N     from the N-th list packet on, the status word says BUSY for ever
 status_garbage=P    each reply is replaced by 8 random bytes with probability P
+status_garbage_after=N  the noise starts with the N-th list packet (default 0: from power-up)
 seed                seed of the garbage generator (default 0)
 connect=PATH        the board served by ``laserfold simhw --kind lmc`` on this Unix socket, in
                     its own process (it outlives the host, as a board does); stands alone
@@ -106,6 +107,7 @@ class LmcSimOptions:
     unplug_at: int | None = None
     busy_stuck_at: int | None = None
     status_garbage: float = 0.0
+    status_garbage_after: int = 0
     seed: int = 0
     #: a board served by ``laserfold simhw --kind lmc`` on this Unix socket (no other option)
     connect: str | None = None
@@ -156,6 +158,8 @@ def parse_sim_lmc_url(url: str) -> LmcSimOptions:
             f"sim-lmc option status_garbage is a probability within 0..1, got "
             f"{options.status_garbage:g}"
         )
+    if options.status_garbage_after < 0:
+        raise InputError("sim-lmc option status_garbage_after counts list packets, from 0")
     for name in ("usb_timeout_at", "unplug_at", "busy_stuck_at"):
         n = getattr(options, name)
         if n is not None and n < 1:
@@ -324,7 +328,12 @@ class LmcBoard:
             if not self._replies:
                 return None
             reply = self._replies.popleft()
-            if self.options.status_garbage and self._rng.random() < self.options.status_garbage:
+            noisy = self.packets_received >= self.options.status_garbage_after
+            if (
+                noisy
+                and self.options.status_garbage
+                and self._rng.random() < self.options.status_garbage
+            ):
                 reply = bytes(self._rng.randrange(256) for _ in range(8))
                 self._record(DeviceEvent(self.clock.now(), "status_garbage"))
             return reply
@@ -648,6 +657,6 @@ class LmcUsbDevice:
         reply = self._board.host_read()
         if reply is None:
             # nothing to answer: a bulk read waits out its timeout
-            time.sleep((timeout or 1000) / 1000.0)
+            time.sleep(min(timeout or 1000, 1000) / 1000.0)
             raise usb.core.USBTimeoutError("Operation timed out", -7, errno.ETIMEDOUT)
         return array.array("B", reply[: int(size_or_buffer)])

@@ -21,6 +21,8 @@ from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
 MARKERS = ["sim", "sim-lmc"]
 #: a lit segment lies on a pass when within this of its line (mm): galvo units are 1.7 µm
 ON_PASS_MM = 0.005
+#: lit length a pass may gain or lose to galvo units rounding its ends (mm)
+QUANTUM_MM = 0.01
 
 
 def marker_url(kind: str, options: str = "") -> str:
@@ -64,25 +66,45 @@ def _on(segment: tuple, r: MotionSegment) -> bool:
     return True
 
 
+def _starts(segment: tuple, r: MotionSegment) -> bool:
+    """``r`` lies on ``segment`` and begins at its start: the first light of that pass."""
+    return _on(segment, r) and math.dist((r.x0, r.y0), segment[0]) <= ON_PASS_MM
+
+
 def _by_geometry(records: list, plan: Plan) -> dict[int, float]:
+    """Lit motion in time order: a piece that starts where the pass being marked stopped
+    continues it; any other piece starts the next pass (after the last one marked) whose
+    segment it lies on and starts at; one that fits no later pass repeats an earlier one."""
     passes = [c for c in plan.commands if c.op != "delay"]
-    keys = {c.index: tuple(tuple(round(v, 6) for v in p) for p in c.segment) for c in passes}
-    lit: dict[tuple, float] = defaultdict(float)
+    done: dict[int, float] = defaultdict(float)
+    current: int | None = None  # position in ``passes`` of the pass being marked
+    tip: tuple[float, float] | None = None  # where its light stopped
     for r in records:
-        if isinstance(r, MotionSegment) and r.power_w > 0:
-            key = next((k for k in dict.fromkeys(keys.values()) if _on(k, r)), None)
-            assert key is not None, f"lit motion on no planned pass: {r}"
-            lit[key] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
+        if not (isinstance(r, MotionSegment) and r.power_w > 0):
+            continue
+        if math.hypot(r.x1 - r.x0, r.y1 - r.y0) == 0:
+            continue  # the beam's off delay at a pass end: no length to count
+        start = (r.x0, r.y0)
+        if current is not None and tip is not None and math.dist(start, tip) <= ON_PASS_MM:
+            if _on(passes[current].segment, r):
+                done[passes[current].index] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
+                tip = (r.x1, r.y1)
+                continue
+
+        after = range((current + 1) if current is not None else 0, len(passes))
+        found = next((k for k in after if _starts(passes[k].segment, r)), None)
+        if found is None:  # nothing later: an earlier pass ran again
+            found = next(
+                (k for k in reversed(range(len(passes))) if _starts(passes[k].segment, r)), None
+            )
+        assert found is not None, f"lit motion on no planned pass: {r}"
+        current, tip = found, (r.x1, r.y1)
+        done[passes[found].index] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
     out: dict[int, float] = {}
-    for c in passes:  # the passes on one line in plan order, each taking up to its length
+    for c in passes:
         length = math.dist(*c.segment)
-        share = min(lit[keys[c.index]], length)
-        lit[keys[c.index]] -= share
-        out[c.index] = share / length
-    leftover = {k: v for k, v in lit.items() if v > 1e-3}
-    for c in reversed(passes):  # more light than the plan has passes: the last one ran again
-        if keys[c.index] in leftover:
-            out[c.index] += leftover.pop(keys[c.index]) / math.dist(*c.segment)
+        ran = done[c.index]
+        out[c.index] = 0.0 if ran < QUANTUM_MM else ran / length
     dwells = [float(r.detail) for r in records if isinstance(r, DeviceEvent) and r.event == "dwell"]
     delays = [c for c in plan.commands if c.op == "delay"]
     for c in delays:  # in plan order: the next dwell of this delay's length is this delay

@@ -7,7 +7,6 @@ long, per G-code line number (which encodes the plan command).
 from __future__ import annotations
 
 import json
-import math
 import os
 import re
 import signal
@@ -15,16 +14,16 @@ import socket
 import subprocess
 import sys
 import time
-from collections import Counter, defaultdict
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import marker_support
 import pytest
+from marker_support import MARKERS
 from test_plan_check import GOOD, make_plan
 
 from laserfold.controller.rpc import BAD_INPUT, METHOD_NOT_FOUND, RpcClient, RpcError
-from laserfold.hw.gcode import index_of_line
 from laserfold.planner.planfile import Plan
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
 
@@ -38,23 +37,8 @@ LENIENT_MACHINE = "t_limit_c = 250.0\n[camera]\nsaturation_c = 400.0\n"
 
 # --- ground truth from the simulator's log ---------------------------------------------------
 def executions(log: Path | list[Path], plan: Plan = PLAN) -> dict[int, float]:
-    """Per plan command: how many times it ran, from the simulator's log(s). A pass counts its
-    lit length over its segment's length (1.0 = exactly once), a delay its dwells."""
-    lit: dict[int, float] = defaultdict(float)
-    dwells: Counter[int] = Counter()
-    for path in log if isinstance(log, list) else [log]:
-        for r in read_log(path):
-            if isinstance(r, MotionSegment) and r.power_w > 0 and r.line is not None:
-                lit[index_of_line(r.line)] += math.hypot(r.x1 - r.x0, r.y1 - r.y0)
-            elif isinstance(r, DeviceEvent) and r.event == "dwell" and r.line is not None:
-                dwells[index_of_line(r.line)] += 1
-    out: dict[int, float] = {}
-    for cmd in plan.commands:
-        if cmd.op == "delay":
-            out[cmd.index] = float(dwells[cmd.index])
-        else:
-            out[cmd.index] = lit[cmd.index] / math.dist(*cmd.segment)
-    return out
+    """Per plan command: how many times it ran, from either simulator's own log(s)."""
+    return marker_support.executions(log, plan)
 
 
 def laser_ends_off(log: Path) -> bool:
@@ -149,9 +133,10 @@ def plan_file(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.fixture
-def daemon(tmp_path: Path) -> Iterator[DaemonProcess]:
-    d = DaemonProcess(tmp_path, f"sim://?time_scale=20&log={tmp_path / 'exec.jsonl'}")
+@pytest.fixture(params=MARKERS)
+def daemon(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[DaemonProcess]:
+    """The daemon on each simulated marker (GRBL, LMC)."""
+    d = DaemonProcess(tmp_path, f"{request.param}://?time_scale=20&log={tmp_path / 'exec.jsonl'}")
     d.start()
     yield d
     if d.proc is not None and d.proc.poll() is None:

@@ -7,6 +7,7 @@ The simulated marker's own execution log is the ground truth (see ``test_daemon.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -14,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from marker_support import MARKERS
 from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
 from laserfold.controller.journal import Journal
@@ -26,7 +28,12 @@ BOUND_S = Machine().marker.max_queued_laser_s
 
 
 def _run(
-    tmp: Path, marker_options: str, camera: str = "none", *extra: str, plan: Plan = PLAN
+    tmp: Path,
+    marker_options: str,
+    camera: str = "none",
+    *extra: str,
+    plan: Plan = PLAN,
+    kind: str = "sim",
 ) -> tuple[subprocess.CompletedProcess[str], Path]:
     path = tmp / "plan.json"
     path.write_text(plan.model_dump_json())
@@ -34,7 +41,7 @@ def _run(
         (tmp / "machine.toml").write_text(LENIENT_MACHINE)
         extra = (*extra, "--machine", str(tmp / "machine.toml"))
     log = tmp / "exec.jsonl"
-    url = f"sim://?time_scale=20&log={log}" + (f"&{marker_options}" if marker_options else "")
+    url = f"{kind}://?time_scale=20&log={log}" + (f"&{marker_options}" if marker_options else "")
     out = subprocess.run(
         [
             *LASERFOLD,
@@ -114,6 +121,29 @@ def test_every_simulator_fault_stops_the_job_with_the_laser_off(
     assert journal.jobs()[0].checkpoint < len(PLAN.commands) - 1
 
 
+LMC_FAULTS = [
+    # option, what the board logs when it happens, words of the job's reason
+    ("usb_timeout_at=8", "usb_timeout", "did not answer"),
+    ("unplug_at=8", "unplugged", "unplugged"),
+    ("busy_stuck_at=8", "busy_stuck", "still busy"),
+    ("status_garbage=0.05&status_garbage_after=8&seed=5", "status_garbage", "no lmc board sets"),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("option", "event", "words"), LMC_FAULTS, ids=[f[0] for f in LMC_FAULTS])
+def test_every_lmc_board_fault_fails_the_job_with_the_laser_off_within_the_bound(
+    tmp_path: Path, option: str, event: str, words: str
+) -> None:
+    out, log = _run(tmp_path, option, kind="sim-lmc")
+    assert out.returncode == 1, out.stderr
+    result = json.loads(out.stdout)
+    assert result["state"] == "failed" and words in result["reason"].lower(), result["reason"]
+    _beam_off_within_bound(log, event)
+    journal = _journal_matches_the_log(tmp_path, log)
+    assert journal.jobs()[0].checkpoint < len(PLAN.commands) - 1
+
+
 @pytest.mark.slow
 def test_garbage_on_the_line_is_a_fault(tmp_path: Path) -> None:
     out, log = _run(tmp_path, "garbage=0.0002&seed=2")
@@ -139,15 +169,16 @@ def _interrupted_by_a_camera_stop(
 
 
 @pytest.mark.slow
-def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
-    out, log = _run(tmp_path, "", "sim://?stop_after=3")
+@pytest.mark.parametrize("kind", MARKERS)
+def test_camera_that_stops_trips_the_guard(tmp_path: Path, kind: str) -> None:
+    out, log = _run(tmp_path, "", "sim://?stop_after=3", kind=kind)
     journal = _interrupted_by_a_camera_stop(tmp_path, out, log)
     states = [new for _, _, new, _ in journal.transitions(journal.jobs()[0].id)]
     assert states == ["queued", "running", "paused", "interrupted"]
     # the operator resumes it in the foreground, now without a camera: it completes, and the
     # only command not run exactly once is the one the stop cut short, run less than once
     first_log = log.rename(tmp_path / "exec-first.jsonl")
-    url = f"sim://?time_scale=20&log={log}"
+    url = f"{kind}://?time_scale=20&log={log}"
     again = subprocess.run(
         [
             *LASERFOLD,
@@ -174,14 +205,18 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_camera_that_freezes_trips_the_guard(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", MARKERS)
+def test_camera_that_freezes_trips_the_guard(tmp_path: Path, kind: str) -> None:
     """Repeating its last image is a camera that stopped: its frames keep nothing alive."""
-    out, log = _run(tmp_path, "", "sim://?freeze_at=3&freeze_frames=100000")
+    out, log = _run(tmp_path, "", "sim://?freeze_at=3&freeze_frames=100000", kind=kind)
     _interrupted_by_a_camera_stop(tmp_path, out, log)
 
 
 @pytest.mark.slow
-def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", MARKERS)
+def test_measured_over_the_hard_limit_holds_and_records_the_reason(
+    tmp_path: Path, kind: str
+) -> None:
     """A real plan keeps the twin at or below T_u = 100 °C, but the simulated sheet absorbs
     twice what the model assumes: the camera sees it over a 110 °C hard limit."""
     profile = tmp_path / "machine.toml"
@@ -211,7 +246,7 @@ def test_measured_over_the_hard_limit_holds_and_records_the_reason(tmp_path: Pat
     assert made.returncode == 0, made.stderr
     plan = Plan.model_validate_json(planned.read_text())
     out, log = _run(
-        tmp_path, "", "sim://?absorptivity_scale=2", "--machine", str(profile), plan=plan
+        tmp_path, "", "sim://?absorptivity_scale=2", "--machine", str(profile), plan=plan, kind=kind
     )
     assert out.returncode == 1, out.stderr
     result = json.loads(out.stdout)
@@ -271,23 +306,24 @@ def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize("lookahead", [0, 4])
+@pytest.mark.parametrize(("kind", "lookahead"), [("grbl", 0), ("grbl", 4), ("lmc", 4)])
 def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(
-    tmp_path: Path, lookahead: int
+    tmp_path: Path, kind: str, lookahead: int
 ) -> None:
     """The firmware outlives the host (a separate process, like a real controller): it drains
     what it received while the daemon is dead, and the resumed job must neither repeat nor
     skip anything, with one block in flight and with the lookahead's several."""
     log = tmp_path / "exec.jsonl"
     device = subprocess.Popen(
-        [*LASERFOLD, "simhw", "--options", f"time_scale=4&log={log}", "--json"],
+        [*LASERFOLD, "simhw", "--kind", kind, "--options", f"time_scale=4&log={log}", "--json"],
         stdout=subprocess.PIPE,
         text=True,
     )
     daemon: DaemonProcess | None = None
     try:
         assert device.stdout is not None
-        port = json.loads(device.stdout.readline())["port"]
+        served = json.loads(device.stdout.readline())
+        port = served["port"] if kind == "grbl" else served["url"]
         daemon = DaemonProcess(tmp_path, port)
         with daemon.config.open("a") as config:
             config.write(f"lookahead = {lookahead}\n")
@@ -319,16 +355,18 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(
 
 
 @pytest.mark.slow
-def test_dry_run_moves_everything_with_the_beam_off(tmp_path: Path) -> None:
-    out, log = _run(tmp_path, "", "none", "--dry-run")
+@pytest.mark.parametrize("kind", MARKERS)
+def test_dry_run_moves_everything_with_the_beam_off(tmp_path: Path, kind: str) -> None:
+    out, log = _run(tmp_path, "", "none", "--dry-run", kind=kind)
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)
     assert result["dry_run"] and result["reason"] == "all commands executed (dry run)"
     records = read_log(log)
     assert not [r for r in records if isinstance(r, MotionSegment) and r.power_w > 0]
-    ends = {(round(r.x1, 3), round(r.y1, 3)) for r in records if isinstance(r, MotionSegment)}
+    # every pass's end was reached (G-code has 3 decimals, galvo units are 1.7 µm)
+    ends = [(r.x1, r.y1) for r in records if isinstance(r, MotionSegment)]
     assert all(
-        (round(c.segment[1][0], 3), round(c.segment[1][1], 3)) in ends
+        any(math.dist(end, c.segment[1]) <= 0.001 for end in ends)
         for c in PLAN.commands
         if c.op != "delay"
     )

@@ -253,7 +253,11 @@ def test_every_lmc_fault_ends_with_the_laser_off_within_the_bound(
         seen = [e]
     finally:
         marker.shutdown()
-    faults = [e for e in seen if getattr(e, "kind", None) is MarkerEventKind.FAULT or isinstance(e, MarkerError)]
+    faults = [
+        e
+        for e in seen
+        if getattr(e, "kind", None) is MarkerEventKind.FAULT or isinstance(e, MarkerError)
+    ]
     assert faults, seen
     reason = str(faults[0].detail if hasattr(faults[0], "detail") else faults[0]).lower()
     assert words in reason, reason
@@ -274,7 +278,9 @@ def test_an_unknown_list_command_is_a_protocol_violation_in_the_log(tmp_path: Pa
     marker.connect()
     marker.shutdown()
     board = marker.device
-    bad = struct.pack("<6H", 0x80EE, 1, 2, 3, 4, 5) + struct.pack("<6H", 0x8002, 0, 0, 0, 0, 0) * 255
+    bad = (
+        struct.pack("<6H", 0x80EE, 1, 2, 3, 4, 5) + struct.pack("<6H", 0x8002, 0, 0, 0, 0, 0) * 255
+    )
     board.usb.write(0x02, struct.pack("<6H", 0x0012, 0, 0, 0, 0, 0))
     board.usb.read(0x88, 8)
     board.usb.write(0x02, bad)

@@ -178,20 +178,13 @@ def _simhw_lmc(options: str, machine: Any, seconds: float, as_json: bool) -> Non
     import tempfile
 
     from laserfold.sim_hw.clock import SimClock
-    from laserfold.sim_hw.lmc_device import LmcBoard, parse_sim_lmc_url
+    from laserfold.sim_hw.lmc_device import parse_sim_lmc_url
     from laserfold.sim_hw.lmc_remote import BoardServer
 
-    from .marker_urls import lmc_field
+    from .marker_urls import lmc_board
 
     sim = parse_sim_lmc_url("sim-lmc://?" + options.lstrip("?"))
-    board = LmcBoard(
-        sim,
-        field=lmc_field(machine),
-        rated_power_w=machine.max_power_w,
-        laser_bit=machine.lmc_profile.laser_bit,
-        light_bit=machine.lmc_profile.light_bit,
-        clock=SimClock(sim.time_scale),
-    )
+    board = lmc_board(sim, machine, SimClock(sim.time_scale))
     path = str(Path(tempfile.mkdtemp(prefix="laserfold-lmc-")) / "board.sock")
     board.start()
     server = BoardServer(board, path)

@@ -40,7 +40,7 @@ from laserfold.planner.profiles import Machine
 from laserfold.sim_hw.clock import SimClock
 from laserfold.sim_hw.faults import parse_sim_url
 from laserfold.sim_hw.grbl_device import GrblDevice
-from laserfold.sim_hw.lmc_device import LmcBoard, parse_sim_lmc_url
+from laserfold.sim_hw.lmc_device import LmcBoard, LmcSimOptions, parse_sim_lmc_url
 
 from .encoders import grbl_encoder
 
@@ -95,6 +95,31 @@ class SimulatedLmcMarker(LmcMarker):
         super().shutdown()
         # the list on the board runs out first, as it would on hardware
         self.device.close(drain_timeout_s=10.0)
+
+
+def _sim_clock(url: str, time_scale: float, clock: Clock | None) -> SimClock:
+    """The simulated device's clock: the one given (a camera made earlier shares it), which must
+    run at the URL's time scale, or a new one."""
+    if clock is None:
+        return SimClock(time_scale)
+    if not (isinstance(clock, SimClock) and clock.time_scale == time_scale):
+        raise InputError(
+            f"marker URL {url!r} runs at time_scale={time_scale:g}; the clock given must be a "
+            "SimClock with that time scale"
+        )
+    return clock
+
+
+def lmc_board(options: LmcSimOptions, machine: Machine, clock: SimClock) -> LmcBoard:
+    """A simulated LMC board wired as the machine's (lens field, source power, port bits)."""
+    return LmcBoard(
+        options,
+        field=lmc_field(machine),
+        rated_power_w=machine.max_power_w,
+        laser_bit=machine.lmc_profile.laser_bit,
+        light_bit=machine.lmc_profile.light_bit,
+        clock=clock,
+    )
 
 
 def _served_lmc(url: str, path: str, machine: Machine) -> OpenedMarker:
@@ -240,21 +265,7 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
         lmc_options = parse_sim_lmc_url(url)
         if lmc_options.connect is not None:
             return _served_lmc(url, lmc_options.connect, machine)
-        if clock is not None and not (
-            isinstance(clock, SimClock) and clock.time_scale == lmc_options.time_scale
-        ):
-            raise InputError(
-                f"marker URL {url!r} runs at time_scale={lmc_options.time_scale:g}; the clock "
-                "given must be a SimClock with that time scale"
-            )
-        board = LmcBoard(
-            lmc_options,
-            field=lmc_field(machine),
-            rated_power_w=machine.max_power_w,
-            laser_bit=machine.lmc_profile.laser_bit,
-            light_bit=machine.lmc_profile.light_bit,
-            clock=clock if isinstance(clock, SimClock) else SimClock(lmc_options.time_scale),
-        )
+        board = lmc_board(lmc_options, machine, _sim_clock(url, lmc_options.time_scale, clock))
         marker = SimulatedLmcMarker(board, machine)
         board.start()
         return OpenedMarker(marker, board.clock)
@@ -272,16 +283,9 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
         return OpenedMarker(lmc, clock)
     if url.startswith("sim:"):
         options = parse_sim_url(url)
-        if clock is not None and not (
-            isinstance(clock, SimClock) and clock.time_scale == options.time_scale
-        ):
-            raise InputError(
-                f"marker URL {url!r} runs at time_scale={options.time_scale:g}; the clock "
-                "given must be a SimClock with that time scale"
-            )
         device = GrblDevice(
             options,
-            clock=clock if isinstance(clock, SimClock) else SimClock(options.time_scale),
+            clock=_sim_clock(url, options.time_scale, clock),
             max_power_w=machine.max_power_w,
             spindle_max_s=machine.spindle_max_s,
             rapid_mm_s=machine.travel_speed_mm_s,

@@ -107,35 +107,25 @@ FAULTS = [
 ]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize(("option", "event", "words"), FAULTS, ids=[f[0] for f in FAULTS])
-def test_every_simulator_fault_stops_the_job_with_the_laser_off(
-    tmp_path: Path, option: str, event: str, words: str
-) -> None:
-    out, log = _run(tmp_path, option)
-    assert out.returncode == 1, out.stderr
-    result = json.loads(out.stdout)
-    assert result["state"] == "failed" and words in result["reason"].lower(), result["reason"]
-    _beam_off_within_bound(log, event)
-    journal = _journal_matches_the_log(tmp_path, log)
-    assert journal.jobs()[0].checkpoint < len(PLAN.commands) - 1
-
-
 LMC_FAULTS = [
-    # option, what the board logs when it happens, words of the job's reason
     ("usb_timeout_at=8", "usb_timeout", "did not answer"),
     ("unplug_at=8", "unplugged", "unplugged"),
     ("busy_stuck_at=8", "busy_stuck", "still busy"),
     ("status_garbage=0.05&status_garbage_after=8&seed=5", "status_garbage", "no lmc board sets"),
 ]
+ALL_FAULTS = [("sim", *f) for f in FAULTS] + [("sim-lmc", *f) for f in LMC_FAULTS]
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("option", "event", "words"), LMC_FAULTS, ids=[f[0] for f in LMC_FAULTS])
-def test_every_lmc_board_fault_fails_the_job_with_the_laser_off_within_the_bound(
-    tmp_path: Path, option: str, event: str, words: str
+@pytest.mark.parametrize(
+    ("kind", "option", "event", "words"), ALL_FAULTS, ids=[f"{f[0]}-{f[1]}" for f in ALL_FAULTS]
+)
+def test_every_simulator_fault_stops_the_job_with_the_laser_off(
+    tmp_path: Path, kind: str, option: str, event: str, words: str
 ) -> None:
-    out, log = _run(tmp_path, option, kind="sim-lmc")
+    """GRBL's faults and the LMC board's: the job fails with a clear reason, and the beam is
+    off within the bound on queued laser time of the fault, in the simulator's own log."""
+    out, log = _run(tmp_path, option, kind=kind)
     assert out.returncode == 1, out.stderr
     result = json.loads(out.stdout)
     assert result["state"] == "failed" and words in result["reason"].lower(), result["reason"]

@@ -230,7 +230,7 @@ class LmcMarker(Marker):
             if self._running is None and not self._held:
                 # nothing on the board: held at once (no list is sent until resume)
                 self._held = True
-                self._status = MarkerStatus("Hold:0", self._status_position(), 0.0, 0.0, now)
+                self._set_status("Hold:0", now)
                 self._emit(MarkerEventKind.HOLD, now, None, "Hold:0")
         with self._wake:
             self._wake.notify_all()
@@ -244,7 +244,7 @@ class LmcMarker(Marker):
             if self._running is None and self._held:
                 now = self._clock()
                 self._held = False
-                self._status = MarkerStatus("Idle", self._status_position(), 0.0, 0.0, now)
+                self._set_status("Idle", now)
                 self._emit(MarkerEventKind.RESUMED, now, None, "Idle")
         with self._wake:
             self._wake.notify_all()
@@ -386,7 +386,7 @@ class LmcMarker(Marker):
         for cmd, *params in _SETUP:
             self._command(cmd, *params)
         now = self._clock()
-        self._status = MarkerStatus("Idle", (*self._position_mm, 0.0), 0.0, 0.0, now)
+        self._set_status("Idle", now)
         text = serial.rstrip(b"\0").decode("ascii", "replace")
         return MarkerInfo(
             f"LMC board {text} (firmware 0x{version.words[0]:04X}) at {self.name}",
@@ -476,7 +476,7 @@ class LmcMarker(Marker):
             self._last_poll = started
             self._check_status(reply)
             self._report(self._running, started, done=False)
-            self._status = MarkerStatus("Run", self._status_position(), 0.0, 0.0, started)
+            self._set_status("Run", started)
 
     def _report(self, running: _Running, now: float, *, done: bool) -> None:
         """STARTED / FINISHED for the parts the list has reached by ``now`` by its timing; with
@@ -502,9 +502,11 @@ class LmcMarker(Marker):
                     self._emit(MarkerEventKind.FINISHED, t, part.index)
             running.edges += 1
 
-    def _status_position(self) -> tuple[float, float, float]:
-        s = self._status
-        return s.position_mm if s is not None else (0.0, 0.0, 0.0)
+    def _set_status(self, state: str, now: float) -> None:
+        """The latest status: ``Hold:0`` once a hold stopped the list (beam off), as GRBL says
+        it; the position is the one read on connect (the board is not asked during a job)."""
+        x, y = self._position_mm if self._position_mm is not None else (0.0, 0.0)
+        self._status = MarkerStatus(state, (x, y, 0.0), 0.0, 0.0, now)
 
     def _check_status(self, reply: Reply) -> None:
         """A reply is well formed (``parse_reply``); here it must also make sense now."""
@@ -531,7 +533,7 @@ class LmcMarker(Marker):
                     at = running.elapsed(running.held_since)
                     running.holds.append((at, now - running.held_since))
                     running.held_since = None
-            self._status = MarkerStatus(state, self._status_position(), 0.0, 0.0, now)
+            self._set_status(state, now)
             if running is None:
                 return
             if reply.busy:

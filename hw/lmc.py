@@ -503,10 +503,10 @@ class LmcMarker(Marker):
             running.edges += 1
 
     def _set_status(self, state: str, now: float) -> None:
-        """The latest status: ``Hold:0`` once a hold stopped the list (beam off), as GRBL says
-        it; the position is the one read on connect (the board is not asked during a job)."""
+        """The latest status: ``held`` (``Hold:0``) once a hold stopped the list and the beam;
+        the position is the one read on connect (the board is not asked during a job)."""
         x, y = self._position_mm if self._position_mm is not None else (0.0, 0.0)
-        self._status = MarkerStatus(state, (x, y, 0.0), 0.0, 0.0, now)
+        self._status = MarkerStatus(state, (x, y, 0.0), 0.0, 0.0, now, held=state == "Hold:0")
 
     def _check_status(self, reply: Reply) -> None:
         """A reply is well formed (``parse_reply``); here it must also make sense now."""

@@ -158,7 +158,7 @@ def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> Therm
 
     with (
         progress(len(plan.commands), "simulating", quiet) as advance,
-        RunLog(path, job_id="simulate", plan=plan, dry_run=True) as log,
+        RunLog(path, job_id="simulate", plan=plan, dry_run=True, grid=model.grid.spec()) as log,
     ):
 
         def observe(i: int, end_s: float, state: ThermalState) -> None:

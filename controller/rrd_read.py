@@ -413,7 +413,15 @@ def read_recording(path: str | Path, *, camera: bool = False) -> Recording:
             raise InputError(f"{path}: damaged run recording, its plan is lost ({problems[0]})")
         raise InputError(f"{path}: not a laserfold run recording (it holds no plan)")
     plan = parse_plan(plan_text, f"{path} (recorded plan)")
-    grid = plan.thermal
+    # the maps' cells as recorded (a replay on finer cells records its own), else the plan's
+    recorded = static.get("/sheet/grid", {})
+    try:
+        grid = ThermalGridSpec(
+            origin_mm=recorded["origin_mm"], cell_mm=recorded["cell_mm"][0],
+            shape=recorded["shape"],
+        )  # fmt: skip
+    except (KeyError, TypeError, IndexError, ValueError):
+        grid = plan.thermal
     shape = (int(grid.shape[0]), int(grid.shape[1]))
 
     final_batches = temporal.get("/job/final", [])

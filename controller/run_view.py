@@ -26,7 +26,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from laserfold.planner.planfile import DelayCommand, Plan
+from laserfold.planner.planfile import DelayCommand, Plan, ThermalGridSpec
 
 #: colour maps: a sequential one for temperatures, a diverging one for their difference
 HEAT_COLORMAP = rr.components.Colormap.Inferno
@@ -56,9 +56,8 @@ def difference_range(plan: Plan) -> tuple[float, float]:
     return -bound, bound
 
 
-def _extent(plan: Plan) -> tuple[float, float, float, float]:
+def _extent(spec: ThermalGridSpec) -> tuple[float, float, float, float]:
     """The sheet's grid in mm: x0, y0, width, height."""
-    spec = plan.thermal
     ny, nx = spec.shape
     return spec.origin_mm[0], spec.origin_mm[1], nx * spec.cell_mm, ny * spec.cell_mm
 
@@ -70,9 +69,10 @@ def log_sheet_frame(rec: rr.RecordingStream) -> None:
         rec.log(root, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
 
 
-def log_scales(rec: rr.RecordingStream, plan: Plan) -> None:
-    """Static colour bars beside the sheet, one per scale, with their ticks labelled in °C."""
-    x0, y0, w, h = _extent(plan)
+def log_scales(rec: rr.RecordingStream, plan: Plan, grid: ThermalGridSpec) -> None:
+    """Static colour bars beside the sheet (``grid``, the recorded maps' cells), one per
+    scale, with their ticks labelled in °C."""
+    x0, y0, w, h = _extent(grid)
     lo, hi = heat_range(plan)
     m = plan.machine
     heat_ticks = [(lo, f"{lo:g} °C"), (m.t_lower_c, f"{m.t_lower_c:g} T_l"),
@@ -138,9 +138,10 @@ def plan_summary(plan: Plan, *, job_id: str, dry_run: bool, started_utc: str) ->
     )
 
 
-def blueprint(plan: Plan) -> rrb.Blueprint:
-    """The layout of a run recording (live or from the file), for ``plan``."""
-    x0, y0, w, h = _extent(plan)
+def blueprint(plan: Plan, grid: ThermalGridSpec) -> rrb.Blueprint:
+    """The layout of a run recording (live or from the file) of ``plan`` whose maps are on
+    ``grid`` (the plan's own, or a replay's finer cells)."""
+    x0, y0, w, h = _extent(grid)
     lo, hi = heat_range(plan)
     d_lo, d_hi = difference_range(plan)
     margin = 0.08 * max(w, h)

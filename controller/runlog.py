@@ -72,7 +72,7 @@ import numpy as np
 import rerun as rr
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.planfile import Plan
+from laserfold.planner.planfile import Plan, ThermalGridSpec
 
 from . import run_view
 
@@ -151,7 +151,8 @@ class RunLog:
 
     ``path``'s directory must exist; the file is created (or replaced) at once. Use as a context
     manager, or call :meth:`close` with the final job state. ``live_url``: also stream to this
-    rerun gRPC proxy (``rerun+http://…/proxy``), best effort.
+    rerun gRPC proxy (``rerun+http://…/proxy``), best effort. ``grid``: the cells of the
+    temperature maps when they are not the plan's (``simulate --refine``).
     """
 
     def __init__(
@@ -167,6 +168,7 @@ class RunLog:
         difference_interval_s: float = 1.0,
         flush_s: float = 0.2,
         live_url: str | None = None,
+        grid: ThermalGridSpec | None = None,
     ) -> None:
         path = Path(path)
         if not path.parent.is_dir():
@@ -182,7 +184,9 @@ class RunLog:
         self.path = path
         self.job_id = job_id
         self.plan = plan
-        self._shape = tuple(plan.thermal.shape)
+        #: the cells of the recorded maps: the plan's, unless a replay on other cells says so
+        self.grid = grid or plan.thermal
+        self._shape = tuple(self.grid.shape)
         self._live = live_url is not None and _proxy_listens(live_url)
         if live_url is not None and not self._live:
             log.warning(
@@ -217,7 +221,7 @@ class RunLog:
         else:
             self._rec.save(path)
         self._rec.send_recording_name(f"laserfold job {job_id}")
-        self._rec.send_blueprint(run_view.blueprint(plan))
+        self._rec.send_blueprint(run_view.blueprint(plan, self.grid))
         self._log_static(dry_run)
         self._stamp()
         self._log_thresholds()
@@ -244,7 +248,7 @@ class RunLog:
             plan, job_id=self.job_id, dry_run=dry_run, started_utc=started.replace("+00:00", "")
         )
         rec.log(run_view.SUMMARY, rr.TextDocument(summary, media_type="text/markdown"), static=True)
-        spec = plan.thermal
+        spec = self.grid
         rec.log(
             "sheet/grid",
             rr.AnyValues(
@@ -292,7 +296,7 @@ class RunLog:
             static=True,
         )
         run_view.log_sheet_frame(rec)
-        run_view.log_scales(rec, plan)
+        run_view.log_scales(rec, plan, spec)
         # passes over the outline they follow, not under it
         rec.log("laser/path", rr.LineStrips2D.from_fields(draw_order=40.0), static=True)
         for kind, color in (("predicted", (60, 120, 220)), ("measured", (220, 90, 40))):

@@ -101,3 +101,23 @@ def test_the_plan_summary_is_a_short_human_document(tmp_path):
                    f"hard limit {plan.machine.t_limit_c:g} °C", "fold passes"):  # fmt: skip
         assert needle in text
     assert len(text) < 2000 and "{" not in text
+
+
+def test_a_replay_on_finer_cells_records_and_reads_back_its_own_grid(tmp_path):
+    from laserfold.controller.runlog import RunLog
+    from laserfold.planner.planfile import ThermalGridSpec
+
+    plan = two_face_plan()
+    spec = plan.thermal
+    fine = ThermalGridSpec(
+        origin_mm=spec.origin_mm,
+        cell_mm=spec.cell_mm / 2,
+        shape=(2 * spec.shape[0], 2 * spec.shape[1]),
+    )
+    path = tmp_path / "sim.rrd"
+    with RunLog(path, job_id="simulate", plan=plan, dry_run=True, grid=fine) as log:
+        log.set_time(1.0, 0)
+        log.predicted(np.full(fine.shape, 40.0), 40.0)
+    rec = read_recording(path)
+    assert rec.grid == fine and rec.predicted.fields.shape == (1, *fine.shape)
+    assert float(rec.predicted.fields.max()) == 40.0

@@ -64,12 +64,26 @@ def job_summary(job: Job, journal: Journal, snapshot: dict[str, Any]) -> dict[st
         "commands": job.commands,
         "executed": job.checkpoint + 1,
         "rrd": job.rrd,
-        "fabrication_time_s": snapshot.get("fab_time_s"),
         "planned_time_s": snapshot.get("planned_s"),
+        "machine_time_s": machine_time_s(journal, job.id),
         "predicted_peak_c": snapshot.get("predicted_peak_c"),
         "measured_peak_c": snapshot.get("measured_peak_c"),
         "journal": str(journal.path),
     }
+
+
+def machine_time_s(journal: Journal, job_id: int) -> float | None:
+    """How long the commands took on the marker's clock: from the first one's start to the
+    last one's end as the marker dated them (not the wall time of the run, which includes
+    connecting, cooling down first and a host's streaming delays before the first block)."""
+    spans = [
+        (r.started_fab_s, r.finished_fab_s)
+        for r in journal.executed(job_id)
+        if r.started_fab_s is not None and r.finished_fab_s is not None
+    ]
+    if not spans:
+        return None
+    return max(end for _, end in spans) - min(start for start, _ in spans)
 
 
 LivePortOption = typer.Option(
@@ -156,7 +170,7 @@ def run_cmd(
     from laserfold.planner.profiles import load_machine
 
     from .camera_urls import check_camera_url
-    from .executor import RunOptions
+    from .executor import REFUSED, RunOptions
     from .jobs import JobState
     from .journal import Journal, JournalError, StateLock, check_free_space
     from .marker_urls import check_marker_url
@@ -203,8 +217,11 @@ def run_cmd(
         except JournalError as e:  # the fault path could not record either: laser is off
             raise fail(f"job {job.id}: {e}", 1) from None
         if validated is not None and final.state is JobState.FAILED:
-            if journal.discard_unstarted(final.id):
+            if journal.discard_unstarted(final.id) and not final.reason.startswith(REFUSED):
                 raise fail(f"the job did not start: {final.reason}", 1)
+        if final.state is JobState.FAILED and final.reason.startswith(REFUSED):
+            # the firmware cannot run the plan as planned (its settings): bad input, nothing sent
+            raise InputError(final.reason.removeprefix(REFUSED))
     result = job_summary(final, journal, snap)
     if view is not None:
         result["live_url"] = view.web_url
@@ -532,7 +549,7 @@ def demo_cmd(
     human = (
         f"{net.name}: {len(parsed.commands)} commands planned for "
         f"{plan.summary.fabrication_time_s:.0f} s, ran {final.state.value} in "
-        f"{result['fabrication_time_s']:.0f} s of machine time; peak predicted "
+        f"{result['machine_time_s'] or 0:.0f} s of machine time; peak predicted "
         f"{result['predicted_peak_c']:.1f} °C, measured {result['measured_peak_c']:.1f} °C\n"
         f"wrote {plan_path}, {rrd}, {plot}, {log_path}\n"
         f"view the recording: {view_command(rrd)}"

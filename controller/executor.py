@@ -52,9 +52,11 @@ from laserfold.hw.interfaces import (
     ThermalCamera,
 )
 from laserfold.hw.registration import Registration
+from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import DelayCommand, Plan, parse_plan
 from laserfold.planner.profiles import Machine
 
+from .firmware_motion import check_firmware_motion
 from .guard import Guard, Trip, watched_maximum
 from .jobs import Job, JobState
 from .journal import Journal, JournalFull
@@ -153,6 +155,10 @@ class _Stopped(Exception):
         self.reason = reason
 
 
+#: the start of a failed job's reason when the machine refused the plan before any motion
+REFUSED = "refused before any motion: "
+
+
 def execute_job(
     journal: Journal, job_id: int, machine: Machine, control: Control, options: RunOptions
 ) -> Job:
@@ -240,6 +246,10 @@ class _Run:
             # the host's disk, not the job: hold and record it (the journal freed its reserve
             # for this), resumable once there is room again
             self._end(JobState.INTERRUPTED, str(e))
+        except InputError as e:
+            # the machine cannot run this plan (found at connect): nothing was sent
+            self._laser_off()
+            self._end(JobState.FAILED, REFUSED + str(e))
         except BaseException as e:
             self._laser_off()
             self._fail_uncertain()
@@ -312,7 +322,8 @@ class _Run:
         self.t0 = self.clock()
         # a resumed job may find the alarm lock our own reset left (ALARM:3); every pass
         # starts with an absolute move, so the lost position does not matter to a galvo
-        self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
+        info = self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
+        check_firmware_motion(self.plan, info.settings)
         camera_opener = self.options.open_camera or _default_camera
         self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
         if self.camera is not None:

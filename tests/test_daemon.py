@@ -352,13 +352,14 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
         "rrd",
         "plan",
         "state",
-        "fabrication_time_s",
+        "machine_time_s",
         "predicted_peak_c",
         "measured_peak_c",
     ):
         assert key in result
     assert result["state"] == "completed"
-    assert result["fabrication_time_s"] >= result["planned_time_s"] > 0
+    # the marker's own clock: the simulator runs the plan's kinematics, streaming only adds
+    assert result["machine_time_s"] >= 0.95 * result["planned_time_s"] > 0
     assert result["measured_peak_c"] > 25.0 and result["predicted_peak_c"] > 25.0
     for key in ("rrd", "plan", "plot", "execution_log"):
         assert Path(result[key]).is_file(), key

@@ -1,0 +1,111 @@
+"""The firmware's $110/$111 and $120/$121 are read at connect and checked against the plan's timeline:
+a run is refused (exit 2, the setting named, nothing sent) when they would not run it as planned."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from laserfold.controller.firmware_motion import check_firmware_motion, plan_motion
+from laserfold.planner.errors import InputError
+from laserfold.planner.planfile import Plan
+from laserfold.sim_hw import execution_log as xlog
+
+LASERFOLD = str(Path(sys.executable).with_name("laserfold"))
+HINGE = """v 0 0 0
+v 20 0 0
+v 10 15 0
+v 10 -11.49 9.64
+f 1 2 3
+f 2 1 4
+"""
+STEPPER = """name = "grbl-gantry"
+travel_speed_mm_s = 300.0
+max_speed_mm_s = 300.0
+[grbl]
+max_rate_mm_s = [300.0, 300.0]
+acceleration_mm_s2 = [1000.0, 1000.0]
+junction_deviation_mm = 0.01
+"""
+MATCHING = {110: 18000.0, 111: 18000.0, 120: 1000.0, 121: 1000.0, 11: 0.01}
+
+
+@pytest.fixture(scope="module")
+def stepper_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A 2-triangle hinge planned for a GRBL gantry (cuts at 200 mm/s, under its 300 mm/s)."""
+    tmp = tmp_path_factory.mktemp("stepper")
+    (tmp / "hinge.obj").write_text(HINGE)
+    (tmp / "machine.toml").write_text(STEPPER)
+    (tmp / "material.toml").write_text("cut_speed_mm_s = 200.0\n")
+    subprocess.run(
+        [LASERFOLD, "plan", str(tmp / "hinge.obj"), "-o", str(tmp / "plan.json"),
+         "--machine", str(tmp / "machine.toml"), "--material", str(tmp / "material.toml"),
+         "--strategy", "no-delay", "--samples", "8", "--grid", "20"],
+        check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
+    return tmp / "plan.json", tmp / "machine.toml"
+
+
+def _plan(path: Path) -> Plan:
+    return Plan.model_validate(json.loads(path.read_text()))
+
+
+def test_matching_settings_pass_and_the_plan_times_its_motion_like_the_firmware(stepper_plan):
+    plan = _plan(stepper_plan[0])
+    check_firmware_motion(plan, MATCHING)
+    moves, planned = plan_motion(plan)
+    assert planned > 0 and len(moves) == 2 * len(plan.commands) - 1
+
+
+def test_slow_acceleration_is_refused_naming_the_setting(stepper_plan):
+    plan = _plan(stepper_plan[0])
+    with pytest.raises(InputError, match=r"\$120=10, \$121=10 .* slower"):
+        check_firmware_motion(plan, {**MATCHING, 120: 10.0, 121: 10.0})
+    with pytest.raises(InputError, match=r"\$120=5000, \$121=5000 .* faster"):
+        check_firmware_motion(plan, {**MATCHING, 120: 5000.0, 121: 5000.0})
+
+
+def test_a_feed_above_the_max_rate_is_refused_naming_the_axis(stepper_plan):
+    plan = _plan(stepper_plan[0])
+    with pytest.raises(InputError, match=r"\$11[01]=500 mm/min caps command 0"):
+        check_firmware_motion(plan, {**MATCHING, 110: 500.0, 111: 500.0})
+
+
+def test_a_controller_without_motion_settings_is_not_checked(stepper_plan):
+    check_firmware_motion(_plan(stepper_plan[0]), {30: 1000.0, 32: 1.0})
+
+
+def test_run_refuses_a_firmware_that_cannot_run_the_plan_before_any_motion(stepper_plan, tmp_path):
+    # the default (galvo) simulator accelerates at 1e7 mm/s² and rapids at 1000 mm/s: it would
+    # run this gantry's plan far faster than planned
+    log = tmp_path / "exec.jsonl"
+    out = subprocess.run(
+        [LASERFOLD, "run", str(stepper_plan[0]), "--marker", f"sim://?time_scale=20&log={log}",
+         "--camera", "none", "--state-dir", str(tmp_path / "state"), "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr
+    assert "$120=1e+07, $121=1e+07" in out.stderr and "faster" in out.stderr
+    assert len(out.stderr.strip().splitlines()) == 1
+    assert not [r for r in xlog.read_log(log) if isinstance(r, xlog.MotionSegment)]
+
+
+def test_run_reports_planned_and_machine_time(stepper_plan, tmp_path):
+    plan_path, machine = stepper_plan
+    out = subprocess.run(
+        [LASERFOLD, "run", str(plan_path), "--machine", str(machine), "--marker",
+         "sim://?time_scale=5", "--camera", "none", "--state-dir", str(tmp_path / "state"),
+         "--json"],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    result = json.loads(out.stdout)
+    assert "fabrication_time_s" not in result
+    planned = _plan(plan_path).summary.fabrication_time_s
+    assert result["planned_time_s"] == pytest.approx(planned)
+    # the simulator runs the gantry's kinematics: within 5 % of the plan (streaming only adds)
+    assert 0.95 * planned <= result["machine_time_s"] <= 1.05 * planned

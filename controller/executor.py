@@ -323,7 +323,7 @@ class _Run:
         # a resumed job may find the alarm lock our own reset left (ALARM:3); every pass
         # starts with an absolute move, so the lost position does not matter to a galvo
         info = self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
-        check_firmware_motion(self.plan, info.settings)
+        check_firmware_motion(self.plan, info.details.get("settings", {}))
         camera_opener = self.options.open_camera or _default_camera
         self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
         if self.camera is not None:

@@ -409,19 +409,20 @@ class _Timeline:
         self.peak = model.max_c(self.state)
         self.steps: list[Step] = []
         self._travel_speed = process.machine.travel_speed_mm_s
-        #: a stepper GRBL machine's travel is a trapezoid, asked of the process model
-        self._kinematic_travel = process.travel_seconds if process.motion is not None else None
+        #: a stepper GRBL machine's approach (trapezoid travel and ramps) is asked of the process
+        self._approach = process.approach_seconds if process.motion is not None else None
         self._max_c = model.max_c
 
     def travel(self, task: Task) -> float:
         """Seconds of the travel move to ``task``'s start (``ProcessModel.travel_seconds``,
-        inlined: it is asked for every pass tried)."""
+        inlined: it is asked for every pass tried); on a stepper GRBL machine the approach,
+        which adds the pass's ramps (``ProcessModel.approach_seconds``)."""
         here = self.position
         if here is None:
             return 0.0
         to = task.segment[0]
-        if self._kinematic_travel is not None:
-            return self._kinematic_travel(here, to)
+        if self._approach is not None:
+            return self._approach(here, task.segment, task.speed_mm_s)
         return math.hypot(to[0] - here[0], to[1] - here[1]) / self._travel_speed
 
     def snapshot(self) -> _Snapshot:

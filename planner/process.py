@@ -7,13 +7,15 @@ the same direction, so the travel is part of the cost of a repeated pass). The t
 decides the delays on top of this; ``d`` never includes them, so it is a lower bound of the
 real time and an admissible heuristic for the search.
 
-On a stepper GRBL machine (the machine profile's ``[grbl]`` section) every pass and travel move
-is timed as the firmware runs it, a trapezoid at the machine's acceleration from rest to rest
+On a stepper GRBL machine (the machine profile's ``[grbl]`` section) the moves are timed as the
+firmware runs them, trapezoids at the machine's acceleration from rest to rest
 (:mod:`.machine_motion`): exact for passes repeated on a segment, whose reversals stop the
-machine, and a bound within the junction speeds (a few mm/s at ``$11 = 0.01``) otherwise. The
-thermal model still deposits a pass's energy over length / speed: under ``M4`` the energy per
-millimetre is the programmed one while the speed ramps, and the extra ramp time is left uncooled,
-which errs hot. A galvo's timeline stays length over speed.
+machine, and a bound within the junction speeds (a few mm/s at ``$11 = 0.01``) otherwise. A pass
+keeps its beam time, length over speed, which is what the thermal model deposits its energy over
+(under ``M4`` the energy per millimetre is the programmed one while the speed ramps); the time its
+ramps add is laser-off time of the approach to it (:meth:`ProcessModel.approach_seconds`), in
+which the sheet cools, so the planner, the replay of a plan and the twin keep one timeline. A
+galvo's travel is length over its travel speed and its passes need no approach time.
 
 Fold angles come from the material's calibration (fold angle against number of passes): the
 ``k``-th pass on a crease adds ``angle(k) - angle(k - 1)``, the last pass adds exactly what is
@@ -112,15 +114,28 @@ class ProcessModel:
     # --- durations -------------------------------------------------------------------------
     def fold_pass_seconds(self, segment: Segment) -> float:
         """Beam-on time of one fold pass along ``segment``."""
-        return self.line_seconds(segment[0], segment[1], self.material.fold_speed_mm_s)
+        return segment_length(segment) / self.material.fold_speed_mm_s
 
     def cut_pass_seconds(self, segment: Segment) -> float:
         """Beam-on time of one cut pass along ``segment``."""
-        return self.line_seconds(segment[0], segment[1], self.material.cut_speed_mm_s)
+        return segment_length(segment) / self.material.cut_speed_mm_s
 
     def travel_seconds(self, p0: Point, p1: Point) -> float:
         """Laser-off move from ``p0`` to ``p1``: at the travel speed, or a GRBL rapid."""
         return self.line_seconds(p0, p1, None)
+
+    def ramp_seconds(self, segment: Segment, speed_mm_s: float) -> float:
+        """What a stepper machine's acceleration adds to a pass's length over speed (0 for a
+        galvo)."""
+        if self.motion is None:
+            return 0.0
+        run = self.line_seconds(segment[0], segment[1], speed_mm_s)
+        return max(run - segment_length(segment) / speed_mm_s, 0.0)
+
+    def approach_seconds(self, p0: Point, segment: Segment, speed_mm_s: float) -> float:
+        """From ``p0`` until a pass along ``segment`` begins its beam time: the travel to its
+        start and, on a stepper machine, its ramps."""
+        return self.travel_seconds(p0, segment[0]) + self.ramp_seconds(segment, speed_mm_s)
 
     def line_seconds(self, p0: Point, p1: Point, speed_mm_s: float | None) -> float:
         """A straight move at ``speed_mm_s`` (None: travel), as this machine runs it."""
@@ -197,8 +212,8 @@ def fixed_order_commands(
     def add_pass(cmd_type: type, segment: Segment, power: float, speed: float, **ids: Any) -> None:
         nonlocal t, position
         if position is not None:
-            t += process.travel_seconds(position, segment[0])
-        duration = process.line_seconds(segment[0], segment[1], speed)
+            t += process.approach_seconds(position, segment, speed)
+        duration = segment_length(segment) / speed
         commands.append(
             cmd_type(index=len(commands), start_s=t, duration_s=duration, predicted_max_c=0.0,
                      segment=segment, power_w=power, speed_mm_s=speed, **ids)

@@ -134,12 +134,21 @@ def test_a_grbl_machine_times_passes_and_travel_as_trapezoids() -> None:
         ),
     )
     segment = ((0.0, 0.0), (15.0, 0.0))
-    assert galvo.fold_pass_seconds(segment) == pytest.approx(15.0 / 30.0)
-    assert stepper.fold_pass_seconds(segment) == pytest.approx(move_seconds(15.0, 30.0, 800.0))
+    # a pass keeps its beam time; its ramps are laser-off time of the approach to it
+    assert galvo.fold_pass_seconds(segment) == stepper.fold_pass_seconds(segment) == 0.5
+    assert galvo.ramp_seconds(segment, 30.0) == 0.0
+    assert stepper.ramp_seconds(segment, 30.0) == pytest.approx(
+        move_seconds(15.0, 30.0, 800.0) - 0.5
+    )
     # the cut's 400 mm/s is above $110: the firmware runs it at 300 mm/s
-    assert stepper.cut_pass_seconds(segment) == pytest.approx(move_seconds(15.0, 300.0, 800.0))
+    assert stepper.ramp_seconds(segment, 400.0) == pytest.approx(
+        move_seconds(15.0, 300.0, 800.0) - 15.0 / 400.0
+    )
     # travel along y: $111 and $121
     assert stepper.travel_seconds((0.0, 0.0), (0.0, 40.0)) == pytest.approx(
         move_seconds(40.0, 200.0, 400.0)
+    )
+    assert stepper.approach_seconds((0.0, 40.0), segment, 30.0) == pytest.approx(
+        stepper.travel_seconds((0.0, 40.0), (0.0, 0.0)) + stepper.ramp_seconds(segment, 30.0)
     )
     assert galvo.travel_seconds((0.0, 0.0), (0.0, 40.0)) == pytest.approx(40.0 / 1000.0)

@@ -22,6 +22,8 @@ garbage_after=N the noise starts after the N-th G-code line (default 0: from pow
 seed            seed of the garbage generator (default 0)
 laser_mode      ``$32`` at power-up (default 1; 0 makes the driver refuse the device)
 start_alarm     1: power up in the alarm state, as GRBL does with homing enabled
+factory         1: power up with GRBL 1.1h's factory motion settings (``$110``-``$112`` 500
+                mm/min, ``$120``-``$122`` 10 mm/s²), a controller never set up for the machine
 =============== ================================================================================
 """
 
@@ -49,6 +51,7 @@ class SimOptions:
     seed: int = 0
     laser_mode: int = 1
     start_alarm: int = 0
+    factory: int = 0
 
 
 _LINE_FAULTS = ("drop_after", "stall_after", "error_at", "alarm_at", "reset_at")
@@ -100,7 +103,7 @@ def parse_query(query: str) -> SimOptions:
         n = getattr(options, name)
         if n is not None and n < 1:
             raise InputError(f"sim option {name} counts lines from 1, got {n}")
-    for name in ("laser_mode", "start_alarm"):
+    for name in ("laser_mode", "start_alarm", "factory"):
         if getattr(options, name) not in (0, 1):
             raise InputError(f"sim option {name} must be 0 or 1")
     return options

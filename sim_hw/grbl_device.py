@@ -183,6 +183,10 @@ class GrblDevice:
         self.settings = _default_settings(
             spindle_max_s, self.options.laser_mode, rapid_mm_s, kinematics
         )
+        if self.options.factory:
+            # gnea/grbl defaults.h DEFAULTS_GENERIC: 500 mm/min, 10 mm/s²
+            self.settings.update({110: 500.0, 111: 500.0, 112: 500.0})
+            self.settings.update({120: 10.0, 121: 10.0, 122: 10.0, 11: 0.010})
         self._byte_real_s = BITS_PER_BYTE / (self.options.baud * self.clock.time_scale)
         self._lock = threading.RLock()
         self._fd_lock = threading.Lock()
@@ -505,8 +509,12 @@ class GrblDevice:
         self._event(now, "resume")
 
     def _stop_motion(self, now: float) -> bool:
-        """Halt everything now; True if the machine was moving (position may be lost)."""
-        moving = bool(self._planner)
+        """Halt everything now; True if the machine was moving (position may be lost).
+
+        A hold that has stopped (``Hold:0``) is not moving: GRBL's ``mc_reset`` raises ALARM:3
+        only in a cycle or while a hold still brakes (``STEP_CONTROL_EXECUTE_HOLD``).
+        """
+        moving = self._running
         if self._running:
             self._emit_head(now, force=True)
         if self._planner:

@@ -73,6 +73,8 @@ DRAIN_MARGIN_S = 1.0
 MAX_STOP_DRAIN_S = 45.0
 #: how long a hold may take to stop the motion and be reported (wall s)
 HOLD_SETTLE_S = 2.0
+#: beyond the braking time and two status polls: a loaded host's latency in reading them
+HOLD_MARGIN_S = 0.5
 
 
 class Control:
@@ -187,6 +189,10 @@ class _Run:
         self.registration = Registration(machine.camera.reference_mm, machine.camera.reference_px)
         self.frame_monitor = FrameMonitor()
         self.marker: Marker | None = None
+        #: the marker's settings as connect read them (GRBL's ``$$``; empty for others)
+        self.firmware_settings: dict[int, float] = {}
+        #: how the last hold before a stop went (for the job's reason)
+        self.stop_note = ""
         self.camera: ThermalCamera | None = None
         #: the machine clock (machine seconds); a SimClock runs time_scale times faster than real
         self.clock: Callable[[], float] | None = None
@@ -323,7 +329,8 @@ class _Run:
         # a resumed job may find the alarm lock our own reset left (ALARM:3); every pass
         # starts with an absolute move, so the lost position does not matter to a galvo
         info = self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
-        check_firmware_motion(self.plan, info.details.get("settings", {}))
+        self.firmware_settings = dict(info.details.get("settings", {}))
+        check_firmware_motion(self.plan, self.firmware_settings)
         camera_opener = self.options.open_camera or _default_camera
         self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
         if self.camera is not None:
@@ -600,14 +607,23 @@ class _Run:
                 pass
 
     def _hold_settled(self) -> bool:
-        """Hold, then wait until the marker reports the motion stopped and has dated what ran
-        before it, so that what is in flight afterwards is known started or not. False when
-        it did not settle in time (a loaded host, a fault): then nothing is known."""
+        """Hold, then wait until the marker reports the motion stopped (``Hold:0``) and has
+        dated what ran before it, so that what is in flight afterwards is known started or
+        not. False when it did not settle in time (a loaded host, a fault): then nothing is
+        known. How the stop went is left in ``stop_note`` for the job's reason.
+
+        The wait is bounded by the braking GRBL does: from the reported speed at the slower
+        of ``$120``/``$121``, plus two status polls. A reset while it still brakes
+        (``Hold:1``) would leave the firmware in ALARM:3 with its position lost; once stopped
+        a reset costs nothing, and it is still needed to drop what the firmware holds queued.
+        """
         self._hold()
+        self.stop_note = ""
         if self.marker is None or not self.in_flight:
             return True
         asked = self.clock() if self.clock is not None else 0.0
-        deadline = time.monotonic() + HOLD_SETTLE_S
+        bound = self._braking_bound_s()
+        deadline = time.monotonic() + bound
         while time.monotonic() < deadline:
             try:
                 self._marker_events(self.marker.events(timeout_s=0.02))
@@ -616,8 +632,28 @@ class _Run:
             status = self.marker.status()
             if status is not None and status.time_s > asked and status.held:
                 self._marker_events(self.marker.events(timeout_s=0.0))
+                self.stop_note = (
+                    "; held to a stop (Hold:0), then reset to drop the queue (position kept)"
+                )
                 return True
+        log.warning(
+            "job %d: no Hold:0 within %.1f s; resetting while it brakes", self.job.id, bound
+        )
+        self.stop_note = (
+            f"; the hold did not stop the machine within {bound:.1f} s: reset while braking "
+            "(ALARM:3, position lost)"
+        )
         return False
+
+    def _braking_bound_s(self) -> float:
+        """Wall seconds a feed hold may take to stop the machine (see :meth:`_hold_settled`)."""
+        settings = self.firmware_settings
+        status = self.marker.status() if self.marker is not None else None
+        if status is None or not all(k in settings for k in (120, 121)):
+            return HOLD_SETTLE_S
+        braking = status.feed_mm_s / max(min(settings[120], settings[121]), 1e-9)
+        polls = 2.0 / self.machine.marker.status_hz
+        return braking / self.time_scale + polls + HOLD_MARGIN_S
 
     def _laser_off(self) -> None:
         """The one path to a safe state: reset the firmware (laser off), then let go of it."""
@@ -649,6 +685,7 @@ class _Run:
             self.paused = True
             settled = self._hold_settled()
             self._laser_off()
+            reason += self.stop_note
             if settled:
                 reason += self._settle_stopped()
             else:

@@ -161,6 +161,8 @@ class GrblMarker(Marker):
         self._events: list[MarkerEvent] = []
         self._status: MarkerStatus | None = None
         self._held = False
+        #: hold() was called and resume() not yet: nothing is streamed
+        self._paused = False
         self._wco = (0.0, 0.0, 0.0)
         self._modal = ModalState()
         self._next_poll = 0.0
@@ -280,9 +282,14 @@ class GrblMarker(Marker):
             return self._status
 
     def hold(self) -> None:
-        """Feed hold: motion decelerates and stops; under M4 the beam goes out with it."""
+        """Feed hold: motion decelerates and stops; under M4 the beam goes out with it.
+
+        Streaming stops with it: no line is written after the ``!`` until :meth:`resume`
+        (GRBL would take them into its planner, to run when the hold is released).
+        """
         with self._lock:
             self._check_usable()
+            self._paused = True
         self._realtime(FEED_HOLD)
         self._next_poll = 0.0
 
@@ -290,7 +297,10 @@ class GrblMarker(Marker):
         with self._lock:
             self._check_usable()
         self._realtime(CYCLE_START)
+        with self._lock:
+            self._paused = False
         self._next_poll = 0.0
+        self._wake_io()
 
     def emergency_stop(self) -> None:
         """Soft reset now, ahead of every queued line; never raises (the line may be gone)."""
@@ -364,15 +374,19 @@ class GrblMarker(Marker):
         with self._lock:
             self._traffic.append(f"{direction} {text}")
 
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, *, unless_held: bool = False) -> bool:
+        """Write ``data``; False if it was not written: after a stop, or (``unless_held``)
+        after a hold, which :meth:`hold` flags before its ``!`` goes out under the same lock,
+        so that no line follows a hold on the wire."""
         with self._write_lock:
-            if self._stopping and data != SOFT_RESET:
-                return
+            if (self._stopping and data != SOFT_RESET) or (unless_held and self._paused):
+                return False
             self._port.write(data)
             if self._wire_tap is not None:
                 self._wire_tap(data, time.monotonic())
         for text in data.decode("ascii").splitlines():
             self._note(">", text)
+        return True
 
     def _realtime(self, byte: bytes) -> None:
         if self._port is None:
@@ -594,7 +608,14 @@ class GrblMarker(Marker):
                 batch = self._next_batch()
                 if not batch:
                     return
+            if not self._write(b"".join(line.data for line in batch), unless_held=True):
+                return  # a hold (or a stop) went out first: the batch waits for the resume
+            with self._lock:
+                if self._fault is not None:
+                    return
+                now = self._clock()
                 for line in batch:
+                    # only this thread takes lines off the queue: the head is still the batch
                     self._pending.popleft()
                     self._in_flight.append(line)
                     self._in_flight_bytes += len(line.data)
@@ -602,17 +623,13 @@ class GrblMarker(Marker):
                         self._queued_laser_s += line.laser_s
                         if line.ordinal is not None:
                             self._lit.append(line)
-            self._write(b"".join(line.data for line in batch))
-            with self._lock:
-                now = self._clock()
-                for line in batch:
                     self._timeline.sent(line.ref, now)
                 self._drain_timeline()
 
     def _next_batch(self) -> list[_Line]:
         """The lines to write next: the rest of the head block when it all fits now, its next
         line alone when the block can never fit at once, nothing while it must wait."""
-        if self._fault is not None or not self._pending:
+        if self._fault is not None or self._paused or not self._pending:
             return []
         if self._send_response:
             return (

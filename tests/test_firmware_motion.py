@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -44,7 +45,7 @@ def stepper_plan(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     subprocess.run(
         [LASERFOLD, "plan", str(tmp / "hinge.obj"), "-o", str(tmp / "plan.json"),
          "--machine", str(tmp / "machine.toml"), "--material", str(tmp / "material.toml"),
-         "--strategy", "no-delay", "--samples", "8", "--grid", "20"],
+         "--samples", "8", "--grid", "20"],
         check=True, capture_output=True, timeout=300,
     )  # fmt: skip
     return tmp / "plan.json", tmp / "machine.toml"
@@ -58,7 +59,8 @@ def test_matching_settings_pass_and_the_plan_times_its_motion_like_the_firmware(
     plan = _plan(stepper_plan[0])
     check_firmware_motion(plan, MATCHING)
     moves, planned = plan_motion(plan)
-    assert planned > 0 and len(moves) == 2 * len(plan.commands) - 1
+    passes = [c for c in plan.commands if c.op != "delay"]
+    assert planned > 0 and len(moves) == 2 * len(passes) - 1
 
 
 def test_slow_acceleration_is_refused_naming_the_setting(stepper_plan):
@@ -80,16 +82,17 @@ def test_a_controller_without_motion_settings_is_not_checked(stepper_plan):
 
 
 def test_run_refuses_a_firmware_that_cannot_run_the_plan_before_any_motion(stepper_plan, tmp_path):
-    # the default (galvo) simulator accelerates at 1e7 mm/s² and rapids at 1000 mm/s: it would
-    # run this gantry's plan far faster than planned
+    # a controller left at GRBL's factory settings: 500 mm/min would cap the 200 mm/s cuts
+    plan_path, machine = stepper_plan
     log = tmp_path / "exec.jsonl"
     out = subprocess.run(
-        [LASERFOLD, "run", str(stepper_plan[0]), "--marker", f"sim://?time_scale=20&log={log}",
-         "--camera", "none", "--state-dir", str(tmp_path / "state"), "--json"],
+        [LASERFOLD, "run", str(plan_path), "--machine", str(machine), "--marker",
+         f"sim://?time_scale=20&factory=1&log={log}", "--camera", "none",
+         "--state-dir", str(tmp_path / "state"), "--json"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert out.returncode == 2, out.stderr
-    assert "$120=1e+07, $121=1e+07" in out.stderr and "faster" in out.stderr
+    assert "$110=500 mm/min caps command 0" in out.stderr or "$111=500" in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
     assert not [r for r in xlog.read_log(log) if isinstance(r, xlog.MotionSegment)]
 
@@ -109,3 +112,63 @@ def test_run_reports_planned_and_machine_time(stepper_plan, tmp_path):
     assert result["planned_time_s"] == pytest.approx(planned)
     # the simulator runs the gantry's kinematics: within 5 % of the plan (streaming only adds)
     assert 0.95 * planned <= result["machine_time_s"] <= 1.05 * planned
+
+
+SLOW = STEPPER.replace("[1000.0, 1000.0]", "[2.0, 2.0]")
+
+
+def test_ctrl_c_waits_for_the_hold_to_brake_to_a_stop_before_the_reset(tmp_path):
+    """At 2 mm/s² the travel to the first pass is still braking seconds after the hold: a reset
+    then would leave the firmware in ALARM:3 with its position lost."""
+    import threading
+
+    from laserfold.controller.executor import Control, RunOptions, execute_job
+    from laserfold.controller.jobs import JobState
+    from laserfold.controller.journal import Journal
+    from laserfold.controller.marker_urls import open_marker
+    from laserfold.planner.profiles import load_machine
+
+    (tmp_path / "hinge.obj").write_text(HINGE)
+    (tmp_path / "machine.toml").write_text(SLOW)
+    (tmp_path / "material.toml").write_text("cut_speed_mm_s = 200.0\n")
+    plan_path = tmp_path / "plan.json"
+    subprocess.run(
+        [LASERFOLD, "plan", str(tmp_path / "hinge.obj"), "-o", str(plan_path),
+         "--machine", str(tmp_path / "machine.toml"), "--material", str(tmp_path / "material.toml"),
+         "--samples", "8", "--grid", "20"],
+        check=True, capture_output=True, timeout=300,
+    )  # fmt: skip
+    machine = load_machine(tmp_path / "machine.toml")
+    log = tmp_path / "exec.jsonl"
+    machine = machine.model_copy(
+        update={
+            "marker": machine.marker.model_copy(update={"url": f"sim://?time_scale=1&log={log}"})
+        }
+    )
+    journal = Journal(tmp_path / "journal.sqlite3")
+    plan = _plan(plan_path)
+    job = journal.create_job(
+        "plan", plan_path.read_text(), len(plan.commands), dry_run=False, submitted_by=None
+    )
+    control = Control()
+    running = threading.Event()
+    options = RunOptions(open_marker=lambda m: open_marker(m.marker.url, m),
+                         open_camera=lambda *a: None, watch_cooling_s=0,
+                         on_tick=lambda snap: snap["state"] == "running" and running.set())  # fmt: skip
+    result = []
+    runner = threading.Thread(
+        target=lambda: result.append(execute_job(journal, job.id, machine, control, options))
+    )
+    runner.start()
+    assert running.wait(60)
+    time.sleep(4.0)  # 4 s into the first travel (~85 mm) it runs at 8 mm/s: 4 s of braking
+    control.request("stop", "interrupted (Ctrl-C)")
+    runner.join(30)
+    (final,) = result
+    assert final.state is JobState.INTERRUPTED
+    assert "held to a stop (Hold:0)" in final.reason, final.reason
+    records = xlog.read_log(log)
+    assert not xlog.events(records, "alarm")
+    (hold,) = xlog.events(records, "hold")
+    (reset,) = [e for e in xlog.events(records, "reset")][-1:]
+    assert reset.t - hold.t > 2.5  # what the fixed 2 s wait cut short

@@ -508,3 +508,26 @@ def test_a_whole_plan_submitted_at_once_is_dated_closely(sim):
     )
     # streaming kept the firmware fed (the margin is for travel moves and a busy test machine)
     assert span < plan.summary.fabrication_time_s * 1.5
+
+
+def test_nothing_is_sent_after_a_hold_until_resume(sim):
+    marker, device, _ = sim()
+    marker.submit(pass_block(0, 10, length=15, speed=10))  # 1.5 s of machine time, all sent
+    collect(marker, lambda evs: any(e.kind is MarkerEventKind.STARTED for e in evs))
+    marker.hold()
+    collect(marker, lambda evs: any(e.kind is MarkerEventKind.HOLD for e in evs))
+    # no laser time and room in the planner: only the hold keeps them back
+    marker.submit(MotionBlock(1, (Travel(40.0, 40.0),)))
+    marker.submit(dwell_block(2, 0.1))
+    time.sleep(0.2)  # 4 s of machine time held
+    wire = list(device.wire)
+    held = max(i for i, (_, kind, text) in enumerate(wire) if kind == "realtime" and text == "!")
+    assert not [text for _, kind, text in wire[held:] if kind == "line"]
+    marker.resume()
+    events = collect(marker, finished(3), timeout=15)
+    assert [e.index for e in events if e.kind is MarkerEventKind.FINISHED] == [0, 1, 2]
+    after = list(device.wire)
+    resumed = max(
+        i for i, (_, kind, text) in enumerate(after) if kind == "realtime" and text == "~"
+    )
+    assert resumed > held and [t for _, k, t in after[resumed:] if k == "line"]

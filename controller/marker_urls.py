@@ -66,6 +66,7 @@ class SimulatedGrblMarker(GrblMarker):
             baud=device.options.baud,
             status_hz=profile.status_hz,
             max_queued_laser_s=profile.max_queued_laser_s,
+            stall_timeout_s=profile.reply_timeout_s,
             encoder=grbl_encoder(machine),
         )
         self.device = device
@@ -301,6 +302,7 @@ def open_marker(url: str, machine: Machine, clock: Clock | None = None) -> Opene
         baud=profile.baud,
         status_hz=profile.status_hz,
         max_queued_laser_s=profile.max_queued_laser_s,
+        stall_timeout_s=profile.reply_timeout_s,
         encoder=grbl_encoder(machine),
     )
     return OpenedMarker(driver, clock)

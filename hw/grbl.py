@@ -171,6 +171,9 @@ class GrblMarker(Marker):
         self._early_poll_for = -math.inf
         self._expected_end: float | None = None
         self._last_rx_real = time.monotonic()
+        #: when the first request (a line or a ``?``) went out after the last byte came in:
+        #: silence counts from there, so a host too busy to ask is never taken for a dead line
+        self._asked_since: float | None = None
         self._rx_limit = 127
         self._planner_blocks = 15
         self._rapid_mm_s = 1000.0
@@ -192,8 +195,13 @@ class GrblMarker(Marker):
             self._closed = False
         if self._port is None:
             try:
+                # exclusive: a second process (another daemon) cannot open the same port
                 self._port = serial.serial_for_url(
-                    self.url, baudrate=self._baud, timeout=READ_WAIT_S, write_timeout=2.0
+                    self.url,
+                    baudrate=self._baud,
+                    timeout=READ_WAIT_S,
+                    write_timeout=2.0,
+                    exclusive=True,
                 )
             except (serial.SerialException, ValueError, OSError) as e:
                 raise MarkerError(f"cannot open marker {self.url}: {e}") from None
@@ -382,6 +390,7 @@ class GrblMarker(Marker):
             if (self._stopping and data != SOFT_RESET) or (unless_held and self._paused):
                 return False
             self._port.write(data)
+            self._asked()
             if self._wire_tap is not None:
                 self._wire_tap(data, time.monotonic())
         for text in data.decode("ascii").splitlines():
@@ -393,6 +402,7 @@ class GrblMarker(Marker):
             raise MarkerError(f"marker {self.url} is not connected")
         with self._write_lock:
             self._port.write(byte)
+            self._asked()
             if self._wire_tap is not None:
                 self._wire_tap(byte, time.monotonic())
         if byte != STATUS_QUERY:
@@ -405,6 +415,7 @@ class GrblMarker(Marker):
         data = self._port.read(max(1, self._port.in_waiting))
         if data:
             self._last_rx_real = time.monotonic()
+            self._asked_since = None
             self._rxbuf.extend(data)
         lines = []
         while (cut := self._rxbuf.find(b"\n")) >= 0:
@@ -588,10 +599,27 @@ class GrblMarker(Marker):
         self._asked_at, self._asked_real = now, time.monotonic()
         self._realtime(STATUS_QUERY)
 
+    def _asked(self) -> None:
+        """A request went out: start the silence clock, unless one already runs."""
+        if self._asked_since is None:
+            self._asked_since = time.monotonic()
+
     def _check_stall(self) -> None:
-        silent = time.monotonic() - self._last_rx_real
-        if silent > self._stall_timeout_s:
-            self._fail(f"marker {self.url} stopped answering (no reply for {silent:.1f} s)")
+        """Fault when nothing came back for ``stall_timeout_s`` after a request was sent.
+
+        Silence is counted from the first request since the last byte received, not from
+        that byte: a host too loaded to poll for a while has asked nothing. Bytes waiting
+        unread (the thread was late to read them) are an answer.
+        """
+        since = self._asked_since
+        if since is None:
+            return
+        silent = time.monotonic() - since
+        if silent > self._stall_timeout_s and not self._port.in_waiting:
+            self._fail(
+                f"marker {self.url} stopped answering (no reply for {silent:.1f} s to what "
+                "was sent)"
+            )
 
     def _fill(self) -> None:
         """Send queued lines while the receive buffer and the laser-on bound allow.

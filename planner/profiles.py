@@ -127,6 +127,10 @@ class MarkerProfile(StrictModel):
     #: bound on laser-on motion queued in the firmware (s): GRBL keeps the laser on when the
     #: host disappears, so this is how long the beam can stay on after a host crash
     max_queued_laser_s: Annotated[float, Field(gt=0, le=30, allow_inf_nan=False)] = 2.0
+    #: silence after a request (a line, a status query) before the marker is taken for gone
+    #: (s): laser off, job failed. Counted from what was sent, so a loaded host's own pauses
+    #: do not count; a slow link (low baud, USB hub) may need more
+    reply_timeout_s: Annotated[float, Field(gt=0, le=60, allow_inf_nan=False)] = 2.0
 
 
 class GrblKinematics(StrictModel):

@@ -531,3 +531,24 @@ def test_nothing_is_sent_after_a_hold_until_resume(sim):
         i for i, (_, kind, text) in enumerate(after) if kind == "realtime" and text == "~"
     )
     assert resumed > held and [t for _, k, t in after[resumed:] if k == "line"]
+
+
+def test_a_host_that_asks_nothing_is_not_taken_for_a_silent_marker(sim):
+    # a status poll every 5 s of a real-time device, a 1 s bound: the driver sends nothing
+    # for seconds, and silence is counted from what it sent, not from the last byte it got
+    marker, _, _ = sim(scale=1.0, connect=False)
+    marker._poll_s = 5.0
+    marker.connect()
+    time.sleep(2.5)
+    assert not [e for e in marker.events(0.0) if e.kind is MarkerEventKind.FAULT]
+    marker.submit(dwell_block(0, 0.1))
+    events = collect(marker, finished(1), timeout=10)
+    assert not [e for e in events if e.kind is MarkerEventKind.FAULT]
+
+
+def test_a_second_driver_cannot_open_the_same_port(sim):
+    marker, device, _ = sim()
+    other = GrblMarker(device.port, encoder=ENCODER)
+    with pytest.raises(MarkerError, match="lock"):
+        other.connect()
+    other.shutdown()

@@ -9,9 +9,13 @@ galvo runs many times slower than planned. So the run is refused, naming the set
 
 - a pass's speed is above the max rate along its direction (the firmware would slow it down), or
 - the plan's motion, timed as this firmware runs it (:mod:`laserfold.planner.machine_motion`:
-  trapezoids, junctions, a stop at every delay), differs from the plan's own timeline by more
-  than :data:`TOLERANCE` (slower: the passes are not the planned ones; faster: the sheet has
-  less time to cool than the plan gave it).
+  trapezoids, junctions, a stop at every delay), differs by more than :data:`TOLERANCE` from
+  the same motion on the machine the plan was made for (its profile's ``[grbl]`` settings, or
+  a galvo's: rapids at ``travel_speed_mm_s``, no acceleration to speak of). Slower: the passes
+  are not the planned ones; faster: the sheet has less time to cool than the plan gave it.
+  Both sides are timed by the same rules on the same moves, so only the settings differ; how
+  closely the plan's own timeline follows its machine is the process model's business
+  (measured against grbl-sim in the issue's note).
 
 Controllers that report no such settings (an LMC board) are not checked here.
 """
@@ -28,6 +32,17 @@ from laserfold.planner.planfile import DelayCommand, Plan
 #: how far the firmware's motion time may be from the plan's (the planned-vs-run target)
 TOLERANCE = 0.05
 _SETTINGS = (110, 111, 120, 121, 11)
+#: a galvo's acceleration for the comparison (mm/s²): its ramps are far below a millisecond
+_INSTANT = 1e12
+
+
+def planned_limits(plan: Plan) -> MotionLimits:
+    """The motion settings of the machine ``plan`` was made for."""
+    grbl = plan.machine.grbl
+    if grbl is None:
+        travel = plan.machine.travel_speed_mm_s
+        return MotionLimits((travel, travel), (_INSTANT, _INSTANT), 0.0)
+    return MotionLimits(grbl.max_rate_mm_s, grbl.acceleration_mm_s2, grbl.junction_deviation_mm)
 
 
 def plan_motion(plan: Plan) -> tuple[list[Move], float]:
@@ -74,7 +89,7 @@ def check_firmware_motion(plan: Plan, settings: Mapping[int, float]) -> None:
     if not all(k in settings for k in _SETTINGS):
         return
     limits = MotionLimits.from_settings(dict(settings))
-    moves, planned = plan_motion(plan)
+    moves, _ = plan_motion(plan)
     for cmd, move in zip(
         (c for c in plan.commands if not isinstance(c, DelayCommand)),
         (m for m in moves if m.feed_mm_s is not None),
@@ -91,6 +106,7 @@ def check_firmware_motion(plan: Plan, settings: Mapping[int, float]) -> None:
                 f"{rate:.4g} mm/s: GRBL would run it slower and scale the M4 power down; raise "
                 f"${110 + axis} or plan for this machine"
             )
+    planned = firmware_seconds(moves, planned_limits(plan))
     if planned <= 0:
         return
     actual = firmware_seconds(moves, limits)
@@ -114,9 +130,9 @@ def check_firmware_motion(plan: Plan, settings: Mapping[int, float]) -> None:
     named = ", ".join(f"${k}={settings[k]:g}" for k in differing)
     raise InputError(
         f"the marker's {named} would run the plan's motion in {actual:.1f} s, "
-        f"{abs(off) * 100:.0f} % {'slower' if off > 0 else 'faster'} than the planned "
-        f"{planned:.1f} s ({meant}): set the firmware to the machine profile's values or plan "
-        "for this machine"
+        f"{abs(off) * 100:.0f} % {'slower' if off > 0 else 'faster'} than the "
+        f"{planned:.1f} s it takes on the machine the plan was made for ({meant}): set the "
+        "firmware to the machine profile's values or plan for this machine"
     )
 
 

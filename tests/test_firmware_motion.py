@@ -99,10 +99,11 @@ def test_run_refuses_a_firmware_that_cannot_run_the_plan_before_any_motion(stepp
 
 def test_run_reports_planned_and_machine_time(stepper_plan, tmp_path):
     plan_path, machine = stepper_plan
+    log = tmp_path / "exec.jsonl"
     out = subprocess.run(
         [LASERFOLD, "run", str(plan_path), "--machine", str(machine), "--marker",
-         "sim://?time_scale=5", "--camera", "none", "--state-dir", str(tmp_path / "state"),
-         "--json"],
+         f"sim://?time_scale=5&log={log}", "--camera", "none",
+         "--state-dir", str(tmp_path / "state"), "--json"],
         capture_output=True, text=True, timeout=300,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
@@ -110,8 +111,14 @@ def test_run_reports_planned_and_machine_time(stepper_plan, tmp_path):
     assert "fabrication_time_s" not in result
     planned = _plan(plan_path).summary.fabrication_time_s
     assert result["planned_time_s"] == pytest.approx(planned)
-    # the simulator runs the gantry's kinematics: within 5 % of the plan (streaming only adds)
-    assert 0.95 * planned <= result["machine_time_s"] <= 1.05 * planned
+    # the marker's clock: streaming can only add idle time to what the machine does
+    assert result["machine_time_s"] >= 0.95 * planned
+    # what the simulated gantry did, moving and dwelling (idle waits for the host left out),
+    # is the plan's timeline within 5 %: it runs the gantry's kinematics
+    records = xlog.read_log(log)
+    moving = sum(r.t1 - r.t0 for r in records if isinstance(r, xlog.MotionSegment))
+    dwelling = sum(float(e.detail) for e in xlog.events(records, "dwell"))
+    assert moving + dwelling == pytest.approx(planned, rel=0.05)
 
 
 SLOW = STEPPER.replace("[1000.0, 1000.0]", "[2.0, 2.0]")

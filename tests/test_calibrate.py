@@ -169,7 +169,8 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     # a wide guard margin keeps that latency from pausing the job (the guard is not tested here)
     (tmp_path / "machine.toml").write_text("[guard]\nmargin_c = 80.0\n")
     machine = ("--machine", "machine.toml")
-    _laserfold("plan", "open-cube", *machine, "-o", "p0.json", cwd=tmp_path)
+    check = ("--check-refine", "0")  # the plan's 2x-finer check is not under test here
+    _laserfold("plan", "open-cube", *machine, *check, "-o", "p0.json", cwd=tmp_path)
     _laserfold("run", "p0.json", *machine, "--marker", marker, "--camera", world,
                "--rrd", "r1.rrd", "--state-dir", "s1", cwd=tmp_path)  # fmt: skip
     fit = _laserfold("calibrate", "r1.rrd", "-o", "fitted.toml", cwd=tmp_path)
@@ -181,7 +182,7 @@ def test_end_to_end_on_the_simulated_machine(tmp_path: Path) -> None:
     assert fit["factors"]["conductivity_w_mk"] == pytest.approx(1.3, rel=0.03)
     assert fit["rmse_after_c"] < fit["rmse_before_c"]
 
-    _laserfold("plan", "open-cube", *machine, "--material", "fitted.toml", "-o", "p1.json",
+    _laserfold("plan", "open-cube", *machine, *check, "--material", "fitted.toml", "-o", "p1.json",
                cwd=tmp_path)  # fmt: skip
     # the simulated camera builds its world from the plan's material times the URL's scales:
     # the scales that keep the world's true parameters those of the first run

@@ -202,7 +202,8 @@ def test_review_of_a_real_run_stopped_by_a_marker_alarm(tmp_path: Path) -> None:
             [str(exe), *args, "--json"], cwd=tmp_path, capture_output=True, text=True, timeout=600
         )
 
-    assert laserfold("plan", "open-cube", "-o", "plan.json").returncode == 0
+    # the 2x-finer check of the plan is not what this test is about (minutes when loaded)
+    assert laserfold("plan", "open-cube", "-o", "plan.json", "--check-refine", "0").returncode == 0
     run = laserfold("run", "plan.json", "--marker", "sim://?time_scale=50&alarm_at=60",
                     "--camera", "sim://", "--rrd", "run.rrd", "--state-dir", "state")  # fmt: skip
     assert run.returncode == 1, run.stderr  # a failure during work

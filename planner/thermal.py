@@ -109,9 +109,11 @@ def resolved_cells(net: Net, material: Material, margin_mm: float = MARGIN_MM) -
     ``h²/(24σ²)``. The kerf itself (~30 µm) is far below any affordable cell and is not
     modelled: a cut is a line. Measured on the antenna's plans (README, "thermal
     resolution"): 1.27 mm cells (the paper's 50²) under-read the part's peak by 4-6 °C,
-    0.63 mm by 4 °C, 0.42 mm by 1 °C against a replay at cells half as large, so
-    σ/2.5 keeps it within :data:`DISCRETISATION_BOUND_C`. The adaptive A* still ranks edges
-    on its coarse proxy grid, so planning pays the fine grid only along the chosen path.
+    0.63 mm by 4 °C, 0.42-0.40 mm by 1-3 °C against a replay at cells half as large
+    (tetrahedron and open-cube at 0.40 mm: 0.2 °C), so σ/2.5 is within
+    :data:`DISCRETISATION_BOUND_C` for the small models and not yet for the antenna's default
+    plan (+3.0 °C), which the plan's own check reports. The adaptive A* still ranks edges on
+    its coarse proxy grid, so planning pays the fine grid only along the chosen path.
     """
     pts = np.array([p for f in net.faces for p in f.polygon], dtype=float)
     size = float((pts.max(axis=0) - pts.min(axis=0)).max()) + 2 * margin_mm

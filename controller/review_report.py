@@ -257,6 +257,7 @@ SUMMARY_ROWS = (
     ("actual_time_s", "actual time (s)"),
     ("planned_peak_c", "plan's peak (°C)"),
     ("predicted_peak_c", "predicted peak (°C)"),
+    ("peak_part_c", "predicted peak of the part, what T_u bounds (°C)"),
     ("measured_peak_c", "measured peak (°C)"),
     ("predicted_avg_max_c", "predicted time-averaged maximum (°C)"),
     ("measured_avg_max_c", "measured time-averaged maximum (°C)"),

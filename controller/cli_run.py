@@ -197,8 +197,9 @@ def run_cmd(
     validated = None if plan is None else validate_plan_file(plan, machine)
     directory = state_dir or default_state_dir()
     with ExitStack() as stack:
-        stack.callback(StateLock(directory, "laserfold run").release)
+        # the live port first: a busy port is bad input that leaves no state directory behind
         view = start_live_view(stack, live_port)
+        stack.callback(StateLock(directory, "laserfold run").release)
         if validated is not None:
             check_free_space(directory, len(validated[1].encode()), len(validated[0].commands))
         journal = Journal(directory / "journal.sqlite3")

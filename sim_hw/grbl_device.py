@@ -732,7 +732,12 @@ class GrblDevice:
         for block, entry in zip(list(blocks)[1:], entries[1:], strict=True):
             block.entry_sqr = entry
         after = math.sqrt(entries[1]) if len(entries) > 1 else 0.0
-        if moving:
+        if moving and now < self._head_t0:
+            # the head waits for the planner to have drained (it starts in the future): keep
+            # its start, or the motion before it would be run without being recorded
+            assert self._head_profile is not None
+            self._head_profile = head.profile(self._head_profile.entry_mm_s, after, d)
+        elif moving:
             self._emit_head(now, force=True)  # what ran on the old profile, before it changes
             self._restart_head(now, head.profile(speed, after, d))
         elif restart or self._state != "Hold":

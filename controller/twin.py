@@ -24,6 +24,9 @@ import numpy as np
 from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand, Plan
 from laserfold.planner.thermal import ThermalGrid, ThermalState, plan_model
 
+#: uncommitted cooled states kept (a frame's time may fall just before the last tick's)
+_PEEKS = 4
+
 
 class Twin:
     """``dry_run``: the beam stays off, so passes take their time but deposit nothing."""
@@ -37,7 +40,9 @@ class Twin:
         #: job time (s) the state describes
         self.t_s = 0.0
         self._cut_passes: dict[int, int] = {}
-        self._peek: tuple[float, ThermalState] | None = None
+        #: the last few uncommitted cooled states (time, state), latest last: frames and
+        #: ticks ask in nearly increasing time, so each cools on from the one before it
+        self._peeks: list[tuple[float, ThermalState]] = []
 
     @property
     def sheet_mask(self) -> np.ndarray:
@@ -57,9 +62,9 @@ class Twin:
 
     def cool_to(self, t_s: float) -> None:
         if t_s > self.t_s:
-            self.state = self.model.cool(self.state, t_s - self.t_s)
+            self.state = self._at(t_s)
             self.t_s = t_s
-            self._peek = None
+            self._peeks = []
 
     def execute(
         self, cmd: CutCommand | FoldCommand | DelayCommand, started_s: float, finished_s: float
@@ -73,7 +78,7 @@ class Twin:
         power = 0.0 if self.dry_run else cmd.power_w
         self.state, _ = self.model.scan(self.state, cmd.segment, power, cmd.speed_mm_s)
         self.t_s += duration
-        self._peek = None
+        self._peeks = []
         if isinstance(cmd, CutCommand) and not self.dry_run:
             done = self._cut_passes.get(cmd.cut, 0) + 1
             self._cut_passes[cmd.cut] = done
@@ -81,12 +86,22 @@ class Twin:
                 self.state = self.model.complete_cut(self.state, cmd.cut)
 
     def _at(self, t_s: float) -> ThermalState:
-        """The state cooled to ``t_s`` without committing it (cached for repeated asks)."""
+        """The state cooled to ``t_s`` without committing it. Cooled on from the latest
+        earlier ask since the last command rather than from that command: between two
+        passes the guard asks at every frame and tick, and cooling each time from the pass
+        made the loop's work grow with the gap until it fell behind the machine."""
         if t_s <= self.t_s:
             return self.state
-        if self._peek is None or self._peek[0] != t_s:
-            self._peek = (t_s, self.model.cool(self.state, t_s - self.t_s))
-        return self._peek[1]
+        since, base = self.t_s, self.state
+        for at, state in reversed(self._peeks):
+            if at == t_s:
+                return state
+            if at < t_s:
+                since, base = at, state
+                break
+        state = self.model.cool(base, t_s - since)
+        self._peeks = sorted([*self._peeks, (t_s, state)], key=lambda p: p[0])[-_PEEKS:]
+        return state
 
     def field_at(self, t_s: float) -> np.ndarray:
         """(ny, nx) predicted temperatures (°C) at job time ``t_s``."""

@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     from laserfold.planner.netfile import Net
     from laserfold.planner.planfile import Plan
     from laserfold.planner.profiles import Machine
-    from laserfold.planner.strategies import Planner, PlannerSettings
+    from laserfold.planner.strategies import Planner, PlannerSettings, SearchName, Strategy
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -198,29 +198,21 @@ def plan_command(
         2,
         "--check-refine",
         help="Replay the plan on cells this many times smaller to estimate the discretisation "
-        "error of its peak; the plan is called safe only when it is within 2 °C (0: skip).",
+        "error of its peak; the plan is called safe only when its part stays within 2 °C of "
+        "T_u there, and is re-planned below T_u (at most twice) when it does not (0: skip).",
     ),
     as_json: bool = JsonOption,
     **options: Any,
 ) -> None:
     """Plan the cuts, folds and delays of a model: PRM + A* with the thermal model in the loop."""
     from laserfold.planner.planfile import save_plan
-    from laserfold.planner.search import NoPath, SearchLimit
 
     if not 0 <= check_refine <= 8:
         raise InputError(f"--check-refine must be between 0 and 8, not {check_refine}")
     settings, mach, net, planner = _planner(source, strategy=strategy, search=search, **options)
-    with progress(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
-        try:
-            outcome = planner.plan(
-                settings.strategy, settings.search, settings.uniform_delay_s, advance
-            )
-        except NoPath as e:
-            raise fail(f"{net.name}: {e} (try more --samples or a larger --k)", 1) from None
-        except SearchLimit as e:
-            raise fail(f"{net.name}: {e} (use --search astar or a smaller roadmap)", 1) from None
-    plan = _checked(outcome.plan)
-    check = _discretisation(plan, check_refine, as_json)
+    plan, check, edges = plan_checked(
+        planner, settings.strategy, settings.search, settings.uniform_delay_s, check_refine, as_json
+    )
     save_plan(plan, output)
     result = {"output": str(output), "model": net.name, "faces": len(net.faces), **_row(plan)}
     result.update(
@@ -228,12 +220,14 @@ def plan_command(
         exceeds_t_upper=plan.summary.peak_temp_c > mach.t_upper_c,
         peak_part_c=plan.summary.peak_temp_c,
         commands=len(plan.commands),
-        edges_evaluated=outcome.search.edges_evaluated,
+        edges_evaluated=edges,
         search_grid=plan.parameters.get("search_grid"),
         grid=list(plan.thermal.shape),
         cell_mm=plan.thermal.cell_mm,
         discretisation=check,
         safe=check["safe"] if check else None,
+        planning_t_upper_c=plan.parameters.get("planning_t_upper_c", mach.t_upper_c),
+        replans=plan.parameters.get("replans", []),
     )
     verdict = ""
     if check and check["replayed"]:
@@ -245,6 +239,21 @@ def plan_command(
     elif check:
         verdict = f"; {check['margin_c']:g} °C or more below T_u: " + (
             "safe" if check["safe"] else "NOT SAFE"
+        )
+    replans = result["replans"]
+    if replans and check:
+        tried = ", ".join(
+            f"{r['planning_t_upper_c']:.1f} °C → "
+            + (
+                "not replayed"
+                if r["fine_peak_part_c"] is None
+                else f"{r['fine_peak_part_c']:.1f} °C"
+            )
+            for r in replans
+        )
+        verdict += (
+            f"\nre-planned below T_u for finer cells: working threshold {tried} "
+            f"(on {check['refine']}x finer cells); kept {result['planning_t_upper_c']:.1f} °C"
         )
     delay = ""
     if plan.strategy == "uniform":
@@ -259,32 +268,44 @@ def plan_command(
     )
 
 
-def _discretisation(plan: Plan, refine: int, quiet: bool) -> dict[str, Any] | None:
-    """The plan's peak against a replay on ``refine`` times finer cells (when its part comes
-    within ``CHECK_MARGIN_C`` of T_u), recorded in the plan's parameters
-    (``discretisation_check``); a plan whose peak rises by more than the bound there is not
-    called safe, and stderr says so. None when ``refine`` is 0."""
-    from laserfold.planner.thermal import CHECK_MARGIN_C, discretisation_check
+def plan_checked(
+    planner: Planner,
+    strategy: Strategy,
+    search: SearchName,
+    uniform_delay_s: float | None,
+    refine: int,
+    quiet: bool,
+) -> tuple[Plan, dict[str, Any] | None, int]:
+    """The checked plan, its discretisation check (None when ``refine`` is 0) and the edges its
+    search evaluated: planned, replayed on ``refine`` times finer cells and re-planned below T_u
+    while the part breaks the promise there (:func:`laserfold.planner.margin.plan_within_bound`).
+    A plan still not safe is kept, and stderr says why (``plan`` and ``demo``)."""
+    from laserfold.planner.margin import plan_within_bound
+    from laserfold.planner.search import NoPath, SearchLimit
 
-    if refine == 0:
-        return None
-    with progress(len(plan.commands), f"checking on {refine}x finer cells", quiet) as advance:
-        check = discretisation_check(
-            plan, refine, margin_c=CHECK_MARGIN_C, observe=lambda *_: advance()
-        )
-    found = check.as_dict()
-    plan.parameters["discretisation_check"] = found
+    name = planner.net.name
+    with progress(planner.roadmap.edge_count, f"planning {name}", quiet) as advance:
+        try:
+            if refine == 0:
+                outcome = planner.plan(strategy, search, uniform_delay_s, advance)
+                return _checked(outcome.plan), None, outcome.search.edges_evaluated
+            found = plan_within_bound(planner, strategy, search, uniform_delay_s, refine, advance)
+        except NoPath as e:
+            raise fail(f"{name}: {e} (try more --samples or a larger --k)", 1) from None
+        except SearchLimit as e:
+            raise fail(f"{name}: {e} (use --search astar or a smaller roadmap)", 1) from None
+    plan, check = _checked(found.outcome.plan), found.check
     if not check.safe:
         if check.peak_part_c > check.t_upper_c + 1e-6:
             over = f"its part peaks at {check.peak_part_c:.1f} °C, over T_u {check.t_upper_c:g} °C"
         else:
             over = (
                 f"its part peaks at {check.fine_peak_part_c:.1f} °C on {refine}x finer cells, "
-                f"{check.error_c:+.1f} °C from its own {check.peak_part_c:.1f} °C (bound "
-                f"{check.bound_c:g} °C)"
+                f"over T_u {check.t_upper_c:g} °C by more than {check.bound_c:g} °C after "
+                f"{len(found.attempts) - 1} re-plans"
             )
         typer.echo(f"warning: the plan is not safe: {over}", err=True)
-    return found
+    return plan, check.as_dict(), found.outcome.search.edges_evaluated
 
 
 @command("compare")

@@ -464,6 +464,12 @@ def demo_cmd(
         10.0, "--time-scale", help="Simulated machine seconds per real second."
     ),
     samples: int = typer.Option(20, "--samples", help="Roadmap samples of the planner."),
+    check_refine: int = typer.Option(
+        2,
+        "--check-refine",
+        help="As plan's: replay the plan on cells this many times smaller and re-plan below "
+        "T_u when its part exceeds T_u by more than 2 °C there (0: skip).",
+    ),
     marker_kind: str = typer.Option(
         "grbl",
         "--marker-kind",
@@ -476,11 +482,11 @@ def demo_cmd(
     """Plan a built-in model (adaptive), run it on the simulated marker and camera, review it."""
     from laserfold.planner.planfile import save_plan
     from laserfold.planner.profiles import load_machine, load_material
-    from laserfold.planner.search import NoPath
     from laserfold.planner.strategies import Planner
     from laserfold.planner.unfold import net_for
 
     from . import review_report
+    from .cli_plan import plan_checked
     from .executor import RunOptions
     from .jobs import JobState
     from .journal import Journal
@@ -492,6 +498,8 @@ def demo_cmd(
     # would come further apart in machine time than the guard's camera timeout allows
     if not (1.0 <= time_scale <= 50.0):
         raise InputError(f"--time-scale must be between 1 and 50, not {time_scale:g}")
+    if not 0 <= check_refine <= 8:
+        raise InputError(f"--check-refine must be between 0 and 8, not {check_refine}")
     if marker_kind not in DEMO_MARKERS:
         raise InputError(
             f"--marker-kind must be one of {', '.join(DEMO_MARKERS)}, not {marker_kind!r}"
@@ -514,11 +522,7 @@ def demo_cmd(
     )
     net = net_for(model, machine)
     planner = Planner(net, load_material(None), machine, samples=samples)
-    with progress_bar(planner.roadmap.edge_count, f"planning {net.name}", as_json) as advance:
-        try:
-            plan = planner.plan("adaptive", "astar", on_edge=advance).plan
-        except NoPath as e:
-            raise fail(f"{net.name}: {e} (try more --samples)", 1) from None
+    plan, _, _ = plan_checked(planner, "adaptive", "astar", None, check_refine, as_json)
     plan_path = out / "plan.json"
     save_plan(plan, plan_path)
     parsed, text = validate_plan_file(plan_path, machine)

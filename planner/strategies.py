@@ -196,15 +196,20 @@ class Planner:
 
     # --- planning -----------------------------------------------------------------------------
     def local_planner(
-        self, strategy: Strategy, uniform_delay_s: float = 0.0, thermal: ThermalModel | None = None
+        self,
+        strategy: Strategy,
+        uniform_delay_s: float = 0.0,
+        thermal: ThermalModel | None = None,
+        t_upper_c: float | None = None,
     ) -> LocalPlanner:
-        """The local planner of ``strategy`` on ``thermal`` (default: the requested grid)."""
+        """The local planner of ``strategy`` on ``thermal`` (default: the requested grid),
+        keeping ``t_upper_c`` (default: the machine's T_u; :mod:`margin` plans below it)."""
         return LocalPlanner(
             self.space,
             self.process,
             self.thermal if thermal is None else thermal,
             rule=strategy,
-            t_upper_c=self.machine.t_upper_c,
+            t_upper_c=self.machine.t_upper_c if t_upper_c is None else t_upper_c,
             uniform_delay_s=uniform_delay_s,
             scannable=self._scannable,
         )
@@ -216,16 +221,20 @@ class Planner:
         uniform_delay_s: float | None = None,
         on_edge: Callable[[], None] | None = None,
         max_labels: int = EXACT_MAX_LABELS,
+        t_upper_c: float | None = None,
     ) -> PlanOutcome:
         """Plan with one strategy; ``on_edge`` is called after every edge the search evaluates.
 
         ``uniform_delay_s`` is the uniform strategy's fixed delay; None tunes it
-        (:meth:`_tuned_uniform`). The other strategies do not read it.
+        (:meth:`_tuned_uniform`). The other strategies do not read it. ``t_upper_c`` is the
+        working threshold the plan keeps (default: the machine's T_u; :mod:`margin` lowers it
+        by what finer cells showed); the plan's machine section keeps the machine's own.
         """
         started = time.perf_counter()
         if strategy == "uniform" and uniform_delay_s is None:
-            return self._tuned_uniform(search, on_edge, started)
-        local = self.local_planner(strategy, 0.0 if uniform_delay_s is None else uniform_delay_s)
+            return self._tuned_uniform(search, on_edge, started, t_upper_c)
+        delay = 0.0 if uniform_delay_s is None else uniform_delay_s
+        local = self.local_planner(strategy, delay, t_upper_c=t_upper_c)
         roadmap = self.roadmap
         simulate = strategy == "adaptive"
         evaluate = self.evaluator(local, simulate, on_edge)
@@ -276,7 +285,11 @@ class Planner:
         return PlanOutcome(plan, result, roadmap)
 
     def _tuned_uniform(
-        self, search: SearchName, on_edge: Callable[[], None] | None, started: float
+        self,
+        search: SearchName,
+        on_edge: Callable[[], None] | None,
+        started: float,
+        t_upper_c: float | None = None,
     ) -> PlanOutcome:
         """The uniform strategy with the shortest fixed delay that keeps the job at or below
         ``T_u``, to :data:`UNIFORM_DELAY_STEP_S`.
@@ -292,13 +305,13 @@ class Planner:
         timing = self.local_planner("uniform", 0.0)
         start = Arrival(None, None)
         result = self._checked(lambda: self._astar(start, self.evaluator(timing, False, on_edge)))
-        t_upper = self.machine.t_upper_c
+        t_upper = self.machine.t_upper_c if t_upper_c is None else t_upper_c
         runs = 0
 
         def safe(steps: int) -> list[EdgePlan] | None:
             nonlocal runs
             runs += 1
-            local = self.local_planner("uniform", steps * UNIFORM_DELAY_STEP_S)
+            local = self.local_planner("uniform", steps * UNIFORM_DELAY_STEP_S, t_upper_c=t_upper)
             edges = self._simulate_path(local, result.path, stop_above_c=t_upper)
             return edges if all(e.peak_c <= t_upper for e in edges) else None
 
@@ -365,7 +378,9 @@ class Planner:
             result = self._astar(start, evaluate)
             extra.update(search_steps=local.steps_decided, search_steps_reused=local.steps_reused)
             return result
-        proxy_local = self.local_planner(local.rule, local.uniform_delay_s, self.search_thermal)
+        proxy_local = self.local_planner(
+            local.rule, local.uniform_delay_s, self.search_thermal, local.t_upper_c
+        )
         proxy = self._astar(
             Arrival(self.search_thermal.initial_state(), None),
             self.evaluator(proxy_local, True, on_edge),

@@ -75,7 +75,7 @@ WAIT_GUESS_RATE_C_S = 20.0
 #: the resolution rule: cells per heat-source standard deviation (see :func:`resolved_cells`)
 CELLS_PER_SIGMA = 2.5
 #: the documented bound on a plan's discretisation error (°C): the peak on the part of a
-#: replay at cells half as large may exceed the plan's own by at most this much
+#: replay at cells half as large may exceed T_u by at most this much
 DISCRETISATION_BOUND_C = 2.0
 #: ``laserfold plan`` replays a plan on finer cells only when its part comes within this much
 #: of T_u (°C): five times the largest error measured at the rule's cells (README)
@@ -1398,14 +1398,16 @@ class DiscretisationCheck:
 
     @property
     def safe(self) -> bool:
-        """The plan keeps T_u on its grid, and finer cells raise its peak by at most the
-        bound (or it kept the margin below T_u, which is larger than any error measured at
-        the resolution rule's cells)."""
+        """The plan keeps T_u on its grid, and on finer cells its part stays within the bound
+        of T_u (or it kept the margin below T_u, which is larger than any error measured at
+        the resolution rule's cells). For a plan that touches T_u this is "finer cells raise
+        its peak by at most the bound"; a plan made below T_u (:mod:`margin`) may rise more
+        and still keep the promise, which is about T_u, not about its own peak."""
         if self.peak_part_c > self.t_upper_c + 1e-6:
             return False
-        if self.error_c is None:
+        if self.fine_peak_part_c is None:
             return self.peak_part_c <= self.t_upper_c - self.margin_c
-        return self.error_c <= self.bound_c
+        return self.fine_peak_part_c <= self.t_upper_c + self.bound_c
 
     def as_dict(self) -> dict[str, Any]:
         return {

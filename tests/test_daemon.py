@@ -338,6 +338,8 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
             "open-cube",
             "--samples",
             "4",
+            "--check-refine",
+            "0",
             "--time-scale",
             "50",
             "--json",

@@ -82,7 +82,7 @@ def test_a_malformed_correction_file_fails_the_run_before_any_byte(
 def test_demo_on_the_simulated_lmc_board(tmp_path: Path) -> None:
     out = _laserfold(
         "demo", "-o", str(tmp_path / "demo"), "--model", "open-cube", "--samples", "4",
-        "--time-scale", "50", "--marker-kind", "lmc", "--json", timeout=240,
+        "--check-refine", "0", "--time-scale", "50", "--marker-kind", "lmc", "--json", timeout=240,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)

@@ -16,7 +16,7 @@ from laserfold.planner.margin import MAX_REPLANS, REPLAN_MARGIN_C, plan_within_b
 from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.strategies import Planner
-from laserfold.planner.thermal import DISCRETISATION_BOUND_C, discretisation_check, replay
+from laserfold.planner.thermal import DISCRETISATION_BOUND_C, replay
 from laserfold.planner.unfold import net_for
 
 MATERIAL, MACHINE = Material(), Machine()

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from _common import bench_parser, report
 
+from laserfold.planner.margin import plan_within_bound
 from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.strategies import Planner
@@ -61,11 +62,18 @@ def replays(plan: Plan, refinements: list[int]) -> dict[str, dict[str, Any]]:
 
 
 def plan_timed(net: Any, material: Material, machine: Machine, grid: int | None, repeat: int):  # noqa: ANN201
-    """The default adaptive A* plan on ``grid`` (None: the rule) and its best planning time."""
+    """The default adaptive A* plan on ``grid`` (None: the rule) and its best planning time:
+    at the rule's grid what ``laserfold plan`` makes, re-planned below T_u when its 2x-finer
+    replay is more than the bound over it (``margin.plan_within_bound``; the time includes
+    those checks); on the old grid the plan as it was made then (no check)."""
     best, plan = float("inf"), None
     for _ in range(repeat):
         started = time.perf_counter()
-        plan = Planner(net, material, machine, grid=grid).plan("adaptive").plan
+        planner = Planner(net, material, machine, grid=grid)
+        if grid is None:
+            plan = plan_within_bound(planner).outcome.plan
+        else:
+            plan = planner.plan("adaptive").plan
         best = min(best, time.perf_counter() - started)
     return plan, best
 
@@ -93,6 +101,7 @@ def main() -> None:
             "cell_mm": plan.thermal.cell_mm,
             "planning_s": seconds,
             "fabrication_time_s": plan.summary.fabrication_time_s,
+            "planning_t_upper_c": plan.parameters.get("planning_t_upper_c", machine.t_upper_c),
             "replays": replays(plan, refinements),
         }
         if not args.skip_old:

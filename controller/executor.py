@@ -218,6 +218,13 @@ class _Run:
         self.blocks = motion_blocks(plan.commands, machine, dry_run=job.dry_run)
         #: commands known executed (the journal's count, kept here to spare a query per tick)
         self.done = 0
+        #: finished commands whose ``done`` the journal could not commit (a full disk): written
+        #: by the fault path, or else a resume would take them for never run and repeat them
+        self.unrecorded_done: list[tuple[int, float, float]] = []
+        #: the disk filled up under a journal write: nothing more is sent, the events already
+        #: taken from the marker are still booked (what started, what finished), then the job
+        #: stops on it
+        self.journal_full: JournalFull | None = None
 
     # --- time ----------------------------------------------------------------------------
     def fab_of(self, t: float) -> float:
@@ -367,6 +374,8 @@ class _Run:
             self._top_up()
             wait = max(next_tick - time.monotonic(), 0.0)
             self._marker_events(self.marker.events(timeout_s=wait))
+            if self.journal_full is not None:
+                raise self.journal_full
             if time.monotonic() >= next_tick:
                 next_tick = max(next_tick + period, time.monotonic())
                 self._camera_frames()
@@ -404,14 +413,25 @@ class _Run:
         """Hand the marker the next block(s), journalled as sent first, in the same commit as
         the block that just finished (``done``) when there is one."""
         assert self.marker is not None
-        sending = not self.paused and self.finishing is None
+        sending = not self.paused and self.finishing is None and self.journal_full is None
         room = self.options.lookahead + 1 - len(self.in_flight) if sending else 0
         indices = list(
             range(self.next_index, min(self.next_index + max(room, 0), len(self.blocks)))
         )
         if done is None and not indices:
             return
-        self.journal.record(self.job.id, done=done, sent=indices, run=self.run_number)
+        try:
+            self.journal.record(self.job.id, done=done, sent=indices, run=self.run_number)
+        except JournalFull as e:
+            # nothing of ``indices`` was recorded, so none of it is sent; the finish is kept
+            # for _record_unrecorded; the loop stops on the fault once this batch of events
+            # is booked (raising here would lose the rest of it: passes that ran would look
+            # unstarted, be unsent, and run again on resume)
+            if done is not None:
+                self.unrecorded_done.append(done)
+            if self.journal_full is None:
+                self.journal_full = e
+            return
         for index in indices:
             self.marker.submit(self.blocks[index])
             self.in_flight.append(index)
@@ -675,6 +695,21 @@ class _Run:
         self.in_flight = []
         return f"; command {partial[0]} cut short" if partial else ""
 
+    def _record_unrecorded(self) -> str:
+        """Commit the finishes a full disk refused, now that the journal freed its reserve for
+        the fault path. What still does not fit stays ``sent`` (uncertain: the resume asks the
+        marker, and a marker that cannot tell counts it executed). Returns a note for the
+        reason when some could not be written."""
+        while self.unrecorded_done:
+            try:
+                self.journal.record(self.job.id, done=self.unrecorded_done[0])
+            except JournalFull:
+                left = len(self.unrecorded_done)
+                self.unrecorded_done = []
+                return f"; {left} finished command(s) could not be journalled: left uncertain"
+            self.unrecorded_done.pop(0)
+        return ""
+
     def _fail_uncertain(self) -> None:
         """A fault: what the firmware did with the commands in flight is unknown; they stay
         recorded as sent (uncertain) and a failed job is never resumed."""
@@ -686,6 +721,7 @@ class _Run:
             settled = self._hold_settled()
             self._laser_off()
             reason += self.stop_note
+            reason += self._record_unrecorded()
             if settled:
                 reason += self._settle_stopped()
             else:

@@ -246,6 +246,9 @@ def test_the_disk_filling_up_mid_run_interrupts_with_the_laser_off_and_resume_fi
     assert "Traceback" not in err
     first_log = tmp_path / "exec-run0.jsonl"
     log.rename(first_log)
+    with sqlite3.connect(f"file:{state / 'journal.sqlite3'}?mode=ro", uri=True) as db:
+        journalled = db.execute("SELECT idx, status FROM executed WHERE idx > ?", (checkpoint,))
+        after_stop = dict(journalled.fetchall())
     assert laser_ends_off(first_log)
     (tiny_disk / "filler").unlink()
     second = run("--resume", str(result["job"]))
@@ -254,7 +257,8 @@ def test_the_disk_filling_up_mid_run_interrupts_with_the_laser_off_and_resume_fi
     assert json.loads(out)["state"] == "completed"
     counts = executions([first_log, log])
     # never twice; at most the one pass the hold cut short, which the journal names
-    assert all(c <= 1.0 + 1e-3 for c in counts.values()), counts
+    twice = {i: c for i, c in counts.items() if c > 1.0 + 1e-3}
+    assert not twice, f"ran more than once: {twice}; {result['reason']}; journal {after_stop}"
     short = [i for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)]
     assert len(short) <= 1, short
     if short:  # the journal said so: cut short by the hold, or left uncertain for the resume

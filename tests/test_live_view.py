@@ -325,23 +325,28 @@ def test_a_dead_proxy_never_holds_up_the_job_or_its_file(
 
 
 def test_the_proxy_buffer_stays_within_its_memory_limit() -> None:
-    """200 MB of incompressible images and no viewer: the proxy keeps at most its limit."""
+    """200 MB of incompressible images and no viewer: the proxy's memory stops growing once
+    its buffer is full, so the second 100 MB adds nothing beyond the limit's worth."""
     with LiveView(free_port_pair(), memory_limit_mb=16) as view:
         assert view._proc is not None
+        statm = Path(f"/proc/{view._proc.pid}/statm")
         rec = rr.RecordingStream("laserfold", recording_id="memory")
         rec.set_sinks(rr.GrpcSink(view.grpc_url))
         rng = np.random.default_rng(0)
-        for i in range(1300):  # 240 × 320 × 2 bytes each
-            rec.set_time("fab_time", duration=0.1 * i)
-            rec.log("img", rr.DepthImage(rng.integers(0, 65535, (240, 320), dtype=np.uint16)))
-        rec.flush(timeout_sec=30)
-        time.sleep(0.5)
-        pages = int(Path(f"/proc/{view._proc.pid}/statm").read_text().split()[1])
+        rss_mb = []
+        for half in range(2):
+            for i in range(650 * half, 650 * (half + 1)):  # 240 × 320 × 2 bytes each
+                rec.set_time("fab_time", duration=0.1 * i)
+                rec.log("img", rr.DepthImage(rng.integers(0, 65535, (240, 320), dtype=np.uint16)))
+            rec.flush(timeout_sec=30)
+            time.sleep(0.5)
+            rss_mb.append(int(statm.read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6)
         rec.disconnect()
-    rss_mb = pages * os.sysconf("SC_PAGE_SIZE") / 1e6
-    # ≈ 33 MB of program and 16 MB of buffer (measured 49 MB; with the default 1 GiB, 345 MB
-    # after 300 MB)
-    assert rss_mb < 100, f"the proxy holds {rss_mb:.0f} MB"
+    # quiet host: ≈ 60 MB after either half (33 MB of program, the 16 MB buffer, gRPC's
+    # buffers); a loaded host leaves more in flight (100 MB seen once); the default 1 GiB
+    # limit held 345 MB after 300 MB
+    assert rss_mb[1] - rss_mb[0] < 32, f"the proxy grew {rss_mb[0]:.0f} -> {rss_mb[1]:.0f} MB"
+    assert rss_mb[1] < 150, f"the proxy holds {rss_mb[1]:.0f} MB"
 
 
 def test_stop_terminates_and_frees_the_ports(view: LiveView) -> None:

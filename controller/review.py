@@ -15,9 +15,12 @@ Definitions (so the numbers can be checked by hand):
 - *seconds above T_u*: sample-and-hold time with the maximum above ``t_upper_c``, from the
   measurement when there is one, else from the prediction.
 - *per crease / per cut peak*: the highest sheet maximum while that crease's (cut's) passes ran,
-  from the samples tagged with those commands. The hottest spot during a pass is under or near
-  the beam, so this is the temperature the crease saw, with full time resolution (grids are
-  decimated, scalars are not).
+  from the samples tagged with those commands and the series at each pass's end (linear between
+  the samples around it). The hottest spot during a pass is under or near the beam, so this is
+  the temperature the crease saw, with full time resolution (grids are decimated, scalars are
+  not). The pass ends count because a pass can be shorter than the sampling interval (the twin
+  and the camera sample in wall time, so a simulated machine at ``time_scale=10`` takes a
+  sample every machine second, and a 0.2 s fold pass often holds none of its own).
 - *hottest moment*: the measured grid with the highest maximum (else the hottest predicted
   grid); its residual map is measured − the nearest predicted grid in time (at most
   ``PAIR_MAX_DT_S`` apart; the same pairing gives the RMSE over the sheet).
@@ -240,14 +243,20 @@ def during_passes(
     return mask
 
 
-def _peak_by_command(series: Series, commands: set[int]) -> float | None:
+def _peak_of_passes(series: Series, commands: set[int], ends: np.ndarray) -> float | None:
+    """The highest sample tagged with one of ``commands`` and the series at the passes' ``ends``
+    (s) that fall within its samples; None when there is neither."""
     if not commands or len(series) == 0:
         return None
-    mask = np.isin(series.command, list(commands))
-    return float(series.value[mask].max()) if mask.any() else None
+    tagged = series.value[np.isin(series.command, list(commands))]
+    ends = ends[(ends >= series.t[0]) & (ends <= series.t[-1])]
+    candidates = np.concatenate([tagged, np.interp(ends, series.t, series.value)])
+    return float(candidates.max()) if len(candidates) else None
 
 
 def _part_peaks(rec: Recording, kind: str, ran: set[int]) -> list[PartPeak]:
+    commands, _, ends = executed(rec)
+    end_of = {c.index: float(e) for c, e in zip(commands, ends, strict=True)}
     by_part: dict[int, list[Any]] = {}
     for cmd in rec.plan.commands:
         if cmd.op == kind:
@@ -255,14 +264,15 @@ def _part_peaks(rec: Recording, kind: str, ran: set[int]) -> list[PartPeak]:
     out = []
     for part, cmds in sorted(by_part.items()):
         indices = {c.index for c in cmds}
+        pass_ends = np.array([end_of[i] for i in indices if i in end_of])
         out.append(
             PartPeak(
                 id=part,
                 passes_planned=len(cmds),
                 passes_run=len(indices & ran),
                 planned_peak_c=max(c.predicted_max_c for c in cmds),
-                predicted_peak_c=_peak_by_command(rec.predicted_max, indices),
-                measured_peak_c=_peak_by_command(rec.measured_max, indices),
+                predicted_peak_c=_peak_of_passes(rec.predicted_max, indices, pass_ends),
+                measured_peak_c=_peak_of_passes(rec.measured_max, indices, pass_ends),
             )
         )
     return out

@@ -16,7 +16,13 @@ from typer.testing import CliRunner
 
 import laserfold.controller.cli_review  # noqa: F401  (registers review and calibrate)
 from laserfold.controller.cli_common import app
-from laserfold.controller.review import max_residuals, review, seconds_above, time_average
+from laserfold.controller.review import (
+    _peak_of_passes,
+    max_residuals,
+    review,
+    seconds_above,
+    time_average,
+)
 from laserfold.controller.rrd_read import Series, read_recording
 
 #: the ``laserfold`` commands registered so far, as a group even when only ours are imported
@@ -37,6 +43,16 @@ def test_time_average_and_seconds_above_by_hand() -> None:
     # above 30 only the sample at t=1, held until t=2; the last sample holds to end_s
     assert seconds_above(s, 30.0, end_s=5.0) == pytest.approx(1.0)
     assert seconds_above(_series([0, 1], [50, 50]), 30.0, end_s=3.0) == pytest.approx(3.0)
+
+
+def test_a_pass_shorter_than_the_sampling_interval_gets_the_series_at_its_end() -> None:
+    # samples 1 s apart (a simulated machine at time_scale=10); pass 3 ran from 0.3 to 0.5 s
+    # between them, so no sample is tagged with it: its peak is the series at its end
+    s = _series([0.0, 1.0, 2.0], [40.0, 60.0, 90.0], c=[2, 4, 5])
+    assert _peak_of_passes(s, {3}, np.array([0.5])) == pytest.approx(50.0)
+    # a tagged sample counts as well, and a pass end outside the samples is not extrapolated
+    assert _peak_of_passes(s, {4, 3}, np.array([0.5])) == pytest.approx(60.0)
+    assert _peak_of_passes(s, {7}, np.array([3.0])) is None
 
 
 def test_saturated_measurements_are_left_out_of_the_residuals() -> None:

@@ -19,7 +19,13 @@ PROFILE = CameraProfile()
 
 
 class ManualClock:
-    """Machine time set by the test: frames come exactly when the test says."""
+    """Machine time set by the test: frames come exactly when the test says.
+
+    A camera on this clock is made without the wall-rate cap (``max_wall_hz=None``): the cap
+    widens the frame period by the clock's rate over the wall, which a hand-set clock does not
+    have (jumps over a few wall milliseconds), so the frame schedule depended on how fast the
+    host rendered (10 ms per frame was enough to shift every index).
+    """
 
     def __init__(self, t: float = 0.0) -> None:
         self.t = t
@@ -129,7 +135,7 @@ def test_wall_rate_cap_spaces_frames_out_in_machine_time() -> None:
 
 def test_a_reader_that_falls_behind_loses_frames() -> None:
     clock = ManualClock(0.0)
-    camera = SimThermalCamera(heated_world(), PROFILE, clock)
+    camera = SimThermalCamera(heated_world(), PROFILE, clock, max_wall_hz=None)
     camera.open()
     first = camera.read(0.1)
     clock.t = 1.0  # the reader comes back a second later
@@ -143,7 +149,9 @@ def test_a_reader_that_falls_behind_loses_frames() -> None:
 def test_faults_drop_freeze_and_stop() -> None:
     faults = SimCameraFaults(drop_every=4, freeze_at=5, freeze_frames=3, stop_after=9)
     clock = ManualClock(0.0)
-    camera = SimThermalCamera(heated_world(), PROFILE, clock, faults=faults, noise_c=0.3)
+    camera = SimThermalCamera(
+        heated_world(), PROFILE, clock, faults=faults, noise_c=0.3, max_wall_hz=None
+    )
     camera.open()
     monitor = FrameMonitor(frozen_after=2)
     frames, checks = [], []
@@ -168,7 +176,8 @@ def test_sim_url_builds_the_world_and_the_camera() -> None:
     machine = Machine()
     clock = ManualClock(0.0)
     camera = open_camera(
-        "sim://?noise=0.1&seed=3&drop_every=5&absorptivity_scale=1.1&convection_scale=0.9",
+        "sim://?noise=0.1&seed=3&drop_every=5&absorptivity_scale=1.1&convection_scale=0.9"
+        "&max_wall_hz=0",
         machine,
         clock=clock,
         material=Material(),
@@ -231,7 +240,9 @@ def test_flir_raw_camera_saturates_at_its_reading() -> None:
 
 def test_latency_delays_delivery_not_the_capture_time() -> None:
     clock = ManualClock(0.0)
-    camera = open_camera("sim://?latency=0.3", Machine(), world=heated_world(), clock=clock)
+    camera = open_camera(
+        "sim://?latency=0.3&max_wall_hz=0", Machine(), world=heated_world(), clock=clock
+    )
     assert isinstance(camera, SimThermalCamera)
     camera.open()
     clock.t = 0.2

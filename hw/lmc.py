@@ -221,12 +221,19 @@ class LmcMarker(Marker):
             return self._status
 
     def hold(self) -> None:
-        """Pause the list (``StopList``): the mirrors stop and the beam with them."""
+        """Pause the list (``StopList``): the mirrors stop and the beam with them.
+
+        The hold is dated when ``StopList`` is *sent*: the board cannot have stopped earlier,
+        so the parts reported finished by their timing up to then did finish. Dated when the
+        reply came back, a pass the hold cut short near its end could be reported finished
+        (journalled done, never completed)."""
         with self._lock:
             self._check_usable()
+            if self._hold_asked is None:
+                self._hold_asked = self._clock()
         self._guarded(lambda: self._command(Cmd.STOP_LIST))
         with self._lock:
-            now = self._hold_asked = self._clock()
+            now = self._clock()
             if self._running is None and not self._held:
                 # nothing on the board: held at once (no list is sent until resume)
                 self._held = True
@@ -538,7 +545,10 @@ class LmcMarker(Marker):
                 return
             if reply.busy:
                 running.busy_seen = now
-                self._report(running, now, done=False)
+                # a hold on its way may have stopped the list since the reply: report only
+                # what ran before it was asked
+                asked = self._hold_asked
+                self._report(running, now if asked is None else min(now, asked), done=False)
                 late = now - running.predicted_end()
                 if running.held_since is None and late > OVERDUE_S + 0.1 * running.lst.duration_s:
                     raise MarkerError(

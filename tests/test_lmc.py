@@ -317,6 +317,36 @@ def test_no_board_on_the_bus_is_a_one_line_error_with_the_fix() -> None:
     assert "lsusb" in text or "libusb" in text
 
 
+@pytest.mark.parametrize("hold_after_s", [0.013 * k for k in range(12)])
+def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
+    tmp_path: Path, hold_after_s: float
+) -> None:
+    """Twenty 2 mm passes in one list, held at one of twelve moments: every pass reported
+    finished before the hold took effect was lit over its whole length on the board."""
+    log = tmp_path / "exec.jsonl"
+    marker = open_marker(f"sim-lmc://?time_scale=10&log={log}", Machine()).marker
+    marker.connect()
+    for k in range(20):  # 2 mm at 30 mm/s: 67 ms each, one list (merged)
+        marker.submit(MotionBlock(k, (Travel(10, 10 + k), Mark(12, 10 + k, 2.0, 30.0)), 0.07))
+    events: list = []
+    while not any(e.kind is MarkerEventKind.STARTED for e in events):
+        events += marker.events(0.05)
+    time.sleep(hold_after_s)
+    marker.hold()
+    while not any(e.kind is MarkerEventKind.HOLD for e in events):
+        events += marker.events(0.05)
+    events += marker.events(0.2)
+    marker.shutdown()
+    lit: dict[int, float] = {}
+    for r in read_log(log):
+        if isinstance(r, MotionSegment) and r.power_w > 0:
+            row = round(r.y0) - 10
+            lit[row] = lit.get(row, 0.0) + abs(r.x1 - r.x0)
+    finished = [e.index for e in events if e.kind is MarkerEventKind.FINISHED]
+    short = {k: round(lit.get(k, 0.0), 3) for k in finished if lit.get(k, 0.0) < 2.0 - 1e-3}
+    assert not short, f"reported finished but lit only {short} mm of 2 mm"
+
+
 def test_hold_stops_the_beam_and_resume_finishes_the_pass(tmp_path: Path) -> None:
     log = tmp_path / "exec.jsonl"
     opened = open_marker(f"sim-lmc://?time_scale=10&log={log}", Machine())

@@ -165,8 +165,11 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path, kind: str) -> None:
     journal = _interrupted_by_a_camera_stop(tmp_path, out, log)
     states = [new for _, _, new, _ in journal.transitions(journal.jobs()[0].id)]
     assert states == ["queued", "running", "paused", "interrupted"]
+    partial = {e.index for e in journal.executed(journal.jobs()[0].id) if e.status == "partial"}
     # the operator resumes it in the foreground, now without a camera: it completes, and the
     # only command not run exactly once is the one the stop cut short, run less than once
+    # (not at all when the hold came during the travel that begins it: a started block is
+    # never sent again), which the journal records as partial
     first_log = log.rename(tmp_path / "exec-first.jsonl")
     url = f"{kind}://?time_scale=20&log={log}"
     again = subprocess.run(
@@ -191,7 +194,8 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path, kind: str) -> None:
     assert json.loads(again.stdout)["state"] == "completed"
     counts = executions([first_log, log])
     short = {i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)}
-    assert len(short) <= 1 and all(0 < c < 1 for c in short.values()), short
+    assert len(short) <= 1 and all(c < 1 for c in short.values()), short
+    assert set(short) <= partial, (short, partial)
 
 
 @pytest.mark.slow

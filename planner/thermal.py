@@ -428,6 +428,8 @@ class ThermalModel:
         self._scrap: dict[int, tuple[weakref.ref[Links], _Scrap]] = {}
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        #: (id of a link pattern, cut id) -> the pattern and the one the cut leaves, weakly
+        self._relinks: dict[tuple[int, int], tuple[weakref.ref[Links], weakref.ref[Links]]] = {}
         self._passes: dict[Any, _Pass | None] = {}
         self._coolings: dict[float, _Cooling | None] = {}
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
@@ -529,18 +531,29 @@ class ThermalModel:
             return state
         if cut_id not in self.cuts:
             raise ValueError(f"cut {cut_id} is not one of the model's cuts")
-        if cut_id not in self._cut_index:
-            self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
-        return self._relinked(state, self._cut_index[cut_id], state.cut | {cut_id})
+        # a search completes the same cut on the same link pattern thousands of times (every
+        # edge out of a node re-runs its cuts): the new pattern and its part mask are kept
+        # while some state holds them (antenna A*: ~10 % of planning was recomputing them)
+        key = (id(state.links), cut_id)
+        entry = self._relinks.get(key)
+        links = None
+        if entry is not None and entry[0]() is state.links:
+            links = entry[1]()
+        if links is None:
+            if cut_id not in self._cut_index:
+                self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
+            links = self._without(state.links, self._cut_index[cut_id])
+            if len(self._relinks) >= PASS_CACHE:
+                self._relinks.clear()
+            self._relinks[key] = (weakref.ref(state.links), weakref.ref(links))
+        return self._with_links(state, links, state.cut | {cut_id})
 
     def disconnect(self, state: ThermalState, segment: Segment) -> ThermalState:
         """The links an arbitrary segment crosses stop conducting (the simulated world)."""
-        return self._relinked(state, self._crossed_links(segment), state.cut)
+        links = self._without(state.links, self._crossed_links(segment))
+        return self._with_links(state, links, state.cut)
 
-    def _relinked(
-        self, state: ThermalState, index: tuple[np.ndarray, np.ndarray], cut: frozenset[int]
-    ) -> ThermalState:
-        links = self._without(state.links, index)
+    def _with_links(self, state: ThermalState, links: Links, cut: frozenset[int]) -> ThermalState:
         if links is state.links:
             return replace(state, cut=cut)
         max_c = k.masked_max(state.padded, links.watch)

@@ -79,6 +79,7 @@ from .interfaces import (
     MarkerStatus,
     MotionBlock,
 )
+from .mailbox import EventMailbox
 
 #: how long the streaming thread waits for input before it looks at its queue and the clock
 READ_WAIT_S = 0.002
@@ -140,7 +141,7 @@ class GrblMarker(Marker):
         self._wire_tap = wire_tap
         self._lock = threading.RLock()
         self._write_lock = threading.Lock()
-        self._events_ready = threading.Condition(self._lock)
+        self._mailbox = EventMailbox(self._lock)
         self._port: Any = None
         self._thread: threading.Thread | None = None
         self._rxbuf = bytearray()
@@ -158,8 +159,7 @@ class GrblMarker(Marker):
         self._queued_laser_s = 0.0
         self._lit: deque[_Line] = deque()
         self._timeline = Timeline(15)
-        self._events: list[MarkerEvent] = []
-        self._status: MarkerStatus | None = None
+        self._mailbox.clear()
         self._held = False
         #: hold() was called and resume() not yet: nothing is streamed
         self._paused = False
@@ -279,15 +279,10 @@ class GrblMarker(Marker):
         return LineKind("other")
 
     def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
-        with self._events_ready:
-            if not self._events and timeout_s > 0:
-                self._events_ready.wait(timeout_s)
-            out, self._events = self._events, []
-            return out
+        return self._mailbox.take(timeout_s)
 
     def status(self) -> MarkerStatus | None:
-        with self._lock:
-            return self._status
+        return self._mailbox.status
 
     def hold(self) -> None:
         """Feed hold: motion decelerates and stops; under M4 the beam goes out with it.
@@ -730,7 +725,7 @@ class GrblMarker(Marker):
         feed = (report.feed or 0.0) / 60.0
         watts = (report.speed or 0.0) / self.encoder.spindle_max_s * self.encoder.max_power_w
         held = report.state == "Hold" and report.substate == 0
-        self._status = MarkerStatus(state, position, feed, watts, now, held)
+        self._mailbox.status = MarkerStatus(state, position, feed, watts, now, held)
         if report.state in ("Hold", "Door") and not self._held:
             self._held = True
             self._emit(MarkerEventKind.HOLD, now, None, state)
@@ -759,9 +754,7 @@ class GrblMarker(Marker):
         self._expected_end = None if self._pending else self._timeline.expected_end()
 
     def _emit(self, kind: MarkerEventKind, t: float, index: int | None, detail: str = "") -> None:
-        with self._events_ready:
-            self._events.append(MarkerEvent(kind, t, index, detail))
-            self._events_ready.notify_all()
+        self._mailbox.post(kind, t, index, detail)
 
     # --- faults -----------------------------------------------------------------------------
     def _fail(self, message: str, *, reset: bool = True) -> None:

@@ -65,6 +65,7 @@ from .lmc_protocol import (
     parse_reply,
     single,
 )
+from .mailbox import EventMailbox
 
 #: board set-up sent on connect after ``Reset``, as both references send it (control, laser,
 #: delay and timing modes, standby, first pulse killer, PWM): what these values mean is not
@@ -153,7 +154,7 @@ class LmcMarker(Marker):
         self._traffic: deque[str] = deque(maxlen=traffic_lines)
         self._lock = threading.RLock()
         self._usb_lock = threading.Lock()
-        self._events_ready = threading.Condition(self._lock)
+        self._mailbox = EventMailbox(self._lock)
         #: wakes the poll thread when there is new work
         self._wake = threading.Condition(threading.Lock())
         self._device: Any = None
@@ -168,8 +169,7 @@ class LmcMarker(Marker):
         self._stopping = False
         self._pending: deque[LmcList] = deque()
         self._running: _Running | None = None
-        self._events: list[MarkerEvent] = []
-        self._status: MarkerStatus | None = None
+        self._mailbox.clear()
         self._position_mm: tuple[float, float] | None = None
         self._mo_open = False
         self._held = False
@@ -210,15 +210,10 @@ class LmcMarker(Marker):
             self._wake.notify_all()
 
     def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
-        with self._events_ready:
-            if not self._events and timeout_s > 0:
-                self._events_ready.wait(timeout_s)
-            out, self._events = self._events, []
-            return out
+        return self._mailbox.take(timeout_s)
 
     def status(self) -> MarkerStatus | None:
-        with self._lock:
-            return self._status
+        return self._mailbox.status
 
     def hold(self) -> None:
         """Pause the list (``StopList``): the mirrors stop and the beam with them.
@@ -513,7 +508,9 @@ class LmcMarker(Marker):
         """The latest status: ``held`` (``Hold:0``) once a hold stopped the list and the beam;
         the position is the one read on connect (the board is not asked during a job)."""
         x, y = self._position_mm if self._position_mm is not None else (0.0, 0.0)
-        self._status = MarkerStatus(state, (x, y, 0.0), 0.0, 0.0, now, held=state == "Hold:0")
+        self._mailbox.status = MarkerStatus(
+            state, (x, y, 0.0), 0.0, 0.0, now, held=state == "Hold:0"
+        )
 
     def _check_status(self, reply: Reply) -> None:
         """A reply is well formed (``parse_reply``); here it must also make sense now."""
@@ -562,9 +559,7 @@ class LmcMarker(Marker):
             self._running = None
 
     def _emit(self, kind: MarkerEventKind, t: float, index: int | None, detail: str = "") -> None:
-        with self._events_ready:
-            self._events.append(MarkerEvent(kind, t, index, detail))
-            self._events_ready.notify_all()
+        self._mailbox.post(kind, t, index, detail)
 
     # --- faults -----------------------------------------------------------------------------
     def _laser_off(self) -> None:

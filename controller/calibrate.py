@@ -58,6 +58,7 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Command, DelayCommand, Plan, ThermalGridSpec
 from laserfold.planner.profiles import Material
 
+from .map_blocks import block_mean_matrix
 from .review import during_passes, executed
 from .rrd_read import Recording
 
@@ -101,8 +102,11 @@ class RunData:
     frames: np.ndarray
     #: the grid the model is replayed on (the plan's, refined)
     model_grid: ThermalGridSpec
+    #: the grid of the recorded maps (``frames``): the plan's, or blocks of its cells
+    map_grid: ThermalGridSpec
     #: (ny·nx, my·mx) the model grid's excess over ambient as the camera measures it on the
-    #: plan's grid (:meth:`CameraOptics.as_measured`)
+    #: recorded maps' grid (:meth:`CameraOptics.as_measured` onto the plan's grid, then the
+    #: run log's block means, :mod:`map_blocks`)
     seen: sp.csr_matrix
     #: (k,) the time block of each frame, for the standard errors
     block: np.ndarray
@@ -204,14 +208,17 @@ def prepare(
         frame_t=t[keep],
         frames=rec.measured.fields[keep],
         model_grid=model_grid,
-        seen=seen_by_camera(rec.plan, model_grid),
+        map_grid=rec.grid,
+        seen=seen_by_camera(rec.plan, model_grid, rec.grid),
         block=np.arange(len(keep)) * blocks // len(keep),
     )
 
 
-def seen_by_camera(plan: Plan, model_grid: ThermalGridSpec) -> sp.csr_matrix:
+def seen_by_camera(
+    plan: Plan, model_grid: ThermalGridSpec, map_grid: ThermalGridSpec | None = None
+) -> sp.csr_matrix:
     """(ny·nx, my·mx): ``model_grid``'s excess over ambient as the plan's camera measures it
-    on the plan's grid."""
+    on the plan's grid, recorded on ``map_grid`` (the plan's, or blocks of its cells)."""
     camera, spec = plan.machine.camera, plan.thermal
     optics = CameraOptics(
         Registration(camera.reference_mm, camera.reference_px),
@@ -222,12 +229,17 @@ def seen_by_camera(plan: Plan, model_grid: ThermalGridSpec) -> sp.csr_matrix:
         (model_grid.origin_mm, model_grid.cell_mm, model_grid.shape),
         (spec.origin_mm, spec.cell_mm, spec.shape),
     )
+    if map_grid is not None and tuple(map_grid.shape) != tuple(spec.shape):
+        b = round(map_grid.cell_mm / spec.cell_mm)
+        seen = (block_mean_matrix(spec.shape, b) @ seen).tocsr()
     return seen
 
 
 def with_model_grid(run: RunData, model_grid: ThermalGridSpec) -> RunData:
     """``run`` replayed on another grid (for the discretisation error)."""
-    return replace(run, model_grid=model_grid, seen=seen_by_camera(run.plan, model_grid))
+    return replace(
+        run, model_grid=model_grid, seen=seen_by_camera(run.plan, model_grid, run.map_grid)
+    )
 
 
 def other_grid(spec: ThermalGridSpec, model_grid: ThermalGridSpec) -> ThermalGridSpec:
@@ -261,11 +273,11 @@ def replay_fields(run: RunData, material: Material) -> np.ndarray:
 
     twin = Twin(run.plan.model_copy(update={"material": material, "thermal": run.model_grid}))
     ambient = material.ambient_c
-    out = np.empty((len(run.frame_t), *run.plan.thermal.shape), dtype=np.float64)
+    out = np.empty(run.frames.shape, dtype=np.float64)
 
     def seen(field: np.ndarray) -> np.ndarray:
         excess = run.seen @ (field.ravel() - ambient)
-        return (excess + ambient).reshape(run.plan.thermal.shape)
+        return (excess + ambient).reshape(run.frames.shape[1:])
 
     j = 0
     for cmd, started, finished in zip(run.commands, run.starts, run.ends, strict=True):

@@ -9,6 +9,9 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
   (the plan index of the command executing at that moment);
 - static: ``job`` (format, job id, dry run, start time), ``plan`` (the plan JSON),
   ``sheet/grid`` (the thermal grid spec), ``sheet/outline`` and ``sheet/creases`` (mm);
+- ``sheet/predicted``, ``sheet/measured``: maps on ``sheet/grid``, blocks of the plan's cells
+  about the camera's pixel on the sheet (:mod:`map_blocks`: predicted block maxima, measured
+  block means; the twin and the guard keep the plan's cells);
 - ``sheet/predicted``, ``sheet/measured``, ``camera/frame``: temperature images in °C as
   float16 (NaN = no data), so that hovering a map in the viewer reads °C; half the bytes of
   float32, as many as the uint16 centi-kelvin of format 1 (which :mod:`rrd_read` still reads).
@@ -75,6 +78,7 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Plan, ThermalGridSpec
 
 from . import run_view
+from .map_blocks import block_factor, block_grid, block_max, block_mean
 
 log = logging.getLogger(__name__)
 
@@ -184,9 +188,12 @@ class RunLog:
         self.path = path
         self.job_id = job_id
         self.plan = plan
-        #: the cells of the recorded maps: the plan's, unless a replay on other cells says so
-        self.grid = grid or plan.thermal
-        self._shape = tuple(self.grid.shape)
+        #: the cells the maps are given on (the plan's, unless a replay on other cells says
+        #: so) and the blocks they are recorded on, about the camera's pixel (:mod:`map_blocks`)
+        self.field_grid = grid or plan.thermal
+        self._block = block_factor(plan, self.field_grid)
+        self.grid = block_grid(self.field_grid, self._block)
+        self._shape = tuple(self.field_grid.shape)
         self._live = live_url is not None and _proxy_listens(live_url)
         if live_url is not None and not self._live:
             log.warning(
@@ -336,11 +343,13 @@ class RunLog:
 
     # --- temperatures -------------------------------------------------------------------------
     def predicted(self, field: np.ndarray, max_c: float) -> None:
-        """The twin's field (°C, the plan's grid shape) and the sheet maximum it predicts."""
+        """The twin's field (°C, the plan's grid shape) and the sheet maximum it predicts;
+        recorded as block maxima (:mod:`map_blocks`)."""
         self._temperature("predicted", field, max_c)
 
     def measured(self, field: np.ndarray, max_c: float) -> None:
-        """The registered camera field (°C, NaN = no data) and its maximum (NaN when none)."""
+        """The registered camera field (°C, NaN = no data) and its maximum (NaN when none);
+        recorded as block means (:mod:`map_blocks`)."""
         self._temperature("measured", field, max_c)
 
     def _temperature(self, kind: str, field: np.ndarray, max_c: float) -> None:
@@ -349,6 +358,8 @@ class RunLog:
             raise ValueError(
                 f"{kind} field has shape {field.shape}, the plan's grid is {self._shape}"
             )
+        pool = block_max if kind == "predicted" else block_mean
+        field = pool(field, self._block)
         with self._lock:
             if self._closed:
                 return

@@ -26,7 +26,12 @@ never waits. The model is advanced through every travel, wait and pass, so each 
 the predicted sheet maximum.
 
 Cuts are made whole (all their passes) before the crease they free gets its first fold pass,
-and a cut's links are removed from the thermal model when its last pass ends.
+and a cut's links are removed from the thermal model when its last pass ends. The adaptive
+rule starts a crease's freeing cuts one level before the paper's "as late as possible": once
+every crease right below it has opened, so they run beside its children's folds rather than
+alone on the hot centre of the sheet at the end (antenna at 50²: 196.0 -> 191.0 s). The cuts
+stay within the edge that folds the crease, so ``ConfigurationSpace.cuts_done`` still says
+which cuts a node has; the fixed-delay rules keep the paper's rule.
 
 **Reuse across edges.** A* evaluates the edges out of a node one after another from the same
 arrival, and their adaptive tours agree step for step until their lanes differ (a crease one
@@ -578,8 +583,19 @@ class _Tour:
         #: sorts right after the last lane visited (and before the lanes following it)
         self._after_last = -1
         self._last: Lane = -1
+        #: per crease of the edge not yet started: its children that have not opened yet;
+        #: at 0 its freeing cuts are made while its children fold (``_cut_early``)
+        f = frontier
+        self._unopened = {
+            a: sum(1 for j in f.order.children[a] if f.count[j] == 0 and j in f.pending)
+            for a in f.pending
+            if f.count[a] == 0
+        }
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
+        for a, left in list(self._unopened.items()):
+            if left == 0:
+                self._cut_early(a)
 
     def offer(self, limit: int) -> tuple[list[Lane], tuple[Task, ...]]:
         """The lane visited last, if it is still open, then the next ``limit`` lanes in
@@ -645,10 +661,26 @@ class _Tour:
             self._waiting[i] = set(needed)
             if not needed:
                 self._enter_fold(i, self.f.folds_left(i))
+            self._unopened.pop(i, None)
+            a = self.f.order.parent[i]
+            if a in self._unopened:
+                self._unopened[a] -= 1
+                if self._unopened[a] == 0:
+                    self._cut_early(a)
         if not self.lanes and self.f.final_due():
             for c in self.f.open_final():
                 self._enter_cut(c, self._cut_passes)
         return True
+
+    def _cut_early(self, a: int) -> None:
+        """Start the cuts that free crease ``a`` once every crease right below it folds:
+        made as late as the paper's rule allows they run when the sheet's last open lanes
+        are around the root, alone and on a hot sheet (antenna: 24 cut passes of ~0.3 s
+        waits each at the end)."""
+        if a not in self._unopened:
+            return
+        for c in self.f.claim(a):
+            self._enter_cut(c, self._cut_passes)
 
     def _enter_cut(self, ident: int, passes: int) -> None:
         lane = self._cut_key[ident] << (_IDENT_BITS + 1) | ident
@@ -679,7 +711,7 @@ class _Frontier:
         order: _PartialOrder,
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
-        self.fold_tasks, self._above = fold_tasks, order.above
+        self.fold_tasks, self._above, self.order = fold_tasks, order.above, order
         #: passes done per crease (a list: the tours count every fold pass in it)
         self.count = [int(x) for x in p]
         self._target = [int(x) for x in q]
@@ -719,6 +751,12 @@ class _Frontier:
         own = sorted(needed - self.claimed)
         self.claimed.update(needed)
         return frozenset(needed), own
+
+    def claim(self, i: int) -> list[int]:
+        """Claim the cuts that free crease ``i`` before it opens: those not claimed yet."""
+        own = sorted(self.space.frees[i] - self.claimed)
+        self.claimed.update(own)
+        return own
 
     def folds_left(self, i: int) -> int:
         return self._target[i] - self.count[i]
@@ -774,6 +812,12 @@ class _PartialOrder:
         for i, b in enumerate(space.below):
             self.below[i, b] = 1
         self.above: list[list[int]] = [[int(a) for a in above] for above in space.above]
+        #: the scanned crease right above each one (-1 below none), and those right below
+        self.parent = [max(a, key=lambda j: len(self.above[j]), default=-1) for a in self.above]
+        self.children: list[list[int]] = [[] for _ in self.above]
+        for i, a in enumerate(self.parent):
+            if a >= 0:
+                self.children[a].append(i)
 
 
 def _hilbert_keys(points: np.ndarray, order: int = 10) -> list[int]:

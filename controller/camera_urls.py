@@ -18,12 +18,13 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-from urllib.parse import parse_qsl, urlsplit
+from urllib.parse import urlsplit
 
 from laserfold.hw.cameras import ReplayCamera, V4l2Camera
 from laserfold.hw.interfaces import ThermalCamera
 from laserfold.hw.radiometry import PlanckCalibration, RawDecoder
 from laserfold.hw.registration import Registration
+from laserfold.hw.url_options import OptionKind, parse_options
 from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import CameraProfile, Machine, Material
 
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
 
 Clock = Callable[[], float]
 
-_CAMERA_OPTIONS: dict[str, type] = {
+_CAMERA_OPTIONS: dict[str, OptionKind] = {
     "noise": float,
     "psf": float,
     "seed": int,
@@ -44,7 +45,7 @@ _CAMERA_OPTIONS: dict[str, type] = {
     "freeze_frames": int,
     "latency": float,
 }
-_WORLD_OPTIONS: dict[str, type] = {
+_WORLD_OPTIONS: dict[str, OptionKind] = {
     "absorptivity_scale": float,
     "convection_scale": float,
     "conductivity_scale": float,
@@ -216,24 +217,4 @@ def _sim_options(url: str) -> dict[str, Any]:
 
 def _options(url: str, query: str) -> dict[str, Any]:
     known = {**_CAMERA_OPTIONS, **_WORLD_OPTIONS}
-    options: dict[str, Any] = {}
-    try:
-        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
-    except ValueError:
-        raise InputError(f"camera URL {url!r}: malformed query {query!r}") from None
-    for key, value in pairs:
-        if key not in known:
-            raise InputError(
-                f"camera URL {url!r}: unknown option {key!r} (known: {', '.join(sorted(known))})"
-            )
-        if key in options:
-            raise InputError(f"camera URL {url!r}: option {key!r} given twice")
-        try:
-            number = known[key](value)
-        except ValueError:
-            kind = "an integer" if known[key] is int else "a number"
-            raise InputError(f"camera URL {url!r}: {key}={value!r} is not {kind}") from None
-        if number != number or number in (float("inf"), float("-inf")):
-            raise InputError(f"camera URL {url!r}: {key}={value!r} is not a finite number")
-        options[key] = number
-    return options
+    return parse_options(query, known, family="camera", context=f"camera URL {url!r}: ")

@@ -29,10 +29,10 @@ factory         1: power up with GRBL 1.1h's factory motion settings (``$110``-`
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, fields
-from urllib.parse import parse_qsl, urlsplit
+from urllib.parse import urlsplit
 
+from laserfold.hw.url_options import OptionKind, parse_options
 from laserfold.planner.errors import InputError
 
 
@@ -57,39 +57,13 @@ class SimOptions:
 _LINE_FAULTS = ("drop_after", "stall_after", "error_at", "alarm_at", "reset_at")
 
 
-def _number(name: str, text: str, kind: type) -> float:
-    try:
-        value = kind(text)
-    except ValueError:
-        raise InputError(
-            f"sim option {name}={text!r} is not {'an integer' if kind is int else 'a number'}"
-        ) from None
-    if not math.isfinite(value):
-        raise InputError(f"sim option {name}={text!r} must be finite")
-    return value
-
-
 def parse_query(query: str) -> SimOptions:
     """The options in a URL query string such as ``time_scale=20&alarm_at=40``."""
-    try:
-        pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=bool(query))
-    except ValueError:
-        raise InputError(f"malformed sim options {query!r} (expected name=value&…)") from None
-    known = {f.name for f in fields(SimOptions)}
-    values: dict[str, object] = {}
-    for name, text in pairs:
-        if name not in known:
-            raise InputError(f"unknown sim option {name!r} (known: {', '.join(sorted(known))})")
-        if name in values:
-            raise InputError(f"sim option {name!r} given twice")
-        if name == "log":
-            if not text:
-                raise InputError("sim option log needs a path")
-            values[name] = text
-        elif name in ("time_scale", "garbage"):
-            values[name] = _number(name, text, float)
-        else:
-            values[name] = int(_number(name, text, int))
+    kinds: dict[str, OptionKind] = {
+        f.name: str if f.name == "log" else float if f.name in ("time_scale", "garbage") else int
+        for f in fields(SimOptions)
+    }
+    values = parse_options(query, kinds, family="sim")
     options = SimOptions(**values)  # type: ignore[arg-type]
     if not options.time_scale > 0:
         raise InputError(f"sim option time_scale must be > 0, got {options.time_scale}")

@@ -62,7 +62,7 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
-from urllib.parse import parse_qsl, urlsplit
+from urllib.parse import urlsplit
 
 import usb.core
 
@@ -85,6 +85,7 @@ from laserfold.hw.lmc_protocol import (
     from_signed_delay,
     split_packet,
 )
+from laserfold.hw.url_options import OptionKind, parse_options
 from laserfold.planner.errors import InputError
 
 from .clock import SimClock
@@ -122,30 +123,15 @@ def parse_sim_lmc_url(url: str) -> LmcSimOptions:
         raise InputError(
             f"malformed sim-lmc URL {url!r}: options go in the query, sim-lmc://?name=value&…"
         )
-    try:
-        pairs = parse_qsl(parts.query, keep_blank_values=True, strict_parsing=bool(parts.query))
-    except ValueError:
-        raise InputError(f"malformed sim-lmc options {parts.query!r} (name=value&…)") from None
-    known = {f.name: f for f in fields(LmcSimOptions)}
-    values: dict[str, object] = {}
-    for name, text in pairs:
-        if name not in known:
-            raise InputError(f"unknown sim-lmc option {name!r} (known: {', '.join(sorted(known))})")
-        if name in values:
-            raise InputError(f"sim-lmc option {name!r} given twice")
-        if name in ("log", "connect"):
-            if not text:
-                raise InputError(f"sim-lmc option {name} needs a path")
-            values[name] = text
-            continue
-        kind = float if name in ("time_scale", "status_garbage") else int
-        try:
-            value = kind(text)
-        except ValueError:
-            raise InputError(f"sim-lmc option {name}={text!r} is not a number") from None
-        if not math.isfinite(value):
-            raise InputError(f"sim-lmc option {name}={text!r} must be finite")
-        values[name] = value
+    kinds: dict[str, OptionKind] = {
+        f.name: str
+        if f.name in ("log", "connect")
+        else float
+        if f.name in ("time_scale", "status_garbage")
+        else int
+        for f in fields(LmcSimOptions)
+    }
+    values = parse_options(parts.query, kinds, family="sim-lmc")
     if "connect" in values and len(values) > 1:
         raise InputError(
             "sim-lmc option connect stands alone: the served board has its own options"

@@ -54,7 +54,7 @@ def test_replay_url(tmp_path: Path) -> None:
         ("v4l2:", "no device"),
         ("replay:/nonexistent/run.mkv", "no recording"),
         ("sim://host", r"sim:// or sim://\?options"),
-        ("sim://?bogus=1", "unknown option 'bogus'"),
+        ("sim://?bogus=1", "unknown camera option 'bogus'"),
         ("sim://?noise=loud", "noise='loud' is not a number"),
         ("sim://?drop_every=2.5", "is not an integer"),
         ("sim://?noise=nan", "not a finite number"),

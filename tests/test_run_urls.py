@@ -19,7 +19,7 @@ LASERFOLD = str(Path(sys.executable).with_name("laserfold"))
     [
         ("sim://?bogus=1", "none", "unknown sim option 'bogus'"),
         ("ftp://host", "none", "marker URL 'ftp://host'"),
-        ("sim://", "sim://?nope=2", "unknown option 'nope'"),
+        ("sim://", "sim://?nope=2", "unknown camera option 'nope'"),
         ("sim://", "v4l2:", "no device after v4l2:"),
     ],
 )

@@ -149,9 +149,7 @@ def write_plot(plan: Plan, history: ThermalHistory, path: Path) -> None:
 def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> ThermalHistory:
     """Replay the plan into a run recording (the run log's layout, predicted side only): the
     field and maximum at the end of every command, the laser path, one event per command."""
-    import numpy as np
 
-    from laserfold.planner.planfile import DelayCommand
     from laserfold.planner.thermal import simulate_commands
 
     from .runlog import RunLog
@@ -165,8 +163,7 @@ def write_rrd(plan: Plan, model: ThermalModel, path: Path, quiet: bool) -> Therm
             cmd = plan.commands[i]
             log.set_time(end_s, cmd.index)
             log.predicted(state.field, state.max_c)
-            if not isinstance(cmd, DelayCommand):
-                log.laser_path(np.asarray(cmd.segment, dtype=float), cmd.power_w)
+            log.pass_done(cmd)
             log.event(f"{cmd.op} {cmd.index} ends at {state.max_c:.1f} °C")
             advance()
 

@@ -459,8 +459,8 @@ class _Run:
                 self.done += 1
                 self._top_up(done=(ev.index, start, t))
                 self._set_time(t, ev.index)
-                if not isinstance(cmd, DelayCommand) and self.runlog is not None:
-                    self.runlog.laser_path(np.asarray(cmd.segment), cmd.power_w)
+                if self.runlog is not None:
+                    self.runlog.pass_done(cmd)
                 self._log_event(f"end {_describe(cmd)}")
 
     def _camera_frames(self) -> None:

@@ -11,9 +11,9 @@ the plan as a wall of JSON. :func:`blueprint` answers the question that matters 
   range (ambient … hard limit, :func:`heat_range`) and the measured − predicted map on a
   symmetric one (:func:`difference_range`), each next to a labelled colour bar drawn in the
   scene (``sheet/scale/...``), over the net's outline;
-- the camera frame (same scale), the laser path so far over the net, the events log, and a
-  short summary of the plan (:func:`plan_summary`). (``model/folded`` has no view: nothing
-  in the controller logs the folded shape yet.)
+- the camera frame (same scale), the laser path so far over the net, the folded shape (the
+  model's mesh posed by the crease angles reached so far, ``model/folded``), the events log,
+  and a short summary of the plan (:func:`plan_summary`).
 
 The maps hold °C (float16: hovering reads °C), see :mod:`runlog`.
 """
@@ -42,6 +42,7 @@ OUTLINE, CREASES = "sheet/outline", "sheet/creases"
 PREDICTED, MEASURED, DIFFERENCE = "sheet/predicted", "sheet/measured", "sheet/difference"
 HEAT_SCALE, DIFFERENCE_SCALE = "sheet/scale/heat", "sheet/scale/difference"
 SUMMARY = "plan/summary"
+FOLDED = "model/folded"
 
 
 def heat_range(plan: Plan) -> tuple[float, float]:
@@ -118,8 +119,8 @@ def plan_summary(plan: Plan, *, job_id: str, dry_run: bool, started_utc: str) ->
         ("model", f"{plan.net.name}: {len(plan.net.faces)} faces, "
                   f"{len(plan.net.scanned_creases())} creases to fold"),
         ("strategy", plan.strategy + (f" ({search} search)" if search else "")),
-        ("commands", f"{len(plan.commands)}: {s.cuts} cuts, {s.folds} fold passes, "
-                     f"{s.delays} delays ({delay_s:.0f} s)"),
+        ("commands", f"{len(plan.commands)}: {s.cuts} cuts, {s.folds} fold passes"),
+        ("delays", f"{s.delays}, {delay_s:.0f} s in all"),
         ("planned time", f"{s.fabrication_time_s:.0f} s ({minutes} min {seconds:02d} s)"),
         ("planned peak", f"{s.peak_temp_c:.1f} °C, time-averaged maximum {s.avg_max_temp_c:.1f} °C"),
         ("thresholds", f"T_u {m.t_upper_c:g} °C (no pass above), T_l {m.t_lower_c:g} °C "
@@ -159,11 +160,12 @@ def blueprint(plan: Plan, grid: ThermalGridSpec) -> rrb.Blueprint:
             visual_bounds=sheet_bounds,
         )
 
-    every_pass_so_far = rrb.VisibleTimeRange(
-        "fab_time",
-        start=rrb.TimeRangeBoundary.infinite(),
-        end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0),
+    start, now = (
+        rrb.TimeRangeBoundary.infinite(),
+        rrb.TimeRangeBoundary.cursor_relative(seconds=0.0),
     )
+    every_pass_so_far = rrb.VisibleTimeRange("fab_time", start=start, end=now)
+    whole_job_so_far = rr.encodings.TimeRange(start=start, end=now)
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
@@ -171,10 +173,12 @@ def blueprint(plan: Plan, grid: ThermalGridSpec) -> rrb.Blueprint:
                     name="Sheet maximum (°C): predicted, measured, T_u, T_l, hard limit",
                     origin="/temperature",
                     axis_y=rrb.ScalarAxis(range=[lo - 5.0, hi + 0.1 * (hi - lo)]),
+                    # the whole job up to the cursor (rerun's default is a window around it)
+                    axis_x=rrb.TimeAxis(view_range=whole_job_so_far),
                     plot_legend=rrb.PlotLegend(corner="LeftTop", visible=True),
                 ),
                 rrb.TextDocumentView(name="Plan", origin=f"/{SUMMARY}"),
-                column_shares=[3, 1],
+                column_shares=[2.2, 1],
             ),
             rrb.Horizontal(
                 heat_map(f"Predicted (°C, {lo:g} … {hi:g})", PREDICTED, HEAT_SCALE),
@@ -194,11 +198,15 @@ def blueprint(plan: Plan, grid: ThermalGridSpec) -> rrb.Blueprint:
                     time_ranges=[every_pass_so_far],
                     visual_bounds=sheet_bounds,
                 ),
+                rrb.Spatial3DView(name="Folded so far (angles reached)", origin=f"/{FOLDED}"),
                 rrb.TextLogView(name="Events", origin="/events"),
-                column_shares=[1, 1, 1.6],
+                column_shares=[1, 1, 1, 1.4],
             ),
             row_shares=[2, 2.2, 1.8],
         ),
+        # the newest data: live, the moment now; from a finished file, its end (rerun would
+        # otherwise start a file paused or playing from its first second)
+        rrb.TimePanel(state="collapsed", timeline="fab_time", play_state="following"),
         collapse_panels=True,
     )
 

@@ -27,7 +27,9 @@ Layout (format ``laserfold.runlog/1``; :mod:`laserfold.controller.rrd_read` read
 - the blueprint (:mod:`run_view`): the viewer's layout, sent with the recording in a blueprint
   store of the same file and stream (``rerun.chunk.RrdReader(path).blueprints()``);
 - ``laser/path``: one line strip per pass with its power; ``events``: a text log;
-  ``model/folded``: the folded mesh; ``job/final``: the final state and reason at close.
+  ``model/folded``: the model's mesh where the net folded by the crease angles reached so far
+  puts it (:class:`~laserfold.planner.kinematics.FoldedMesh`; flat at the start, then after
+  fold passes, :meth:`RunLog.pass_done`); ``job/final``: the final state and reason at close.
 
 Decimation keeps a job at about 1.3 MB per minute (``bench/review.py``: 20 MB for a 16-minute
 job at the controller's rates, 50 × 50 grid, 160 × 120 camera) instead of ~26 MB per minute
@@ -75,7 +77,8 @@ import numpy as np
 import rerun as rr
 
 from laserfold.planner.errors import InputError
-from laserfold.planner.planfile import Plan, ThermalGridSpec
+from laserfold.planner.kinematics import FoldedMesh
+from laserfold.planner.planfile import Command, DelayCommand, FoldCommand, Plan, ThermalGridSpec
 
 from . import run_view
 from .map_blocks import block_factor, block_grid, block_max, block_mean
@@ -98,6 +101,8 @@ LEVELS = ("CRITICAL", "ERROR", "WARN", "INFO", "DEBUG", "TRACE")
 
 _CUT_COLOR = (230, 60, 40)
 _FOLD_COLOR = (40, 180, 80)
+#: the folded shape's colour: stainless steel
+_SHEET_COLOR = (175, 180, 190)
 
 
 def decode_centikelvin(ck: np.ndarray) -> np.ndarray:
@@ -218,6 +223,10 @@ class RunLog:
         self._mesh_interval_s = mesh_interval_s
         self._mesh_last_t = -math.inf
         self._mesh_pending: tuple[float, int | None, np.ndarray, np.ndarray] | None = None
+        #: the net folded by the angles reached so far (built before the job: numba compiles)
+        self._shape_of = FoldedMesh(plan.net)
+        self._crease_at = {c.id: k for k, c in enumerate(plan.net.creases)}
+        self._angles = np.zeros(len(plan.net.creases))
         self._rec = rr.RecordingStream(
             APPLICATION_ID,
             recording_id=job_id,
@@ -232,6 +241,7 @@ class RunLog:
         self._log_static(dry_run)
         self._stamp()
         self._log_thresholds()
+        self._log_shape()
 
     # --- static content -----------------------------------------------------------------------
     def _log_static(self, dry_run: bool) -> None:
@@ -445,6 +455,23 @@ class RunLog:
                 rr.AnyValues(power_w=float(power_w)),
             )
 
+    def pass_done(self, cmd: Command) -> None:
+        """A cut or fold pass has run (logged at its end): its laser path, and after a fold the
+        folded shape with the pass's angle added to its crease. A delay logs nothing."""
+        if isinstance(cmd, DelayCommand):
+            return
+        self.laser_path(np.asarray(cmd.segment, dtype=np.float64), cmd.power_w)
+        if isinstance(cmd, FoldCommand):
+            with self._lock:
+                self._angles[self._crease_at[cmd.crease]] += cmd.angle_delta
+            self._log_shape()
+
+    def _log_shape(self) -> None:
+        with self._lock:
+            angles = self._angles.copy()
+        triangles = self._shape_of.triangles(angles)
+        self.folded(triangles.reshape(-1, 3), self._shape_of.faces)
+
     def event(self, text: str, level: str = "INFO") -> None:
         """A line of the event log: pass starts and ends, holds, faults, state changes."""
         level = "WARN" if level.upper() == "WARNING" else level.upper()
@@ -476,7 +503,24 @@ class RunLog:
                 self._mesh_pending = (self._t, self._command, v, f)
 
     def _log_mesh(self, v: np.ndarray, f: np.ndarray) -> None:
-        self._rec.log("model/folded", rr.Mesh3D(vertex_positions=v, triangle_indices=f))
+        # the triangles' normals at their corners (FoldedMesh shares no corners: flat faces)
+        corners = v[f]
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+        vertex_normals = np.zeros_like(v)
+        np.add.at(vertex_normals, f.reshape(-1), np.repeat(normals, 3, axis=0))
+        length = np.linalg.norm(vertex_normals, axis=1, keepdims=True)
+        np.divide(vertex_normals, length, out=vertex_normals, where=length > 0)
+        self._rec.log(
+            run_view.FOLDED,
+            rr.Mesh3D(
+                vertex_positions=v,
+                triangle_indices=f,
+                vertex_normals=vertex_normals,
+                albedo_factor=_SHEET_COLOR,
+            ),
+        )
 
     # --- the end ------------------------------------------------------------------------------
     def close(self, state: object, reason: str = "") -> None:

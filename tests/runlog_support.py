@@ -31,13 +31,15 @@ CUTS = [
 ]
 
 
-def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0, final_delay_s: float = 0.0) -> Plan:
-    """Six cuts, then ``fold_passes`` fold passes on the one crease, each followed by a delay
-    (the last one ``final_delay_s`` when that is given)."""
+def two_face_plan(
+    fold_passes: int = 4, delay_s: float = 1.0, final_delay_s: float = 0.0, target: float = 1.5
+) -> Plan:
+    """Six cuts, then ``fold_passes`` fold passes on the one crease (to ``target`` rad), each
+    followed by a delay (the last one ``final_delay_s`` when that is given)."""
     net = Net(
         name="two-squares",
         faces=[Face(id=0, polygon=ROOT, parent=None), Face(id=1, polygon=CHILD, parent=0)],
-        creases=[Crease(id=0, parent=0, child=1, segment=CREASE, target_angle=1.5)],
+        creases=[Crease(id=0, parent=0, child=1, segment=CREASE, target_angle=target)],
         cuts=[Cut(id=i, segment=s, faces=[0 if i < 3 else 1]) for i, s in enumerate(CUTS)],
         mesh=SourceMesh(
             vertices=[(10, 10, 0), (30, 10, 0), (30, 30, 0), (10, 30, 0), (50, 10, 0), (50, 30, 0)],
@@ -49,13 +51,13 @@ def two_face_plan(fold_passes: int = 4, delay_s: float = 1.0, final_delay_s: flo
     for i, seg in enumerate(CUTS):
         b.cut(i, seg, predicted_max_c=60.0 + i)
     for p in range(fold_passes):
-        b.fold(0, CREASE, angle_delta=1.5 / fold_passes, predicted_max_c=70.0 + p)
+        b.fold(0, CREASE, angle_delta=target / fold_passes, predicted_max_c=70.0 + p)
         b.delay(final_delay_s if final_delay_s and p == fold_passes - 1 else delay_s, 40.0)
     return b.plan(
         created="2026-12-12T12:00:00+00:00",
         strategy="uniform",
         thermal=ThermalGridSpec(origin_mm=(5.0, 5.0), cell_mm=1.0, shape=(30, 50)),
-        path_length_rad=1.5,
+        path_length_rad=target,
         peak_temp_c=75.0,
         avg_max_temp_c=45.0,
         planning_time_s=0.1,
@@ -112,12 +114,11 @@ def write_synthetic_run(
         t += cmd.duration_s
         if cmd.op != "delay":
             log.set_time(t, cmd.index)
-            log.laser_path(np.asarray(cmd.segment), cmd.power_w)
+            log.pass_done(cmd)
             log.event(f"pass end {cmd.index}")
         if stop_after is not None and cmd.index >= stop_after:
             stopped = cmd.index
             break
-    log.folded(np.asarray(plan.net.mesh.vertices, float), np.asarray(plan.net.mesh.faces))
     if stopped is not None:
         log.event(f"ALARM:3 reset while in motion at command {stopped}", level="ERROR")
         if close:

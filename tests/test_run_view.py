@@ -50,6 +50,8 @@ def test_the_recording_carries_its_layout_with_the_views_and_their_entities(tmp_
     assert "/sheet/outline" in laser.contents
     assert [v.kind for v in views if v.origin == "/plan/summary"] == ["TextDocument"]
     assert [v.kind for v in views if v.origin == "/events"] == ["TextLog"]
+    (shape,) = by_kind["3D"]  # the folded shape, which the run logs after every fold pass
+    assert shape.origin == "/model/folded"
 
 
 def _depth_images(path: Path, entity: str) -> list[tuple[int, np.ndarray]]:

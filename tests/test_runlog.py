@@ -11,7 +11,10 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
 import pytest
+from rerun.chunk import RrdReader
 from runlog_support import bump, two_face_plan, write_synthetic_run
 
 from laserfold.controller.rrd_read import complete_prefix, read_recording
@@ -69,6 +72,51 @@ def test_recording_round_trip(tmp_path: Path) -> None:
     assert rec.folded is not None and rec.folded[1].shape == (4, 3)
     assert rec.camera is not None and rec.camera.fields.shape[1:] == (12, 16)
     assert rec.end_time_s == pytest.approx(plan.summary.fabrication_time_s, abs=1e-6)
+
+
+def _meshes(path: Path, entity: str) -> list[tuple[float, np.ndarray]]:
+    """(time, vertex positions (n, 3)) of every temporal Mesh3D at ``entity``, read with
+    rerun's own reader, in time order."""
+    out = []
+    for chunk in RrdReader(path).stream():
+        if chunk.entity_path != entity or chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        t = pc.cast(batch.column("fab_time"), pa.int64()).to_numpy(zero_copy_only=False) / 1e9
+        for i, row in enumerate(batch.column("Mesh3D:vertex_positions").to_pylist()):
+            out.append((float(t[i]), np.asarray(row, dtype=np.float64)))
+    return sorted(out, key=lambda m: m[0])
+
+
+def _corners(vertices: np.ndarray) -> set[tuple[float, float, float]]:
+    return {tuple(float(x) for x in np.round(v, 4) + 0.0) for v in vertices}
+
+
+def test_the_folded_shape_turns_the_child_face_about_the_crease(tmp_path: Path) -> None:
+    """Two 20 mm squares with the crease at x = 30, folded 90° in three passes: the child's
+    far edge rises from x = 50 to straight above the crease (z = +20: a positive fold lifts
+    the child toward the laser), the root stays flat, and each pass adds its angle."""
+    plan = two_face_plan(fold_passes=3, target=np.pi / 2)
+    path = tmp_path / "run.rrd"
+    log = RunLog(path, job_id="fold", plan=plan, mesh_interval_s=0.0)
+    for t, cmd in enumerate(plan.commands, start=1):
+        log.set_time(float(t), cmd.index)
+        log.pass_done(cmd)
+    log.close("completed")
+    meshes = _meshes(path, "/model/folded")
+    folds = [t for t, cmd in enumerate(plan.commands, start=1) if cmd.op == "fold"]
+    assert [t for t, _ in meshes] == [0.0, *folds]  # flat at the start, then after each pass
+    root = {(10.0, 10.0, 0.0), (30.0, 10.0, 0.0), (30.0, 30.0, 0.0), (10.0, 30.0, 0.0)}
+    assert _corners(meshes[0][1]) == root | {(50.0, 10.0, 0.0), (50.0, 30.0, 0.0)}
+    far = 20.0 * np.array([np.cos(np.pi / 3), np.sin(np.pi / 3)])  # after two passes: 60°
+    assert _corners(meshes[2][1]) == root | {
+        (round(float(30.0 + far[0]), 4), y, round(float(far[1]), 4)) for y in (10.0, 30.0)
+    }
+    assert _corners(meshes[-1][1]) == root | {(30.0, 10.0, 20.0), (30.0, 30.0, 20.0)}
+    # and the reader of the review finds the last shape
+    folded = read_recording(path).folded
+    assert folded is not None
+    np.testing.assert_allclose(folded[0], meshes[-1][1], atol=1e-5)
 
 
 def test_grid_decimation_bounds_the_file_size(tmp_path: Path) -> None:

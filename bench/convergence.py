@@ -13,13 +13,15 @@ comparison (the convergence table of the README).
     .venv/bin/python bench/convergence.py [--json] [--models antenna,tetrahedron,open-cube]
         [--refine 1,2,4] [--repeat 1]
 
-``convergence`` is ``{model: {refine: peak_part_c}}``. A 4x replay of the antenna is about
-4·10^5 cells for 4·10^5 steps: minutes on a free core.
+``convergence`` is ``{model: {refine: peak_part_c}}``; ``richardson`` per model the observed
+order and the extrapolated converged peak (:func:`richardson`). A 4x replay of the antenna is
+about 4·10^5 cells for 4·10^5 steps: 10+ CPU minutes and ~6 GB of memory (measured, README).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 import time
 from typing import Any
@@ -59,6 +61,21 @@ def replays(plan: Plan, refinements: list[int]) -> dict[str, dict[str, Any]]:
         # each replay as soon as it is done: a 4x replay takes minutes
         print(json.dumps({"refine": k, **out[str(k)]}), file=sys.stderr, flush=True)
     return out
+
+
+def richardson(peaks: dict[str, float]) -> dict[str, float | None]:
+    """The observed order of convergence ``p = log2((P2 - P1) / (P4 - P2))`` of the part's peak
+    from the replays at 1x, 2x and 4x finer cells, and the Richardson estimate of the converged
+    peak ``P4 + (P4 - P2) / (2^p - 1)``; None where the differences do not shrink with one sign
+    (the sequence is not in its asymptotic range: an adaptive plan is tuned to touch T_u on its
+    own grid, so its 1x peak is not a sample of the same error curve)."""
+    if not {"1", "2", "4"} <= peaks.keys():
+        return {"order": None, "converged_peak_part_c": None}
+    d1, d2 = peaks["2"] - peaks["1"], peaks["4"] - peaks["2"]
+    if d1 == 0 or d2 == 0 or (d1 > 0) != (d2 > 0) or abs(d2) >= abs(d1):
+        return {"order": None, "converged_peak_part_c": None}
+    order = math.log2(d1 / d2)
+    return {"order": order, "converged_peak_part_c": peaks["4"] + d2 / (2**order - 1)}
 
 
 def plan_timed(net: Any, material: Material, machine: Machine, grid: int | None, repeat: int):  # noqa: ANN201
@@ -123,6 +140,7 @@ def main() -> None:
         )
         result["models"][name] = row
         result["convergence"][name] = {k: r["peak_part_c"] for k, r in reps.items()}
+        row["richardson"] = richardson(result["convergence"][name])
         # each model's row as soon as it is done: a 4x replay takes minutes
         print(json.dumps({name: row}), file=sys.stderr, flush=True)
     report(result, args.json)

@@ -52,40 +52,34 @@ def block_grid(spec: ThermalGridSpec, b: int) -> ThermalGridSpec:
     )
 
 
-def _blocks(field: np.ndarray, b: int) -> np.ndarray:
-    """(my, mx, b·b) the cells of each block, NaN-padded beyond the grid."""
+def _padded(field: np.ndarray, b: int, fill: float) -> np.ndarray:
+    """(my, b, mx, b) float32 view of ``field`` padded with ``fill`` to whole blocks."""
     ny, nx = field.shape
     my, mx = -(-ny // b), -(-nx // b)
-    padded = np.full((my * b, mx * b), np.nan, dtype=np.float32)
+    padded = np.full((my * b, mx * b), fill, dtype=np.float32)
     padded[:ny, :nx] = field
-    return padded.reshape(my, b, mx, b).transpose(0, 2, 1, 3).reshape(my, mx, b * b)
+    return padded.reshape(my, b, mx, b)
 
 
 def block_max(field: np.ndarray, b: int) -> np.ndarray:
     """(my, mx) float32: each block's maximum over its cells with data (NaN when none)."""
+    field = np.asarray(field, dtype=np.float32)
     if b == 1:
-        return np.asarray(field, dtype=np.float32)
-    cells = _blocks(np.asarray(field), b)
-    has = np.isfinite(cells).any(axis=2)
-    out = np.full(has.shape, np.nan, dtype=np.float32)
-    out[has] = np.nanmax(cells[has], axis=1)
-    return out
+        return field
+    top = _padded(np.where(np.isfinite(field), field, -np.inf), b, -np.inf).max(axis=(1, 3))
+    return np.where(top > -np.inf, top, np.float32(np.nan))
 
 
 def block_mean(field: np.ndarray, b: int) -> np.ndarray:
     """(my, mx) float32: each block's mean, NaN unless every cell of it inside the grid has
     data (so the map is :func:`block_mean_matrix` applied to the field, where it is defined)."""
-    if b == 1:
-        return np.asarray(field, dtype=np.float32)
     field = np.asarray(field, dtype=np.float32)
-    ones = _blocks(np.ones(field.shape, dtype=np.float32), b)
-    cells = _blocks(field, b)
-    inside = np.isfinite(ones)
-    complete = np.all(np.isfinite(cells) | ~inside, axis=2)
-    sums = np.where(inside, cells, 0.0).sum(axis=2)
-    with np.errstate(invalid="ignore"):
-        mean = (sums / inside.sum(axis=2)).astype(np.float32)
-    return np.where(complete, mean, np.float32(np.nan))
+    if b == 1:
+        return field
+    # a NaN anywhere in the block makes its sum NaN; the padding adds zeros and no count
+    sums = _padded(field, b, 0.0).sum(axis=(1, 3))
+    counts = _padded(np.ones(field.shape, dtype=np.float32), b, 0.0).sum(axis=(1, 3))
+    return (sums / counts).astype(np.float32)
 
 
 def block_mean_matrix(shape: tuple[int, int] | list[int], b: int) -> sp.csr_matrix:

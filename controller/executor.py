@@ -56,7 +56,7 @@ from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import DelayCommand, Plan, parse_plan
 from laserfold.planner.profiles import Machine
 
-from .firmware_motion import check_firmware_motion
+from .encoders import check_connected
 from .guard import Guard, Trip, watched_maximum
 from .jobs import Job, JobState
 from .journal import Journal, JournalFull
@@ -337,7 +337,7 @@ class _Run:
         # starts with an absolute move, so the lost position does not matter to a galvo
         info = self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
         self.firmware_settings = dict(info.details.get("settings", {}))
-        check_firmware_motion(self.plan, self.firmware_settings)
+        check_connected(self.marker.kind, self.plan, info)
         camera_opener = self.options.open_camera or _default_camera
         self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
         if self.camera is not None:

@@ -108,6 +108,8 @@ class GrblMarker(Marker):
     streaming what ``encoder`` makes of each block; connect refuses a firmware whose ``$30``
     is not the encoder's S scale (power would be wrong)."""
 
+    kind = "grbl"
+
     def __init__(
         self,
         url: str,

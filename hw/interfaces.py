@@ -181,6 +181,10 @@ class Marker(ABC):
     line is gone. ``executed_prefix`` is the device's part of crash recovery.
     """
 
+    #: the marker kind (``grbl``, ``lmc``): the key of its encoder and of its checks of a plan
+    #: against the connected device in ``controller.encoders``
+    kind: str
+
     @abstractmethod
     def connect(self, *, unlock_alarm: bool = False) -> MarkerInfo: ...
 

@@ -128,6 +128,8 @@ class LmcMarker(Marker):
     its ``write`` / ``read``): the real board for ``lmc://``, the simulated one for ``sim-lmc://``.
     """
 
+    kind = "lmc"
+
     def __init__(
         self,
         name: str,

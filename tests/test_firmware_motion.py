@@ -11,7 +11,11 @@ from pathlib import Path
 
 import pytest
 
+from laserfold.controller.encoders import check_connected
 from laserfold.controller.firmware_motion import check_firmware_motion, plan_motion
+from laserfold.hw.grbl import GrblMarker
+from laserfold.hw.interfaces import MarkerInfo
+from laserfold.hw.lmc import LmcMarker
 from laserfold.planner.errors import InputError
 from laserfold.planner.planfile import Plan
 from laserfold.sim_hw import execution_log as xlog
@@ -75,6 +79,18 @@ def test_a_feed_above_the_max_rate_is_refused_naming_the_axis(stepper_plan):
     plan = _plan(stepper_plan[0])
     with pytest.raises(InputError, match=r"\$11[01]=500 mm/min caps command 0"):
         check_firmware_motion(plan, {**MATCHING, 110: 500.0, 111: 500.0})
+
+
+def test_the_connect_check_is_the_backend_s(stepper_plan):
+    """The executor runs the check its marker's kind registered: GRBL's reads ``$$``."""
+    plan = _plan(stepper_plan[0])
+    slow = MarkerInfo("GRBL 1.1h", {"settings": {**MATCHING, 120: 10.0, 121: 10.0}})
+    assert GrblMarker.kind == "grbl" and LmcMarker.kind == "lmc"
+    with pytest.raises(InputError, match=r"\$120=10, \$121=10 .* slower"):
+        check_connected(GrblMarker.kind, plan, slow)
+    check_connected(GrblMarker.kind, plan, MarkerInfo("GRBL 1.1h", {"settings": MATCHING}))
+    # an LMC board has no firmware motion settings: nothing to check at connect
+    check_connected(LmcMarker.kind, plan, slow)
 
 
 def test_a_controller_without_motion_settings_is_not_checked(stepper_plan):

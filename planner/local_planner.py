@@ -27,9 +27,10 @@ the predicted sheet maximum.
 
 Cuts are made whole (all their passes) before the crease they free gets its first fold pass,
 and a cut's links are removed from the thermal model when its last pass ends. The adaptive
-rule starts a crease's freeing cuts one level before the paper's "as late as possible": once
-every crease right below it has opened, so they run beside its children's folds rather than
-alone on the hot centre of the sheet at the end (antenna at 50²: 196.0 -> 191.0 s). The cuts
+rule starts a crease's freeing cuts earlier than the paper's "as late as possible": once every
+crease ``CUT_LEAD_LEVELS`` or more levels below it has opened, so they run beside the folds of
+its subtree's last creases rather than alone on the hot centre of the sheet at the end, where
+the creases next to the root wait for each other (antenna at 50²: 196.0 -> 188.2 s). The cuts
 stay within the edge that folds the crease, so ``ConfigurationSpace.cuts_done`` still says
 which cuts a node has; the fixed-delay rules keep the paper's rule.
 
@@ -71,6 +72,12 @@ Point = tuple[float, float]
 DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
 #: lanes the adaptive rule tries (one scan each) before it waits for the first of them
 TRY_LANES = 4
+#: the adaptive rule starts a crease's freeing cuts once every crease this many levels or
+#: more below it has opened (module docstring). Antenna A* at 50², fabrication s (ratio to
+#: no-delay 166.0 s): the paper's rule 196.0 (1.180), 1 level 191.3 (1.152), 2: 188.2
+#: (1.133), 3: 183.5 (1.105). Two levels: a flap stays joined to its neighbours until its
+#: subtree is nearly folded (the paper cuts late for support, which no model here weighs).
+CUT_LEAD_LEVELS = 2
 #: the adaptive rule snapshots its timeline every this many steps for reuse across edges
 #: (a snapshot keeps a thermal state alive; the replay re-runs at most this many steps)
 CHECKPOINT_STEPS = 32
@@ -583,14 +590,15 @@ class _Tour:
         #: sorts right after the last lane visited (and before the lanes following it)
         self._after_last = -1
         self._last: Lane = -1
-        #: per crease of the edge not yet started: its children that have not opened yet;
-        #: at 0 its freeing cuts are made while its children fold (``_cut_early``)
+        #: per crease of the edge not yet started: the creases ``CUT_LEAD_LEVELS`` or more
+        #: levels below it that have not opened yet; at 0 its freeing cuts start
+        #: (``_cut_early``)
         f = frontier
-        self._unopened = {
-            a: sum(1 for j in f.order.children[a] if f.count[j] == 0 and j in f.pending)
-            for a in f.pending
-            if f.count[a] == 0
-        }
+        self._unopened = {a: 0 for a in f.pending if f.count[a] == 0}
+        for j in self._unopened:
+            for a in self._far_above(j):
+                if a in self._unopened:
+                    self._unopened[a] += 1
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
         self.hidden = not self._open_ready()
         for a, left in list(self._unopened.items()):
@@ -661,22 +669,31 @@ class _Tour:
             self._waiting[i] = set(needed)
             if not needed:
                 self._enter_fold(i, self.f.folds_left(i))
-            self._unopened.pop(i, None)
-            a = self.f.order.parent[i]
-            if a in self._unopened:
-                self._unopened[a] -= 1
-                if self._unopened[a] == 0:
-                    self._cut_early(a)
+            if self._unopened.pop(i, None) is None:
+                continue  # started on an earlier edge: not counted
+            for a in self._far_above(i):
+                if a in self._unopened:
+                    self._unopened[a] -= 1
+                    if self._unopened[a] == 0:
+                        self._cut_early(a)
         if not self.lanes and self.f.final_due():
             for c in self.f.open_final():
                 self._enter_cut(c, self._cut_passes)
         return True
 
+    def _far_above(self, j: int) -> list[int]:
+        """The creases ``CUT_LEAD_LEVELS`` or more levels above crease ``j``."""
+        parent = self.f.order.parent
+        out = []
+        a, levels = parent[j], 1
+        while a >= 0:
+            if levels >= CUT_LEAD_LEVELS:
+                out.append(a)
+            a, levels = parent[a], levels + 1
+        return out
+
     def _cut_early(self, a: int) -> None:
-        """Start the cuts that free crease ``a`` once every crease right below it folds:
-        made as late as the paper's rule allows they run when the sheet's last open lanes
-        are around the root, alone and on a hot sheet (antenna: 24 cut passes of ~0.3 s
-        waits each at the end)."""
+        """Start the cuts that free crease ``a`` (those not claimed yet) as cut lanes."""
         if a not in self._unopened:
             return
         for c in self.f.claim(a):
@@ -812,12 +829,8 @@ class _PartialOrder:
         for i, b in enumerate(space.below):
             self.below[i, b] = 1
         self.above: list[list[int]] = [[int(a) for a in above] for above in space.above]
-        #: the scanned crease right above each one (-1 below none), and those right below
+        #: the scanned crease right above each one (-1 below none)
         self.parent = [max(a, key=lambda j: len(self.above[j]), default=-1) for a in self.above]
-        self.children: list[list[int]] = [[] for _ in self.above]
-        for i, a in enumerate(self.parent):
-            if a >= 0:
-                self.children[a].append(i)
 
 
 def _hilbert_keys(points: np.ndarray, order: int = 10) -> list[int]:

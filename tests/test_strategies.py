@@ -332,3 +332,40 @@ def test_every_strategy_plans_the_benchmark_domes_validly(rings):
         assert check_plan(plan) == [], (strategy, delay)
         assert plan.summary.fabrication_time_s >= p.lower_bound.seconds
     assert p.plan("adaptive").plan.summary.peak_temp_c <= MACHINE.t_upper_c
+
+
+def test_adaptive_cuts_start_once_the_creases_two_levels_below_have_opened():
+    # the antenna's tree is 13 creases deep: a crease's own cuts (those no crease below it
+    # needs) start after every crease CUT_LEAD_LEVELS + 1 or more levels below it is
+    # finished, before its own first fold, and for some crease before its children finish
+    from laserfold.planner.local_planner import CUT_LEAD_LEVELS
+
+    p = Planner(net("antenna"), MATERIAL, MACHINE, samples=4, k=3, grid=16, seed=0)
+    space = p.space
+    edge = p.local_planner("adaptive").run(
+        space.start(), space.goal(), Arrival(p.thermal.initial_state(), None)
+    )
+    assert edge is not None
+    first_cut: dict[int, float] = {}
+    first_fold: dict[int, float] = {}
+    last_fold: dict[int, float] = {}
+    for s in edge.steps:
+        if s.op == "cut":
+            first_cut.setdefault(s.ident, s.start_s)
+        elif s.op == "fold":
+            first_fold.setdefault(s.ident, s.start_s)
+            last_fold[s.ident] = s.start_s
+    ident = {i: c.id for i, c in enumerate(space.creases)}
+    earlier_than_the_papers_rule = 0
+    for a in range(space.n):
+        below = [int(j) for j in space.below[a]]
+        own = space.frees[a].difference(*(space.frees[j] for j in below))
+        if not own or not below:
+            continue
+        start = min(first_cut[c] for c in own)
+        levels = {j: len(space.above[j]) - len(space.above[a]) for j in below}
+        far = [j for j in below if levels[j] > CUT_LEAD_LEVELS]
+        assert all(last_fold[ident[j]] < start for j in far), a
+        assert max(first_cut[c] for c in own) < first_fold[ident[a]]
+        earlier_than_the_papers_rule += start < max(last_fold[ident[j]] for j in below)
+    assert earlier_than_the_papers_rule > 0

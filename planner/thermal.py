@@ -44,6 +44,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from . import thermal_kernels as k
+from . import wait_kernels as wk
 from .netfile import Net
 from .planfile import CutCommand, DelayCommand, FoldCommand, Plan, ThermalGridSpec
 from .profiles import Material
@@ -84,6 +85,8 @@ CHECK_MARGIN_C = 5.0
 PASS_CACHE = 4096
 #: fast-path factorisations kept per model (one per link pattern)
 FACTOR_CACHE = 8
+#: the link patterns completed cuts leave, kept per model up to about this many bytes
+RELINK_BUDGET_BYTES = 32 * 2**20
 _NO_PATTERN = (np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0))
 _NO_HISTORY = np.zeros(0)
 #: no further masks for the kernel to report maxima over (the planner's calls)
@@ -429,7 +432,8 @@ class ThermalModel:
         self._base_links = self._links_from_mask(grid.sheet)
         self._cut_index: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         #: (id of a link pattern, cut id) -> the pattern and the one the cut leaves, weakly
-        self._relinks: dict[tuple[int, int], tuple[weakref.ref[Links], weakref.ref[Links]]] = {}
+        #: completed cuts -> the links they leave (see complete_cut)
+        self._relinks: OrderedDict[frozenset[int], Links] = OrderedDict()
         self._passes: dict[Any, _Pass | None] = {}
         self._coolings: dict[float, _Cooling | None] = {}
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
@@ -531,22 +535,28 @@ class ThermalModel:
             return state
         if cut_id not in self.cuts:
             raise ValueError(f"cut {cut_id} is not one of the model's cuts")
-        # a search completes the same cut on the same link pattern thousands of times (every
-        # edge out of a node re-runs its cuts): the new pattern and its part mask are kept
-        # while some state holds them (antenna A*: ~10 % of planning was recomputing them)
-        key = (id(state.links), cut_id)
-        entry = self._relinks.get(key)
-        links = None
-        if entry is not None and entry[0]() is state.links:
-            links = entry[1]()
+        if cut_id not in self._cut_index:
+            self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
+        index = self._cut_index[cut_id]
+        cut = state.cut | {cut_id}
+        # a search completes the same cuts thousands of times (every edge out of every node
+        # re-runs its cuts), and the links a set of cuts leaves do not depend on their order:
+        # the patterns (with their part masks) of the newest RELINK_BUDGET_BYTES cut sets are
+        # kept, for the states whose links are the kept ones of their cut set
+        canonical = self._relinks.get(state.cut) is state.links or (
+            not state.cut and state.links is self._base_links
+        )
+        links = self._relinks.get(cut) if canonical and len(index[0]) + len(index[1]) else None
         if links is None:
-            if cut_id not in self._cut_index:
-                self._cut_index[cut_id] = self._crossed_links(self.cuts[cut_id])
-            links = self._without(state.links, self._cut_index[cut_id])
-            if len(self._relinks) >= PASS_CACHE:
-                self._relinks.clear()
-            self._relinks[key] = (weakref.ref(state.links), weakref.ref(links))
-        return self._with_links(state, links, state.cut | {cut_id})
+            links = self._without(state.links, index)
+            if canonical:
+                self._relinks[cut] = links
+                keep = max(RELINK_BUDGET_BYTES // _links_bytes(links), 2)
+                while len(self._relinks) > keep:
+                    self._relinks.popitem(last=False)
+        else:
+            self._relinks.move_to_end(cut)
+        return self._with_links(state, links, cut)
 
     def disconnect(self, state: ThermalState, segment: Segment) -> ThermalState:
         """The links an arbitrary segment crosses stop conducting (the simulated world)."""
@@ -901,6 +911,7 @@ class ThermalModel:
         power_w: float,
         speed_mm_s: float,
         t_upper_c: float,
+        kernel: bool = True,
     ) -> float:
         """The shortest wait before the pass such that the pass keeps the sheet maximum at or
         below ``t_upper_c`` (resolved to ``WAIT_RESOLUTION_S``); ``inf`` when even a sheet
@@ -925,6 +936,11 @@ class ThermalModel:
         cooling costs one wait instead of one per candidate (most of the work at 200², where
         a 0.3 s wait is 60 steps and a pass 37). The pass after the returned wait is
         remembered: asking :meth:`travel_scan` for it next costs nothing.
+
+        After the first candidate the search runs in one numba call
+        (:func:`wait_kernels.min_wait_steps`, the same steps and rounding); ``kernel`` False
+        runs it here in Python, the kernel's reference, which also takes the candidates the
+        kernel leaves to it.
         """
         p = self._pass(segment, power_w, speed_mm_s)
         tried: dict[float, tuple[ThermalState, float]] = {}
@@ -955,6 +971,10 @@ class ThermalModel:
             excess_c = state.max_c - self.ambient_c
             bound = max(math.log(max(excess_c, room) / room) / self.beta, res)
         lo, hi = 0.0, min(max(f_lo / WAIT_GUESS_RATE_C_S, res), bound)
+        if kernel and p is not None and self.dtype == np.float64:
+            found = self._min_wait_kernel(state, p, t_upper_c, f_lo, hi, bound)
+            if found is not None:
+                return found
         for _ in range(64):  # the bound holds in exact arithmetic; guard against rounding
             f_hi = excess(hi)
             if f_hi <= 0:
@@ -970,6 +990,35 @@ class ThermalModel:
         if p is not None:
             self._last_travel = (state, hi, p, tried[hi])
         return hi
+
+    def _min_wait_kernel(
+        self, state: ThermalState, p: _Pass, t_upper_c: float, f_lo: float, hi: float, bound: float
+    ) -> float | None:
+        """:meth:`min_wait` from its first candidate ``hi`` on, in one kernel call; None when
+        a candidate needs the Python search (the fast path, or no remainder step)."""
+        links = state.links
+        status, wait, padded, time_s, deposited_j, lost_j, max_c, peak = wk.min_wait_steps(
+            state.padded, self._scratch, links.wx, links.wy, links.watch, links.masked,
+            self._ta, state.time_s, state.deposited_j, state.lost_j, self.cell_capacity_j_k,
+            self.dt_max, *self._full_coef, self._r0, self.beta, self._kappa,
+            FAST_COOL_FROM_S, self.radiation, *p.args, p.duration,
+            t_upper_c, f_lo, hi, bound, WAIT_RESOLUTION_S,
+        )  # fmt: skip
+        if status == wk.FALLBACK:
+            return None
+        if status == wk.NEVER:
+            return math.inf
+        new = object.__new__(ThermalState)
+        fields = new.__dict__  # as _travel_pass
+        fields["padded"] = padded
+        fields["links"] = links
+        fields["cut"] = state.cut
+        fields["time_s"] = time_s
+        fields["deposited_j"] = deposited_j
+        fields["lost_j"] = lost_j
+        fields["max_c"] = max_c
+        self._last_travel = (state, wait, p, (new, peak))
+        return wait
 
     @staticmethod
     def _falsi(
@@ -1118,6 +1167,10 @@ class ThermalModel:
         wx.ravel()[ix] = 0
         wy.ravel()[iy] = 0
         return self._linked(wx, wy)
+
+
+def _links_bytes(links: Links) -> int:
+    return links.wx.nbytes + links.wy.nbytes + links.watch.nbytes
 
 
 def _masked(field: np.ndarray, mask: np.ndarray) -> float:

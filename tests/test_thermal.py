@@ -388,7 +388,8 @@ def test_min_wait_runs_few_passes_and_cools_once(monkeypatch: pytest.MonkeyPatch
     for state, seg, power, speed, t_u in cases:
         model.scan(state, seg, power, speed)  # the planner's try-scan, just before
         count.update(passes=0, cooling_steps=0)
-        wait = model.min_wait(state, seg, power, speed, t_u)
+        # the Python search, which counts its passes here (the kernel mirrors it)
+        wait = model.min_wait(state, seg, power, speed, t_u, kernel=False)
         model.travel_scan(state, wait, seg, power, speed)
         passes.append(count["passes"])
         assert count["cooling_steps"] <= 1.5 * wait / model.dt_max + 4

@@ -23,6 +23,7 @@ MATERIAL, MACHINE = Material(), Machine()
 STRATEGIES = ("adaptive", "no-delay", "uniform", "uniform-2s")
 
 #: (model, samples, k, grid) -> strategy -> fingerprint, made by the planner of 2026-12-16
+#: (antenna adaptive: after a975741, the cut-start rule)
 PINS = {
     ("open-cube", 8, 4, 50): {
         "adaptive": "8782e78cbe7c3354",
@@ -31,7 +32,7 @@ PINS = {
         "uniform-2s": "aad19d54aa5bb909",
     },
     ("antenna", 8, 4, 25): {
-        "adaptive": "28d39f6dcdd36d70",
+        "adaptive": "6663a04c996ea08b",
         "no-delay": "1ac581e28ce696b0",
         "uniform": "595ea29c01f3b598",
         "uniform-2s": "297012e04106e6be",

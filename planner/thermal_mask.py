@@ -79,9 +79,13 @@ def part_mask(wx: np.ndarray, wy: np.ndarray, sheet: np.ndarray, faces: np.ndarr
     """
     if not faces.any():
         return sheet.copy()
-    _, labels = label_pieces(wx, wy, sheet)
-    keep = np.unique(labels[faces & sheet])
-    return np.isin(labels, keep[keep >= 0])
+    count, labels = label_pieces(wx, wy, sheet)
+    # per piece whether it holds a face cell (a table, not np.unique and np.isin, which
+    # cost ~20x more: a planner asks this once per completed cut, thousands of times);
+    # the last entry, which void's label -1 reads, stays false
+    holds = np.zeros(count + 1, dtype=bool)
+    holds[labels[faces & sheet]] = True
+    return holds[labels]
 
 
 def guarded_mask(

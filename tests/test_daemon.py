@@ -32,7 +32,13 @@ PLAN = make_plan(GOOD)
 #: the hand-made plan runs every cut's passes back to back with no delay, which heats the sheet
 #: past the default 145 °C hard limit; tests about streaming give the guard room (the guard's
 #: own tests use real plans)
-LENIENT_MACHINE = "t_limit_c = 250.0\n[camera]\nsaturation_c = 400.0\n"
+#: the tests' machine: limits that let the small plan run whole, and a silence bound that only
+#: bounds a hang: on a loaded 2-core host the simulator's process was starved for 2-4 s and the
+#: default 2 s bound failed sound jobs ("stopped answering (no reply for 3.7 s)"); a stall is
+#: still detected (test_reliability's stall_after), 10 s later at most
+LENIENT_MACHINE = (
+    "t_limit_c = 250.0\n[camera]\nsaturation_c = 400.0\n[marker]\nreply_timeout_s = 10.0\n"
+)
 
 
 # --- ground truth from the simulator's log ---------------------------------------------------
@@ -76,7 +82,7 @@ class DaemonProcess:
             text=True,
             env={**os.environ, **(env or {})},
         )
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 120  # bounds a hang: start-up imports under load
         while time.monotonic() < deadline:
             if self.socket.exists():
                 try:
@@ -92,7 +98,7 @@ class DaemonProcess:
         return (self.tmp / "daemon.log").read_text()
 
     def call(self, method: str, **params: Any) -> Any:
-        with RpcClient(self.socket, timeout_s=10) as c:
+        with RpcClient(self.socket, timeout_s=30) as c:
             return c.call(method, **params)
 
     def cli(self, *args: str) -> subprocess.CompletedProcess[str]:
@@ -103,7 +109,7 @@ class DaemonProcess:
             timeout=60,
         )
 
-    def wait_state(self, job: int, states: set[str], timeout_s: float = 60) -> dict[str, Any]:
+    def wait_state(self, job: int, states: set[str], timeout_s: float = 240) -> dict[str, Any]:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             info = self.call("status", job=job)["job"]
@@ -112,7 +118,7 @@ class DaemonProcess:
             time.sleep(0.05)
         raise AssertionError(f"job {job} never reached {states}: {info}\n{self.log()}")
 
-    def wait_done(self, job: int, count: int, timeout_s: float = 60) -> None:
+    def wait_done(self, job: int, count: int, timeout_s: float = 240) -> None:
         deadline = time.monotonic() + timeout_s
         while self.call("status", job=job)["job"]["checkpoint"] + 1 < count:
             assert time.monotonic() < deadline, self.log()
@@ -121,7 +127,7 @@ class DaemonProcess:
     def stop(self, sig: int = signal.SIGTERM) -> int:
         assert self.proc is not None
         self.proc.send_signal(sig)
-        code = self.proc.wait(30)
+        code = self.proc.wait(120)
         self.stderr.close()
         return code
 

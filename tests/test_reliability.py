@@ -214,7 +214,10 @@ def test_measured_over_the_hard_limit_holds_and_records_the_reason(
     """A real plan keeps the twin at or below T_u = 100 °C, but the simulated sheet absorbs
     twice what the model assumes: the camera sees it over a 110 °C hard limit."""
     profile = tmp_path / "machine.toml"
-    profile.write_text("t_limit_c = 110.0\n[guard]\nmargin_c = 500.0\n")
+    # reply_timeout_s as LENIENT_MACHINE's: only a hang, never a loaded host, fails the run
+    profile.write_text(
+        "t_limit_c = 110.0\n[guard]\nmargin_c = 500.0\n[marker]\nreply_timeout_s = 10.0\n"
+    )
     planned = tmp_path / "cube.json"
     made = subprocess.run(
         [
@@ -298,6 +301,20 @@ def test_hostile_plans_send_zero_bytes(tmp_path: Path) -> None:
     os.close(slave)
 
 
+def _wait_until_the_log_settles(log: Path, quiet_s: float = 0.5, bound_s: float = 60.0) -> None:
+    """Until the simulator (still running, as a real controller would) has written nothing for
+    ``quiet_s``: what it logs for the daemon's last words comes on its own time, which a fixed
+    0.2 s did not always leave it on a loaded host. ``bound_s`` only bounds a hang."""
+    deadline = time.monotonic() + bound_s
+    size, since = log.stat().st_size, time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        assert time.monotonic() < deadline, f"{log} still growing after {bound_s} s"
+        time.sleep(0.05)
+        now = log.stat().st_size
+        if now != size:
+            size, since = now, time.monotonic()
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 @pytest.mark.parametrize(("kind", "lookahead"), [("grbl", 0), ("grbl", 4), ("lmc", 4)])
@@ -332,7 +349,7 @@ def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(
             assert daemon.call("resume", job=job["id"])["state"] == "queued"
         daemon.wait_state(job["id"], {"completed"}, timeout_s=300)
         daemon.stop()
-        time.sleep(0.2)
+        _wait_until_the_log_settles(log)
         counts = executions(log)
         assert all(c == pytest.approx(1.0, abs=1e-3) for c in counts.values()), {
             i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)

@@ -220,7 +220,11 @@ def test_review_of_a_real_run_stopped_by_a_marker_alarm(tmp_path: Path) -> None:
 
     # the 2x-finer check of the plan is not what this test is about (minutes when loaded)
     assert laserfold("plan", "open-cube", "-o", "plan.json", "--check-refine", "0").returncode == 0
+    # the default 2 s silence bound took a starved simulator for a dead one on a loaded host
+    # (the job failed "stopped answering" before line 60); 10 s only bounds a hang
+    (tmp_path / "machine.toml").write_text("[marker]\nreply_timeout_s = 10.0\n")
     run = laserfold("run", "plan.json", "--marker", "sim://?time_scale=50&alarm_at=60",
+                    "--machine", "machine.toml",
                     "--camera", "sim://", "--rrd", "run.rrd", "--state-dir", "state")  # fmt: skip
     assert run.returncode == 1, run.stderr  # a failure during work
     ran = json.loads(run.stdout)

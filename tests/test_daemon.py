@@ -139,14 +139,27 @@ def plan_file(tmp_path: Path) -> Path:
     return path
 
 
-@pytest.fixture(params=MARKERS)
-def daemon(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[DaemonProcess]:
-    """The daemon on each simulated marker (GRBL, LMC)."""
-    d = DaemonProcess(tmp_path, f"{request.param}://?time_scale=20&log={tmp_path / 'exec.jsonl'}")
+def _daemon_on(tmp_path: Path, kind: str, time_scale: float) -> Iterator[DaemonProcess]:
+    d = DaemonProcess(
+        tmp_path, f"{kind}://?time_scale={time_scale:g}&log={tmp_path / 'exec.jsonl'}"
+    )
     d.start()
     yield d
     if d.proc is not None and d.proc.poll() is None:
         d.stop(signal.SIGKILL)
+
+
+@pytest.fixture(params=MARKERS)
+def daemon(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[DaemonProcess]:
+    """The daemon on each simulated marker (GRBL, LMC)."""
+    yield from _daemon_on(tmp_path, request.param, 20)
+
+
+@pytest.fixture(params=MARKERS)
+def paced_daemon(tmp_path: Path, request: pytest.FixtureRequest) -> Iterator[DaemonProcess]:
+    """The same at a fifth of the pace, for a test that acts mid-job through the CLI: at 20x
+    the whole job (~4 s) ran out while a loaded host started the ``pause`` command (~3 s)."""
+    yield from _daemon_on(tmp_path, request.param, 4)
 
 
 def _plan(path: Path) -> Plan:
@@ -221,7 +234,8 @@ def test_malformed_requests_bad_plans_and_several_clients(
 
 
 @pytest.mark.slow
-def test_pause_resume_and_queue_order(daemon: DaemonProcess, plan_file: Path) -> None:
+def test_pause_resume_and_queue_order(paced_daemon: DaemonProcess, plan_file: Path) -> None:
+    daemon = paced_daemon
     text = plan_file.read_text()
     first = daemon.call("submit", plan=text, name="first.json")
     second = daemon.call("submit", plan=text, name="second.json")
@@ -332,6 +346,7 @@ def test_systemd_notify_ready_watchdog_and_stopping(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
     """``laserfold demo`` end to end, on a small model so the suite stays fast."""
     out = subprocess.run(
@@ -352,7 +367,7 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
         ],
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=600,  # bounds a hang: at load ~10 on 2 cores plan + run outran 240 s
     )
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)

@@ -83,6 +83,10 @@ DISCRETISATION_BOUND_C = 2.0
 CHECK_MARGIN_C = 5.0
 #: passes (segment, power, speed with their deposit pattern) and waits kept per model
 PASS_CACHE = 4096
+#: and at most about this many bytes of deposit patterns: a pass's pattern grows with the cube
+#: of the refinement (steps x footprint cells), ~60 MB for an antenna fold pass on 0.10 mm
+#: cells, so a 4x replay kept by count alone grew past 9 GB
+PASS_CACHE_BYTES = 1 << 30
 #: fast-path factorisations kept per model (one per link pattern)
 FACTOR_CACHE = 8
 #: the link patterns completed cuts leave, kept per model up to about this many bytes
@@ -435,6 +439,7 @@ class ThermalModel:
         #: completed cuts -> the links they leave (see complete_cut)
         self._relinks: OrderedDict[frozenset[int], Links] = OrderedDict()
         self._passes: dict[Any, _Pass | None] = {}
+        self._pass_bytes = 0
         self._coolings: dict[float, _Cooling | None] = {}
         self._factors: OrderedDict[int, tuple[weakref.ref[Links], Any]] = OrderedDict()
         # the last basis, pass and wait, each with the state it started from: held (not
@@ -681,7 +686,7 @@ class ThermalModel:
         ax, ay, bx, by = float(ax), float(ay), float(bx), float(by)
         length = math.hypot(bx - ax, by - ay)
         duration = length / speed_mm_s
-        p = None
+        p, size = None, 0
         if duration > 0:
             # the beam moves at most two footprints per step so the maximum is sampled finely
             per_step = 2 * max(self.grid.cell_mm, self._sigma)
@@ -694,9 +699,12 @@ class ThermalModel:
             )  # fmt: skip
             amount = self.material.absorptivity * power_w * dt / self.cell_capacity_j_k
             p = _Pass(n, dt, duration, (n, *self._coef(dt), ptr, index, weight, amount))
-        if len(self._passes) >= PASS_CACHE:
+            size = ptr.nbytes + index.nbytes + weight.nbytes
+        if len(self._passes) >= PASS_CACHE or self._pass_bytes + size > PASS_CACHE_BYTES:
             self._passes.clear()
+            self._pass_bytes = 0
         self._passes[key] = p
+        self._pass_bytes += size
         return p
 
     def _scan_history(

@@ -505,3 +505,22 @@ def test_replay_splits_a_delay_from_the_travel_after_it() -> None:
     _, peak = model.scan(state, seg, 20.0, 400.0)
     assert hist.command_peak_c[2] == peak
     assert hist.command_end_s[1] == pytest.approx(0.12)
+
+
+def test_the_pass_cache_is_bounded_by_bytes_and_gives_the_same_sheet(monkeypatch) -> None:
+    import laserfold.planner.thermal as th
+
+    segments = [((10.0, 10.0 + 5 * i), (70.0, 10.0 + 5 * i)) for i in range(6)]
+    kept = square_model()
+    a = kept.initial_state()
+    for seg in segments * 2:
+        a, _ = kept.scan(a, seg, 2.0, 30.0)
+    size = sum(x.nbytes for x in kept._pass(segments[0], 2.0, 30.0).args[4:7])
+    monkeypatch.setattr(th, "PASS_CACHE_BYTES", 2 * size + 1)
+    bounded = square_model()
+    b = bounded.initial_state()
+    for seg in segments * 2:
+        b, _ = bounded.scan(b, seg, 2.0, 30.0)
+        assert bounded._pass_bytes <= 2 * size + 1
+    assert len(bounded._passes) <= 2 < len(kept._passes) == len(segments)
+    np.testing.assert_array_equal(a.field, b.field)

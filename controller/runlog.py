@@ -161,7 +161,8 @@ class RunLog:
     ``path``'s directory must exist; the file is created (or replaced) at once. Use as a context
     manager, or call :meth:`close` with the final job state. ``live_url``: also stream to this
     rerun gRPC proxy (``rerun+http://…/proxy``), best effort. ``grid``: the cells of the
-    temperature maps when they are not the plan's (``simulate --refine``).
+    temperature maps when they are not the plan's (``simulate --refine``), recorded as they
+    are; the plan's cells are recorded on blocks about the camera's pixel (:mod:`map_blocks`).
     """
 
     def __init__(
@@ -194,9 +195,10 @@ class RunLog:
         self.job_id = job_id
         self.plan = plan
         #: the cells the maps are given on (the plan's, unless a replay on other cells says
-        #: so) and the blocks they are recorded on, about the camera's pixel (:mod:`map_blocks`)
+        #: so) and the blocks they are recorded on: a run's about the camera's pixel
+        #: (:mod:`map_blocks`); a replay's on its own cells, which are what it is for
         self.field_grid = grid or plan.thermal
-        self._block = block_factor(plan, self.field_grid)
+        self._block = block_factor(plan) if grid is None else 1
         self.grid = block_grid(self.field_grid, self._block)
         self._shape = tuple(self.field_grid.shape)
         self._live = live_url is not None and _proxy_listens(live_url)

@@ -11,7 +11,7 @@ roadmap, measured in one run (min of ``--repeat``), and the 50-cell plan's own r
 comparison (the convergence table of the README).
 
     .venv/bin/python bench/convergence.py [--json] [--models antenna,tetrahedron,open-cube]
-        [--refine 1,2,4] [--repeat 1]
+        [--refine 1,2,4] [--repeat 1] [--scrap-up-to 2] [--skip-old]
 
 ``convergence`` is ``{model: {refine: peak_part_c}}``; ``richardson`` per model the observed
 order and the extrapolated converged peak (:func:`richardson`). A 4x replay of the antenna is
@@ -41,20 +41,23 @@ MODELS = ("antenna", "tetrahedron", "open-cube")
 OLD_GRID = 50
 
 
-def replays(plan: Plan, refinements: list[int]) -> dict[str, dict[str, Any]]:
-    """The plan on its grid and on finer cells: peaks, time above T_u, grid, seconds."""
+def replays(plan: Plan, refinements: list[int], scrap_up_to: int = 8) -> dict[str, dict[str, Any]]:
+    """The plan on its grid and on finer cells: peaks, time above T_u, grid, seconds. Replays
+    finer than ``scrap_up_to`` keep the part's maxima only (the scrap's take two thirds of a
+    fine replay's time; their ``peak_scrap_c`` and ``peak_guarded_c`` are then None)."""
     out: dict[str, dict[str, Any]] = {}
     for k in refinements:
         grid = replay_grid(plan.thermal, refine=k)
         model = plan_model(plan, grid, dtype=np.float32 if k > 1 else np.float64)
         started = time.perf_counter()
-        h = simulate_commands(model, plan.commands)
+        scrap = k <= scrap_up_to
+        h = simulate_commands(model, plan.commands, scrap=scrap)
         out[str(k)] = {
             "cell_mm": grid.cell_mm,
             "shape": list(grid.shape),
             "peak_part_c": h.peak_c,
-            "peak_guarded_c": h.peak_guarded_c,
-            "peak_scrap_c": h.peak_scrap_c if np.isfinite(h.peak_scrap_c) else None,
+            "peak_guarded_c": h.peak_guarded_c if scrap else None,
+            "peak_scrap_c": h.peak_scrap_c if scrap and np.isfinite(h.peak_scrap_c) else None,
             "seconds_above_t_upper_part": h.seconds_above(plan.machine.t_upper_c),
             "replay_s": time.perf_counter() - started,
         }
@@ -101,6 +104,12 @@ def main() -> None:
     ap.add_argument("--refine", default="1,2,4")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--skip-old", action="store_true", help="skip the 50-cell comparison")
+    ap.add_argument(
+        "--scrap-up-to",
+        type=int,
+        default=8,
+        help="replays finer than this refinement report the part only (a third of the time)",
+    )
     args = ap.parse_args()
     refinements = [int(k) for k in args.refine.split(",")]
     material, machine = Material(), Machine()
@@ -119,7 +128,7 @@ def main() -> None:
             "planning_s": seconds,
             "fabrication_time_s": plan.summary.fabrication_time_s,
             "planning_t_upper_c": plan.parameters.get("planning_t_upper_c", machine.t_upper_c),
-            "replays": replays(plan, refinements),
+            "replays": replays(plan, refinements, args.scrap_up_to),
         }
         if not args.skip_old:
             old, old_seconds = plan_timed(net, material, machine, OLD_GRID, args.repeat)
@@ -136,7 +145,9 @@ def main() -> None:
             r["peak_part_c"] <= machine.t_upper_c + 2.0 for r in reps.values()
         )
         row["hard_limit_holds"] = all(
-            r["peak_guarded_c"] <= machine.t_limit_c for r in reps.values()
+            r["peak_guarded_c"] <= machine.t_limit_c
+            for r in reps.values()
+            if r["peak_guarded_c"] is not None
         )
         result["models"][name] = row
         result["convergence"][name] = {k: r["peak_part_c"] for k, r in reps.items()}

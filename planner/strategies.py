@@ -49,7 +49,7 @@ import numpy as np
 from .bounds import LowerBound, fabrication_lower_bound
 from .configuration import ConfigurationSpace, Progress
 from .constraints import GeometryChecker
-from .local_planner import Arrival, EdgePlan, LocalPlanner, Step
+from .local_planner import CUT_LEAD_LEVELS, Arrival, EdgePlan, LocalPlanner, Step
 from .netfile import Net
 from .planfile import (
     CutCommand,
@@ -472,6 +472,8 @@ def assemble_plan(
         path=result.path,
         t_upper_c=planner.machine.t_upper_c,
         lower_bound_s=planner.lower_bound.seconds,
+        # how early the adaptive rule cuts (the fixed-delay rules cut as late as possible)
+        cut_lead_levels=CUT_LEAD_LEVELS if settings.strategy == "adaptive" else None,
     )
     parameters.update(extra or {})
     start_c = planner.thermal.max_c(planner.thermal.initial_state())

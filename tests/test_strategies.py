@@ -11,7 +11,7 @@ from functools import cache
 import numpy as np
 import pytest
 
-from laserfold.planner.local_planner import Arrival, LocalPlanner
+from laserfold.planner.local_planner import CUT_LEAD_LEVELS, Arrival, LocalPlanner
 from laserfold.planner.plan_check import check_plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
@@ -76,6 +76,8 @@ def test_plans_are_deterministic_and_carry_their_parameters():
     assert [c.model_dump() for c in a.commands] == [c.model_dump() for c in b.commands]
     assert a.parameters["samples"] == 8 and a.parameters["k"] == 4 and a.parameters["seed"] == 0
     assert a.parameters["path"][0] == START and a.parameters["path"][-1] == GOAL
+    assert a.parameters["cut_lead_levels"] == CUT_LEAD_LEVELS
+    assert planner("open-cube").plan("no-delay").plan.parameters["cut_lead_levels"] is None
     assert a.thermal.shape == (50, 50)
     assert a.summary.planning_time_s > 0
 
@@ -338,8 +340,6 @@ def test_adaptive_cuts_start_once_the_creases_two_levels_below_have_opened():
     # the antenna's tree is 13 creases deep: a crease's own cuts (those no crease below it
     # needs) start after every crease CUT_LEAD_LEVELS + 1 or more levels below it is
     # finished, before its own first fold, and for some crease before its children finish
-    from laserfold.planner.local_planner import CUT_LEAD_LEVELS
-
     p = Planner(net("antenna"), MATERIAL, MACHINE, samples=4, k=3, grid=16, seed=0)
     space = p.space
     edge = p.local_planner("adaptive").run(

@@ -15,7 +15,11 @@ the plan as a wall of JSON. :func:`blueprint` answers the question that matters 
   model's mesh posed by the crease angles reached so far, ``model/folded``), the events log,
   and a short summary of the plan (:func:`plan_summary`).
 
-The maps hold °C (float16: hovering reads °C), see :mod:`runlog`.
+The maps hold °C (float16: hovering reads °C), see :mod:`runlog`. They are depth images
+because in rerun 0.41 only ``DepthImage`` maps one scalar channel through a colormap over a
+fixed range inside a 2D view, where the outline and the colour bar can lie over it: ``Image``
+takes no colormap or range, and ``Tensor`` (with ``value_range``) shows only in a tensor view
+of its own. So the tooltip reads "Depth 51.6 Val 51.6": rerun's wording, °C values.
 """
 
 from __future__ import annotations
@@ -135,7 +139,8 @@ def plan_summary(plan: Plan, *, job_id: str, dry_run: bool, started_utc: str) ->
         f"{head}\n\nstarted {started_utc} UTC, planned {plan.created}\n\n"
         f"| | |\n|---|---|\n{table}\n\n"
         "Heat maps: °C on one fixed scale, ambient to the hard limit (bar at the right); "
-        "the difference map is measured − predicted. Hover a map to read °C.\n"
+        "the difference map is measured − predicted. Hover a map to read °C "
+        '(rerun calls a depth image\'s value "Depth": here it is the temperature).\n'
     )
 
 

@@ -24,16 +24,22 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
+import functools
+import http.server
 import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import Any
+from urllib.parse import quote
 
 DOCS = Path(__file__).resolve().parent
 BIN = Path(sys.executable).parent
@@ -140,6 +146,25 @@ class Chromium:
                 return path
             time.sleep(3.0)
 
+    def screenshot_settled(self, path: Path, min_bytes: int, timeout_s: float) -> Path:
+        """A screenshot once the page has stopped changing (two shots 5 s apart alike, and
+        drawn): a recording read from a file streams in over a minute or more, and the viewer
+        follows it to its end (``run_view.blueprint``'s time panel)."""
+        deadline = time.monotonic() + timeout_s
+        before = b""
+        while True:
+            self.screenshot(path)
+            now = path.read_bytes()
+            done = now == before and len(now) >= min_bytes
+            if done or time.monotonic() > deadline:
+                return path
+            before = now
+            time.sleep(5.0)
+
+    def click(self, x: float, y: float) -> None:
+        for kind in ("mousePressed", "mouseReleased"):
+            self.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", clickCount=1)
+
     def hover(self, x: float, y: float, settle_s: float = 1.5) -> None:
         self.call("Input.dispatchMouseEvent", type="mouseMoved", x=x, y=y)
         time.sleep(settle_s)
@@ -200,11 +225,27 @@ def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run([str(BIN / "laserfold"), *args], capture_output=True, text=True)
 
 
-def _viewer_shots(browser: Chromium, model: str, url: str, live_after_s: float) -> list[Path]:
-    """The viewer at ``url``: once drawn, then with the mouse on the predicted heat map (the
-    left map of the middle row in ``run_view.blueprint``'s layout)."""
+#: a point on the viewer's (collapsed) time line about two thirds into the job, in the 1600 x
+#: 1000 window: the bar runs from x = 294 to 1394 at y = 986
+TIMELINE_MID_JOB = (294 + 0.7 * (1394 - 294), 986)
+
+
+def _viewer_shots(
+    browser: Chromium, model: str, url: str, live_after_s: float, live: bool
+) -> list[Path]:
+    """The viewer at ``url``: once drawn (``live``), or once the whole recording has been read
+    (from a file), then with the mouse on the predicted heat map (the left map of the middle
+    row in ``run_view.blueprint``'s layout)."""
     browser.goto(url, settle_s=live_after_s)
-    shots = [browser.screenshot_drawn(DOCS / f"{model}-live.png", 150_000, 120.0)]
+    path = DOCS / f"{model}-live.png"
+    if live:
+        shots = [browser.screenshot_drawn(path, 150_000, 120.0)]
+    else:
+        browser.screenshot_settled(path, 150_000, 240.0)
+        # the viewer opens a finished file at its end, the sheet cooled: a moment mid-job
+        browser.click(*TIMELINE_MID_JOB)
+        time.sleep(8.0)
+        shots = [browser.screenshot(path)]
     browser.hover(0.12 * 1600, 0.52 * 1000)
     shots.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
     # software WebGL takes a core the job's twin and camera need: leave the page now
@@ -212,22 +253,40 @@ def _viewer_shots(browser: Chromium, model: str, url: str, live_after_s: float) 
     return shots
 
 
-def _serve_file(rrd: Path, port: int) -> subprocess.Popen[bytes]:
-    """rerun's web viewer on ``port`` and its gRPC server on ``port + 1`` serving ``rrd``,
-    loopback only, analytics off (the live view's own set-up, :mod:`live_view`)."""
-    from laserfold.controller.live_view import _listening, rerun_env, rerun_executable
+class _CorsFiles(http.server.SimpleHTTPRequestHandler):
+    """Files of one directory, readable by a page of another origin (the viewer's port)."""
 
-    exe = rerun_executable()
-    home = Path(tempfile.mkdtemp(prefix="laserfold-shots-"))
-    proc = subprocess.Popen(
-        [str(exe), "--serve-web", "--bind", "127.0.0.1", "--port", str(port + 1),
-         "--web-viewer-port", str(port), str(rrd)],
-        env=rerun_env(exe, home), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    deadline = time.monotonic() + 60
-    while not (_listening(port) and _listening(port + 1)) and time.monotonic() < deadline:
-        time.sleep(0.5)
-    return proc
+    def end_headers(self) -> None:
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+
+    def log_message(self, format: str, *args: Any) -> None:  # noqa: A002  (the base's name)
+        pass
+
+
+@contextlib.contextmanager
+def _serve_file(rrd: Path, port: int) -> Iterator[str]:
+    """The viewer's URL for ``rrd``: rerun's web viewer on ``port`` (its gRPC proxy on
+    ``port + 1``, unused) and the file over HTTP on ``port + 2``, loopback only, analytics off.
+
+    ``rerun --serve-web FILE`` would be simpler, but its page shows the welcome screen and never
+    the file (rerun-io/rerun#9002, a regression from 0.23 on, still in 0.41); a web viewer opens
+    an ``.rrd`` named by an HTTP URL in its ``url`` parameter, served with CORS headers
+    (rerun.io/docs/howto/integrations/host-web-viewer).
+    """
+    from laserfold.controller.live_view import LiveView
+
+    handler = functools.partial(_CorsFiles, directory=str(rrd.parent))
+    files = http.server.ThreadingHTTPServer(("127.0.0.1", port + 2), handler)
+    thread = threading.Thread(target=files.serve_forever, daemon=True)
+    thread.start()
+    try:
+        with LiveView(port) as view:
+            file_url = f"http://127.0.0.1:{port + 2}/{quote(rrd.name)}"
+            yield f"http://127.0.0.1:{view.web_port}/?url={quote(file_url, safe='')}"
+    finally:
+        files.shutdown()
+        files.server_close()
 
 
 def shoot_model(
@@ -249,7 +308,7 @@ def shoot_model(
             deadline = time.monotonic() + 300
             while not (out / "run.rrd").exists() and time.monotonic() < deadline:
                 time.sleep(0.5)  # planning first; the live view starts with the run
-            written += _viewer_shots(browser, model, LiveView(port).web_url, live_after_s)
+            written += _viewer_shots(browser, model, LiveView(port).web_url, live_after_s, True)
         stdout, stderr = demo.communicate(timeout=900)
         if not stdout.strip():
             raise RuntimeError(f"demo of {model} failed: {stderr.strip()[-500:]}")
@@ -264,13 +323,8 @@ def shoot_model(
             print(f"{model}, without the viewer: job {result['state']}: {result['reason']}")
         rrd = Path(result["rrd"])
         if not live:
-            server = _serve_file(rrd, port)
-            try:
-                url = LiveView(port).web_url
-                written += _viewer_shots(browser, model, url, live_after_s)
-            finally:
-                server.terminate()
-                server.wait(10)
+            with _serve_file(rrd, port) as url:
+                written += _viewer_shots(browser, model, url, live_after_s, False)
         html, plot = out / "review.html", DOCS / f"{model}-review.png"
         laserfold("review", str(rrd), "--html", str(html), "--plot", str(plot))
         written.append(plot)
@@ -289,7 +343,7 @@ def main() -> None:
     ap.add_argument(
         "--live", default="tetrahedron", help="models photographed live (the others from file)"
     )
-    ap.add_argument("--port", type=int, default=9470, help="live view port (and port + 1)")
+    ap.add_argument("--port", type=int, default=9470, help="viewer port (and the next two)")
     ap.add_argument("--live-after", type=float, default=25.0, help="seconds into the run")
     ap.add_argument("--time-scale", type=float, default=3.0, help="demo's machine speed-up")
     args = ap.parse_args()

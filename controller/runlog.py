@@ -276,7 +276,15 @@ class RunLog:
             static=True,
         )
         outlines = [[*f.polygon, f.polygon[0]] for f in plan.net.faces]
-        rec.log("sheet/outline", rr.LineStrips2D(outlines, colors=[(160, 160, 160)]), static=True)
+        # thin (in screen points, whatever the zoom): the antenna's 191 outlines at rerun's
+        # default width covered half of each heat map and took the mouse from it
+        rec.log(
+            "sheet/outline",
+            rr.LineStrips2D(
+                outlines, colors=[(160, 160, 160)], radii=rr.components.Radius.ui_points(0.5)
+            ),
+            static=True,
+        )
         creases = plan.net.scanned_creases()
         if creases:
             rec.log(

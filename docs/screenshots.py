@@ -230,6 +230,11 @@ def laserfold(*args: str) -> subprocess.CompletedProcess[str]:
 TIMELINE_MID_JOB = (294 + 0.7 * (1394 - 294), 986)
 
 
+#: where the mouse goes on the predicted map: inside a face, off the outline (whose pick
+#: would otherwise fill the tooltip)
+HOVER = {"antenna": (205.0, 455.0)}
+
+
 def _viewer_shots(
     browser: Chromium, model: str, url: str, live_after_s: float, live: bool
 ) -> list[Path]:
@@ -246,7 +251,7 @@ def _viewer_shots(
         browser.click(*TIMELINE_MID_JOB)
         time.sleep(8.0)
         shots = [browser.screenshot(path)]
-    browser.hover(0.12 * 1600, 0.52 * 1000)
+    browser.hover(*HOVER.get(model, (0.12 * 1600, 0.52 * 1000)))
     shots.append(browser.screenshot(DOCS / f"{model}-live-hover.png"))
     # software WebGL takes a core the job's twin and camera need: leave the page now
     browser.goto("about:blank", settle_s=0.5)

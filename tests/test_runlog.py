@@ -17,7 +17,7 @@ import pytest
 from rerun.chunk import RrdReader
 from runlog_support import bump, two_face_plan, write_synthetic_run
 
-from laserfold.controller.rrd_read import complete_prefix, read_recording
+from laserfold.controller.rrd_read import Recording, complete_prefix, read_recording
 from laserfold.controller.runlog import Keyframes, RunLog, decode_centikelvin, encode_celsius
 from laserfold.planner.errors import InputError
 
@@ -233,12 +233,15 @@ def test_truncated_file_reads_its_complete_prefix(tmp_path: Path) -> None:
     assert 0 < prefix < len(data) * 0.5 and not ended
     rec = read_recording(cut)
     assert any("cut off" in p for p in rec.problems)
-    # a fast run is written in one batch, so which entities survive depends on their order
-    kept = len(rec.predicted_max) + len(rec.measured_max) + len(rec.predicted) + len(rec.events)
-    total = (
-        len(full.predicted_max) + len(full.measured_max) + len(full.predicted) + len(full.events)
-    )
-    assert 0 < kept < total
+
+    # a fast run is written in one batch, so which entities survive depends on their order:
+    # count every temporal kind, so that losing any of them shows
+    def rows(r: Recording) -> int:
+        camera = len(r.camera.t) if r.camera is not None else 0
+        return sum(map(len, (r.predicted_max, r.measured_max, r.predicted, r.measured,
+                             r.events, r.passes))) + camera  # fmt: skip
+
+    assert 0 < rows(rec) < rows(full)
 
 
 @pytest.mark.parametrize(

@@ -559,6 +559,13 @@ class LmcMarker(Marker):
                 return
             self._report(running, now, done=True)
             self._running = None
+            if self._hold_asked is not None and not self._held:
+                # the list ended before the StopList reached it: nothing is on the board, so
+                # the hold holds at once (as hold() does on an idle board): no list is sent
+                # until resume, and the controller hears Hold:0
+                self._held = True
+                self._set_status("Hold:0", now)
+                self._emit(MarkerEventKind.HOLD, now, None, "Hold:0")
 
     def _emit(self, kind: MarkerEventKind, t: float, index: int | None, detail: str = "") -> None:
         self._mailbox.post(kind, t, index, detail)

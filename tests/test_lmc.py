@@ -317,12 +317,13 @@ def test_no_board_on_the_bus_is_a_one_line_error_with_the_fix() -> None:
     assert "lsusb" in text or "libusb" in text
 
 
-@pytest.mark.parametrize("hold_after_s", [0.013 * k for k in range(12)])
+@pytest.mark.parametrize("hold_after_s", [0.013 * k for k in range(12)] + [0.3])
 def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
     tmp_path: Path, hold_after_s: float
 ) -> None:
     """Twenty 2 mm passes in one list, held at one of twelve moments: every pass reported
-    finished before the hold took effect was lit over its whole length on the board."""
+    finished before the hold took effect was lit over its whole length on the board; a hold
+    as the list ends (or after it) is confirmed too."""
     log = tmp_path / "exec.jsonl"
     marker = open_marker(f"sim-lmc://?time_scale=10&log={log}", Machine()).marker
     marker.connect()
@@ -333,7 +334,9 @@ def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
         events += marker.events(0.05)
     time.sleep(hold_after_s)
     marker.hold()
+    deadline = time.monotonic() + 20
     while not any(e.kind is MarkerEventKind.HOLD for e in events):
+        assert time.monotonic() < deadline, f"the hold was never confirmed: {events}"
         events += marker.events(0.05)
     events += marker.events(0.2)
     marker.shutdown()

@@ -191,6 +191,8 @@ def _crease_peaks(ax: Any, rev: Review) -> None:
     key = _rank_key(rows)
     for i, r in enumerate(order[:_NAMED_IN_FIGURE]):
         value = getattr(r, key)
+        if value is None:  # ranked last: no crease after it has the figure either
+            break
         ax.annotate(f"crease {r.id}", (i + 1, value), xytext=(40 + 6 * i, 6 - 11 * i),
                     textcoords="offset points", fontsize=7,
                     arrowprops={"arrowstyle": "-", "lw": 0.5, "color": "0.4"})  # fmt: skip

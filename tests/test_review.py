@@ -7,6 +7,7 @@ import subprocess
 import sys
 import textwrap
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -238,3 +239,24 @@ def test_review_of_a_real_run_stopped_by_a_marker_alarm(tmp_path: Path) -> None:
     assert rev["stopped_at"]["command"] in (ran["executed"] - 1, ran["executed"])
     assert any("ALARM:1" in f["text"] for f in rev["faults"])
     assert rev["actual_time_s"] < rev["planned_time_s"]
+
+
+def test_the_crease_plot_names_only_creases_with_the_ranked_figure() -> None:
+    """A fast run's camera may see only two of the creases' passes: the plot ranks by the
+    measured peak, names those two, and draws the rest without a name (it used to annotate a
+    crease at y = None, and `laserfold demo` failed writing its review PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from laserfold.controller.review import PartPeak
+    from laserfold.controller.review_report import _crease_peaks
+
+    rows = [PartPeak(k, 3, 3, 90.0 + k, 80.0 + k, 85.0 + k if k < 2 else None) for k in range(6)]
+    fig, ax = plt.subplots()
+    _crease_peaks(ax, SimpleNamespace(per_crease=rows, t_upper_c=100.0))
+    fig.canvas.draw()  # the layout pass that met the None
+    names = sorted(t.get_text() for t in ax.texts if t.get_text().startswith("crease"))
+    plt.close(fig)
+    assert names == ["crease 0", "crease 1"]

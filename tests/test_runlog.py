@@ -241,7 +241,14 @@ def test_truncated_file_reads_its_complete_prefix(tmp_path: Path) -> None:
         return sum(map(len, (r.predicted_max, r.measured_max, r.predicted, r.measured,
                              r.events, r.passes))) + camera  # fmt: skip
 
-    assert 0 < rows(rec) < rows(full)
+    # the lost half holds data rows, or the record that closed the run (logged last), or the
+    # last folded shape (kept once per state, not counted as rows)
+    assert 0 < rows(rec) <= rows(full) and full.final_state == "completed"
+    folded_kept = (rec.folded is None) == (full.folded is None) and (
+        rec.folded is None or np.array_equal(rec.folded[0], full.folded[0])  # type: ignore[index]
+    )
+    lost = rows(rec) < rows(full) or rec.final_state is None or not folded_kept
+    assert lost, (rows(rec), rec.final_state)
 
 
 @pytest.mark.parametrize(

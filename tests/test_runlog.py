@@ -234,21 +234,16 @@ def test_truncated_file_reads_its_complete_prefix(tmp_path: Path) -> None:
     rec = read_recording(cut)
     assert any("cut off" in p for p in rec.problems)
 
-    # a fast run is written in one batch, so which entities survive depends on their order:
-    # count every temporal kind, so that losing any of them shows
+    # a fast run is written in one batch and rerun's batcher decides which chunks come first:
+    # here a half file keeps 160 of 174 rows, on CI it once kept all 174 (the rest of the bytes
+    # were other chunks), so the count is bounded, not required to drop; what the cut loses is
+    # checked by the prefix and the problem above
     def rows(r: Recording) -> int:
         camera = len(r.camera.t) if r.camera is not None else 0
         return sum(map(len, (r.predicted_max, r.measured_max, r.predicted, r.measured,
                              r.events, r.passes))) + camera  # fmt: skip
 
-    # the lost half holds data rows, or the record that closed the run (logged last), or the
-    # last folded shape (kept once per state, not counted as rows)
     assert 0 < rows(rec) <= rows(full) and full.final_state == "completed"
-    folded_kept = (rec.folded is None) == (full.folded is None) and (
-        rec.folded is None or np.array_equal(rec.folded[0], full.folded[0])  # type: ignore[index]
-    )
-    lost = rows(rec) < rows(full) or rec.final_state is None or not folded_kept
-    assert lost, (rows(rec), rec.final_state)
 
 
 @pytest.mark.parametrize(

@@ -362,14 +362,14 @@ def test_demo_writes_its_outputs_and_summary(tmp_path: Path) -> None:
             "--check-refine",
             "0",
             "--time-scale",
-            "50",
-            "--json",
+            "10",  # the demo's own rate: at 50x the host falls ~4x behind the machine and the
+            "--json",  # twin's prediction lagged the simulated camera until the guard tripped
         ],
         capture_output=True,
         text=True,
         timeout=600,  # bounds a hang: at load ~10 on 2 cores plan + run outran 240 s
     )
-    assert out.returncode == 0, out.stderr
+    assert out.returncode == 0, (out.stdout[:600], out.stderr)
     result = json.loads(out.stdout)
     for key in (
         "rrd",

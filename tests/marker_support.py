@@ -4,7 +4,9 @@ The GRBL simulator's log ties each record to its G-code ``N`` number, which enco
 command. The LMC simulator only sees list bytes and numbers the lists it ran, so its log is
 tied back to the plan by geometry: a lit segment belongs to the pass whose segment it lies on,
 a dwell to the delay of its length, each taken in plan order. Both answer the same question
-from the simulator's own log: how many times did each plan command run?
+from the simulator's own log: how many times did each plan command run? Geometry cannot tell
+identical passes in a row apart (the same crease folded again): which of them the LMC count
+calls short is arbitrary, so tests compare such passes as one group (``identical_passes``).
 """
 
 from __future__ import annotations
@@ -52,6 +54,25 @@ def _by_line(records: list, plan: Plan) -> dict[int, float]:
         else:
             out[cmd.index] = lit[cmd.index] / math.dist(*cmd.segment)
     return out
+
+
+def identical_passes(plan: Plan, index: int) -> set[int]:
+    """The run of consecutive passes identical to command ``index`` (same op, segment, power
+    and speed) that contains it: passes the LMC simulator's log cannot tell apart."""
+    commands = plan.commands
+    key = _pass_key(commands[index])
+    first = last = index
+    while first > 0 and _pass_key(commands[first - 1]) == key:
+        first -= 1
+    while last + 1 < len(commands) and _pass_key(commands[last + 1]) == key:
+        last += 1
+    return set(range(first, last + 1)) if key is not None else {index}
+
+
+def _pass_key(command) -> tuple | None:
+    if command.op == "delay":
+        return None
+    return (command.op, command.segment, command.power_w, command.speed_mm_s)
 
 
 def _on(segment: tuple, r: MotionSegment) -> bool:

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
-from marker_support import MARKERS
+from marker_support import MARKERS, identical_passes
 from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
 from laserfold.controller.journal import Journal
@@ -195,7 +195,10 @@ def test_camera_that_stops_trips_the_guard(tmp_path: Path, kind: str) -> None:
     counts = executions([first_log, log])
     short = {i: c for i, c in counts.items() if c != pytest.approx(1.0, abs=1e-3)}
     assert len(short) <= 1 and all(c < 1 for c in short.values()), short
-    assert set(short) <= partial, (short, partial)
+    if kind == "sim-lmc":  # tied by geometry: which of identical passes is short is arbitrary
+        assert all(identical_passes(PLAN, i) & partial for i in short), (short, partial)
+    else:
+        assert set(short) <= partial, (short, partial)
 
 
 @pytest.mark.slow

@@ -190,7 +190,6 @@ class _Run:
         self.frame_monitor = FrameMonitor()
         self.marker: Marker | None = None
         #: the marker's settings as connect read them (GRBL's ``$$``; empty for others)
-        self.firmware_settings: dict[int, float] = {}
         #: how the last hold before a stop went (for the job's reason)
         self.stop_note = ""
         self.camera: ThermalCamera | None = None
@@ -336,7 +335,6 @@ class _Run:
         # a resumed job may find the alarm lock our own reset left (ALARM:3); every pass
         # starts with an absolute move, so the lost position does not matter to a galvo
         info = self.marker.connect(unlock_alarm=bool(self.journal.executed(self.job.id)))
-        self.firmware_settings = dict(info.details.get("settings", {}))
         check_connected(self.marker.kind, self.plan, info)
         camera_opener = self.options.open_camera or _default_camera
         self.camera = camera_opener(self.machine, self.plan, self.marker, self.clock)
@@ -632,8 +630,8 @@ class _Run:
         not. False when it did not settle in time (a loaded host, a fault): then nothing is
         known. How the stop went is left in ``stop_note`` for the job's reason.
 
-        The wait is bounded by the braking GRBL does: from the reported speed at the slower
-        of ``$120``/``$121``, plus two status polls. A reset while it still brakes
+        The wait is bounded by the braking the device reports (``Marker.hold_stop_s``: GRBL
+        from the reported speed at the slower of ``$120``/``$121``), plus two status polls. A reset while it still brakes
         (``Hold:1``) would leave the firmware in ALARM:3 with its position lost; once stopped
         a reset costs nothing, and it is still needed to drop what the firmware holds queued.
         """
@@ -666,12 +664,14 @@ class _Run:
         return False
 
     def _braking_bound_s(self) -> float:
-        """Wall seconds a feed hold may take to stop the machine (see :meth:`_hold_settled`)."""
-        settings = self.firmware_settings
-        status = self.marker.status() if self.marker is not None else None
-        if status is None or not all(k in settings for k in (120, 121)):
+        """Wall seconds a hold may take to stop the machine (see :meth:`_hold_settled`): the
+        device's own braking time from the reported speed plus two status polls, or the fixed
+        bound when the device does not say."""
+        if self.marker is None or (status := self.marker.status()) is None:
             return HOLD_SETTLE_S
-        braking = status.feed_mm_s / max(min(settings[120], settings[121]), 1e-9)
+        braking = self.marker.hold_stop_s(status.feed_mm_s)
+        if braking is None:
+            return HOLD_SETTLE_S
         polls = 2.0 / self.machine.marker.status_hz
         return braking / self.time_scale + polls + HOLD_MARGIN_S
 

@@ -180,6 +180,8 @@ class GrblMarker(Marker):
         self._planner_blocks = 15
         self._rapid_mm_s = 1000.0
         self._steps = (1000.0, 1000.0, 1000.0)
+        #: the slower axis's acceleration ($120/$121, mm/s²): how fast a feed hold brakes
+        self._accel_mm_s2: float | None = None
 
     # --- the Marker interface ---------------------------------------------------------------
     def connect(self, *, unlock_alarm: bool = False) -> MarkerInfo:
@@ -282,6 +284,9 @@ class GrblMarker(Marker):
 
     def events(self, timeout_s: float = 0.0) -> list[MarkerEvent]:
         return self._mailbox.take(timeout_s)
+
+    def hold_stop_s(self, feed_mm_s: float) -> float | None:
+        return None if self._accel_mm_s2 is None else feed_mm_s / self._accel_mm_s2
 
     def status(self) -> MarkerStatus | None:
         return self._mailbox.status
@@ -499,6 +504,8 @@ class GrblMarker(Marker):
         self._rx_limit = build.rx_buffer_bytes - 1
         self._rapid_mm_s = min(settings.get(110, 60000.0), settings.get(111, 60000.0)) / 60.0
         self._steps = (settings.get(100, 250.0), settings.get(101, 250.0), settings.get(102, 250.0))
+        if 120 in settings and 121 in settings:
+            self._accel_mm_s2 = max(min(settings[120], settings[121]), 1e-9)
         report = self._query_status()
         if report.planner_free is None:
             raise MarkerError(

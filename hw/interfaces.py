@@ -212,6 +212,13 @@ class Marker(ABC):
     @abstractmethod
     def shutdown(self) -> None: ...
 
+    def hold_stop_s(self, feed_mm_s: float) -> float | None:
+        """Machine seconds a hold takes to bring motion at ``feed_mm_s`` to a stop, when the
+        device says (GRBL brakes at its ``$120``/``$121`` acceleration); None when it does not,
+        and the controller waits its fixed bound. The controller must not reset a device that
+        still moves: GRBL would lose its position (ALARM:3)."""
+        return None
+
     @abstractmethod
     def executed_prefix(
         self, uncertain: Sequence[MotionBlock], before: MotionBlock | None

@@ -9,7 +9,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, Literal, TypeVar
 
 import typer
 
@@ -47,6 +47,22 @@ PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
             "--search-grid",
             help="Cells per side of the grid the adaptive A* ranks edges on (the plan is then "
             "made at --grid; give --grid's value to search at it).",
+        ),
+    ),
+    "cut_lead": (
+        str,
+        typer.Option(
+            "2",
+            "--cut-lead",
+            metavar="LEVELS",
+            help="An int >= 0 or 'all': the adaptive rule starts the cuts that free a crease "
+            "once every crease LEVELS or more levels below it may fold (its own subtree is "
+            "folded; 0: once the crease itself may fold, the paper's 'as late as possible'; all: at the start of "
+            "its roadmap edge). Earlier cuts give shorter jobs (the cuts run beside the subtree's "
+            "folds, not alone on the hot centre at the end); how early a flap may be cut free is "
+            "a mechanical question -- it must stay supported while its subtree folds -- that the "
+            "planner does not model, which is why the default is 2. Recorded in the plan and "
+            "checked against it.",
         ),
     ),
     "material": (Path | None, typer.Option(None, "--material", help="Material profile (TOML).")),
@@ -102,17 +118,19 @@ def _planner(
     machine: Path | None,
     seed: int,
     uniform_delay: float | None,
+    cut_lead: str,
 ) -> tuple[PlannerSettings, Machine, Net, Planner]:
     """The checked settings, the machine, the net and its roadmap planner, from the options."""
     from laserfold.planner.profiles import load_machine, load_material
     from laserfold.planner.strategies import Planner
 
     settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay, search_grid)
+    lead = parse_cut_lead(cut_lead)
     mat, mach = load_material(material), load_machine(machine)
     net = load_source(source, mach)
     planner = Planner(
         net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed,
-        settings.search_grid,
+        settings.search_grid, lead,
     )  # fmt: skip
     return settings, mach, net, planner
 
@@ -147,6 +165,21 @@ def _settings(
     return PlannerSettings(  # type: ignore[arg-type]
         strategy, search, samples, k, grid, seed, uniform_delay, search_grid
     )
+
+
+def parse_cut_lead(text: str) -> int | Literal["all"]:
+    """``--cut-lead``: a number of levels >= 0 or ``all``; anything else an InputError."""
+    if text.strip().lower() == "all":
+        return "all"
+    try:
+        levels = int(text)
+    except ValueError:
+        raise InputError(
+            f"--cut-lead must be a number of levels >= 0 or 'all', not {text!r}"
+        ) from None
+    if levels < 0:
+        raise InputError(f"--cut-lead must be a number of levels >= 0 or 'all', not {levels}")
+    return levels
 
 
 def load_source(source: str, machine: Machine) -> Net:

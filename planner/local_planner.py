@@ -28,11 +28,12 @@ the predicted sheet maximum.
 Cuts are made whole (all their passes) before the crease they free gets its first fold pass,
 and a cut's links are removed from the thermal model when its last pass ends. The adaptive
 rule starts a crease's freeing cuts earlier than the paper's "as late as possible": once every
-crease ``CUT_LEAD_LEVELS`` or more levels below it has opened, so they run beside the folds of
-its subtree's last creases rather than alone on the hot centre of the sheet at the end, where
-the creases next to the root wait for each other (antenna at 50²: 196.0 -> 188.2 s). The cuts
-stay within the edge that folds the crease, so ``ConfigurationSpace.cuts_done`` still says
-which cuts a node has; the fixed-delay rules keep the paper's rule.
+crease ``cut_lead`` (default ``CUT_LEAD_LEVELS``) or more levels below it has opened, so they
+run beside the folds of its subtree's last creases rather than alone on the hot centre of the
+sheet at the end, where the creases next to the root wait for each other (antenna at 50²:
+196.0 -> 188.2 s). The cuts stay within the edge that folds the crease, so
+``ConfigurationSpace.cuts_done`` still says which cuts a node has; the fixed-delay rules keep
+the paper's rule (a lead of 0).
 
 **Reuse across edges.** A* evaluates the edges out of a node one after another from the same
 arrival, and their adaptive tours agree step for step until their lanes differ (a crease one
@@ -78,6 +79,9 @@ TRY_LANES = 4
 #: (1.133), 3: 183.5 (1.105). Two levels: a flap stays joined to its neighbours until its
 #: subtree is nearly folded (the paper cuts late for support, which no model here weighs).
 CUT_LEAD_LEVELS = 2
+#: a cut lead: levels (0: the paper's rule, a crease's cuts when it opens), or ``"all"``: every
+#: crease's cuts as soon as its edge starts (``laserfold plan --cut-lead``)
+CutLead = int | Literal["all"]
 #: the adaptive rule snapshots its timeline every this many steps for reuse across edges
 #: (a snapshot keeps a thermal state alive; the replay re-runs at most this many steps)
 CHECKPOINT_STEPS = 32
@@ -158,8 +162,11 @@ class LocalPlanner:
         uniform_delay_s: float = 2.0,
         scannable: Callable[[Progress, int], bool] | None = None,
         tries: int = TRY_LANES,
+        cut_lead: CutLead = CUT_LEAD_LEVELS,
     ) -> None:
         self.space, self.process, self.thermal = space, process, thermal
+        #: the adaptive rule's cut lead (the fixed-delay rules cut as late as possible)
+        self.cut_lead = cut_lead
         self.rule, self.t_upper_c, self.uniform_delay_s = rule, t_upper_c, uniform_delay_s
         self.scannable = scannable
         self.tries = tries
@@ -215,7 +222,7 @@ class LocalPlanner:
         """The adaptive rule's rotation over the open lanes of the edge ``p -> q``."""
         return _Tour(
             self._frontier(p, q), self._cut_key, self._crease_key, self._cut_tasks,
-            self.process.cut_passes,
+            self.process.cut_passes, self.cut_lead,
         )  # fmt: skip
 
     def _frontier(self, p: Progress, q: Progress) -> _Frontier:
@@ -578,8 +585,10 @@ class _Tour:
         crease_key: Sequence[int],
         cut_tasks: Mapping[int, tuple[Task, Task]],
         cut_passes: int,
+        cut_lead: CutLead = CUT_LEAD_LEVELS,
     ) -> None:
         self.f = frontier
+        self._cut_lead = cut_lead
         self._cut_key, self._crease_key = cut_key, crease_key
         self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
         self.lanes: list[Lane] = []  # sorted
@@ -590,11 +599,11 @@ class _Tour:
         #: sorts right after the last lane visited (and before the lanes following it)
         self._after_last = -1
         self._last: Lane = -1
-        #: per crease of the edge not yet started: the creases ``CUT_LEAD_LEVELS`` or more
-        #: levels below it that have not opened yet; at 0 its freeing cuts start
-        #: (``_cut_early``)
+        #: per crease of the edge not yet started: the creases ``cut_lead`` or more levels
+        #: below it that have not opened yet; at 0 its freeing cuts start (``_cut_early``).
+        #: A lead of 0 is the paper's rule: a crease's cuts start when it opens.
         f = frontier
-        self._unopened = {a: 0 for a in f.pending if f.count[a] == 0}
+        self._unopened = {a: 0 for a in f.pending if f.count[a] == 0 and cut_lead != 0}
         for j in self._unopened:
             for a in self._far_above(j):
                 if a in self._unopened:
@@ -682,12 +691,15 @@ class _Tour:
         return True
 
     def _far_above(self, j: int) -> list[int]:
-        """The creases ``CUT_LEAD_LEVELS`` or more levels above crease ``j``."""
+        """The creases ``cut_lead`` or more levels above crease ``j`` (none for ``"all"``)."""
+        lead = self._cut_lead
+        if lead == "all":
+            return []
         parent = self.f.order.parent
         out = []
         a, levels = parent[j], 1
         while a >= 0:
-            if levels >= CUT_LEAD_LEVELS:
+            if levels >= lead:
                 out.append(a)
             a, levels = parent[a], levels + 1
         return out

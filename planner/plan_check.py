@@ -11,6 +11,11 @@ Each rule that fails yields a :class:`PlanProblem` with a stable ``name``:
 - ``segment-mismatch``: a pass does not run along the crease or cut it names.
 - ``fold-before-cut``: a fold pass on a crease before every cut that frees the crease's
   subtree (the cuts touching any face below the crease) has all its passes.
+- ``cut-lead``: a cut starts earlier than the plan's recorded ``cut_lead_levels`` L allows: a
+  cut may start once, for some crease whose subtree it frees, every scanned crease L or more
+  levels below that crease (the crease itself at L = 0) has opened -- every crease below it
+  has all its fold passes. ``"all"`` allows any start, None (the fixed-delay rules, which cut
+  as late as possible) is L = 0, and a plan that records no lead is not held to one.
 - ``workplane-order``: a fold pass on a crease after an ancestor crease has started folding; the
   crease is then out of the work plane (outside-in rule).
 - ``angle-sum`` / ``angle-sign``: the passes on a crease do not add up to its target angle, or a
@@ -139,8 +144,60 @@ def check_plan(plan: Plan) -> list[PlanProblem]:
                     f"cut {cid} gets {n} pass(es), the material needs {plan.material.cut_passes}",
                 )
             )
+    problems.extend(_cut_lead(plan, needs, above, scanned))
     problems.extend(_timeline(plan))
     return problems
+
+
+def _cut_lead(
+    plan: Plan, needs: dict[int, set[int]], above: dict[int, set[int]], scanned: set[int]
+) -> list[PlanProblem]:
+    """The ``cut-lead`` rule (module docstring): each cut's first pass against the plan's lead."""
+    if "cut_lead_levels" not in plan.parameters:
+        return []
+    lead = plan.parameters["cut_lead_levels"]
+    if lead == "all":
+        return []
+    lead = 0 if lead is None else int(lead)
+    # the index of each crease's last fold pass, and each cut's first pass
+    finished: dict[int, int] = {}
+    first_cut: dict[int, int] = {}
+    for cmd in plan.commands:
+        if isinstance(cmd, FoldCommand):
+            finished[cmd.crease] = cmd.index
+        elif isinstance(cmd, CutCommand):
+            first_cut.setdefault(cmd.cut, cmd.index)
+    below: dict[int, list[int]] = {a: [] for a in scanned}
+    for j in scanned:
+        for a in above[j]:
+            below[a].append(j)
+    # the command after which a crease opens: the last fold pass of the creases below it
+    opened = {j: max((finished.get(k, math.inf) for k in below[j]), default=-1) for j in scanned}
+    # the command after which a crease's freeing cuts may start
+    allowed = {
+        a: max(
+            (opened[j] for j in [a, *below[a]] if len(above[j]) - len(above[a]) >= lead),
+            default=-1,
+        )
+        for a in scanned
+    }
+    # per cut: the earliest it may start by any crease it frees (cuts no crease needs: any)
+    earliest: dict[int, float] = {}
+    for a in scanned:
+        for cut in needs[a]:
+            earliest[cut] = min(earliest.get(cut, math.inf), allowed[a])
+    out = []
+    for cut, index in sorted(first_cut.items(), key=lambda item: item[1]):
+        if index <= earliest.get(cut, -1):
+            out.append(
+                PlanProblem(
+                    "cut-lead",
+                    f"cut {cut} starts before the creases {lead} or more levels below every "
+                    f"crease it frees have opened (the plan's cut_lead_levels is {lead})",
+                    index,
+                )
+            )
+    return out
 
 
 def _cuts_freeing(net: Net) -> dict[int, set[int]]:

@@ -49,7 +49,7 @@ import numpy as np
 from .bounds import LowerBound, fabrication_lower_bound
 from .configuration import ConfigurationSpace, Progress
 from .constraints import GeometryChecker
-from .local_planner import CUT_LEAD_LEVELS, Arrival, EdgePlan, LocalPlanner, Step
+from .local_planner import CUT_LEAD_LEVELS, Arrival, CutLead, EdgePlan, LocalPlanner, Step
 from .netfile import Net
 from .planfile import (
     CutCommand,
@@ -147,8 +147,15 @@ class Planner:
         grid: int | None = None,
         seed: int = 0,
         search_grid: int | None = None,
+        cut_lead: CutLead = CUT_LEAD_LEVELS,
     ) -> None:
         self.net, self.material, self.machine = net, material, machine
+        if cut_lead != "all" and (
+            isinstance(cut_lead, bool) or not isinstance(cut_lead, int) or cut_lead < 0
+        ):
+            raise ValueError(f"a cut lead is a number of levels >= 0 or 'all', not {cut_lead!r}")
+        #: how early the adaptive rule starts a crease's freeing cuts (``local_planner``)
+        self.cut_lead = cut_lead
         # the plan's grid: given, or by the resolution rule (converged on the part's peak)
         if grid is None:
             grid = resolved_cells(net, material)
@@ -212,6 +219,7 @@ class Planner:
             t_upper_c=self.machine.t_upper_c if t_upper_c is None else t_upper_c,
             uniform_delay_s=uniform_delay_s,
             scannable=self._scannable,
+            cut_lead=self.cut_lead,
         )
 
     def plan(
@@ -472,8 +480,9 @@ def assemble_plan(
         path=result.path,
         t_upper_c=planner.machine.t_upper_c,
         lower_bound_s=planner.lower_bound.seconds,
-        # how early the adaptive rule cuts (the fixed-delay rules cut as late as possible)
-        cut_lead_levels=CUT_LEAD_LEVELS if settings.strategy == "adaptive" else None,
+        # how early the adaptive rule cuts (the fixed-delay rules cut as late as possible);
+        # plan_check holds the plan's cuts to it
+        cut_lead_levels=planner.cut_lead if settings.strategy == "adaptive" else None,
     )
     parameters.update(extra or {})
     start_c = planner.thermal.max_c(planner.thermal.initial_state())

@@ -358,14 +358,16 @@ class LocalPlanner:
         self, line: _Timeline, tasks: tuple[Task, ...]
     ) -> tuple[int, float, float, Any]:
         """Of the tried lanes, the one whose pass is safe soonest (travel and wait), with its
-        wait, travel and the travelled state: ``(index, wait, travel, state)``."""
+        wait, travel and the travelled state: ``(index, wait, travel, state)``. Each lane's
+        search gives up once it cannot beat the best so far (``min_wait``'s ``beaten_s``)."""
         best: tuple[int, float, float, Any] = (0, math.inf, 0.0, None)
         for j, task in enumerate(tasks):
             travel = line.travel(task)
             ready = line.ready(travel)
             wait = self.thermal.min_wait(
-                ready, task.segment, task.power_w, task.speed_mm_s, self.t_upper_c
-            )
+                ready, task.segment, task.power_w, task.speed_mm_s, self.t_upper_c,
+                beaten_s=best[1] + best[2], offset_s=travel,
+            )  # fmt: skip
             if wait + travel < best[1] + best[2]:
                 best = (j, wait, travel, ready)
         return best

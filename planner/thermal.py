@@ -920,10 +920,19 @@ class ThermalModel:
         speed_mm_s: float,
         t_upper_c: float,
         kernel: bool = True,
+        beaten_s: float = math.inf,
+        offset_s: float = 0.0,
     ) -> float:
         """The shortest wait before the pass such that the pass keeps the sheet maximum at or
         below ``t_upper_c`` (resolved to ``WAIT_RESOLUTION_S``); ``inf`` when even a sheet
         at ambient would exceed it.
+
+        A caller that only wants a wait ``w`` with ``w + offset_s < beaten_s`` (a planner
+        comparing it, travel included, with the best lane so far) gets ``inf`` as soon as an
+        infeasible candidate ``lo`` has ``lo + offset_s >= beaten_s``: the search returns a
+        wait above ``lo``, which rounds to a sum no smaller, so the rest of the search cannot
+        change the caller's choice and is not run (antenna A* at 200²: 12.4 -> 11.6 s CPU).
+        Such an answer is not remembered for :meth:`travel_scan`.
 
         Waiting is not always monotone (heat from an earlier pass can spread towards this
         segment), so the wait is the first feasible one on an increasing sequence of
@@ -979,8 +988,10 @@ class ThermalModel:
             excess_c = state.max_c - self.ambient_c
             bound = max(math.log(max(excess_c, room) / room) / self.beta, res)
         lo, hi = 0.0, min(max(f_lo / WAIT_GUESS_RATE_C_S, res), bound)
+        if lo + offset_s >= beaten_s:
+            return math.inf
         if kernel and p is not None and self.dtype == np.float64:
-            found = self._min_wait_kernel(state, p, t_upper_c, f_lo, hi, bound)
+            found = self._min_wait_kernel(state, p, t_upper_c, f_lo, hi, bound, beaten_s, offset_s)
             if found is not None:
                 return found
         for _ in range(64):  # the bound holds in exact arithmetic; guard against rounding
@@ -991,16 +1002,28 @@ class ThermalModel:
             if f_hi < f_lo:
                 step = min(step, hi + 1.1 * (hi - lo) * f_hi / (f_lo - f_hi))
             lo, f_lo = hi, f_hi
+            if lo + offset_s >= beaten_s:
+                return math.inf
             hi = max(step, hi + res) if hi >= bound else min(max(step, hi + res), bound)
         else:
             return math.inf
-        hi = self._falsi(excess, lo, f_lo, hi, f_hi)
+        hi = self._falsi(excess, lo, f_lo, hi, f_hi, beaten_s, offset_s)
+        if math.isinf(hi):
+            return hi
         if p is not None:
             self._last_travel = (state, hi, p, tried[hi])
         return hi
 
     def _min_wait_kernel(
-        self, state: ThermalState, p: _Pass, t_upper_c: float, f_lo: float, hi: float, bound: float
+        self,
+        state: ThermalState,
+        p: _Pass,
+        t_upper_c: float,
+        f_lo: float,
+        hi: float,
+        bound: float,
+        beaten_s: float,
+        offset_s: float,
     ) -> float | None:
         """:meth:`min_wait` from its first candidate ``hi`` on, in one kernel call; None when
         a candidate needs the Python search (the fast path, or no remainder step)."""
@@ -1010,11 +1033,11 @@ class ThermalModel:
             self._ta, state.time_s, state.deposited_j, state.lost_j, self.cell_capacity_j_k,
             self.dt_max, *self._full_coef, self._r0, self.beta, self._kappa,
             FAST_COOL_FROM_S, self.radiation, *p.args, p.duration,
-            t_upper_c, f_lo, hi, bound, WAIT_RESOLUTION_S,
+            t_upper_c, f_lo, hi, bound, WAIT_RESOLUTION_S, beaten_s, offset_s,
         )  # fmt: skip
         if status == wk.FALLBACK:
             return None
-        if status == wk.NEVER:
+        if status != wk.FOUND:
             return math.inf
         new = object.__new__(ThermalState)
         fields = new.__dict__  # as _travel_pass
@@ -1030,12 +1053,18 @@ class ThermalModel:
 
     @staticmethod
     def _falsi(
-        f: Callable[[float], float], lo: float, f_lo: float, hi: float, f_hi: float
+        f: Callable[[float], float],
+        lo: float,
+        f_lo: float,
+        hi: float,
+        f_hi: float,
+        beaten_s: float = math.inf,
+        offset_s: float = 0.0,
     ) -> float:
         """Regula falsi (Illinois) on ``f`` between ``lo`` (``f > 0``) and ``hi`` (``f ≤ 0``)
         to ``WAIT_RESOLUTION_S``: every point at least half a resolution inside the bracket,
         so that it shrinks to the resolution in a few steps once near the root. Returns the
-        feasible end."""
+        feasible end; ``inf`` once ``lo + offset_s >= beaten_s`` (:meth:`min_wait`)."""
         res = WAIT_RESOLUTION_S
         kept = 0  # which end the last step kept: -1 lo, 1 hi
         while hi - lo > res:
@@ -1049,6 +1078,8 @@ class ThermalModel:
                 kept = -1
             else:
                 lo, f_lo = x, f_x
+                if lo + offset_s >= beaten_s:
+                    return math.inf
                 if kept == 1:
                     f_hi /= 2
                 kept = 1

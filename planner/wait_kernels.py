@@ -23,9 +23,10 @@ import numpy as np
 
 from .thermal_kernels import run_pass
 
-#: :func:`min_wait_steps` statuses: the wait was found, no wait is enough, or a candidate
-#: needs what only the Python search does (the caller then runs it)
-FOUND, NEVER, FALLBACK = 0, 1, 2
+#: :func:`min_wait_steps` statuses: the wait was found, no wait is enough, a candidate
+#: needs what only the Python search does (the caller then runs it), or the wait is proven
+#: longer than the caller wants
+FOUND, NEVER, FALLBACK, BEATEN = 0, 1, 2, 3
 
 
 @numba.njit(cache=True)
@@ -44,11 +45,13 @@ def min_wait_steps(
     time_s, deposited_j, lost_j, capacity,
     dt_max, r_full, decay_full, rad_full, r0, beta, kappa, fast_from_s, radiation,
     n, r, decay, rad, ptr, index, weight, amount, duration,
-    t_upper, f_lo, hi, bound, res,
+    t_upper, f_lo, hi, bound, res, beaten, offset,
 ):  # fmt: skip  # noqa: ANN001, ANN201
     """The candidate loop and the refinement of ``min_wait`` after its first candidate (no
     wait, excess ``f_lo`` > 0) and its bound, from the state (``padded``, its links and its
-    bookkeeping ``time_s``, ``deposited_j``, ``lost_j``) with the pass's kernel arguments.
+    bookkeeping ``time_s``, ``deposited_j``, ``lost_j``) with the pass's kernel arguments;
+    ``BEATEN`` once an infeasible candidate ``lo`` has ``lo + offset >= beaten`` (the
+    caller's give-up rule, ``min_wait``'s ``beaten_s`` and ``offset_s``).
 
     Returns ``(status, wait, field, time_s, deposited_j, lost_j, max_c, peak)``: the wait,
     and the state after it and the pass (its padded field and bookkeeping) with the pass's
@@ -87,6 +90,8 @@ def min_wait_steps(
         if f_hi < f_lo:
             step = min(step, hi + 1.1 * (hi - lo) * f_hi / (f_lo - f_hi))
         lo, f_lo = hi, f_hi
+        if lo + offset >= beaten:
+            return BEATEN, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0
         if hi >= bound:
             hi = max(step, hi + res)
         else:
@@ -109,6 +114,8 @@ def min_wait_steps(
             kept = -1
         else:
             lo, f_lo = x, f_x
+            if lo + offset >= beaten:
+                return BEATEN, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0
             if kept == 1:
                 f_hi /= 2
             kept = 1

@@ -79,6 +79,31 @@ def test_a_candidate_on_a_whole_number_of_steps_is_left_to_python() -> None:
         state.padded, model._scratch, links.wx, links.wy, links.watch, links.masked,
         model._ta, state.time_s, state.deposited_j, state.lost_j, model.cell_capacity_j_k,
         model.dt_max, *model._full_coef, model._r0, model.beta, model._kappa, 120.0, False,
-        *p.args, p.duration, t_u, 1.0, 2 * model.dt_max, math.inf, 1e-3,
+        *p.args, p.duration, t_u, 1.0, 2 * model.dt_max, math.inf, 1e-3, math.inf, 0.0,
     )  # fmt: skip
     assert status == wk.FALLBACK and wait == 2 * model.dt_max
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_a_search_that_cannot_beat_the_caller_gives_up(kernel: bool) -> None:
+    """With ``beaten_s``, a wait that would lose to the caller's best (travel ``offset_s``
+    included) comes back as inf, a wait that wins as the unbounded search's, and the kernel
+    and the Python search agree on which."""
+    model, waits = cases(False, False)
+    gave_up = 0
+    for state, seg, power, speed, t_u in waits:
+        wait = model.min_wait(state, seg, power, speed, t_u)
+        for beaten in (0.0, wait / 4, wait / 2, wait + 0.05, wait + 0.3, 2 * wait + 0.3):
+            got = model.min_wait(
+                state, seg, power, speed, t_u, kernel=kernel, beaten_s=beaten, offset_s=0.05
+            )
+            ref = model.min_wait(
+                state, seg, power, speed, t_u, kernel=False, beaten_s=beaten, offset_s=0.05
+            )
+            assert got == ref
+            if wait + 0.05 < beaten:
+                assert got == wait
+            else:
+                assert got in (wait, math.inf)
+                gave_up += got == math.inf
+    assert gave_up >= len(waits)

@@ -47,7 +47,8 @@ after it). Decisions are a deterministic function of the tour and the state, so 
 is the same, to the bit, as a run from scratch.
 
 **Scans per step.** Each try is the travel move and the pass in one model call
-(``travel_scan``); the pass that is run is the try's result, not a second simulation. A bound
+(``travel_try``); the pass that is run is the try's result, not a second simulation, and a
+try is stopped at its first step above ``T_u`` (its state is never used). A bound
 cannot save a try here: by linearity and the maximum principle a pass from ``s`` peaks at most
 at ``max(s) + rise`` (its rise from an ambient sheet), which can prove a try feasible, but the
 state after the pass is needed anyway, so the scan is run in either case; and the peak has no
@@ -325,7 +326,7 @@ class LocalPlanner:
         """Take the first of the next ``tries`` lanes whose pass stays at or below ``T_u``
         now; when none does, wait the minimal time for the first of them."""
         model = self.thermal
-        travel_scan = model.travel_scan
+        travel_try = model.travel_try
         decisions, checkpoints = trace.decisions, trace.checkpoints
         t_upper, tries = self.t_upper_c, self.tries
         lanes_open = tour.lanes
@@ -339,8 +340,10 @@ class LocalPlanner:
             state = line.state
             for j, task in enumerate(tasks):
                 travel = line.travel(task)
-                scanned = travel_scan(state, travel, task.segment, task.power_w, task.speed_mm_s)
-                if scanned[1] <= t_upper:
+                scanned = travel_try(
+                    state, travel, task.segment, task.power_w, task.speed_mm_s, t_upper
+                )
+                if scanned is not None:
                     decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
                     break
             else:

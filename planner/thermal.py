@@ -625,6 +625,23 @@ class ThermalModel:
         """``scan(cool(state, travel_s), segment, power_w, speed_mm_s)`` in one kernel call:
         the travel move before a pass and the pass, the same explicit steps as the two calls
         (a travel long enough for the fast path takes it, as :meth:`cool` does)."""
+        result = self.travel_try(state, travel_s, segment, power_w, speed_mm_s, math.inf)
+        assert result is not None  # nothing exceeds inf
+        return result
+
+    def travel_try(
+        self,
+        state: ThermalState,
+        travel_s: float,
+        segment: Segment,
+        power_w: float,
+        speed_mm_s: float,
+        limit_c: float,
+    ) -> tuple[ThermalState, float] | None:
+        """:meth:`travel_scan` when its peak stays at or below ``limit_c``, else None; the
+        kernel stops such a pass at its first step above ``limit_c`` (a planner drops the
+        try whatever the rest of the pass does; antenna A* at 200²: the infeasible tries
+        were 45 % of the pass steps tried and broke ``T_u`` about halfway)."""
         try:  # the planner's hot path: both remembered
             p = self._passes[(segment, power_w, speed_mm_s)]
             cooling = self._coolings[travel_s]
@@ -632,24 +649,36 @@ class ThermalModel:
             p = self._pass(segment, power_w, speed_mm_s)
             cooling = self._cooling(travel_s)
         if p is None or cooling is None:
-            return self.scan(self.cool(state, travel_s), segment, power_w, speed_mm_s)
+            result = self.scan(self.cool(state, travel_s), segment, power_w, speed_mm_s)
+            return None if result[1] > limit_c else result
         last = self._last_travel
         if last is not None and last[0] is state and last[2] is p and last[1] == travel_s:
-            return last[3]
-        result = self._travel_pass(state, travel_s, cooling, p)
+            result = last[3]
+            return None if result[1] > limit_c else result
+        result = self._travel_pass(state, travel_s, cooling, p, limit_c)
+        if result is None:
+            return None
         self._last_travel = (state, travel_s, p, result)
-        return result
+        return None if result[1] > limit_c else result
 
     def _travel_pass(
-        self, state: ThermalState, travel_s: float, cooling: _Cooling, p: _Pass
-    ) -> tuple[ThermalState, float]:
-        """:meth:`travel_scan`'s kernel call, for a wait of at least one step."""
+        self,
+        state: ThermalState,
+        travel_s: float,
+        cooling: _Cooling,
+        p: _Pass,
+        limit_c: float = math.inf,
+    ) -> tuple[ThermalState, float] | None:
+        """:meth:`travel_scan`'s kernel call, for a wait of at least one step; None when
+        the pass was stopped above ``limit_c`` (:meth:`travel_try`)."""
         out = np.empty_like(state.padded)
         links = state.links
         cool_loss, cool_max, deposited, loss, last_max, peak = k.run_pass(
             state.padded, out, self._scratch, _NO_HISTORY, links.wx, links.wy, links.watch, links.masked,
-            _NO_MASKS, _NO_EXTRA, self._ta, *cooling.args, *p.args,
+            _NO_MASKS, _NO_EXTRA, self._ta, *cooling.args, *p.args, limit_c,
         )  # fmt: skip
+        if peak > limit_c:
+            return None
         c = self.cell_capacity_j_k
         new = object.__new__(ThermalState)
         fields = new.__dict__
@@ -973,7 +1002,9 @@ class ThermalModel:
                     cooled[whole] = self._whole_steps(cooled[start], whole - start)
                 # the remainder's steps are not kept: each candidate has its own
                 remainder = self._steps(0, self.dt_max, rest)
-                tried[wait] = self._travel_pass(cooled[whole], rest, remainder, p)
+                scanned = self._travel_pass(cooled[whole], rest, remainder, p)
+                assert scanned is not None  # no limit: never stopped
+                tried[wait] = scanned
             return tried[wait][1] - t_upper_c
 
         f_lo = excess(0.0)

@@ -250,7 +250,7 @@ def run_pass(
     src, out, scratch, step_max, wx, wy, watch, masked, extra, step_extra, ta,
     n_full, r_full, decay_full, rad_full,
     n_rem, r_rem, decay_rem, rad_rem,
-    n, r, decay, rad, ptr, index, weight, amount_per_step,
+    n, r, decay, rad, ptr, index, weight, amount_per_step, stop_above=np.inf,
 ):  # fmt: skip  # noqa: ANN001, ANN201
     """A wait (``n_full`` explicit steps of one length, then ``n_rem`` of another: whole
     steps and the remainder), then ``n`` steps each followed by the deposit of
@@ -270,6 +270,11 @@ def run_pass(
     cool_max, deposited, loss, last_max, peak)``: the heat lost during the wait and the
     maximum at its end (-inf without a wait), the energy bookkeeping of the pass steps
     (K·cells), the maximum after the last step and the largest maximum over the pass steps.
+
+    A pass step whose maximum exceeds ``stop_above`` ends the call there, with that maximum
+    as ``peak`` and ``out`` unfinished: a planner's try that breaks ``T_u`` is dropped
+    whatever the rest of the pass does (at 200² its first step above ``T_u`` comes at
+    about half the pass).
     """
     n_cool = n_full + n_rem
     total = n_cool + n
@@ -313,6 +318,8 @@ def run_pass(
                     deposited += q
                     m_dst = max(m_dst, v + seen[index[e]])
             peak = max(peak, m_dst)
+            if m_dst > stop_above:
+                return cool_loss, cool_max, deposited, loss, m_dst, peak
         if record:
             step_max[s] = m_dst
         for e in range(step_extra.shape[1]):

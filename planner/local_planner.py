@@ -48,7 +48,9 @@ is the same, to the bit, as a run from scratch.
 
 **Scans per step.** Each try is the travel move and the pass in one model call
 (``travel_try``); the pass that is run is the try's result, not a second simulation, and a
-try is stopped at its first step above ``T_u`` (its state is never used). A bound
+try is stopped at its first step above ``T_u`` (its state is never used). The plain steps
+(a pass on a lane that stays open, no wait) run back to back in one numba call
+(:mod:`tour_kernels`), replayed on the tour's Python bookkeeping; the rest here. A bound
 cannot save a try here: by linearity and the maximum principle a pass from ``s`` peaks at most
 at ``max(s) + rise`` (its rise from an ambient sheet), which can prove a try feasible, but the
 state after the pass is needed anyway, so the scan is run in either case; and the peak has no
@@ -67,6 +69,7 @@ from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
+from . import tour_kernels as tk
 from .configuration import ConfigurationSpace, Progress
 from .process import ProcessModel
 
@@ -164,7 +167,10 @@ class LocalPlanner:
         scannable: Callable[[Progress, int], bool] | None = None,
         tries: int = TRY_LANES,
         cut_lead: CutLead = CUT_LEAD_LEVELS,
+        compiled: bool = True,
     ) -> None:
+        """``compiled`` False runs every adaptive step in Python (the reference of
+        :mod:`tour_kernels`, which otherwise runs the plain steps)."""
         self.space, self.process, self.thermal = space, process, thermal
         #: the adaptive rule's cut lead (the fixed-delay rules cut as late as possible)
         self.cut_lead = cut_lead
@@ -202,6 +208,14 @@ class LocalPlanner:
         self._traces: tuple[bytes, Arrival, list[_Trace]] | None = None
         #: adaptive steps decided, and how many of them were an earlier run's decisions
         self.steps_decided = self.steps_reused = 0
+        # the plain steps in one kernel call where the model and the machine allow it: a
+        # float64 model, and a galvo's travel (a stepper's approach is the process model's)
+        constants = getattr(thermal, "step_constants", lambda: None)()
+        self._plain: _PlainSteps | None = (
+            _PlainSteps(self, constants)
+            if compiled and constants is not None and process.motion is None
+            else None
+        )
 
     def _cut_task(self, ident: int, segment: tuple[Point, Point], last: bool) -> Task:
         duration = self.process.cut_pass_seconds(segment)
@@ -330,15 +344,32 @@ class LocalPlanner:
         decisions, checkpoints = trace.decisions, trace.checkpoints
         t_upper, tries = self.t_upper_c, self.tries
         lanes_open = tour.lanes
+        plain = self._plain
         while lanes_open:
             if tour.hidden:
                 return None
             i = len(decisions)
             if i % CHECKPOINT_STEPS == 0 and len(checkpoints) == i // CHECKPOINT_STEPS:
                 checkpoints.append(line.snapshot())
+            tried = False  # the kernel found no safe try: this step waits
+            if plain is not None:
+                status, pending = plain.run(
+                    tour, line, decisions, CHECKPOINT_STEPS - i % CHECKPOINT_STEPS
+                )
+                if status == tk.LAST:
+                    assert pending is not None
+                    j, scanned, travel = pending
+                    lanes, tasks = tour.offer(tries)
+                    decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
+                    tour.take(lanes[j])
+                    line.run(tasks[j], scanned, travel)
+                    continue
+                if status != tk.PYTHON and status != tk.WAIT:
+                    continue
+                tried = status == tk.WAIT
             lanes, tasks = tour.offer(tries)
             state = line.state
-            for j, task in enumerate(tasks):
+            for j, task in enumerate(() if tried else tasks):
                 travel = line.travel(task)
                 scanned = travel_try(
                     state, travel, task.segment, task.power_w, task.speed_mm_s, t_upper
@@ -420,6 +451,153 @@ class LocalPlanner:
             else:
                 scanned = line.scan(task, travel)
             line.run(task, scanned, travel)
+
+
+_NO_LANES = np.zeros(0, dtype=np.int64)
+
+
+class _PlainSteps:
+    """What :func:`tour_kernels.run_steps` reads of a planner, by pass id (the creases in
+    order, then the cuts): the passes on its thermal model and the travel times between them,
+    each added when the kernel first asks for it; and the replay of the kernel's steps on the
+    tour and the timeline, which keeps their Python state (and the decisions) as the Python
+    loop leaves them."""
+
+    def __init__(self, planner: LocalPlanner, constants: tuple[Any, ...]) -> None:
+        space, m = planner.space, planner.process.material
+        cuts = space.net.cuts
+        self.thermal, self.constants, self.tries = planner.thermal, constants, planner.tries
+        self.t_upper = planner.t_upper_c
+        self.travel_speed = planner.process.machine.travel_speed_mm_s
+        #: per pass id: the pass (segment, power, speed) and the clock's duration of its tasks
+        self.passes = [(c.segment, m.fold_power_w, m.fold_speed_mm_s) for c in space.creases] + [
+            (c.segment, m.cut_power_w, m.cut_speed_mm_s) for c in cuts
+        ]
+        self.durations = [planner.process.fold_pass_seconds(c.segment) for c in space.creases]
+        self.durations += [planner._cut_tasks[c.id][0].duration_s for c in cuts]
+        self.cut_pid = {c.id: space.n + k for k, c in enumerate(cuts)}
+        #: the pass id of each pass end (passes ending at one point travel alike)
+        self.end_pid = {segment[1]: b for b, (segment, _, _) in enumerate(self.passes)}
+        count = len(self.passes)
+        self.travel = np.full((count, count), np.nan)
+        self.pass_n = np.full(count, -2, dtype=np.int64)
+        self.pass_coef = np.zeros((count, 6))
+        #: the deposit patterns of the passes added, end to end (grown by doubling), and
+        #: where each pass's starts in ``ptrs`` and in ``indexes``/``weights``
+        self.pass_at = np.zeros((count, 2), dtype=np.int64)
+        self.ptrs = np.zeros(0, dtype=np.int64)
+        self.indexes = np.zeros(0, dtype=np.int64)
+        self.weights = np.zeros(0)
+        self._used = [0, 0]
+        self.out = np.empty((CHECKPOINT_STEPS, 6))
+        #: the open lanes of the last call, as the kernel reads them, with their pass ids
+        self._lanes: tuple[tuple[Lane, ...], np.ndarray, np.ndarray] = ((), _NO_LANES, _NO_LANES)
+
+    def run(
+        self, tour: _Tour, line: _Timeline, decisions: list[_Decision], budget: int
+    ) -> tuple[int, tuple[int, tuple[Any, float], float] | None]:
+        """Run plain steps from ``line``'s state, at most ``budget``, and replay them on
+        ``tour``, ``line`` and ``decisions``. Returns the kernel's status and, for ``LAST``,
+        the chosen offered index, its try's result and its travel."""
+        here = self.end_pid.get(line.position) if line.position is not None else None
+        if here is None:
+            return tk.PYTHON, None
+        lanes = tour.lanes
+        key = tuple(lanes)
+        if key != self._lanes[0]:  # a lane opened or closed since the last call
+            cut_pid = self.cut_pid
+            pids = [
+                lane & _IDENT_MASK if lane & _LANE_FOLD else cut_pid[lane & _IDENT_MASK]
+                for lane in key
+            ]
+            self._lanes = (key, np.array(key, dtype=np.int64), np.array(pids, dtype=np.int64))
+        _, lane_array, pid_array = self._lanes
+        left = np.fromiter(map(tour._left.__getitem__, key), np.int64, len(key))
+        last = bisect.bisect_left(lanes, tour._last) if tour._last in tour._next else -1
+        state = line.state
+        links, padded = state.links, state.padded
+        scratch, ta, *stepping, capacity = self.constants
+        (status, steps, field, time_s, deposited_j, lost_j, max_c, peak, index, travel,
+         missing) = tk.run_steps(
+            padded, np.empty_like(padded), np.empty_like(padded), scratch,
+            links.wx, links.wy, links.watch, links.masked, ta,
+            lane_array, left, pid_array, last, tour._after_last, _IDENT_MASK, self.tries,
+            here, budget, self.travel, self.pass_n, self.pass_coef, self.pass_at,
+            self.ptrs, self.indexes, self.weights,
+            *stepping, self.t_upper, line.t, state.time_s, state.deposited_j, state.lost_j,
+            state.max_c, capacity, self.out,
+        )  # fmt: skip
+        if steps:
+            self._replay(tour, line, decisions, steps)
+            if status != tk.LAST:
+                line.state = self.thermal.state_from(
+                    state, field, time_s, deposited_j, lost_j, max_c
+                )
+        if status == tk.MISSING_TRAVEL:
+            self._add_travel(missing)
+        elif status == tk.MISSING_PASS:
+            self._add_pass(missing)
+        elif status == tk.LAST:
+            scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
+            return status, (index, (scanned, peak), travel)
+        return status, None
+
+    def _replay(self, tour: _Tour, line: _Timeline, decisions: list[_Decision], steps: int) -> None:
+        """The kernel's plain steps on the tour, the decisions and the timeline's steps."""
+        tries, out = self.tries, line.steps
+        task = None
+        for j_float, _, start, duration, end_max, peak in self.out[:steps].tolist():
+            j = int(j_float)
+            lanes, tasks = tour.offer(tries)
+            task = tasks[j]
+            decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
+            tour.take(lanes[j])
+            out.append(
+                Step(
+                    task.op, task.ident, task.segment, task.power_w, task.speed_mm_s,
+                    task.angle_delta, start, duration, end_max, peak,
+                )
+            )  # fmt: skip
+            if peak > line.peak:
+                line.peak = peak
+        assert task is not None
+        line.t = start + duration
+        line.position = task.segment[1]
+
+    def _add_travel(self, a: int) -> None:
+        """Travel times from the end of pass ``a`` to every pass's start, as
+        ``_Timeline.travel`` computes them."""
+        (hx, hy), speed = self.passes[a][0][1], self.travel_speed
+        self.travel[a] = [
+            math.hypot(to[0] - hx, to[1] - hy) / speed for (to, _), _, _ in self.passes
+        ]
+
+    def _add_pass(self, b: int) -> None:
+        args = self.thermal.pass_arguments(*self.passes[b])
+        if args is None:
+            self.pass_n[b] = -1
+            return
+        n, r, decay, rad, ptr, index, weight, amount, duration = args
+        self.pass_coef[b] = (r, decay, rad, amount, duration, self.durations[b])
+        p0, e0 = self._used
+        self.ptrs = _room(self.ptrs, p0 + len(ptr))
+        self.indexes = _room(self.indexes, e0 + len(index))
+        self.weights = _room(self.weights, e0 + len(weight))
+        self.ptrs[p0 : p0 + len(ptr)] = ptr
+        self.indexes[e0 : e0 + len(index)] = index
+        self.weights[e0 : e0 + len(weight)] = weight
+        self.pass_at[b] = (p0, e0)
+        self._used = [p0 + len(ptr), e0 + len(index)]
+        self.pass_n[b] = n
+
+
+def _room(array: np.ndarray, size: int) -> np.ndarray:
+    """``array``, or a copy at least twice as long when it is shorter than ``size``."""
+    if len(array) >= size:
+        return array
+    grown = np.zeros(max(size, 2 * len(array)), dtype=array.dtype)
+    grown[: len(array)] = array
+    return grown
 
 
 class _Timeline:

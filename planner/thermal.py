@@ -692,6 +692,49 @@ class ThermalModel:
         fields["max_c"] = last_max
         return new, cool_max if cool_max > peak else peak
 
+    # --- for compiled callers (tour_kernels) ------------------------------------------------
+    def step_constants(self) -> tuple[Any, ...] | None:
+        """What a compiled caller of ``run_pass`` needs to step a travel and a pass exactly as
+        :meth:`travel_scan` does: ``(scratch, ta, dt_max, r_full, decay_full, rad_full, r0,
+        beta, kappa, fast_from_s, radiation, capacity)``; None for a float32 model (the
+        compiled callers sum in float64)."""
+        if self.dtype != np.float64:
+            return None
+        return (
+            self._scratch, self._ta, self.dt_max, *self._full_coef, self._r0, self.beta,
+            self._kappa, FAST_COOL_FROM_S, self.radiation, self.cell_capacity_j_k,
+        )  # fmt: skip
+
+    def pass_arguments(
+        self, segment: Segment, power_w: float, speed_mm_s: float
+    ) -> tuple[Any, ...] | None:
+        """A pass's ``run_pass`` arguments ``(n, r, decay, rad, ptr, index, weight, amount)``
+        and its duration; None for a pass of no length."""
+        p = self._pass(segment, power_w, speed_mm_s)
+        return None if p is None else (*p.args, p.duration)
+
+    def state_from(
+        self,
+        state: ThermalState,
+        padded: np.ndarray,
+        time_s: float,
+        deposited_j: float,
+        lost_j: float,
+        max_c: float,
+    ) -> ThermalState:
+        """The state a compiled caller stepped ``state`` to (same links and cuts), with the
+        bookkeeping it summed (as :meth:`_travel_pass` builds it)."""
+        new = object.__new__(ThermalState)
+        fields = new.__dict__
+        fields["padded"] = padded
+        fields["links"] = state.links
+        fields["cut"] = state.cut
+        fields["time_s"] = time_s
+        fields["deposited_j"] = deposited_j
+        fields["lost_j"] = lost_j
+        fields["max_c"] = max_c
+        return new
+
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
         (x0, y0), (x1, y1) = segment

@@ -1,0 +1,109 @@
+"""The adaptive planner's plain steps in one kernel (``tour_kernels``) against its reference,
+the Python loop (``LocalPlanner(compiled=False)``): every edge an A* search evaluates has the
+same steps, peak, waits and arrival state, to the bit; and the kernel's offer is the tour's."""
+
+from __future__ import annotations
+
+import collections
+from typing import Any
+
+import numpy as np
+import pytest
+
+from laserfold.planner import tour_kernels as tk
+from laserfold.planner.local_planner import (
+    _IDENT_MASK,
+    _LANE_FOLD,
+    Arrival,
+    LocalPlanner,
+    _Tour,
+)
+from laserfold.planner.profiles import Machine, Material
+from laserfold.planner.roadmap import GOAL, START
+from laserfold.planner.search import astar
+from laserfold.planner.strategies import Planner
+from laserfold.planner.unfold import net_for
+
+
+def test_the_kernels_offer_is_the_tours() -> None:
+    rng = np.random.default_rng(5)
+    offered = np.empty(6, dtype=np.int64)
+    for _ in range(300):
+        count = int(rng.integers(1, 12))
+        keys = np.sort(rng.choice(1000, count, replace=False))
+        lanes = [
+            int(k) << 21 | int(rng.integers(0, 2)) * _LANE_FOLD | i for i, k in enumerate(keys)
+        ]
+        lanes.sort()
+        tour = object.__new__(_Tour)
+        tour.lanes = lanes
+        tour._after_last = int(rng.choice(lanes)) | _IDENT_MASK if rng.random() < 0.9 else -1
+        last = int(rng.integers(-1, count))
+        tour._last = lanes[last] if last >= 0 else -1
+        tour._next = {lane: None for lane in lanes}
+        limit = int(rng.integers(1, 6))
+        want, _ = tour.offer(limit)
+        k = tk._offer(np.array(lanes, dtype=np.int64), tour._after_last, last, limit, offered)
+        assert [lanes[q] for q in offered[:k]] == want
+
+
+def search_edges(net: str, machine: Machine, compiled: bool) -> tuple[list[Any], dict]:
+    """Every edge an A* search on a 25-cell model evaluates, with what the kernel did."""
+    planner = Planner(net_for(net, machine), Material(), machine, 8, 4, 25, 0)
+    local = LocalPlanner(
+        planner.space, planner.process, planner.thermal, "adaptive",
+        t_upper_c=machine.t_upper_c, scannable=planner._scannable, compiled=compiled,
+    )  # fmt: skip
+    nodes = planner.roadmap.nodes
+    edges = []
+
+    def evaluate(u: int, v: int, arrival: Arrival) -> tuple[float, Arrival, Any] | None:
+        edge = local.run(nodes[u], nodes[v], arrival)
+        if edge is None:
+            edges.append((u, v, None))
+            return None
+        s = edge.arrival.thermal
+        edges.append((
+            u, v, edge.seconds, edge.steps, edge.peak_c, edge.delay_s, edge.arrival.position,
+            s.padded.tobytes(), s.time_s, s.deposited_j, s.lost_j, s.max_c, s.cut,
+        ))  # fmt: skip
+        return edge.seconds, edge.arrival, edge
+
+    roadmap = planner.roadmap
+    start = Arrival(planner.thermal.initial_state(), None)
+    astar(roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance)
+    return edges, {"decided": local.steps_decided, "reused": local.steps_reused}
+
+
+@pytest.mark.parametrize(
+    ("net", "machine"),
+    [
+        ("open-cube", Machine()),
+        ("antenna", Machine()),
+        ("open-cube", Machine(t_lower_c=60.0, t_upper_c=70.0)),  # waits on most edges
+    ],
+)
+def test_the_kernels_edges_are_the_python_loops(
+    net: str, machine: Machine, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    reference, counts = search_edges(net, machine, compiled=False)
+    statuses: collections.Counter[int] = collections.Counter()
+    plain = 0
+    run_steps = tk.run_steps
+
+    def counted(*args: Any) -> tuple:
+        nonlocal plain
+        result = run_steps(*args)
+        statuses[result[0]] += 1
+        plain += result[1]
+        return result
+
+    monkeypatch.setattr(tk, "run_steps", counted)
+    compiled, compiled_counts = search_edges(net, machine, compiled=True)
+    assert compiled == reference
+    assert compiled_counts == counts and counts["reused"] > 0
+    # the kernel ran a good share of the steps (at 70 °C most wait), and ended runs in each
+    # of its ways
+    assert plain > counts["decided"] / 3
+    for status in (tk.SPENT, tk.WAIT, tk.LAST, tk.MISSING_TRAVEL, tk.MISSING_PASS):
+        assert statuses[status] > 0, status

@@ -22,6 +22,7 @@ from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
 from laserfold.planner.search import astar
 from laserfold.planner.strategies import Planner
+from laserfold.planner.thermal import net_model
 from laserfold.planner.unfold import net_for
 
 
@@ -47,11 +48,18 @@ def test_the_kernels_offer_is_the_tours() -> None:
         assert [lanes[q] for q in offered[:k]] == want
 
 
-def search_edges(net: str, machine: Machine, compiled: bool) -> tuple[list[Any], dict]:
+def search_edges(
+    net: str, machine: Machine, radiation: bool, compiled: bool
+) -> tuple[list[Any], dict]:
     """Every edge an A* search on a 25-cell model evaluates, with what the kernel did."""
     planner = Planner(net_for(net, machine), Material(), machine, 8, 4, 25, 0)
+    thermal = (
+        net_model(planner.net, planner.grid, Material(), radiation=True)
+        if radiation
+        else planner.thermal
+    )
     local = LocalPlanner(
-        planner.space, planner.process, planner.thermal, "adaptive",
+        planner.space, planner.process, thermal, "adaptive",
         t_upper_c=machine.t_upper_c, scannable=planner._scannable, compiled=compiled,
     )  # fmt: skip
     nodes = planner.roadmap.nodes
@@ -70,23 +78,24 @@ def search_edges(net: str, machine: Machine, compiled: bool) -> tuple[list[Any],
         return edge.seconds, edge.arrival, edge
 
     roadmap = planner.roadmap
-    start = Arrival(planner.thermal.initial_state(), None)
+    start = Arrival(thermal.initial_state(), None)
     astar(roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance)
     return edges, {"decided": local.steps_decided, "reused": local.steps_reused}
 
 
 @pytest.mark.parametrize(
-    ("net", "machine"),
+    ("net", "machine", "radiation"),
     [
-        ("open-cube", Machine()),
-        ("antenna", Machine()),
-        ("open-cube", Machine(t_lower_c=60.0, t_upper_c=70.0)),  # waits on most edges
+        ("open-cube", Machine(), False),
+        ("antenna", Machine(), False),
+        ("open-cube", Machine(t_lower_c=60.0, t_upper_c=70.0), False),  # waits on most edges
+        ("open-cube", Machine(t_lower_c=60.0, t_upper_c=70.0), True),
     ],
 )
 def test_the_kernels_edges_are_the_python_loops(
-    net: str, machine: Machine, monkeypatch: pytest.MonkeyPatch
+    net: str, machine: Machine, radiation: bool, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    reference, counts = search_edges(net, machine, compiled=False)
+    reference, counts = search_edges(net, machine, radiation, compiled=False)
     statuses: collections.Counter[int] = collections.Counter()
     plain = 0
     run_steps = tk.run_steps
@@ -99,7 +108,7 @@ def test_the_kernels_edges_are_the_python_loops(
         return result
 
     monkeypatch.setattr(tk, "run_steps", counted)
-    compiled, compiled_counts = search_edges(net, machine, compiled=True)
+    compiled, compiled_counts = search_edges(net, machine, radiation, compiled=True)
     assert compiled == reference
     assert compiled_counts == counts and counts["reused"] > 0
     # the kernel ran a good share of the steps (at 70 °C most wait), and ended runs in each

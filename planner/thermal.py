@@ -48,7 +48,7 @@ from . import wait_kernels as wk
 from .netfile import Net
 from .planfile import CutCommand, DelayCommand, FoldCommand, Plan, ThermalGridSpec
 from .profiles import Material
-from .thermal_mask import face_cells, guarded_mask, part_mask
+from .thermal_mask import face_cells, guarded_mask
 from .tolerances import tol
 
 STEFAN_BOLTZMANN = 5.670374419e-8
@@ -1215,10 +1215,13 @@ class ThermalModel:
         return self._linked(wx, wy)
 
     def _linked(self, wx: np.ndarray, wy: np.ndarray) -> Links:
-        """The links with the part mask they leave (without faces: the whole sheet)."""
-        sheet = self.grid.sheet
-        part = part_mask(wx, wy, sheet, self.face_cells) if self.face_cells.any() else sheet
-        return Links(wx, wy, self._watch(part), bool((sheet & ~part).any()))
+        """The links with the part mask they leave (without faces: the whole sheet), in one
+        kernel call (:func:`thermal_kernels.part_watch`, whose reference is
+        :func:`thermal_mask.part_mask`)."""
+        ny, nx = self.grid.shape
+        watch = np.empty((ny + 2, nx + 2), dtype=self.dtype)
+        masked = k.part_watch(wx, wy, self.grid.sheet, self.face_cells, watch)
+        return Links(wx, wy, watch, masked)
 
     def _crossed_links(self, segment: Segment) -> tuple[np.ndarray, np.ndarray]:
         """Flat indices into ``wx`` and ``wy`` of the links ``segment`` crosses.

@@ -411,6 +411,60 @@ def label_pieces(wx, wy, sheet):  # noqa: ANN001, ANN201
     return count, labels
 
 
+@numba.njit(cache=True)
+def part_watch(wx, wy, sheet, faces, watch):  # noqa: ANN001, ANN201
+    """The part mask of :func:`thermal_mask.part_mask` written into ``watch`` (padded, in its
+    dtype: 0 on the part, -inf elsewhere and on the halo), by one flood fill from the face
+    cells through the conducting links; every sheet cell is part when there is no face cell.
+    Returns whether some sheet is not part (``Links.masked``). One call where the numpy
+    version took five (~20 µs on the planner's 25-cell proxy, once per new cut pattern)."""
+    ny, nx = sheet.shape
+    part = np.zeros((ny, nx), dtype=np.bool_)
+    stack = np.empty(ny * nx, dtype=np.int64)
+    top = 0
+    seeded = False
+    for i in range(ny):
+        for j in range(nx):
+            if faces[i, j]:
+                seeded = True
+                if sheet[i, j] and not part[i, j]:
+                    part[i, j] = True
+                    stack[top] = i * nx + j
+                    top += 1
+    if not seeded:
+        part[:, :] = sheet
+    while top > 0:
+        top -= 1
+        c = stack[top]
+        i = c // nx
+        j = c - i * nx
+        if wx[i, j] > 0 and not part[i, j - 1]:
+            part[i, j - 1] = True
+            stack[top] = c - 1
+            top += 1
+        if wx[i, j + 1] > 0 and not part[i, j + 1]:
+            part[i, j + 1] = True
+            stack[top] = c + 1
+            top += 1
+        if wy[i, j] > 0 and not part[i - 1, j]:
+            part[i - 1, j] = True
+            stack[top] = c - nx
+            top += 1
+        if wy[i + 1, j] > 0 and not part[i + 1, j]:
+            part[i + 1, j] = True
+            stack[top] = c + nx
+            top += 1
+    watch[:, :] = -np.inf
+    masked = False
+    for i in range(ny):
+        for j in range(nx):
+            if part[i, j]:
+                watch[i + 1, j + 1] = 0.0
+            elif sheet[i, j]:
+                masked = True
+    return masked
+
+
 def label_pieces_ref(wx, wy, sheet):  # noqa: ANN001, ANN201
     """Reference of :func:`label_pieces` by ``scipy.sparse.csgraph`` (labels in its own
     numbering): ``(count, labels)``."""

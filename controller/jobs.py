@@ -111,3 +111,12 @@ class Job:
         data = asdict(self)
         data["state"] = self.state.value
         return data
+
+
+def job_label(recording_id: str) -> str:
+    """A run's recording id (``<job>-<run>``, unique per run as rerun needs) in words: the
+    first run of job 3 is "job 3", its second (a resume) "job 3, resumed (run 1)"."""
+    job, sep, run = recording_id.partition("-")
+    if not sep or run == "0":
+        return f"job {job}"
+    return f"job {job}, resumed (run {run})"

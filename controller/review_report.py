@@ -35,6 +35,7 @@ import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from matplotlib.ticker import MaxNLocator  # noqa: E402
 
+from .jobs import job_label  # noqa: E402
 from .review import PartPeak, Review, executed  # noqa: E402
 from .rrd_read import Recording  # noqa: E402
 
@@ -50,7 +51,7 @@ def title(rec: Recording, rev: Review) -> str:
     state = rev.final_state or "not closed"
     date = rec.started_utc.replace("T", " ").replace("+00:00", " UTC") or "date unknown"
     dry = " (dry run, beam off)" if rev.dry_run else ""
-    return f"{rec.plan.net.name}: job {rev.job_id}, {date}, {state}{dry}"
+    return f"{rec.plan.net.name}: {job_label(rev.job_id)}, {date}, {state}{dry}"
 
 
 def figure(rec: Recording, rev: Review) -> Figure:

@@ -32,6 +32,8 @@ import rerun.blueprint as rrb
 
 from laserfold.planner.planfile import DelayCommand, Plan, ThermalGridSpec
 
+from .jobs import job_label
+
 #: colour maps: a sequential one for temperatures, a diverging one for their difference
 HEAT_COLORMAP = rr.components.Colormap.Inferno
 DIFFERENCE_COLORMAP = rr.components.Colormap.CyanToYellow
@@ -133,7 +135,7 @@ def plan_summary(plan: Plan, *, job_id: str, dry_run: bool, started_utc: str) ->
         ("machine", f"{m.name}, cut {plan.material.cut_power_w:g} W, "
                     f"fold {plan.material.fold_power_w:g} W"),
     ]  # fmt: skip
-    head = f"# {plan.net.name}: job {job_id}" + (" (dry run, beam off)" if dry_run else "")
+    head = f"# {plan.net.name}: {job_label(job_id)}" + (" (dry run, beam off)" if dry_run else "")
     table = "\n".join(f"| {k} | {v} |" for k, v in rows)
     return (
         f"{head}\n\nstarted {started_utc} UTC, planned {plan.created}\n\n"

@@ -103,6 +103,11 @@ def test_the_plan_summary_is_a_short_human_document(tmp_path):
                    f"hard limit {plan.machine.t_limit_c:g} °C", "fold passes"):  # fmt: skip
         assert needle in text
     assert len(text) < 2000 and "{" not in text
+    # the executor's recording ids are "<job>-<run>": words, not the id, in what people read
+    first = run_view.plan_summary(plan, job_id="7-0", dry_run=False, started_utc="")
+    assert first.startswith(f"# {plan.net.name}: job 7\n")
+    resumed = run_view.plan_summary(plan, job_id="7-2", dry_run=False, started_utc="")
+    assert resumed.startswith(f"# {plan.net.name}: job 7, resumed (run 2)\n")
 
 
 def test_a_replay_on_finer_cells_records_and_reads_back_its_own_grid(tmp_path):

@@ -7,10 +7,13 @@ An edge goes from configuration ``p`` to ``q >= p``. Its passes are the fold pas
 **Order (where heat goes).** The workplane rule opens a crease once every crease below it is
 finished; an open crease first gets the passes of the cuts that free it (cut as late as
 possible), then its fold passes. The ``adaptive`` rule keeps every open *lane* -- a cut
-segment, or a crease whose freeing cuts are done -- on a tour in Hilbert-curve order of the
-lane midpoints and visits the tour cyclically: a line is left for the next ones on the tour
-as soon as its next pass would not be safe (it cools meanwhile), and consecutive passes are
-close on the sheet (short travel moves). The fixed-delay rules run what a plain marker job runs: one
+segment, or a crease whose freeing cuts are done -- on a tour in order of the angle of the
+lane midpoints around the root face and visits the tour cyclically: a line is left for the
+next ones on the tour as soon as its next pass would not be safe (it cools meanwhile), and
+consecutive passes are close on the sheet (short travel moves). The open lanes form a front
+around the root (outside-in folding), which a sweep around the root follows; a Hilbert-curve
+order crossed it back and forth (dome of 1007 triangles at 50²: 54.2 -> 38.8 s of travel,
+334.3 -> 326.4 s; antenna 188.2 -> 183.2 s). The fixed-delay rules run what a plain marker job runs: one
 crease at a time, the nearest ready one next, each cut's passes back to back.
 
 **Waits (how long to let it cool).** Before each pass the beam travels from where it is. The
@@ -182,7 +185,7 @@ class LocalPlanner:
             [np.mean(c.segment, axis=0) for c in space.creases]
             + [np.mean(c.segment, axis=0) for c in cuts]
         ).reshape(-1, 2)
-        keys = _hilbert_keys(mids)
+        keys = _polar_keys(mids, np.mean(space.net.face(space.net.root).polygon, axis=0))
         self._crease_key = keys[: space.n]
         self._cut_key = {c.id: key for c, key in zip(cuts, keys[space.n :], strict=True)}
         self._orders: dict[tuple[tuple[int, ...], tuple[int, ...]], list[Task] | None] = {}
@@ -748,7 +751,7 @@ class _NoThermal:
         return state
 
 
-#: a lane is one int that sorts as (Hilbert key, cuts before creases, id): the key above
+#: a lane is one int that sorts as (polar key, cuts before creases, id): the key above
 #: ``_LANE_FOLD``, the kind in it, the cut or crease id in the low ``_IDENT_BITS`` bits (the
 #: tour hashes and compares lanes on every pass, which ints make cheap)
 Lane = int
@@ -759,7 +762,8 @@ _LANE_FOLD = 1 << _IDENT_BITS
 
 class _Tour:
     """The adaptive order: every open lane (a cut segment, or a crease whose freeing cuts are
-    done) in Hilbert order of its midpoint, visited cyclically, one pass per visit."""
+    done) in order of its midpoint's angle around the root, visited cyclically, one pass per
+    visit."""
 
     def __init__(
         self,
@@ -1028,27 +1032,11 @@ class _PartialOrder:
         self.parent = [max(a, key=lambda j: len(self.above[j]), default=-1) for a in self.above]
 
 
-def _hilbert_keys(points: np.ndarray, order: int = 10) -> list[int]:
-    """Hilbert-curve index of each point (n, 2) over their bounding box: nearby points get
-    nearby keys, so visiting lanes in key order makes short travel moves."""
-    if len(points) == 0:
-        return []
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    side = (1 << order) - 1
-    cells = np.rint((points - lo) / np.maximum(hi - lo, 1e-9) * side).astype(np.int64)
-    keys = []
-    for x, y in cells:
-        d, s = 0, 1 << (order - 1)
-        while s > 0:
-            rx, ry = int(x & s > 0), int(y & s > 0)
-            d += s * s * ((3 * rx) ^ ry)
-            if ry == 0:
-                if rx == 1:
-                    x, y = side - x, side - y
-                x, y = y, x
-            s >>= 1
-        keys.append(d)
-    return keys
+def _polar_keys(points: np.ndarray, centre: np.ndarray, bits: int = 20) -> list[int]:
+    """The angle of each point (n, 2) around ``centre`` (2,), as an int in ``[0, 2**bits]``:
+    visiting lanes in key order sweeps around the root, along the front of open lanes."""
+    angles = np.arctan2(points[:, 1] - centre[1], points[:, 0] - centre[0])
+    return [int(k) for k in np.rint((angles + np.pi) / (2 * np.pi) * (1 << bits))]
 
 
 def _dist(a: Point, b: Point) -> float:

@@ -23,16 +23,16 @@ MATERIAL, MACHINE = Material(), Machine()
 STRATEGIES = ("adaptive", "no-delay", "uniform", "uniform-2s")
 
 #: (model, samples, k, grid) -> strategy -> fingerprint, made by the planner of 2026-12-16
-#: (antenna adaptive: after a975741, the cut-start rule)
+#: (adaptive: after the polar tour, lanes in order of their angle around the root face)
 PINS = {
     ("open-cube", 8, 4, 50): {
-        "adaptive": "8782e78cbe7c3354",
+        "adaptive": "7b923809d1180b7a",
         "no-delay": "dc55c35f6ad0ec41",
         "uniform": "9e81bd2e6e39c64e",
         "uniform-2s": "aad19d54aa5bb909",
     },
     ("antenna", 8, 4, 25): {
-        "adaptive": "6663a04c996ea08b",
+        "adaptive": "a80204f20a6fd694",
         "no-delay": "1ac581e28ce696b0",
         "uniform": "595ea29c01f3b598",
         "uniform-2s": "297012e04106e6be",

@@ -35,6 +35,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -75,6 +76,9 @@ MAX_STOP_DRAIN_S = 45.0
 HOLD_SETTLE_S = 2.0
 #: beyond the braking time and two status polls: a loaded host's latency in reading them
 HOLD_MARGIN_S = 0.5
+#: camera frames that may wait for the twin to catch up before the oldest is compared anyway
+#: (about 7 s at 8.7 frames per second: longer than any pass; a bound, not a normal case)
+MAX_UNJUDGED = 64
 
 
 class Control:
@@ -189,7 +193,6 @@ class _Run:
         self.registration = Registration(machine.camera.reference_mm, machine.camera.reference_px)
         self.frame_monitor = FrameMonitor()
         self.marker: Marker | None = None
-        #: the marker's settings as connect read them (GRBL's ``$$``; empty for others)
         #: how the last hold before a stop went (for the job's reason)
         self.stop_note = ""
         self.camera: ThermalCamera | None = None
@@ -212,6 +215,12 @@ class _Run:
         self.predicted_peak = -math.inf
         self.current: int | None = None
         self.frames = 0
+        #: frames (job time, measured maximum) not yet compared with the twin: it does not yet
+        #: know every pass that ran before them (see :meth:`_twin_horizon`)
+        self.unjudged: deque[tuple[float, float | None]] = deque()
+        #: job time of the marker's status read just before the latest events were taken: every
+        #: event up to it has been booked
+        self.events_known_to = -math.inf
         self.note = ""
         # one block per command for *this* machine's limits
         self.blocks = motion_blocks(plan.commands, machine, dry_run=job.dry_run)
@@ -371,7 +380,10 @@ class _Run:
                 self._finished_yet()
             self._top_up()
             wait = max(next_tick - time.monotonic(), 0.0)
+            status = self.marker.status()
             self._marker_events(self.marker.events(timeout_s=wait))
+            if status is not None:
+                self.events_known_to = self.fab_of(status.time_s)
             if self.journal_full is not None:
                 raise self.journal_full
             if time.monotonic() >= next_tick:
@@ -469,8 +481,29 @@ class _Run:
             if frame is None:
                 break
             self._frame(frame)
+        self._judge_frames()
         if not self.paused:
             self.guard.camera_alive(self.fab_now())
+
+    def _twin_horizon(self) -> float:
+        """The job time up to which the twin knows everything that ran: the marker's events
+        are booked up to its last status read before them, and a pass under way is in the
+        twin only once it finished. Nothing in flight: everything is known."""
+        if not self.in_flight:
+            return math.inf
+        underway = [t for i, t in self.started.items() if self.commands[i].op != "delay"]
+        return min([self.events_known_to, *underway])
+
+    def _judge_frames(self) -> None:
+        """Compare the frames the twin has caught up with (a host that lags the machine books
+        passes late, and a frame compared before would read the lag as a model that no longer
+        fits). Past ``MAX_UNJUDGED`` waiting frames the oldest is compared anyway."""
+        horizon = self._twin_horizon()
+        while self.unjudged and (
+            self.unjudged[0][0] <= horizon or len(self.unjudged) > MAX_UNJUDGED
+        ):
+            t, measured = self.unjudged.popleft()
+            self.guard.compare(measured, self.twin.guarded_max_c_at(t), t)
 
     def _frame(self, frame: Frame) -> None:
         check = self.frame_monitor.check(frame)
@@ -505,8 +538,8 @@ class _Run:
         self.measured_max = measured
         if measured is not None:
             self.measured_peak = max(self.measured_peak, measured)
-        predicted = self.twin.guarded_max_c_at(t)
-        self.guard.frame(measured, predicted, t)
+        self.guard.measured(measured, t)
+        self.unjudged.append((t, measured))
         if self.runlog is not None:
             self._set_time(t)
             self.runlog.measured(
@@ -579,6 +612,7 @@ class _Run:
         assert self.marker is not None
         self._cool_down("after the pause")
         self.guard.reset(self.fab_now())
+        self.unjudged.clear()  # frames of the pause are not the resumed job's
         self.marker.resume()
         self.paused = False
         self._transition(JobState.RUNNING, reason)

@@ -91,16 +91,31 @@ class Guard:
     def frame(
         self, measured_max_c: float | None, predicted_max_c: float, at_s: float
     ) -> Trip | None:
-        """A registered frame; ``measured_max_c`` is None when no cell of it was valid."""
+        """A registered frame; ``measured_max_c`` is None when no cell of it was valid:
+        :meth:`measured` and :meth:`compare` at once."""
+        self.measured(measured_max_c, at_s)
+        return self.compare(measured_max_c, predicted_max_c, at_s)
+
+    def measured(self, measured_max_c: float | None, at_s: float) -> Trip | None:
+        """A frame arrived: the camera is alive, and the hard limit holds on what it saw. Needs
+        no prediction, so the executor calls it the moment the frame arrives."""
         self._last_frame_s = at_s
-        if measured_max_c is None:
-            return self.trip
-        if measured_max_c > self.limit_c:
+        if measured_max_c is not None and measured_max_c > self.limit_c:
             return self._trip(
                 f"measured sheet maximum {measured_max_c:.1f} °C over the hard limit "
                 f"{self.limit_c:.1f} °C",
                 at_s,
             )
+        return self.trip
+
+    def compare(
+        self, measured_max_c: float | None, predicted_max_c: float, at_s: float
+    ) -> Trip | None:
+        """A frame against the twin's prediction for the frame's own time. The caller waits
+        until the twin knows every pass that ran up to ``at_s`` (see ``executor``): compared
+        earlier, a host that lags the machine reads as a model that no longer fits."""
+        if measured_max_c is None:
+            return self.trip
         if measured_max_c - predicted_max_c > self.profile.margin_c:
             self._over_margin += 1
             if self._over_margin >= self.profile.frames:

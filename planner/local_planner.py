@@ -75,6 +75,7 @@ import numpy as np
 from . import tour_kernels as tk
 from .configuration import ConfigurationSpace, Progress
 from .process import ProcessModel
+from .thermal import WAIT_GUESS_RATE_C_S
 
 Point = tuple[float, float]
 DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
@@ -394,18 +395,37 @@ class LocalPlanner:
     def _least_wait(
         self, line: _Timeline, tasks: tuple[Task, ...]
     ) -> tuple[int, float, float, Any]:
-        """Of the tried lanes, the one whose pass is safe soonest (travel and wait), with its
-        wait, travel and the travelled state: ``(index, wait, travel, state)``. Each lane's
-        search gives up once it cannot beat the best so far (``min_wait``'s ``beaten_s``)."""
-        best: tuple[int, float, float, Any] = (0, math.inf, 0.0, None)
+        """Of the tried lanes, the one whose pass is safe soonest (travel and wait; the first
+        in tour order among equals), with its wait, travel and the travelled state:
+        ``(index, wait, travel, state)``.
+
+        Each lane's search gives up once it cannot beat the best so far (``min_wait``'s
+        ``beaten_s``), so the lanes are searched in the order of their guessed wait (the
+        search's own first guess, from its first candidate, the pass with no wait, run here
+        for all of them): the likely winner first, the others mostly given up after a
+        candidate or two (the winner was spread evenly over the five places in tour order).
+        The answer is the tour-order one: a lane after the best loses a tie, one before it
+        wins it (``beaten_s`` just above the best's sum)."""
+        model, t_upper = self.thermal, self.t_upper_c
+        lanes = []
         for j, task in enumerate(tasks):
             travel = line.travel(task)
             ready = line.ready(travel)
-            wait = self.thermal.min_wait(
-                ready, task.segment, task.power_w, task.speed_mm_s, self.t_upper_c,
-                beaten_s=best[1] + best[2], offset_s=travel,
+            first = model.travel_scan(ready, 0.0, task.segment, task.power_w, task.speed_mm_s)
+            guess = travel + (first[1] - t_upper) / WAIT_GUESS_RATE_C_S
+            lanes.append((guess, j, travel, ready, first))
+        lanes.sort(key=lambda lane: (lane[0], lane[1]))
+        best: tuple[int, float, float, Any] = (0, math.inf, 0.0, None)
+        for _, j, travel, ready, first in lanes:
+            task = tasks[j]
+            total = best[1] + best[2]
+            beaten = total if j > best[0] else math.nextafter(total, math.inf)
+            wait = model.min_wait(
+                ready, task.segment, task.power_w, task.speed_mm_s, t_upper,
+                beaten_s=beaten, offset_s=travel, first=first,
             )  # fmt: skip
-            if wait + travel < best[1] + best[2]:
+            mine = wait + travel
+            if mine < total or (mine == total and j < best[0]):
                 best = (j, wait, travel, ready)
         return best
 

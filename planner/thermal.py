@@ -994,6 +994,7 @@ class ThermalModel:
         kernel: bool = True,
         beaten_s: float = math.inf,
         offset_s: float = 0.0,
+        first: tuple[ThermalState, float] | None = None,
     ) -> float:
         """The shortest wait before the pass such that the pass keeps the sheet maximum at or
         below ``t_upper_c`` (resolved to ``WAIT_RESOLUTION_S``); ``inf`` when even a sheet
@@ -1004,7 +1005,8 @@ class ThermalModel:
         infeasible candidate ``lo`` has ``lo + offset_s >= beaten_s``: the search returns a
         wait above ``lo``, which rounds to a sum no smaller, so the rest of the search cannot
         change the caller's choice and is not run (antenna A* at 200²: 12.4 -> 11.6 s CPU).
-        Such an answer is not remembered for :meth:`travel_scan`.
+        Such an answer is not remembered for :meth:`travel_scan`. ``first``: the search's
+        first candidate, ``travel_scan(state, 0.0, …)``, when the caller has run it.
 
         Waiting is not always monotone (heat from an earlier pass can spread towards this
         segment), so the wait is the first feasible one on an increasing sequence of
@@ -1050,7 +1052,11 @@ class ThermalModel:
                 tried[wait] = scanned
             return tried[wait][1] - t_upper_c
 
-        f_lo = excess(0.0)
+        if first is None:
+            f_lo = excess(0.0)
+        else:
+            tried[0.0] = first
+            f_lo = first[1] - t_upper_c
         if f_lo <= 0:
             return 0.0
         room = t_upper_c - self.ambient_c - self._ambient_rise(state.links, p)
@@ -1134,6 +1140,7 @@ class ThermalModel:
         f_hi: float,
         beaten_s: float = math.inf,
         offset_s: float = 0.0,
+        first: tuple[ThermalState, float] | None = None,
     ) -> float:
         """Regula falsi (Illinois) on ``f`` between ``lo`` (``f > 0``) and ``hi`` (``f ≤ 0``)
         to ``WAIT_RESOLUTION_S``: every point at least half a resolution inside the bracket,

@@ -82,9 +82,9 @@ DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
 #: lanes the adaptive rule tries (one scan each) before it waits for the first of them
 TRY_LANES = 4
 #: the adaptive rule starts a crease's freeing cuts once every crease this many levels or
-#: more below it has opened (module docstring). Antenna A* at 50², fabrication s (ratio to
-#: no-delay 166.0 s): the paper's rule 196.0 (1.180), 1 level 191.3 (1.152), 2: 188.2
-#: (1.133), 3: 183.5 (1.105). Two levels: a flap stays joined to its neighbours until its
+#: more below it has opened (module docstring). Antenna A* at 50², polar tour, fabrication s
+#: (ratio to no-delay 166.0 s): the paper's rule 194.3 (1.170), 1 level 186.2 (1.122), 2:
+#: 183.2 (1.104), 3: 183.1 (1.103), all 176.4 (1.062). Two levels: a flap stays joined to its neighbours until its
 #: subtree is nearly folded (the paper cuts late for support, which no model here weighs).
 CUT_LEAD_LEVELS = 2
 #: a cut lead: levels (0: the paper's rule, a crease's cuts when it opens), or ``"all"``: every

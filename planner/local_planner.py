@@ -79,8 +79,11 @@ from .thermal import WAIT_GUESS_RATE_C_S
 
 Point = tuple[float, float]
 DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
-#: lanes the adaptive rule tries (one scan each) before it waits for the first of them
-TRY_LANES = 4
+#: lanes the adaptive rule tries (one scan each) before it waits for the first of them. With
+#: the polar tour, A* at 50², 4 -> 6 lanes: 1007 triangles 326.4 -> 321.0 s, 519: 250.3 ->
+#: 249.9, antenna 183.2 -> 182.9, 50: 145.3 -> 141.9 (3 lanes: 333.1 s at 1007; 8: 324.0;
+#: 12: 321.5): a wider look finds a cool lane before it waits, at more scans per step
+TRY_LANES = 6
 #: the adaptive rule starts a crease's freeing cuts once every crease this many levels or
 #: more below it has opened (module docstring). Antenna A* at 50², polar tour, fabrication s
 #: (ratio to no-delay 166.0 s): the paper's rule 194.3 (1.170), 1 level 186.2 (1.122), 2:

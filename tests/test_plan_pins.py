@@ -23,16 +23,17 @@ MATERIAL, MACHINE = Material(), Machine()
 STRATEGIES = ("adaptive", "no-delay", "uniform", "uniform-2s")
 
 #: (model, samples, k, grid) -> strategy -> fingerprint, made by the planner of 2026-12-16
-#: (adaptive: after the polar tour, lanes in order of their angle around the root face)
+#: (adaptive: after the polar tour, lanes in order of their angle around the root face, and
+#: TRY_LANES 6)
 PINS = {
     ("open-cube", 8, 4, 50): {
-        "adaptive": "7b923809d1180b7a",
+        "adaptive": "0818b23f6319eef6",
         "no-delay": "dc55c35f6ad0ec41",
         "uniform": "9e81bd2e6e39c64e",
         "uniform-2s": "aad19d54aa5bb909",
     },
     ("antenna", 8, 4, 25): {
-        "adaptive": "a80204f20a6fd694",
+        "adaptive": "47f8945a3639ccc0",
         "no-delay": "1ac581e28ce696b0",
         "uniform": "595ea29c01f3b598",
         "uniform-2s": "297012e04106e6be",

@@ -96,6 +96,11 @@ CutLead = int | Literal["all"]
 #: the adaptive rule snapshots its timeline every this many steps for reuse across edges
 #: (a snapshot keeps a thermal state alive; the replay re-runs at most this many steps)
 CHECKPOINT_STEPS = 32
+#: the plain steps run in one kernel call (tour_kernels) on thermal models of at most this
+#: many padded cells: there a step's Python is most of its cost (25-cell proxy: ~10 µs around
+#: ~2.6 µs of stencil), at 200² under 3 % of it, and the kernel's copy of the passes' deposit
+#: patterns would be ~0.4 MB a pass (145 MB on the antenna)
+PLAIN_STEPS_MAX_CELLS = 102 * 102
 #: the snapshots kept for reuse across edges hold at most about this many bytes of thermal
 #: state (the oldest runs are dropped first): a few MB on a 25-cell proxy grid, but an exact
 #: search at 200 x 200 would otherwise keep ~10 MB per edge out of a node
@@ -220,7 +225,10 @@ class LocalPlanner:
         constants = getattr(thermal, "step_constants", lambda: None)()
         self._plain: _PlainSteps | None = (
             _PlainSteps(self, constants)
-            if compiled and constants is not None and process.motion is None
+            if compiled
+            and constants is not None
+            and process.motion is None
+            and constants[0].size <= PLAIN_STEPS_MAX_CELLS
             else None
         )
 
@@ -560,7 +568,7 @@ class _PlainSteps:
                     state, field, time_s, deposited_j, lost_j, max_c
                 )
         if status == tk.MISSING_TRAVEL:
-            self._add_travel(missing)
+            self._add_travel(missing, pid_array)
         elif status == tk.MISSING_PASS:
             self._add_pass(missing)
         elif status == tk.LAST:
@@ -590,13 +598,15 @@ class _PlainSteps:
         line.t = start + duration
         line.position = task.segment[1]
 
-    def _add_travel(self, a: int) -> None:
-        """Travel times from the end of pass ``a`` to every pass's start, as
+    def _add_travel(self, a: int, pids: np.ndarray) -> None:
+        """Travel times from the end of pass ``a`` to the starts of passes ``pids`` (the
+        open lanes': a whole row would be 4,000 of them on 2039 triangles), as
         ``_Timeline.travel`` computes them."""
         (hx, hy), speed = self.passes[a][0][1], self.travel_speed
-        self.travel[a] = [
-            math.hypot(to[0] - hx, to[1] - hy) / speed for (to, _), _, _ in self.passes
-        ]
+        row, passes = self.travel[a], self.passes
+        for b in pids.tolist():
+            to = passes[b][0][0]
+            row[b] = math.hypot(to[0] - hx, to[1] - hy) / speed
 
     def _add_pass(self, b: int) -> None:
         args = self.thermal.pass_arguments(*self.passes[b])

@@ -85,9 +85,9 @@ DelayRuleName = Literal["adaptive", "uniform", "no-delay"]
 #: 12: 321.5): a wider look finds a cool lane before it waits, at more scans per step
 TRY_LANES = 6
 #: the adaptive rule starts a crease's freeing cuts once every crease this many levels or
-#: more below it has opened (module docstring). Antenna A* at 50², polar tour, fabrication s
-#: (ratio to no-delay 166.0 s): the paper's rule 194.3 (1.170), 1 level 186.2 (1.122), 2:
-#: 183.2 (1.104), 3: 183.1 (1.103), all 176.4 (1.062). Two levels: a flap stays joined to its neighbours until its
+#: more below it has opened (module docstring). Antenna A* at 50², polar tour, 6 tried lanes,
+#: fabrication s (ratio to no-delay 166.0 s): the paper's rule 194.1 (1.169), 1 level 185.8
+#: (1.119), 2: 182.9 (1.101), 3: 183.5 (1.105), all 176.1 (1.061). Two levels: a flap stays joined to its neighbours until its
 #: subtree is nearly folded (the paper cuts late for support, which no model here weighs).
 CUT_LEAD_LEVELS = 2
 #: a cut lead: levels (0: the paper's rule, a crease's cuts when it opens), or ``"all"``: every

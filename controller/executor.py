@@ -481,9 +481,9 @@ class _Run:
             if frame is None:
                 break
             self._frame(frame)
-        self._judge_frames()
-        if not self.paused:
+        if not self.paused:  # before the comparisons: their time is not the camera's silence
             self.guard.camera_alive(self.fab_now())
+        self._judge_frames()
 
     def _twin_horizon(self) -> float:
         """The job time up to which the twin knows everything that ran: the marker's events

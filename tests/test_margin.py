@@ -20,38 +20,41 @@ from laserfold.planner.thermal import DISCRETISATION_BOUND_C, replay
 from laserfold.planner.unfold import net_for
 
 MATERIAL, MACHINE = Material(), Machine()
+#: thresholds the tetrahedron's adaptive plan must wait for: at the defaults it needs no delay
+#: at all (six lanes tried before a wait), so it never touches T_u and is not worth re-planning
+WAITING = Machine(t_upper_c=85.0, t_lower_c=60.0)
 
 
 def _commands_hash(plan: Plan) -> str:
     return hashlib.sha256("".join(c.model_dump_json() for c in plan.commands).encode()).hexdigest()
 
 
-def _planner(grid: int | None) -> Planner:
-    return Planner(net_for("tetrahedron", MACHINE), MATERIAL, MACHINE, 3, 2, grid)
+def _planner(grid: int | None, machine: Machine = MACHINE) -> Planner:
+    return Planner(net_for("tetrahedron", machine), MATERIAL, machine, 3, 2, grid)
 
 
 def test_a_plan_over_the_bound_on_finer_cells_is_replanned_below_t_upper() -> None:
-    found = plan_within_bound(_planner(20), refine=2)
+    found = plan_within_bound(_planner(20, WAITING), refine=2)
     plan = found.outcome.plan
     first = found.attempts[0]
-    assert first.planning_t_upper_c == MACHINE.t_upper_c and first.fine_peak_part_c is not None
-    assert first.fine_peak_part_c > MACHINE.t_upper_c + DISCRETISATION_BOUND_C  # the premise
+    assert first.planning_t_upper_c == WAITING.t_upper_c and first.fine_peak_part_c is not None
+    assert first.fine_peak_part_c > WAITING.t_upper_c + DISCRETISATION_BOUND_C  # the premise
     assert found.replanned and 2 <= len(found.attempts) <= MAX_REPLANS + 1
     assert found.attempts[1].planning_t_upper_c == pytest.approx(
-        MACHINE.t_upper_c - (first.fine_peak_part_c - MACHINE.t_upper_c) - REPLAN_MARGIN_C
+        WAITING.t_upper_c - (first.fine_peak_part_c - WAITING.t_upper_c) - REPLAN_MARGIN_C
     )
     # the finer replay of the kept plan keeps the promise
     after = found.check
     assert after.fine_peak_part_c is not None
-    assert after.fine_peak_part_c <= MACHINE.t_upper_c + DISCRETISATION_BOUND_C
+    assert after.fine_peak_part_c <= WAITING.t_upper_c + DISCRETISATION_BOUND_C
     assert after.safe
     assert plan.summary.peak_temp_c <= plan.parameters["planning_t_upper_c"] + 1e-6
     assert plan.parameters["replans"] == [a.as_dict() for a in found.attempts]
     assert plan.parameters["discretisation_check"] == found.check.as_dict()
     # the machine section keeps the machine's own thresholds, and validation accepts the plan
-    assert plan.machine.t_upper_c == MACHINE.t_upper_c
-    assert plan.machine.t_lower_c == MACHINE.t_lower_c
-    validate_plan_text(plan.model_dump_json(), "plan.json", MACHINE)
+    assert plan.machine.t_upper_c == WAITING.t_upper_c
+    assert plan.machine.t_lower_c == WAITING.t_lower_c
+    validate_plan_text(plan.model_dump_json(), "plan.json", WAITING)
     assert replay(plan, scrap=False).peak_c == pytest.approx(plan.summary.peak_temp_c, abs=0.01)
 
 

@@ -331,7 +331,26 @@ def _advanced(
     lost_j: float,
     max_c: float,
 ) -> ThermalState:
-    """``state`` moved on by ``seconds``: new temperatures, same links, energy accounted.
+    """``state`` moved on by ``seconds``: new temperatures, same links, energy accounted."""
+    return _new_state(
+        state,
+        padded,
+        state.time_s + seconds,
+        state.deposited_j + deposited_j,
+        state.lost_j + lost_j,
+        float(max_c),
+    )
+
+
+def _new_state(
+    state: ThermalState,
+    padded: np.ndarray,
+    time_s: float,
+    deposited_j: float,
+    lost_j: float,
+    max_c: float,
+) -> ThermalState:
+    """The state ``state`` was stepped to: these temperatures and totals, same links and cuts.
 
     Built by filling the instance dictionary: a frozen dataclass's ``__init__`` sets each
     field through ``object.__setattr__``, which costs more than the kernel of a small pass,
@@ -341,10 +360,10 @@ def _advanced(
     fields["padded"] = padded
     fields["links"] = state.links
     fields["cut"] = state.cut
-    fields["time_s"] = state.time_s + seconds
-    fields["deposited_j"] = state.deposited_j + deposited_j
-    fields["lost_j"] = state.lost_j + lost_j
-    fields["max_c"] = float(max_c)
+    fields["time_s"] = time_s
+    fields["deposited_j"] = deposited_j
+    fields["lost_j"] = lost_j
+    fields["max_c"] = max_c
     return new
 
 
@@ -680,16 +699,15 @@ class ThermalModel:
         if peak > limit_c:
             return None
         c = self.cell_capacity_j_k
-        new = object.__new__(ThermalState)
-        fields = new.__dict__
         # as _advanced, summed in the order of the two calls: the same bookkeeping to the bit
-        fields["padded"] = out
-        fields["links"] = links
-        fields["cut"] = state.cut
-        fields["time_s"] = state.time_s + travel_s + p.duration
-        fields["deposited_j"] = state.deposited_j + 0.0 + deposited * c
-        fields["lost_j"] = state.lost_j + cool_loss * c + loss * c
-        fields["max_c"] = last_max
+        new = _new_state(
+            state,
+            out,
+            state.time_s + travel_s + p.duration,
+            state.deposited_j + 0.0 + deposited * c,
+            state.lost_j + cool_loss * c + loss * c,
+            last_max,
+        )
         return new, cool_max if cool_max > peak else peak
 
     # --- for compiled callers (tour_kernels) ------------------------------------------------
@@ -723,17 +741,8 @@ class ThermalModel:
         max_c: float,
     ) -> ThermalState:
         """The state a compiled caller stepped ``state`` to (same links and cuts), with the
-        bookkeeping it summed (as :meth:`_travel_pass` builds it)."""
-        new = object.__new__(ThermalState)
-        fields = new.__dict__
-        fields["padded"] = padded
-        fields["links"] = state.links
-        fields["cut"] = state.cut
-        fields["time_s"] = time_s
-        fields["deposited_j"] = deposited_j
-        fields["lost_j"] = lost_j
-        fields["max_c"] = max_c
-        return new
+        bookkeeping it summed."""
+        return _new_state(state, padded, time_s, deposited_j, lost_j, max_c)
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""
@@ -1119,15 +1128,7 @@ class ThermalModel:
             return None
         if status != wk.FOUND:
             return math.inf
-        new = object.__new__(ThermalState)
-        fields = new.__dict__  # as _travel_pass
-        fields["padded"] = padded
-        fields["links"] = links
-        fields["cut"] = state.cut
-        fields["time_s"] = time_s
-        fields["deposited_j"] = deposited_j
-        fields["lost_j"] = lost_j
-        fields["max_c"] = max_c
+        new = _new_state(state, padded, time_s, deposited_j, lost_j, max_c)
         self._last_travel = (state, wait, p, (new, peak))
         return wait
 
@@ -1140,7 +1141,6 @@ class ThermalModel:
         f_hi: float,
         beaten_s: float = math.inf,
         offset_s: float = 0.0,
-        first: tuple[ThermalState, float] | None = None,
     ) -> float:
         """Regula falsi (Illinois) on ``f`` between ``lo`` (``f > 0``) and ``hi`` (``f ≤ 0``)
         to ``WAIT_RESOLUTION_S``: every point at least half a resolution inside the bracket,

@@ -731,18 +731,8 @@ class ThermalModel:
         p = self._pass(segment, power_w, speed_mm_s)
         return None if p is None else (*p.args, p.duration)
 
-    def state_from(
-        self,
-        state: ThermalState,
-        padded: np.ndarray,
-        time_s: float,
-        deposited_j: float,
-        lost_j: float,
-        max_c: float,
-    ) -> ThermalState:
-        """The state a compiled caller stepped ``state`` to (same links and cuts), with the
-        bookkeeping it summed."""
-        return _new_state(state, padded, time_s, deposited_j, lost_j, max_c)
+    #: the state a compiled caller stepped a state to, with the bookkeeping it summed
+    state_from = staticmethod(_new_state)
 
     def pass_seconds(self, segment: Segment, speed_mm_s: float) -> float:
         """How long a pass along ``segment`` lasts at ``speed_mm_s``."""

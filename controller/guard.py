@@ -88,17 +88,10 @@ class Guard:
             )
         return self.trip
 
-    def frame(
-        self, measured_max_c: float | None, predicted_max_c: float, at_s: float
-    ) -> Trip | None:
-        """A registered frame; ``measured_max_c`` is None when no cell of it was valid:
-        :meth:`measured` and :meth:`compare` at once."""
-        self.measured(measured_max_c, at_s)
-        return self.compare(measured_max_c, predicted_max_c, at_s)
-
     def measured(self, measured_max_c: float | None, at_s: float) -> Trip | None:
-        """A frame arrived: the camera is alive, and the hard limit holds on what it saw. Needs
-        no prediction, so the executor calls it the moment the frame arrives."""
+        """A registered frame arrived (``measured_max_c`` None when no cell of it was valid):
+        the camera is alive, and the hard limit holds on what it saw. Needs no prediction, so
+        the executor calls it the moment the frame arrives, and :meth:`compare` later."""
         self._last_frame_s = at_s
         if measured_max_c is not None and measured_max_c > self.limit_c:
             return self._trip(

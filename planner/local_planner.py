@@ -960,7 +960,7 @@ class _Frontier:
         order: _PartialOrder,
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
-        self.fold_tasks, self._above, self.order = fold_tasks, order.above, order
+        self.fold_tasks, self.order = fold_tasks, order
         #: passes done per crease (a list: the tours count every fold pass in it)
         self.count = [int(x) for x in p]
         self._target = [int(x) for x in q]
@@ -1023,7 +1023,7 @@ class _Frontier:
     def crease_done(self, i: int) -> None:
         self.pending.discard(i)
         unfinished = self.unfinished_below
-        for a in self._above[i]:
+        for a in self.order.above[i]:
             unfinished[a] -= 1
             if unfinished[a] == 0 and a in self.pending:
                 self.ready.append(a)

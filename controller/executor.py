@@ -491,7 +491,9 @@ class _Run:
         twin only once it finished. Nothing in flight: everything is known."""
         if not self.in_flight:
             return math.inf
-        underway = [t for i, t in self.started.items() if self.commands[i].op != "delay"]
+        underway = [
+            t for i, t in self.started.items() if not isinstance(self.commands[i], DelayCommand)
+        ]
         return min([self.events_known_to, *underway])
 
     def _judge_frames(self) -> None:
@@ -665,9 +667,10 @@ class _Run:
         known. How the stop went is left in ``stop_note`` for the job's reason.
 
         The wait is bounded by the braking the device reports (``Marker.hold_stop_s``: GRBL
-        from the reported speed at the slower of ``$120``/``$121``), plus two status polls. A reset while it still brakes
-        (``Hold:1``) would leave the firmware in ALARM:3 with its position lost; once stopped
-        a reset costs nothing, and it is still needed to drop what the firmware holds queued.
+        from the reported speed at the slower of ``$120``/``$121``), plus two status polls. A
+        reset while it still brakes (``Hold:1``) would leave the firmware in ALARM:3 with its
+        position lost; once stopped a reset costs nothing, and it is still needed to drop what
+        the firmware holds queued.
         """
         self._hold()
         self.stop_note = ""

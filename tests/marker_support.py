@@ -16,7 +16,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 from laserfold.hw.gcode import index_of_line
-from laserfold.planner.planfile import Plan
+from laserfold.planner.planfile import Command, Plan
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
 
 #: the simulated markers' URL schemes, as test parameters
@@ -69,7 +69,7 @@ def identical_passes(plan: Plan, index: int) -> set[int]:
     return set(range(first, last + 1)) if key is not None else {index}
 
 
-def _pass_key(command) -> tuple | None:
+def _pass_key(command: Command) -> tuple | None:
     if command.op == "delay":
         return None
     return (command.op, command.segment, command.power_w, command.speed_mm_s)

@@ -74,6 +74,7 @@ class Net(StrictModel):
     cuts: list[Cut]
     mesh: SourceMesh
     _face_cache: dict[int, Face] | None = PrivateAttr(default=None)
+    _children_cache: dict[int, list[int]] | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _tree(self) -> Net:
@@ -125,7 +126,16 @@ class Net(StrictModel):
         return next(c for c in self.creases if c.child == child)
 
     def children(self, face_id: int) -> list[int]:
-        return [f.id for f in self.faces if f.parent == face_id]
+        """The faces whose parent is ``face_id``, in net.faces order (a copy)."""
+        if self._children_cache is None:
+            # one pass over the faces: a scan per call made every subtree O(faces) a face,
+            # and the planner's set-up (a subtree per crease) quadratic in the net's size
+            index: dict[int, list[int]] = {f.id: [] for f in self.faces}
+            for f in self.faces:
+                if f.parent is not None and f.parent in index:
+                    index[f.parent].append(f.id)
+            self._children_cache = index
+        return list(self._children_cache.get(face_id, ()))
 
     def subtree(self, face_id: int) -> list[int]:
         """``face_id`` and every face below it, parents before children."""

@@ -294,3 +294,18 @@ def test_random_non_convex_prisms_cut_every_free_edge_once(boxes, unit, height):
     except InputError:
         assume(False)  # no single-piece net (or too large): nothing to check
     _free_stretches_cut_once(net)
+
+
+@pytest.mark.parametrize("name", ["antenna", "closed-cube", "cross"])
+def test_tree_navigation_follows_the_parent_links(nets, name):
+    """children and subtree read the faces' parent links (through an index built once)."""
+    net = nets[name]
+    for face in net.faces:
+        assert net.children(face.id) == [f.id for f in net.faces if f.parent == face.id]
+        below = net.subtree(face.id)
+        assert below[0] == face.id and len(set(below)) == len(below)
+        assert all(net.face(f).parent in below[:k] for k, f in enumerate(below) if k)
+        # every face under this one, and no other
+        assert set(below) == {f.id for f in net.faces if face.id in {f.id, *net.ancestors(f.id)}}
+    net.children(net.root).append(-1)  # a caller's list: the index is not changed
+    assert -1 not in net.children(net.root)

@@ -76,18 +76,27 @@ class GeometryChecker:
             self.chain.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
         ]
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
+        #: the angles and poses last computed, from which the next ones are posed
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
         self._verdicts: OrderedDict[bytes, tuple[int, int] | None] = OrderedDict()
 
     def poses(self, angles: np.ndarray) -> np.ndarray:
         """Face poses for ``angles`` (remembered for the last few configurations: the planner
-        asks about every crease it may scan next at one configuration)."""
-        angles = np.asarray(angles, float)
+        asks about every crease it may scan next at one configuration). A new configuration
+        is posed from the last one computed: the planner's next configuration is usually one
+        fold pass away, which moves one crease's subtree only."""
+        angles = np.array(angles, float)  # a copy: kept as the base of the next one
         key = angles.tobytes()
         poses = self._cache.get(key)
         if poses is not None:
             self._cache.move_to_end(key)
             return poses
-        poses = self._cache[key] = self.chain.transforms(angles)
+        if self._last is None:
+            poses = self.chain.transforms(angles)
+        else:
+            poses = self.chain.transforms_from(angles, *self._last)
+        self._cache[key] = poses
+        self._last = (angles, poses)
         if len(self._cache) > POSE_CACHE:
             self._cache.popitem(last=False)
         return poses

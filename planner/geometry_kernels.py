@@ -96,6 +96,34 @@ def face_poses(axes, points, parent, crease_of, order, angles):  # noqa: ANN001,
 
 
 @numba.njit(cache=True)
+def face_poses_from(axes, points, parent, crease_of, order, angles, known_angles, known_poses):  # noqa: ANN001, ANN201
+    """``(n_faces, 4, 4)``: :func:`face_poses` at ``angles`` (n_creases,), from the poses
+    ``known_poses`` it gave at ``known_angles``: a face is composed again only when its
+    crease's angle or its parent's pose changed, and copied otherwise. The planner poses the
+    net at configurations one fold pass apart, where a pass turns one crease and moves only
+    that crease's subtree (1007 faces: 41 µs per configuration in full); the recomputed faces
+    run the same composition from the same parent pose, so the result is ``face_poses``'s to
+    the bit."""
+    out = known_poses.copy()
+    changed = np.zeros(len(parent), np.bool_)
+    for f in order:
+        p = parent[f]
+        if p < 0:
+            continue
+        k = crease_of[f]
+        if not changed[p] and angles[k] == known_angles[k]:
+            continue
+        changed[f] = True
+        up = out[p]
+        pose = (
+            up[0, 0], up[0, 1], up[0, 2], up[1, 0], up[1, 1], up[1, 2],
+            up[2, 0], up[2, 1], up[2, 2], up[0, 3], up[1, 3], up[2, 3],
+        )  # fmt: skip
+        _store(_turned(pose, axes, points, k, angles[k]), out[f])
+    return out
+
+
+@numba.njit(cache=True)
 def _segment_hits(origin, target, a, b, c, clearance):  # noqa: ANN001, ANN202
     """Whether the segment origin → target crosses triangle (a, b, c), Möller–Trumbore.
 
@@ -133,7 +161,8 @@ def hiding_faces(poses, triangles, owner, origin, targets, skip0, skip1, clearan
     Two exact shortcuts skip a triangle before the ray test: every segment lies in the box of
     its end points, so a triangle outside that box cannot cross one; and the targets lie in
     z = 0 with the origin above, so a triangle nowhere above z = 0 can only meet a segment
-    at its target, which does not count.
+    at its target, which does not count (a face whose pose keeps z = 0, every face of the
+    flat part of the net, is skipped before its corners are posed).
     """
     n = poses.shape[0]
     out = np.zeros(n, np.bool_)
@@ -148,6 +177,8 @@ def hiding_faces(poses, triangles, owner, origin, targets, skip0, skip1, clearan
         if f == skip0 or f == skip1 or out[f]:
             continue
         pose = poses[f]
+        if pose[2, 0] == 0.0 and pose[2, 1] == 0.0 and pose[2, 3] == 0.0:
+            continue  # a face in z = 0 (a flat one): its corners below would all be at 0
         for v in range(3):
             x, y = triangles[t, v, 0], triangles[t, v, 1]
             for i in range(3):

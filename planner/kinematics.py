@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry_kernels import face_poses
+from .geometry_kernels import face_poses, face_poses_from
 from .netfile import Net
 from .tolerances import tol
 
@@ -81,6 +81,23 @@ class Chain:
         if angles.ndim != 2 or angles.shape[1] != len(self.axes):
             raise ValueError(f"angles must have shape (m, {len(self.axes)}), got {angles.shape}")
         return face_poses(self.axes, self.points, self.parent, self.crease_of, self.order, angles)
+
+    def transforms_from(
+        self, angles: np.ndarray, known_angles: np.ndarray, known_poses: np.ndarray
+    ) -> np.ndarray:
+        """:meth:`transforms` at ``angles``, given ``known_poses`` = ``transforms(known_angles)``:
+        only the subtrees of the creases whose angle differs are posed again (the result is
+        the same to the bit; :func:`geometry_kernels.face_poses_from`)."""
+        angles = np.ascontiguousarray(angles, float)
+        n = len(self.axes)
+        if angles.shape != (n,) or known_angles.shape != (n,):
+            raise ValueError(f"angles must have shape ({n},), got {angles.shape}")
+        if known_poses.shape != (len(self.parent), 4, 4):
+            raise ValueError(f"known poses must have shape ({len(self.parent)}, 4, 4)")
+        return face_poses_from(
+            self.axes, self.points, self.parent, self.crease_of, self.order,
+            angles, known_angles, known_poses,
+        )  # fmt: skip
 
 
 def _apply(transform: np.ndarray, xy: np.ndarray) -> np.ndarray:

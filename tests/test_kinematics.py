@@ -169,3 +169,27 @@ def test_compiled_poses_match_a_per_face_scipy_walk(nets, name):
     assert np.allclose(fixed + many[0][first, :3, 3], chain.points[chain.crease_of[first]])
     with pytest.raises(ValueError, match="shape"):
         chain.transforms_many(angles[:, :-1])
+
+
+@pytest.mark.parametrize("name", ["antenna", "closed-cube", "cross"])
+def test_poses_from_known_ones_equal_the_full_walk_to_the_bit(nets, name):
+    """The planner's walk, one pass at a time, with jumps and a crease returning to 0: every
+    configuration posed from the previous one equals the full walk exactly."""
+    chain = Chain(nets[name])
+    n = len(chain.axes)
+    rng = np.random.default_rng(8)
+    angles = np.zeros(n)
+    known = (angles.copy(), chain.transforms(angles))
+    for step in range(60):
+        angles = angles.copy()
+        moved = rng.choice(n, 1 if step % 5 else min(n, 4), replace=False)
+        angles[moved] += rng.uniform(-0.2, 0.2, len(moved))
+        if step % 7 == 3:
+            angles[moved[0]] = 0.0
+        poses = chain.transforms_from(angles, *known)
+        assert np.array_equal(poses, chain.transforms(angles))
+        known = (angles, poses)
+    with pytest.raises(ValueError, match="shape"):
+        chain.transforms_from(angles[:-1], *known)
+    with pytest.raises(ValueError, match="shape"):
+        chain.transforms_from(angles, known[0], known[1][:-1])

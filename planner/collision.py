@@ -31,7 +31,7 @@ import fcl
 import numpy as np
 import shapely
 
-from .geometry_kernels import advance
+from .geometry_kernels import advance, common_ancestor_depth, meeting_pairs
 from .kinematics import Chain, mesh_to_net
 from .netfile import Net
 from .tolerances import tol
@@ -121,10 +121,12 @@ class SelfCollision:
         index = {f.id: k for k, f in enumerate(net.faces)}
         n = len(net.faces)
         owner = np.array([index[f] for f in net.mesh.net_face])
-        incidence = np.zeros((n, len(net.mesh.vertices)), bool)
+        incidence = np.zeros((n, len(net.mesh.vertices)), np.float32)
         for face, tri in zip(owner, np.asarray(net.mesh.faces, int), strict=True):
-            incidence[face, tri] = True
-        share = (incidence.astype(np.int32) @ incidence.T.astype(np.int32)) > 0
+            incidence[face, tri] = 1.0
+        # shared-vertex counts as a float32 product (BLAS; exact for counts this small): the
+        # integer product has no BLAS and took seconds on a 2000-face net
+        share = (incidence @ incidence.T) > 0
         tree = shapely.STRtree(polygons)
         a, b = tree.query(polygons, predicate="dwithin", distance=tol.collision_clearance_mm)
         share[a, b] = True
@@ -153,29 +155,16 @@ class SelfCollision:
         hi = np.concatenate([full.max(axis=1) + pad, small.max(axis=1)]).T.copy()
         return lo, hi
 
-    def meeting(self, lo: np.ndarray, hi: np.ndarray, idx: np.ndarray) -> np.ndarray:
-        """The pairs among ``idx`` whose boxes meet (one axis at a time from flat arrays,
-        which is much faster than gathering rows)."""
-        offset = self.contact[idx] * (lo.shape[1] // 2)
-        a, b = self.i[idx] + offset, self.j[idx] + offset
-        meet = np.ones(len(idx), bool)
-        for axis in range(3):
-            low, high = lo[axis], hi[axis]
-            meet &= (low[a] <= high[b]) & (low[b] <= high[a])
-        return idx[meet]
-
     def candidates(self, angles: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """Indices into the pair list worth a narrow-phase test at these poses.
 
         Pairs joined by flat creases only are skipped (the net does not overlap); then the
-        boxes and the separating planes decide.
+        boxes (:func:`geometry_kernels.meeting_pairs`) and the separating planes decide.
         """
-        idx = np.arange(len(self.i))
         label = self.components(np.abs(np.asarray(angles, float)) > tol.angle_rad)
-        idx = idx[label[self.i[idx]] != label[self.j[idx]]]
+        idx = meeting_pairs(self.i, self.j, self.contact, label, *self.boxes(poses))
         if len(idx) == 0:
             return idx
-        idx = self.meeting(*self.boxes(poses), idx)
         return idx[~self.separated(poses, idx)]
 
     def separated(self, poses: np.ndarray, idx: np.ndarray) -> np.ndarray:
@@ -231,14 +220,12 @@ class SelfCollision:
         n, depth = len(chain.parent), max(len(p) for p in chain.path)
         self.path_pad = np.full((n, depth), len(chain.axes))
         self.reach_pad = np.zeros((n, depth))
-        line = np.full((n, depth + 1), -1)  # faces from the root down to each face
         for f, (path, reach) in enumerate(zip(chain.path, self._reach(), strict=True)):
             self.path_pad[f, : len(path)] = path
             self.reach_pad[f, : len(path)] = reach
-            line[f, : len(path) + 1] = chain.lineage[f][::-1]
-        shared = np.cumprod(line[self.i] == line[self.j], axis=1).sum(axis=1)
-        self.below_i = chain.depth[self.i] + 1 - shared
-        self.below_j = chain.depth[self.j] + 1 - shared
+        common = common_ancestor_depth(chain.parent, chain.depth, self.i, self.j)
+        self.below_i = chain.depth[self.i] - common
+        self.below_j = chain.depth[self.j] - common
         # triangles of the full faces then of the shrunk ones, and per pair the copies tested
         triangles = [*self.full_triangles, *self.shrunk_triangles]
         self._triangles = np.concatenate(triangles)

@@ -124,6 +124,51 @@ def face_poses_from(axes, points, parent, crease_of, order, angles, known_angles
 
 
 @numba.njit(cache=True)
+def common_ancestor_depth(parent, depth, first, second):  # noqa: ANN001, ANN201
+    """``(n_pairs,)``: the depth of the deepest common ancestor of faces ``first[p]`` and
+    ``second[p]`` (a face is its own ancestor; the root is at depth 0), by walking both up.
+    The collision checker needs it for every pair of faces, some two million on a
+    2000-face net, where comparing the two root paths as arrays took seconds and gigabytes."""
+    out = np.empty(len(first), np.int64)
+    for p in range(len(first)):
+        a, b = first[p], second[p]
+        while depth[a] > depth[b]:
+            a = parent[a]
+        while depth[b] > depth[a]:
+            b = parent[b]
+        while a != b:
+            a, b = parent[a], parent[b]
+        out[p] = depth[a]
+    return out
+
+
+@numba.njit(cache=True)
+def meeting_pairs(first, second, contact, label, lo, hi):  # noqa: ANN001, ANN201
+    """Indices of the pairs (``first[p]``, ``second[p]``) whose faces carry different
+    ``label`` s and whose boxes meet on every axis. ``lo``, ``hi`` (3, 2n): per axis, the
+    boxes of the n faces as free ones, then as shrunk ones (used for a pair in ``contact``).
+    One pass over the pairs (two million on a 2000-face net), where the array version
+    gathered every pair's boxes per axis: 0.1 s per configuration there."""
+    n = lo.shape[1] // 2
+    out = np.empty(len(first), np.int64)
+    count = 0
+    for p in range(len(first)):
+        a, b = first[p], second[p]
+        if label[a] == label[b]:
+            continue
+        if contact[p]:
+            a, b = a + n, b + n
+        if (
+            lo[0, a] <= hi[0, b] and lo[0, b] <= hi[0, a]
+            and lo[1, a] <= hi[1, b] and lo[1, b] <= hi[1, a]
+            and lo[2, a] <= hi[2, b] and lo[2, b] <= hi[2, a]
+        ):  # fmt: skip
+            out[count] = p
+            count += 1
+    return out[:count]
+
+
+@numba.njit(cache=True)
 def _segment_hits(origin, target, a, b, c, clearance):  # noqa: ANN001, ANN202
     """Whether the segment origin → target crosses triangle (a, b, c), Möller–Trumbore.
 

@@ -400,3 +400,57 @@ def test_motion_finds_what_dense_sampling_finds(name):
         pose = check.chain.transforms(a0 + t * (a1 - a0))
         assert col._narrow(p, pose[a], pose[b])[0]
     assert outcomes == {True, False}
+
+
+@pytest.mark.parametrize("name", ["antenna", "cross", "closed-cube"])
+def test_common_ancestor_depth_matches_the_shared_root_paths(name):
+    """The pairs' common-ancestor depth equals the length of the common prefix of the two
+    root-first lineages, minus one (the array comparison the kernel replaced)."""
+    from laserfold.planner.geometry_kernels import common_ancestor_depth
+
+    chain = Chain(net_for(name, Machine()))
+    n = len(chain.parent)
+    i, j = np.triu_indices(n, 1)
+    depth = max(len(p) for p in chain.lineage)
+    line = np.full((n, depth), -1)
+    for f, up in enumerate(chain.lineage):
+        line[f, : len(up)] = up[::-1]
+    shared = np.cumprod(line[i] == line[j], axis=1).sum(axis=1)
+    got = common_ancestor_depth(chain.parent, chain.depth, i, j)
+    assert np.array_equal(got, shared - 1)
+    assert got.max() > 0  # pairs below a common face other than the root
+    faces = np.arange(n)  # a face is its own ancestor
+    assert np.array_equal(
+        common_ancestor_depth(chain.parent, chain.depth, faces, faces), chain.depth
+    )
+
+
+def test_box_filter_keeps_exactly_the_pairs_whose_boxes_meet():
+    """meeting_pairs against a plain per-pair reference: labels differ and the boxes (free or
+    shrunk, by the pair's contact) overlap on all three axes, in pair order."""
+    from laserfold.planner.geometry_kernels import meeting_pairs
+
+    net = net_for("antenna", Machine())
+    col = GeometryChecker(net, Machine()).collision
+    chain = col.chain
+    rng = np.random.default_rng(3)
+    kept = 0
+    for _ in range(8):
+        angles = rng.uniform(-1.0, 1.0, len(net.creases)) * (rng.random(len(net.creases)) < 0.4)
+        label = col.components(np.abs(angles) > 1e-9)
+        lo, hi = col.boxes(chain.transforms(angles))
+        n = len(chain.parent)
+        expected = [
+            p
+            for p in range(len(col.i))
+            if label[col.i[p]] != label[col.j[p]]
+            and all(
+                lo[ax, col.i[p] + n * col.contact[p]] <= hi[ax, col.j[p] + n * col.contact[p]]
+                and lo[ax, col.j[p] + n * col.contact[p]] <= hi[ax, col.i[p] + n * col.contact[p]]
+                for ax in range(3)
+            )
+        ]
+        got = meeting_pairs(col.i, col.j, col.contact, label, lo, hi)
+        assert got.tolist() == expected
+        kept += len(expected)
+    assert kept > 0

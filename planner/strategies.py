@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
@@ -89,6 +90,10 @@ COMPARE_RUNS: tuple[tuple[Strategy, SearchName, float | None], ...] = (
     ("no-delay", "astar", None),
     ("adaptive", "astar", None),
 )
+
+
+#: visibility answers :meth:`Planner._scannable` remembers (the most recent ones)
+SCANNABLE_MEMO = 4096
 
 
 def search_cells(grid: int, search_grid: int | None = None) -> int:
@@ -161,7 +166,7 @@ class Planner:
             grid = resolved_cells(net, material)
         self.samples, self.k, self.grid_cells, self.seed = samples, k, grid, seed
         self.search_grid_cells = search_cells(grid, search_grid)
-        self._scannable_memo: dict[tuple[bytes, int], bool] = {}
+        self._scannable_memo: OrderedDict[tuple[bytes, int], bool] = OrderedDict()
         started = time.perf_counter()
         self.process = ProcessModel(material, machine)
         self.space = ConfigurationSpace.from_process(net, self.process)
@@ -188,14 +193,22 @@ class Planner:
         return self.geometry.configuration(self.space.angles(p)) is None
 
     def _scannable(self, p: Progress, i: int) -> bool:
-        """Visibility of crease ``i`` at ``p``, remembered: edges out of one node, and the
-        proxy search and the fine run of the same edge, open creases at the same
-        configurations (about 60 % of the checks of an antenna search repeat one)."""
+        """Visibility of crease ``i`` at ``p``, remembered for the last
+        :data:`SCANNABLE_MEMO` questions: the edges out of one node, evaluated one after the
+        other, open creases at the same configurations (30-45 % of the questions repeat
+        one). The memo is bounded because each key holds a whole configuration: unbounded,
+        it held 72 MB of keys after a 519-triangle plan and grows with the net's size
+        times its passes (2 GB at 2000 triangles)."""
+        memo = self._scannable_memo
         key = (p.tobytes(), i)
-        seen = self._scannable_memo.get(key)
+        seen = memo.get(key)
         if seen is None:
             seen = self.geometry.scannable(self.space.angles(p), self.space.creases[i].id) is None
-            self._scannable_memo[key] = seen
+            memo[key] = seen
+            if len(memo) > SCANNABLE_MEMO:
+                memo.popitem(last=False)
+        else:
+            memo.move_to_end(key)
         return seen
 
     def _motion_free(self, p: Progress, q: Progress) -> bool:

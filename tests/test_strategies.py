@@ -369,3 +369,16 @@ def test_adaptive_cuts_start_once_the_creases_two_levels_below_have_opened():
         assert max(first_cut[c] for c in own) < first_fold[ident[a]]
         earlier_than_the_papers_rule += start < max(last_fold[ident[j]] for j in below)
     assert earlier_than_the_papers_rule > 0
+
+
+def test_a_small_visibility_memo_changes_nothing_but_its_size(monkeypatch):
+    """The visibility memo keeps only the latest answers; forgetting the rest only asks the
+    checker again, so the plan is the same, and the memo never exceeds its bound."""
+    from laserfold.planner import strategies
+
+    full = planner("open-cube").plan("adaptive", "astar").plan
+    monkeypatch.setattr(strategies, "SCANNABLE_MEMO", 8)
+    small = Planner(net("open-cube"), Material(), Machine(), 8, 4, 50, 0)
+    plan = small.plan("adaptive", "astar").plan
+    assert len(small._scannable_memo) <= 8
+    assert [c.model_dump() for c in plan.commands] == [c.model_dump() for c in full.commands]

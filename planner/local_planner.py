@@ -63,6 +63,7 @@ which the peak includes, is never above ``T_u``).
 
 from __future__ import annotations
 
+import array
 import bisect
 import gc
 import math
@@ -216,6 +217,7 @@ class LocalPlanner:
             for c in cuts
         }
         self._order = _PartialOrder(space)
+        self._far_above = _far_above(self._order.parent, cut_lead)
         #: the adaptive runs from the last arrival, for reuse by the next edge from it
         self._traces: tuple[bytes, Arrival, list[_Trace]] | None = None
         #: adaptive steps decided, and how many of them were an earlier run's decisions
@@ -252,7 +254,7 @@ class LocalPlanner:
         """The adaptive rule's rotation over the open lanes of the edge ``p -> q``."""
         return _Tour(
             self._frontier(p, q), self._cut_key, self._crease_key, self._cut_tasks,
-            self.process.cut_passes, self.cut_lead,
+            self.process.cut_passes, self._far_above, self.cut_lead,
         )  # fmt: skip
 
     def _frontier(self, p: Progress, q: Progress) -> _Frontier:
@@ -805,10 +807,12 @@ class _Tour:
         crease_key: Sequence[int],
         cut_tasks: Mapping[int, tuple[Task, Task]],
         cut_passes: int,
+        far_above: Sequence[list[int]],
         cut_lead: CutLead = CUT_LEAD_LEVELS,
     ) -> None:
+        """``far_above``: per crease, the creases ``cut_lead`` or more levels above it."""
         self.f = frontier
-        self._cut_lead = cut_lead
+        self._far_above = far_above
         self._cut_key, self._crease_key = cut_key, crease_key
         self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
         self.lanes: list[Lane] = []  # sorted
@@ -825,7 +829,7 @@ class _Tour:
         f = frontier
         self._unopened = {a: 0 for a in f.pending if f.count[a] == 0 and cut_lead != 0}
         for j in self._unopened:
-            for a in self._far_above(j):
+            for a in far_above[j]:
                 if a in self._unopened:
                     self._unopened[a] += 1
         #: a crease that had to open could not be seen by the laser: the edge is infeasible
@@ -900,7 +904,7 @@ class _Tour:
                 self._enter_fold(i, self.f.folds_left(i))
             if self._unopened.pop(i, None) is None:
                 continue  # started on an earlier edge: not counted
-            for a in self._far_above(i):
+            for a in self._far_above[i]:
                 if a in self._unopened:
                     self._unopened[a] -= 1
                     if self._unopened[a] == 0:
@@ -909,20 +913,6 @@ class _Tour:
             for c in self.f.open_final():
                 self._enter_cut(c, self._cut_passes)
         return True
-
-    def _far_above(self, j: int) -> list[int]:
-        """The creases ``cut_lead`` or more levels above crease ``j`` (none for ``"all"``)."""
-        lead = self._cut_lead
-        if lead == "all":
-            return []
-        parent = self.f.order.parent
-        out = []
-        a, levels = parent[j], 1
-        while a >= 0:
-            if levels >= lead:
-                out.append(a)
-            a, levels = parent[a], levels + 1
-        return out
 
     def _cut_early(self, a: int) -> None:
         """Start the cuts that free crease ``a`` (those not claimed yet) as cut lanes."""
@@ -961,9 +951,12 @@ class _Frontier:
     ) -> None:
         self.space, self.p, self.q, self.scannable = space, p, q, scannable
         self.fold_tasks, self.order = fold_tasks, order
-        #: passes done per crease (a list: the tours count every fold pass in it)
-        self.count = [int(x) for x in p]
-        self._target = [int(x) for x in q]
+        #: passes done per crease: a C array of int64, which the tours count every fold pass
+        #: in as cheaply as in a list, and which :attr:`progress` copies as one block (a
+        #: list's conversion was O(creases) of Python per opening: 1.7 µs a step at 1007
+        #: triangles)
+        self.count = array.array("q", p.astype(np.int64).tobytes())
+        self._target = array.array("q", q.astype(np.int64).tobytes())
         self.done_cuts = set(space.cuts_done(p))
         self.claimed = set(self.done_cuts)
         self.pending = {i for i in range(space.n) if q[i] > p[i]}
@@ -974,7 +967,7 @@ class _Frontier:
     @property
     def progress(self) -> Progress:
         """The configuration reached so far (of ``p``'s dtype: visibility is keyed by it)."""
-        return np.array(self.count, dtype=self.p.dtype)
+        return np.frombuffer(self.count, dtype=np.int64).astype(self.p.dtype)
 
     def ready_list(self) -> list[int]:
         return list(self.ready)
@@ -1063,6 +1056,25 @@ class _PartialOrder:
         self.above: list[list[int]] = [[int(a) for a in above] for above in space.above]
         #: the scanned crease right above each one (-1 below none)
         self.parent = [max(a, key=lambda j: len(self.above[j]), default=-1) for a in self.above]
+
+
+def _far_above(parent: Sequence[int], lead: CutLead) -> list[list[int]]:
+    """Per crease ``j``, the creases ``lead`` or more levels above it (none for ``"all"``),
+    from the scanned crease right above each one (``parent``): made once per planner, as the
+    tours ask for them at every opening and a walk up the tree is as long as the net is deep
+    (a quarter of a µs a step at 1007 triangles)."""
+    if lead == "all":
+        return [[] for _ in parent]
+    table = []
+    for j in range(len(parent)):
+        out = []
+        a, levels = parent[j], 1
+        while a >= 0:
+            if levels >= lead:
+                out.append(a)
+            a, levels = parent[a], levels + 1
+        table.append(out)
+    return table
 
 
 def _polar_keys(points: np.ndarray, centre: np.ndarray, bits: int = 20) -> list[int]:

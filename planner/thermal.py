@@ -481,6 +481,8 @@ class ThermalModel:
         ny, nx = grid.shape
         #: the other half of every kernel call's ping-pong (its halo stays zero)
         self._scratch = np.zeros((ny + 2, nx + 2), dtype=self.dtype)
+        #: the sheet at ambient, which :meth:`_ambient_rise` runs a pass from (never written)
+        self._ambient = self.initial_state().padded
 
     # --- states --------------------------------------------------------------------------
     def initial_state(self) -> ThermalState:
@@ -1163,7 +1165,7 @@ class ThermalModel:
         entry = self._rises.get(key)
         if entry is not None and entry[0]() is links and entry[1] is p:
             return entry[2]
-        ambient = replace(self.initial_state(), links=links)
+        ambient = ThermalState(self._ambient, links, max_c=self.ambient_c)
         _, peak = self._run_pass(ambient, p, _NO_HISTORY) if p else (ambient, 0.0)
         rise = max(peak - self.ambient_c, 0.0)
         if len(self._rises) >= PASS_CACHE:

@@ -13,7 +13,9 @@
 Each check returns ``None`` or a :class:`Violation` that says which rule failed, for which
 faces, at which angle. :class:`GeometryChecker` precomputes everything that depends on the
 net alone, and remembers the poses and collision verdicts of the last configurations it
-saw, because the planner asks about the same configuration many times in a row.
+saw, because the planner asks about the same configuration many times in a row; visibility
+keeps one set of poses and updates it to each question's configuration, one fold pass from
+the last as a rule.
 """
 
 from __future__ import annotations
@@ -76,27 +78,22 @@ class GeometryChecker:
             self.chain.path[self.chain.parent[self.chain.index[c.child]]] for c in net.creases
         ]
         self._cache: OrderedDict[bytes, np.ndarray] = OrderedDict()
-        #: the angles and poses last computed, from which the next ones are posed
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        #: the poses visibility was last asked at, and their angles: updated in place to the
+        #: next question's (:meth:`Chain.repose`), which is usually one fold pass away
+        self._seen_angles = np.zeros(len(net.creases))
+        self._seen_poses = self.chain.transforms(self._seen_angles)
         self._verdicts: OrderedDict[bytes, tuple[int, int] | None] = OrderedDict()
 
     def poses(self, angles: np.ndarray) -> np.ndarray:
-        """Face poses for ``angles`` (remembered for the last few configurations: the planner
-        asks about every crease it may scan next at one configuration). A new configuration
-        is posed from the last one computed: the planner's next configuration is usually one
-        fold pass away, which moves one crease's subtree only."""
-        angles = np.array(angles, float)  # a copy: kept as the base of the next one
+        """Face poses for ``angles``, remembered for the last few configurations (the
+        self-collision checks of a roadmap node and of the motions out of it and into it)."""
+        angles = np.asarray(angles, float)
         key = angles.tobytes()
         poses = self._cache.get(key)
         if poses is not None:
             self._cache.move_to_end(key)
             return poses
-        if self._last is None:
-            poses = self.chain.transforms(angles)
-        else:
-            poses = self.chain.transforms_from(angles, *self._last)
-        self._cache[key] = poses
-        self._last = (angles, poses)
+        poses = self._cache[key] = self.chain.transforms(angles)
         if len(self._cache) > POSE_CACHE:
             self._cache.popitem(last=False)
         return poses
@@ -134,8 +131,9 @@ class GeometryChecker:
         """Ids of the faces that cut a segment from the galvo to a sample point of crease
         ``k`` (index in net.creases), in net.faces order."""
         own = self.own[k]
+        self.chain.repose(angles, self._seen_angles, self._seen_poses)
         hidden = hiding_faces(
-            self.poses(angles),
+            self._seen_poses,
             self.triangles,
             self.owner,
             self.galvo,

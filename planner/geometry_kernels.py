@@ -96,15 +96,14 @@ def face_poses(axes, points, parent, crease_of, order, angles):  # noqa: ANN001,
 
 
 @numba.njit(cache=True)
-def face_poses_from(axes, points, parent, crease_of, order, angles, known_angles, known_poses):  # noqa: ANN001, ANN201
-    """``(n_faces, 4, 4)``: :func:`face_poses` at ``angles`` (n_creases,), from the poses
-    ``known_poses`` it gave at ``known_angles``: a face is composed again only when its
-    crease's angle or its parent's pose changed, and copied otherwise. The planner poses the
-    net at configurations one fold pass apart, where a pass turns one crease and moves only
-    that crease's subtree (1007 faces: 41 µs per configuration in full); the recomputed faces
-    run the same composition from the same parent pose, so the result is ``face_poses``'s to
-    the bit."""
-    out = known_poses.copy()
+def repose(axes, points, parent, crease_of, order, angles, known_angles, poses):  # noqa: ANN001, ANN201
+    """Turn ``poses``, :func:`face_poses` at ``known_angles`` (n_creases,), into its poses
+    at ``angles``, in place (``known_angles`` becomes ``angles``): a face is composed again
+    only when its crease's angle or its parent's pose changed. The planner asks visibility
+    at configurations one fold pass apart, where a pass turns one crease and moves only that
+    crease's subtree; a full walk (1007 faces: ~30 us) and a fresh 128 kB array per
+    configuration were most of each question. A recomposed face runs the same composition
+    from the same parent pose, so the poses are ``face_poses``'s to the bit."""
     changed = np.zeros(len(parent), np.bool_)
     for f in order:
         p = parent[f]
@@ -114,13 +113,13 @@ def face_poses_from(axes, points, parent, crease_of, order, angles, known_angles
         if not changed[p] and angles[k] == known_angles[k]:
             continue
         changed[f] = True
-        up = out[p]
+        up = poses[p]
         pose = (
             up[0, 0], up[0, 1], up[0, 2], up[1, 0], up[1, 1], up[1, 2],
             up[2, 0], up[2, 1], up[2, 2], up[0, 3], up[1, 3], up[2, 3],
         )  # fmt: skip
-        _store(_turned(pose, axes, points, k, angles[k]), out[f])
-    return out
+        _store(_turned(pose, axes, points, k, angles[k]), poses[f])
+    known_angles[:] = angles
 
 
 @numba.njit(cache=True)

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry_kernels import face_poses, face_poses_from
+from .geometry_kernels import face_poses, repose
 from .netfile import Net
 from .tolerances import tol
 
@@ -82,21 +82,19 @@ class Chain:
             raise ValueError(f"angles must have shape (m, {len(self.axes)}), got {angles.shape}")
         return face_poses(self.axes, self.points, self.parent, self.crease_of, self.order, angles)
 
-    def transforms_from(
-        self, angles: np.ndarray, known_angles: np.ndarray, known_poses: np.ndarray
-    ) -> np.ndarray:
-        """:meth:`transforms` at ``angles``, given ``known_poses`` = ``transforms(known_angles)``:
-        only the subtrees of the creases whose angle differs are posed again (the result is
-        the same to the bit; :func:`geometry_kernels.face_poses_from`)."""
+    def repose(self, angles: np.ndarray, known_angles: np.ndarray, poses: np.ndarray) -> None:
+        """Update ``poses`` = ``transforms(known_angles)`` to ``transforms(angles)`` in place,
+        posing again only the subtrees of the creases whose angle differs; ``known_angles``
+        becomes ``angles`` (:func:`geometry_kernels.repose`: the same poses to the bit)."""
         angles = np.ascontiguousarray(angles, float)
         n = len(self.axes)
         if angles.shape != (n,) or known_angles.shape != (n,):
             raise ValueError(f"angles must have shape ({n},), got {angles.shape}")
-        if known_poses.shape != (len(self.parent), 4, 4):
-            raise ValueError(f"known poses must have shape ({len(self.parent)}, 4, 4)")
-        return face_poses_from(
+        if poses.shape != (len(self.parent), 4, 4):
+            raise ValueError(f"poses must have shape ({len(self.parent)}, 4, 4)")
+        repose(
             self.axes, self.points, self.parent, self.crease_of, self.order,
-            angles, known_angles, known_poses,
+            angles, known_angles, poses,
         )  # fmt: skip
 
 

@@ -172,24 +172,24 @@ def test_compiled_poses_match_a_per_face_scipy_walk(nets, name):
 
 
 @pytest.mark.parametrize("name", ["antenna", "closed-cube", "cross"])
-def test_poses_from_known_ones_equal_the_full_walk_to_the_bit(nets, name):
-    """The planner's walk, one pass at a time, with jumps and a crease returning to 0: every
-    configuration posed from the previous one equals the full walk exactly."""
+def test_poses_updated_in_place_equal_the_full_walk_to_the_bit(nets, name):
+    """The planner's walk, one pass at a time, with jumps and a crease returning to 0: poses
+    updated in place from the previous configuration equal the full walk exactly."""
     chain = Chain(nets[name])
     n = len(chain.axes)
     rng = np.random.default_rng(8)
     angles = np.zeros(n)
-    known = (angles.copy(), chain.transforms(angles))
+    known, poses = angles.copy(), chain.transforms(angles)
     for step in range(60):
         angles = angles.copy()
         moved = rng.choice(n, 1 if step % 5 else min(n, 4), replace=False)
         angles[moved] += rng.uniform(-0.2, 0.2, len(moved))
         if step % 7 == 3:
             angles[moved[0]] = 0.0
-        poses = chain.transforms_from(angles, *known)
+        chain.repose(angles, known, poses)
         assert np.array_equal(poses, chain.transforms(angles))
-        known = (angles, poses)
+        assert np.array_equal(known, angles)
     with pytest.raises(ValueError, match="shape"):
-        chain.transforms_from(angles[:-1], *known)
+        chain.repose(angles[:-1], known, poses)
     with pytest.raises(ValueError, match="shape"):
-        chain.transforms_from(angles, known[0], known[1][:-1])
+        chain.repose(angles, known, poses[:-1])

@@ -36,13 +36,14 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
 import shapely
 import trimesh
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import shortest_path
 
 from .errors import InputError
 from .kinematics import boundary_loop
@@ -53,6 +54,8 @@ from .tolerances import tol
 
 #: root faces tried, in order of (eccentricity in the face graph, -area)
 MAX_ROOTS = 12
+#: faces whose eccentricities one graph search computes at once (rows of hop counts)
+ECCENTRICITY_BLOCK = 256
 #: greedy repair moves per tree before giving up on it
 MAX_REPAIR_MOVES = 100
 #: layouts the search may evaluate in all (whole trees, and re-hung subtrees in repair): its
@@ -236,18 +239,16 @@ class Unfolder:
     def root_candidates(self) -> list[int]:
         """Faces by (eccentricity in the face graph, -area): central, large bases first."""
         n = len(self.faces)
+        pairs = np.array([(h.a, h.b) for h in self.hinges], dtype=np.int64).reshape(-1, 2)
+        graph = csr_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
         ecc = np.zeros(n, int)
-        for r in range(n):
-            depth = {r: 0}
-            queue = deque([r])
-            while queue:
-                f = queue.popleft()
-                for h in self.adjacent[f]:
-                    g = self.other(h, f)
-                    if g not in depth:
-                        depth[g] = depth[f] + 1
-                        queue.append(g)
-            ecc[r] = max(depth.values())
+        # breadth-first from every face, in scipy's compiled graph search (a Python BFS per
+        # face was 2.5 s on a 2000-face dome), in blocks so the distance rows stay small
+        for start in range(0, n, ECCENTRICITY_BLOCK):
+            rows = np.arange(start, min(start + ECCENTRICITY_BLOCK, n))
+            hops = shortest_path(graph, directed=False, unweighted=True, indices=rows)
+            hops[np.isinf(hops)] = 0  # faces another part of the graph cannot reach
+            ecc[rows] = hops.max(axis=1).astype(int)
         return sorted(range(n), key=lambda f: (ecc[f], -self.faces[f].area, f))[:MAX_ROOTS]
 
     def _hinge_key(self, hinge: int) -> tuple[bool, float]:

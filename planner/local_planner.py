@@ -494,10 +494,10 @@ _NO_LANES = np.zeros(0, dtype=np.int64)
 
 class _PlainSteps:
     """What :func:`tour_kernels.run_steps` reads of a planner, by pass id (the creases in
-    order, then the cuts): the passes on its thermal model and the travel times between them,
-    each added when the kernel first asks for it; and the replay of the kernel's steps on the
-    tour and the timeline, which keeps their Python state (and the decisions) as the Python
-    loop leaves them."""
+    order, then the cuts): where the passes start and end, and the passes on its thermal
+    model, each added when the kernel first asks for it; and the replay of the kernel's steps
+    on the tour and the timeline, which keeps their Python state (and the decisions) as the
+    Python loop leaves them."""
 
     def __init__(self, planner: LocalPlanner, constants: tuple[Any, ...]) -> None:
         space, m = planner.space, planner.process.material
@@ -515,7 +515,8 @@ class _PlainSteps:
         #: the pass id of each pass end (passes ending at one point travel alike)
         self.end_pid = {segment[1]: b for b, (segment, _, _) in enumerate(self.passes)}
         count = len(self.passes)
-        self.travel = np.full((count, count), np.nan)
+        self.starts = np.array([segment[0] for segment, _, _ in self.passes]).reshape(-1, 2)
+        self.ends = np.array([segment[1] for segment, _, _ in self.passes]).reshape(-1, 2)
         self.pass_n = np.full(count, -2, dtype=np.int64)
         self.pass_coef = np.zeros((count, 6))
         #: the deposit patterns of the passes added, end to end (grown by doubling), and
@@ -558,8 +559,8 @@ class _PlainSteps:
             padded, np.empty_like(padded), np.empty_like(padded), scratch,
             links.wx, links.wy, links.watch, links.masked, ta,
             lane_array, left, pid_array, last, tour._after_last, _IDENT_MASK, self.tries,
-            here, budget, self.travel, self.pass_n, self.pass_coef, self.pass_at,
-            self.ptrs, self.indexes, self.weights,
+            here, budget, self.starts, self.ends, self.travel_speed, self.pass_n,
+            self.pass_coef, self.pass_at, self.ptrs, self.indexes, self.weights,
             *stepping, self.t_upper, line.t, state.time_s, state.deposited_j, state.lost_j,
             state.max_c, capacity, self.out,
         )  # fmt: skip
@@ -569,9 +570,7 @@ class _PlainSteps:
                 line.state = self.thermal.state_from(
                     state, field, time_s, deposited_j, lost_j, max_c
                 )
-        if status == tk.MISSING_TRAVEL:
-            self._add_travel(missing, pid_array)
-        elif status == tk.MISSING_PASS:
+        if status == tk.MISSING_PASS:
             self._add_pass(missing)
         elif status == tk.LAST:
             scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
@@ -599,16 +598,6 @@ class _PlainSteps:
         assert task is not None
         line.t = start + duration
         line.position = task.segment[1]
-
-    def _add_travel(self, a: int, pids: np.ndarray) -> None:
-        """Travel times from the end of pass ``a`` to the starts of passes ``pids`` (the
-        open lanes': a whole row would be 4,000 of them on 2039 triangles), as
-        ``_Timeline.travel`` computes them."""
-        (hx, hy), speed = self.passes[a][0][1], self.travel_speed
-        row, passes = self.travel[a], self.passes
-        for b in pids.tolist():
-            to = passes[b][0][0]
-            row[b] = math.hypot(to[0] - hx, to[1] - hy) / speed
 
     def _add_pass(self, b: int) -> None:
         args = self.thermal.pass_arguments(*self.passes[b])

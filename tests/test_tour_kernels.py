@@ -5,6 +5,7 @@ same steps, peak, waits and arrival state, to the bit; and the kernel's offer is
 from __future__ import annotations
 
 import collections
+import math
 from typing import Any
 
 import numpy as np
@@ -114,5 +115,28 @@ def test_the_kernels_edges_are_the_python_loops(
     # the kernel ran a good share of the steps (at 70 °C most wait), and ended runs in each
     # of its ways
     assert plain > counts["decided"] / 3
-    for status in (tk.SPENT, tk.WAIT, tk.LAST, tk.MISSING_TRAVEL, tk.MISSING_PASS):
+    for status in (tk.SPENT, tk.WAIT, tk.LAST, tk.MISSING_PASS):
         assert statuses[status] > 0, status
+
+
+def test_the_kernels_travel_is_pythons_hypot() -> None:
+    """The kernel's travel times are ``math.hypot``'s to the bit (libm's ``hypot`` is not:
+    ``np.hypot`` differs from it on some of these), or -1 where it leaves them to Python."""
+    rng = np.random.default_rng(11)
+    ends = rng.uniform(-300.0, 300.0, (60_000, 4))
+    pairs = [(x1 - x0, y1 - y0) for x0, y0, x1, y1 in ends.tolist()]
+    pairs += [(x, 0.0) for x in ends[:1000, 0].tolist()] + [(0.0, 0.0), (-0.0, 3.0), (3.0, 4.0)]
+    scales = 2.0 ** rng.integers(-1000, 1000, (20_000, 2))
+    pairs += [(x * a, y * b) for (x, y), (a, b) in zip(pairs, scales.tolist(), strict=False)]
+    libm = sum(float(np.hypot(x, y)) != math.hypot(x, y) for x, y in pairs)
+    assert libm > 100  # the cases that tell the two apart are among them
+    left = 0
+    for x, y in pairs:
+        got = tk._hypot(x, y)
+        if got == -1.0:
+            left += 1
+        else:
+            assert got == math.hypot(x, y), (x, y)
+    assert left < len(pairs) / 100
+    for x, y in ((math.inf, 1.0), (math.nan, 1.0), (5e-324, 1e-320)):
+        assert tk._hypot(x, y) == -1.0

@@ -53,7 +53,8 @@ is the same, to the bit, as a run from scratch.
 (``travel_try``); the pass that is run is the try's result, not a second simulation, and a
 try is stopped at its first step above ``T_u`` (its state is never used). The plain steps
 (a pass on a lane that stays open, no wait) run back to back in one numba call
-(:mod:`tour_kernels`), replayed on the tour's Python bookkeeping; the rest here. A bound
+(:mod:`tour_kernels`), replayed on the tour's Python bookkeeping, and a wait's search over
+the tried lanes in another (:func:`wait_kernels.least_wait`); the rest here. A bound
 cannot save a try here: by linearity and the maximum principle a pass from ``s`` peaks at most
 at ``max(s) + rise`` (its rise from an ambient sheet), which can prove a try feasible, but the
 state after the pass is needed anyway, so the scan is run in either case; and the peak has no
@@ -74,6 +75,7 @@ from typing import Any, Literal, NamedTuple
 import numpy as np
 
 from . import tour_kernels as tk
+from . import wait_kernels as wk
 from .configuration import ConfigurationSpace, Progress
 from .process import ProcessModel
 from .thermal import WAIT_GUESS_RATE_C_S
@@ -395,11 +397,18 @@ class LocalPlanner:
                     decisions.append(_Decision(tasks[: j + 1], j, False, 0.0))
                     break
             else:
-                j, wait, travel, ready = self._least_wait(line, tasks)
-                if not math.isfinite(wait):
-                    return None
+                found = None if plain is None else plain.least_wait(line, lanes, tasks)
+                if found is None:
+                    j, wait, travel, ready = self._least_wait(line, tasks)
+                    if not math.isfinite(wait):
+                        return None
+                    scanned = self._after_wait(line, tasks[j], wait, ready)
+                else:
+                    j, wait, travel, scanned = found
+                    if not math.isfinite(wait):
+                        return None
+                    line.wait(wait)
                 task = tasks[j]
-                scanned = self._after_wait(line, task, wait, ready)
                 decisions.append(_Decision(tasks, j, True, wait))
             tour.take(lanes[j])
             line.run(task, scanned, travel)
@@ -527,6 +536,7 @@ class _PlainSteps:
         self.weights = np.zeros(0)
         self._used = [0, 0]
         self.out = np.empty((CHECKPOINT_STEPS, 6))
+        self.ambient, self.resolution, self.guess_rate = planner.thermal.wait_constants()
         #: the open lanes of the last call, as the kernel reads them, with their pass ids
         self._lanes: tuple[tuple[Lane, ...], np.ndarray, np.ndarray] = ((), _NO_LANES, _NO_LANES)
 
@@ -542,11 +552,7 @@ class _PlainSteps:
         lanes = tour.lanes
         key = tuple(lanes)
         if key != self._lanes[0]:  # a lane opened or closed since the last call
-            cut_pid = self.cut_pid
-            pids = [
-                lane & _IDENT_MASK if lane & _LANE_FOLD else cut_pid[lane & _IDENT_MASK]
-                for lane in key
-            ]
+            pids = self._pids(key)
             self._lanes = (key, np.array(key, dtype=np.int64), np.array(pids, dtype=np.int64))
         _, lane_array, pid_array = self._lanes
         left = np.fromiter(map(tour._left.__getitem__, key), np.int64, len(key))
@@ -576,6 +582,48 @@ class _PlainSteps:
             scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
             return status, (index, (scanned, peak), travel)
         return status, None
+
+    def least_wait(
+        self, line: _Timeline, lanes: list[Lane], tasks: tuple[Task, ...]
+    ) -> tuple[int, float, float, tuple[Any, float]] | None:
+        """``LocalPlanner._least_wait`` and the pass after the wait in one kernel call
+        (:func:`wait_kernels.least_wait`): ``(index, wait, travel, (state, peak))``, the
+        wait ``inf`` when no lane is ever safe; None when the kernel leaves the search to
+        Python (a pass of no length, a travel or candidate on the fast cooling path). A wait
+        was ~18 kernel calls and their Python (a cooling, a first candidate and a search per
+        lane): 250 µs on the 1007-triangle dome's proxy, where the waits are twice as
+        frequent per step as on the antenna and try 5.9 lanes instead of 4.0."""
+        pids = self._pids(lanes)
+        for b in pids:
+            if self.pass_n[b] == -2:
+                self._add_pass(b)
+            if self.pass_n[b] < 0:
+                return None
+        state = line.state
+        links, padded = state.links, state.padded
+        scratch, ta, *stepping, capacity = self.constants
+        status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak = wk.least_wait(
+            padded, scratch, self.ambient, links.wx, links.wy, links.watch, links.masked, ta,
+            state.time_s, state.deposited_j, state.lost_j, state.max_c, capacity, *stepping,
+            np.array(pids, dtype=np.int64), np.array([line.travel(t) for t in tasks]),
+            self.pass_n, self.pass_coef, self.pass_at, self.ptrs, self.indexes, self.weights,
+            self.t_upper, self.resolution, self.guess_rate,
+        )  # fmt: skip
+        if status == wk.FALLBACK:
+            return None
+        if status == wk.NEVER:
+            return 0, math.inf, 0.0, (state, math.inf)
+        travel = line.travel(tasks[j])
+        scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
+        return j, wait, travel, (scanned, peak)
+
+    def _pids(self, lanes: Sequence[Lane]) -> list[int]:
+        """The pass id of each lane's passes."""
+        cut_pid = self.cut_pid
+        return [
+            lane & _IDENT_MASK if lane & _LANE_FOLD else cut_pid[lane & _IDENT_MASK]
+            for lane in lanes
+        ]
 
     def _replay(self, tour: _Tour, line: _Timeline, decisions: list[_Decision], steps: int) -> None:
         """The kernel's plain steps on the tour, the decisions and the timeline's steps."""

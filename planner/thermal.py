@@ -733,6 +733,12 @@ class ThermalModel:
         p = self._pass(segment, power_w, speed_mm_s)
         return None if p is None else (*p.args, p.duration)
 
+    def wait_constants(self) -> tuple[np.ndarray, float, float]:
+        """What a compiled caller of ``min_wait_steps`` needs besides :meth:`step_constants`
+        to search as :meth:`min_wait` does: the sheet at ambient that :meth:`_ambient_rise`
+        runs its pass from, the wait's resolution and the first guess's cooling rate."""
+        return self._ambient, WAIT_RESOLUTION_S, WAIT_GUESS_RATE_C_S
+
     #: the state a compiled caller stepped a state to, with the bookkeeping it summed
     state_from = staticmethod(_new_state)
 

@@ -11,6 +11,10 @@ the Python search's to the bit. Its reference is that Python search
 (``ThermalModel.min_wait`` with ``kernel=False``), which also takes the cases this kernel
 leaves to it (a candidate on the fast cooling path or on a whole number of steps).
 
+:func:`least_wait` is the adaptive planner's whole wait in one call: for each tried lane the
+travel's cooling, the first candidate and this search, where they were some eighteen kernel
+calls and their Python per wait (``LocalPlanner._least_wait``, its reference).
+
 No ``fastmath`` here: the scalar search must round exactly as Python does.
 """
 
@@ -168,3 +172,190 @@ def _candidate(wait, kept_states, fixed):  # noqa: ANN001, ANN202
     d = deps[k] + 0.0 + deposited * capacity
     lost = losts[k] + cool_loss * capacity + loss * capacity
     return peak - t_upper, out, t, d, lost, last_max, peak, True
+
+
+@numba.njit(cache=True)
+def least_wait(
+    padded, scratch, ambient, wx, wy, watch, masked, ta,
+    time_s, deposited_j, lost_j, max_c, capacity,
+    dt_max, r_full, decay_full, rad_full, r0, beta, kappa, fast_from_s, radiation,
+    pids, travels, pass_n, pass_coef, pass_at, ptrs, indexes, weights,
+    t_upper, res, guess_rate,
+):  # fmt: skip  # noqa: ANN001, ANN201
+    """``LocalPlanner._least_wait`` with ``ThermalModel.min_wait`` for each lane, in one call:
+    of the passes ``pids`` (the tried lanes in tour order, each ``travels[j]`` s away; the
+    passes as :func:`tour_kernels.run_steps` reads them), the one that is safe soonest after
+    a wait from the state (``padded``, its links and bookkeeping). The same steps in the same
+    order: each lane's travel cooled (``_Timeline.ready``), its first candidate (the pass
+    with no wait), the lanes sorted by the guessed wait, then each lane's search given up
+    once it cannot beat the best, with the ambient rise run from ``ambient`` (the sheet at
+    ambient) and the bound as ``min_wait`` computes them.
+
+    Returns ``(status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak)``: ``FOUND``
+    with the lane, its wait and the state after the wait and the pass, with its peak;
+    ``NEVER`` when no lane is safe after any wait; ``FALLBACK`` when a travel or a candidate
+    needs what only the Python search does (the caller then runs it).
+    """
+    k = len(pids)
+    shape = padded.shape
+    none = np.zeros(0)
+    no_masks = np.zeros((0, 1, 1))
+    no_extra = np.zeros((0, 0))
+    no_ptr = np.zeros(1, dtype=np.int64)
+    no_index = np.zeros(0, dtype=np.int64)
+    readies = np.empty((k, shape[0], shape[1]))
+    firsts = np.empty((k, shape[0], shape[1]))
+    # per lane: the travelled state's and the first candidate's bookkeeping, and the guess
+    ready_of = np.empty((k, 4))
+    first_of = np.empty((k, 5))
+    keys = np.empty(k)
+    for j in range(k):
+        b = pids[j]
+        tr = travels[j]
+        n = pass_n[b]
+        coef = pass_coef[b]
+        p0, e0 = pass_at[b, 0], pass_at[b, 1]
+        if tr > 0:  # ThermalModel.cool: the explicit steps of the travel
+            if not (radiation or tr < fast_from_s):
+                return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+            whole, rest = _split(tr, dt_max)
+            n_rem = 1 if rest > 0 else 0
+            r_rem = r0 * rest if n_rem else 0.0
+            decay_rem = math.exp(-beta * rest) if n_rem else 0.0
+            rad_rem = kappa * rest if n_rem else 0.0
+            loss, last_max, _, _, _, _ = run_pass(
+                padded, readies[j], scratch, none, wx, wy, watch, masked, no_masks, no_extra,
+                ta, whole, r_full, decay_full, rad_full, n_rem, r_rem, decay_rem, rad_rem,
+                0, 0.0, 0.0, 0.0, no_ptr, no_index, none, 0.0,
+            )  # fmt: skip
+            ready_of[j, 0] = time_s + tr
+            ready_of[j, 1] = deposited_j + 0.0
+            ready_of[j, 2] = lost_j + loss * capacity
+            ready_of[j, 3] = last_max
+        else:
+            readies[j] = padded
+            ready_of[j, 0] = time_s
+            ready_of[j, 1] = deposited_j
+            ready_of[j, 2] = lost_j
+            ready_of[j, 3] = max_c
+        # ThermalModel.scan of the travelled state: the first candidate
+        _, _, dep, loss, last_max, peak = run_pass(
+            readies[j], firsts[j], scratch, none, wx, wy, watch, masked, no_masks, no_extra,
+            ta, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, n, coef[0], coef[1], coef[2],
+            ptrs[p0 : p0 + n + 1], indexes[e0:], weights[e0:], coef[3],
+        )  # fmt: skip
+        first_of[j, 0] = ready_of[j, 0] + coef[4]
+        first_of[j, 1] = ready_of[j, 1] + dep * capacity
+        first_of[j, 2] = ready_of[j, 2] + loss * capacity
+        first_of[j, 3] = last_max
+        first_of[j, 4] = peak if peak > ready_of[j, 3] else ready_of[j, 3]
+        keys[j] = tr + (first_of[j, 4] - t_upper) / guess_rate
+    order = np.arange(k)
+    for q in range(1, k):  # by (guess, tour index), as the Python sort
+        j = order[q]
+        p = q
+        while p > 0 and keys[order[p - 1]] > keys[j]:
+            order[p] = order[p - 1]
+            p -= 1
+        order[p] = j
+    best_j, best_wait, best_tr = 0, math.inf, 0.0
+    best = padded
+    best_of = np.zeros(5)
+    spare = np.empty_like(padded)
+    last_found = -1  # the lane of the last search that found its wait (min_wait's memo)
+    for q in range(k):
+        j = order[q]
+        tr = travels[j]
+        b = pids[j]
+        n = pass_n[b]
+        coef = pass_coef[b]
+        p0, e0 = pass_at[b, 0], pass_at[b, 1]
+        ptr, index, weight = ptrs[p0 : p0 + n + 1], indexes[e0:], weights[e0:]
+        total = best_wait + best_tr
+        beaten = total if j > best_j else np.nextafter(total, np.inf)
+        f_lo = first_of[j, 4] - t_upper
+        wait = math.inf
+        field = padded
+        found = np.zeros(5)
+        if f_lo <= 0:
+            wait = 0.0
+            field = firsts[j]
+            found[:] = first_of[j]
+        else:
+            # ThermalModel._ambient_rise: the pass from a sheet at ambient with these links
+            _, _, _, _, _, rise_peak = run_pass(
+                ambient, spare, scratch, none, wx, wy, watch, masked, no_masks, no_extra,
+                ta, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, n, coef[0], coef[1], coef[2],
+                ptr, index, weight, coef[3],
+            )  # fmt: skip
+            top = rise_peak if rise_peak > ta else ta
+            rise = top - ta
+            if 0.0 > rise:
+                rise = 0.0
+            room = t_upper - ta - rise
+            if room > 0:
+                bound = math.inf
+                if beta > 0:
+                    excess_c = ready_of[j, 3] - ta
+                    larger = room if room > excess_c else excess_c
+                    bound = math.log(larger / room) / beta
+                    if res > bound:
+                        bound = res
+                hi = f_lo / guess_rate
+                if res > hi:
+                    hi = res
+                if bound < hi:
+                    hi = bound
+                if not 0.0 + tr >= beaten:
+                    status, w, out, t_c, d_c, l_c, m_c, p_c = min_wait_steps(
+                        readies[j], scratch, wx, wy, watch, masked, ta, ready_of[j, 0],
+                        ready_of[j, 1], ready_of[j, 2], capacity, dt_max, r_full,
+                        decay_full, rad_full, r0, beta, kappa, fast_from_s, radiation,
+                        n, coef[0], coef[1], coef[2], ptr, index, weight, coef[3], coef[4],
+                        t_upper, f_lo, hi, bound, res, beaten, tr,
+                    )  # fmt: skip
+                    if status == FALLBACK:
+                        return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+                    if status == FOUND:
+                        last_found = j
+                        wait = w
+                        field = out
+                        found[0] = t_c
+                        found[1] = d_c
+                        found[2] = l_c
+                        found[3] = m_c
+                        found[4] = p_c
+        mine = wait + tr
+        if mine < total or (mine == total and j < best_j):
+            best_j, best_wait, best_tr = j, wait, tr
+            best = field
+            best_of = found
+    if math.isinf(best_wait):
+        return NEVER, 0, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+    if best_wait > 0 and best_j != last_found:
+        # the planner's travel_scan after the wait finds min_wait's memo only for the last
+        # search that found one; otherwise it runs the wait and the pass in one call, whose
+        # sums are associated otherwise than the search's (the same field, another ulp)
+        b = pids[best_j]
+        n = pass_n[b]
+        coef = pass_coef[b]
+        p0, e0 = pass_at[b, 0], pass_at[b, 1]
+        whole, rest = _split(best_wait, dt_max)
+        n_rem = 1 if rest > 0 else 0
+        r_rem = r0 * rest if n_rem else 0.0
+        decay_rem = math.exp(-beta * rest) if n_rem else 0.0
+        rad_rem = kappa * rest if n_rem else 0.0
+        best = np.empty_like(padded)
+        c_loss, c_max, dep, loss, last_max, peak = run_pass(
+            readies[best_j], best, scratch, none, wx, wy, watch, masked, no_masks, no_extra,
+            ta, whole, r_full, decay_full, rad_full, n_rem, r_rem, decay_rem, rad_rem,
+            n, coef[0], coef[1], coef[2], ptrs[p0 : p0 + n + 1], indexes[e0:], weights[e0:],
+            coef[3],
+        )  # fmt: skip
+        best_of[0] = ready_of[best_j, 0] + best_wait + coef[4]
+        best_of[1] = ready_of[best_j, 1] + 0.0 + dep * capacity
+        best_of[2] = ready_of[best_j, 2] + c_loss * capacity + loss * capacity
+        best_of[3] = last_max
+        best_of[4] = c_max if c_max > peak else peak
+    return (FOUND, best_j, best_wait, best.copy(), best_of[0], best_of[1],
+            best_of[2], best_of[3], best_of[4])  # fmt: skip

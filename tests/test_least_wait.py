@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from laserfold.planner.local_planner import LocalPlanner
+from laserfold.planner.local_planner import LocalPlanner, _PlainSteps
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.strategies import Planner
 from laserfold.planner.unfold import net_for
@@ -47,6 +47,9 @@ def test_the_least_wait_is_the_tour_order_loops(net: str, monkeypatch: pytest.Mo
         return got
 
     monkeypatch.setattr(LocalPlanner, "_least_wait", checked)
+    # the Python search at every wait: it is the compiled one's reference, which
+    # test_tour_kernels compares with it edge by edge
+    monkeypatch.setattr(_PlainSteps, "least_wait", lambda *_: None)
     planner.plan("adaptive", "astar")
     assert len(chosen) > 50
     assert sum(j > 0 for j, _ in chosen) >= 10  # not always the first lane

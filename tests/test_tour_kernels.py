@@ -1,6 +1,7 @@
-"""The adaptive planner's plain steps in one kernel (``tour_kernels``) against its reference,
-the Python loop (``LocalPlanner(compiled=False)``): every edge an A* search evaluates has the
-same steps, peak, waits and arrival state, to the bit; and the kernel's offer is the tour's."""
+"""The adaptive planner's plain steps in one kernel (``tour_kernels``) and its waits in
+another (``wait_kernels.least_wait``) against their reference, the Python loop
+(``LocalPlanner(compiled=False)``): every edge an A* search evaluates has the same steps,
+peak, waits and arrival state, to the bit; and the kernel's offer is the tour's."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 
 from laserfold.planner import tour_kernels as tk
+from laserfold.planner import wait_kernels as wk
 from laserfold.planner.local_planner import (
     _IDENT_MASK,
     _LANE_FOLD,
@@ -98,8 +100,9 @@ def test_the_kernels_edges_are_the_python_loops(
 ) -> None:
     reference, counts = search_edges(net, machine, radiation, compiled=False)
     statuses: collections.Counter[int] = collections.Counter()
+    waits: collections.Counter[int] = collections.Counter()
     plain = 0
-    run_steps = tk.run_steps
+    run_steps, least_wait = tk.run_steps, wk.least_wait
 
     def counted(*args: Any) -> tuple:
         nonlocal plain
@@ -108,7 +111,13 @@ def test_the_kernels_edges_are_the_python_loops(
         plain += result[1]
         return result
 
+    def counted_wait(*args: Any) -> tuple:
+        result = least_wait(*args)
+        waits[result[0]] += 1
+        return result
+
     monkeypatch.setattr(tk, "run_steps", counted)
+    monkeypatch.setattr(wk, "least_wait", counted_wait)
     compiled, compiled_counts = search_edges(net, machine, radiation, compiled=True)
     assert compiled == reference
     assert compiled_counts == counts and counts["reused"] > 0
@@ -117,6 +126,8 @@ def test_the_kernels_edges_are_the_python_loops(
     assert plain > counts["decided"] / 3
     for status in (tk.SPENT, tk.WAIT, tk.LAST, tk.MISSING_PASS):
         assert statuses[status] > 0, status
+    # and the waits were searched in the kernel (wait_kernels.least_wait), a wait found
+    assert waits[wk.FOUND] > 0
 
 
 def test_the_kernels_travel_is_pythons_hypot() -> None:

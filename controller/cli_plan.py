@@ -7,6 +7,7 @@ reporting it: a plan that fails is a planner bug, reported as a failure (exit 1)
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, TypeVar
@@ -65,6 +66,19 @@ PLANNER_OPTIONS: dict[str, tuple[Any, Any]] = {
             "checked against it.",
         ),
     ),
+    "search_weight": (
+        float,
+        typer.Option(
+            1.0,
+            "--search-weight",
+            metavar="W",
+            help="Weight >= 1 on the adaptive A*'s heuristic: 1 is the paper's A*; larger "
+            "values search far fewer roadmap edges and trust the local planner's own order "
+            "(weighted A*: at most W times the optimum when costs do not depend on heat). "
+            "3 plans large nets 5-10x faster, at the same or up to 2 percent longer jobs "
+            "(README). Recorded in the plan.",
+        ),
+    ),
     "material": (Path | None, typer.Option(None, "--material", help="Material profile (TOML).")),
     "machine": (Path | None, typer.Option(None, "--machine", help="Machine profile (TOML).")),
     "seed": (int, typer.Option(0, "--seed", help="Seed of the roadmap sampling.")),
@@ -119,6 +133,7 @@ def _planner(
     seed: int,
     uniform_delay: float | None,
     cut_lead: str,
+    search_weight: float,
 ) -> tuple[PlannerSettings, Machine, Net, Planner]:
     """The checked settings, the machine, the net and its roadmap planner, from the options."""
     from laserfold.planner.profiles import load_machine, load_material
@@ -126,11 +141,13 @@ def _planner(
 
     settings = _settings(strategy, search, samples, k, grid, seed, uniform_delay, search_grid)
     lead = parse_cut_lead(cut_lead)
+    if not (math.isfinite(search_weight) and 1.0 <= search_weight <= 100.0):
+        raise InputError(f"--search-weight must be between 1 and 100, not {search_weight}")
     mat, mach = load_material(material), load_machine(machine)
     net = load_source(source, mach)
     planner = Planner(
         net, mat, mach, settings.samples, settings.k, settings.grid, settings.seed,
-        settings.search_grid, lead,
+        settings.search_grid, lead, search_weight,
     )  # fmt: skip
     return settings, mach, net, planner
 

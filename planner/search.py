@@ -8,7 +8,10 @@ state at ``v`` and a payload (the commands), and call it only when the search ex
 - :func:`astar` is the paper's Algorithm 1: one label (cost, state) per node, replaced when a
   cheaper one arrives; the heuristic must be admissible (the thermal planner's d to the goal).
   It is optimal when the cost of the rest of a path does not depend on the state, which is not
-  the case here: a slower, cooler arrival can be cheaper later, and it is discarded.
+  the case here: a slower, cooler arrival can be cheaper later, and it is discarded. With a
+  ``weight`` W > 1 it is weighted A* (Pohl): nodes are ordered by g + W·h, which favours
+  labels nearer the goal; for path-independent costs the path found costs at most W times
+  the optimum, and far fewer edges are evaluated.
 - :func:`exact_search` keeps every non-dominated label per node (a label-setting search), so it
   returns the optimum whenever ``dominates(a, b)`` implies that every continuation of ``b`` is
   at least as expensive from ``a``.
@@ -132,8 +135,10 @@ def astar(
     heuristic: Callable[[int], float],
     evaluate: Evaluate[S],
     lower_bound: Callable[[int, int], float] | None = None,
+    weight: float = 1.0,
 ) -> SearchResult[S]:
-    """Algorithm 1: A* keeping one (cost, state) per node, edges evaluated on expansion.
+    """Algorithm 1: A* keeping one (cost, state) per node, edges evaluated on expansion;
+    ``weight`` > 1 orders the queue by cost + weight·heuristic (weighted A*, module docstring).
 
     With ``lower_bound(u, v)`` (a lower bound of the edge's cost, such as the thermal planner's
     ``d``), an edge is not evaluated when even its lower bound cannot beat the label its end
@@ -146,7 +151,9 @@ def astar(
     our nets, where every pass starts where another segment ends, and delays have none short
     of simulating; so ``d`` stays, and the edges are made cheap instead (the proxy grid).
     """
-    return _astar(graph, Label(start, 0.0, start_state), goal, heuristic, evaluate, lower_bound)
+    return _astar(
+        graph, Label(start, 0.0, start_state), goal, heuristic, evaluate, lower_bound, weight
+    )
 
 
 def _astar(
@@ -156,8 +163,17 @@ def _astar(
     heuristic: Callable[[int], float],
     evaluate: Evaluate[S],
     lower_bound: Callable[[int, int], float] | None,
+    weight: float = 1.0,
 ) -> SearchResult[S]:
     """:func:`astar` from ``root``, which may continue a path (its chain is kept)."""
+    if not (math.isfinite(weight) and weight >= 1.0):
+        raise ValueError(f"the search weight must be a finite number >= 1, not {weight}")
+    if weight != 1.0:
+        unweighted = heuristic
+
+        def heuristic(node: int) -> float:
+            return weight * unweighted(node)
+
     start = root.node
     best: dict[int, Label[S]] = {start: root}
     closed: set[int] = set()
@@ -258,6 +274,7 @@ def refine(
     heuristic: Callable[[int], float],
     evaluate: Evaluate[S],
     lower_bound: Callable[[int, int], float] | None = None,
+    weight: float = 1.0,
 ) -> Refined[S]:
     """``path`` (chosen with a proxy of ``evaluate``) evaluated edge by edge with ``evaluate``.
 
@@ -265,7 +282,8 @@ def refine(
     the nodes. When an edge of ``path`` is infeasible under ``evaluate`` (the proxy was too
     optimistic), :func:`astar` with ``evaluate`` searches the rest of the way from that edge's
     tail, with the state the real evaluation arrived there with; so the result is a feasible
-    path under ``evaluate``, or :class:`NoPath` is raised when there is none from there.
+    path under ``evaluate``, or :class:`NoPath` is raised when there is none from there
+    (searching with ``weight``, as the proxy's search did).
     """
     if not path or path[-1] != goal:
         raise ValueError("refine needs a path that ends at the goal")
@@ -277,7 +295,7 @@ def refine(
         result = evaluate(label.node, v, label.state)
         if result is None:
             research_from.append(label.node)
-            rest = _astar(graph, label, goal, heuristic, evaluate, lower_bound)
+            rest = _astar(graph, label, goal, heuristic, evaluate, lower_bound, weight)
             evaluated += rest.edges_evaluated
             expansions += rest.expansions
             label = rest.labels[-1]

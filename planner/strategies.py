@@ -28,6 +28,18 @@ and its guarantee (no label dominates the optimum's) is about the model it runs,
 at the requested grid; the refined A* path only gives it its upper bound, which is the
 fine-grid cost of a feasible path and so never cuts the optimum.
 
+**Search weight.** ``search_weight`` W > 1 makes the adaptive A* weighted A* (g + W·d): it
+trusts the local planner more than the roadmap. The adaptive local planner chooses its pass
+order itself, so the direct start-goal edge is usually the best path or close to it, and A*
+at W = 1 evaluates nearly every edge to find out (the docstring of :func:`search.astar`).
+Measured at 50 cells (20 samples, K 10; CPU s of set-up and plan, W 1 -> W 3): antenna
+2.9 -> 0.84 s, fabrication 182.9 -> 185.2 s (+1.2 %); domes of 519, 1007, 2039 triangles
+9.5 -> 2.2, 24.6 -> 4.5, 74 -> 11 s with the same plans (A* at W 1 picks the direct edge
+there too); the small built-in models +0.25 to +1.6 % (open-cube, closed-cube, cross;
+tetrahedron and pyramid the same). At 200 cells the fine run of the chosen path dominates
+(antenna 8.9 s at W 3). The default stays 1, the paper's Algorithm 1: on small nets its search
+is cheap and finds the shorter jobs; ``--search-weight 3`` is for large nets.
+
 The baselines, as in the paper, check geometry only: their roadmap path minimises the time they
 would take (passes, travel and fixed delays, which does not depend on temperatures), and the
 thermal model is run once over the chosen path to predict what the sheet sees. All three share
@@ -153,8 +165,18 @@ class Planner:
         seed: int = 0,
         search_grid: int | None = None,
         cut_lead: CutLead = CUT_LEAD_LEVELS,
+        search_weight: float = 1.0,
     ) -> None:
         self.net, self.material, self.machine = net, material, machine
+        if isinstance(search_weight, bool) or not (
+            isinstance(search_weight, int | float)
+            and math.isfinite(search_weight)
+            and search_weight >= 1.0
+        ):
+            raise ValueError(f"a search weight is a finite number >= 1, not {search_weight!r}")
+        #: the adaptive A*'s weight on its heuristic (1: the paper's Algorithm 1; module
+        #: docstring); the baselines' searches, whose costs do not depend on heat, stay exact
+        self.search_weight = float(search_weight)
         if cut_lead != "all" and (
             isinstance(cut_lead, bool) or not isinstance(cut_lead, int) or cut_lead < 0
         ):
@@ -358,12 +380,16 @@ class Planner:
         extra: dict[str, Any] = {"uniform_delay_tuned": True, "uniform_delay_runs": runs}
         return self._outcome("uniform", search, delay, best, started, result, extra)
 
-    def _astar(self, start: Arrival, evaluate: Evaluate[Arrival]) -> SearchResult[Arrival]:
-        """Algorithm 1 on the roadmap, with ``d`` as the heuristic and the edges' lower bound."""
+    def _astar(
+        self, start: Arrival, evaluate: Evaluate[Arrival], weight: float = 1.0
+    ) -> SearchResult[Arrival]:
+        """Algorithm 1 on the roadmap, with ``d`` as the heuristic and the edges' lower bound
+        (weighted by ``weight``: :func:`search.astar`)."""
         roadmap = self.roadmap
         return astar(
-            roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
-        )
+            roadmap.edges, START, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance,
+            weight,
+        )  # fmt: skip
 
     def _checked(self, search: Callable[[], SearchResult[Arrival]]) -> SearchResult[Arrival]:
         """``search()`` until the path it finds has only free motions, dropping the first
@@ -396,7 +422,7 @@ class Planner:
         """
         roadmap = self.roadmap
         if self.search_thermal is self.thermal:
-            result = self._astar(start, evaluate)
+            result = self._astar(start, evaluate, self.search_weight)
             extra.update(search_steps=local.steps_decided, search_steps_reused=local.steps_reused)
             return result
         proxy_local = self.local_planner(
@@ -405,10 +431,12 @@ class Planner:
         proxy = self._astar(
             Arrival(self.search_thermal.initial_state(), None),
             self.evaluator(proxy_local, True, on_edge),
+            self.search_weight,
         )
         result = refine(
-            roadmap.edges, proxy.path, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance
-        )
+            roadmap.edges, proxy.path, GOAL, start, roadmap.heuristic, evaluate, roadmap.distance,
+            self.search_weight,
+        )  # fmt: skip
         extra.update(
             search_steps=proxy_local.steps_decided,
             search_steps_reused=proxy_local.steps_reused,
@@ -496,6 +524,8 @@ def assemble_plan(
         # how early the adaptive rule cuts (the fixed-delay rules cut as late as possible);
         # plan_check holds the plan's cuts to it
         cut_lead_levels=planner.cut_lead if settings.strategy == "adaptive" else None,
+        # the adaptive A*'s heuristic weight (1: Algorithm 1); the baselines search exactly
+        search_weight=planner.search_weight if settings.strategy == "adaptive" else None,
     )
     parameters.update(extra or {})
     start_c = planner.thermal.max_c(planner.thermal.initial_state())

@@ -123,3 +123,16 @@ def test_compare_human_table():
     names = [line.split()[0] for line in lines[2:]]
     assert names == ["uniform", "uniform/2s", "no-delay", "adaptive/astar"]
     assert lines[2].split()[1:3] != ["2", "tuned"] and lines[2].split()[2] == "tuned"
+
+
+def test_plan_records_the_search_weight_and_refuses_a_bad_one(tmp_path):
+    out = tmp_path / "plan.json"
+    r = invoke("plan", "open-cube", "-o", str(out), *SMALL, "--search-weight", "3", "--json")
+    assert r.exit_code == 0, r.output
+    assert load_plan(out).parameters["search_weight"] == 3.0
+    for bad in ("0.5", "inf", "101", "nan"):
+        out.unlink(missing_ok=True)
+        r = invoke("plan", "open-cube", "-o", str(out), *SMALL, "--search-weight", bad)
+        assert r.exit_code == 2, (bad, r.output)
+        assert "--search-weight must be between 1 and 100" in r.output
+        assert not out.exists()

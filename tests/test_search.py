@@ -137,7 +137,10 @@ def test_astar_keeps_the_cheap_hot_arrival_and_misses_the_optimum():
 
 
 def test_astar_is_optimal_when_costs_do_not_depend_on_the_state():
+    """A* finds the brute-force optimum when costs do not depend on the state, and weighted
+    A* (g + W·h) a path within W times it; a weight below 1 is refused."""
     rng = random.Random(11)
+    worse = 0
     for _ in range(30):
         n = rng.randint(4, 10)
         graph, _, base = random_dag(rng, n, 1)
@@ -149,6 +152,13 @@ def test_astar_is_optimal_when_costs_do_not_depend_on_the_state():
         ref = brute_force(graph, 0, n - 1, None, evaluate)
         a = astar(graph, 0, n - 1, None, h.__getitem__, evaluate)
         assert a.cost == pytest.approx(ref.cost)
+        for w in (1.5, 3.0):
+            got = astar(graph, 0, n - 1, None, h.__getitem__, evaluate, weight=w).cost
+            assert ref.cost - 1e-9 <= got <= w * ref.cost + 1e-9
+            worse += got > ref.cost + 1e-9
+    assert worse > 0  # the weight does trade optimality on some of these graphs
+    with pytest.raises(ValueError, match="weight"):
+        astar(graph, 0, n - 1, None, h.__getitem__, evaluate, weight=0.5)
 
 
 def test_infeasible_edges_and_no_path():
@@ -407,3 +417,26 @@ def test_astar_lower_bound_skips_only_edges_whose_result_would_be_discarded():
         assert bounded.edges_evaluated <= plain.edges_evaluated
         saved += plain.edges_evaluated - bounded.edges_evaluated
     assert saved > 0
+
+
+def test_weighted_astar_evaluates_fewer_edges_on_the_thermal_problems():
+    """On the heat problems (costs depend on the arrival), a weight expands toward the goal:
+    over the random problems it evaluates fewer edges in all, and every path is feasible."""
+    plain = weighted = 0
+    for _n, cells, graph, edges, _base, h in random_problems(4, 40, (8, 14)):
+        start = np.zeros(cells)
+        a = astar(graph, 0, max(graph), start, h.__getitem__, evaluator(edges))
+        b = astar(graph, 0, max(graph), start, h.__getitem__, evaluator(edges), weight=3.0)
+        plain, weighted = plain + a.edges_evaluated, weighted + b.edges_evaluated
+        assert b.path[0] == 0 and b.path[-1] == max(graph)
+        assert b.cost == pytest.approx(run_path(edges, b.path, cells))
+    assert weighted < plain
+
+
+def run_path(edges, path, cells: int) -> float:
+    """The cost of a path by running its edges' passes in order from a cold sheet."""
+    t, total = np.zeros(cells), 0.0
+    for u, v in zip(path, path[1:], strict=False):
+        cost, t = run_passes(t, edges[u, v])
+        total += cost
+    return total

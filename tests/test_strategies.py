@@ -382,3 +382,28 @@ def test_a_small_visibility_memo_changes_nothing_but_its_size(monkeypatch):
     plan = small.plan("adaptive", "astar").plan
     assert len(small._scannable_memo) <= 8
     assert [c.model_dump() for c in plan.commands] == [c.model_dump() for c in full.commands]
+
+
+def test_a_search_weight_trusts_the_local_planner_and_is_recorded():
+    """Weighted A* on the antenna's roadmap: far fewer edges evaluated than Algorithm 1, a
+    plan that passes the checker at or below T_u and within the weight of A*'s fabrication
+    time; the weight is recorded for the adaptive plan, not for the exact baselines; weight 1
+    is the default search, and a weight below 1 is refused."""
+    paper = planner("antenna").plan("adaptive").plan
+    weighted_planner = Planner(net("antenna"), MATERIAL, MACHINE, 8, 4, 50, 0, search_weight=3.0)
+    weighted = weighted_planner.plan("adaptive").plan
+    assert check_plan(weighted) == []
+    assert weighted.summary.peak_temp_c <= MACHINE.t_upper_c + 1e-6
+    assert weighted.parameters["search_weight"] == 3.0 and paper.parameters["search_weight"] == 1.0
+    assert (
+        weighted.parameters["search_edges_evaluated"] < paper.parameters["search_edges_evaluated"]
+    )
+    assert weighted.summary.fabrication_time_s <= 3.0 * paper.summary.fabrication_time_s
+    assert weighted_planner.plan("no-delay").plan.parameters["search_weight"] is None
+    one = Planner(net("antenna"), MATERIAL, MACHINE, 8, 4, 50, 0, search_weight=1.0)
+    assert [c.model_dump() for c in one.plan("adaptive").plan.commands] == [
+        c.model_dump() for c in paper.commands
+    ]
+    for bad in (0.5, math.inf, math.nan, True):
+        with pytest.raises(ValueError, match="search weight"):
+            Planner(net("tetrahedron"), MATERIAL, MACHINE, 3, 2, 12, 0, search_weight=bad)

@@ -15,8 +15,10 @@ Then ``growth``: the adaptive A* on shallow domes ``dome(50, 8, rings=R)`` of 50
 fabrication time, the no-delay baseline's (the same roadmap; its timing does not depend on the
 grid), the lower bound (beam time + least travel, ``planner/bounds.py``), their ratio and the
 peak; ``growth_slope`` is the log-log slope of planning time over triangles from 191 to 2039
-per grid. ``--quick`` leaves out 2039 triangles (CI). ``cli_startup_s`` is
-``bench/cli_startup.py``'s figure (min of 5 fresh processes).
+per grid. ``growth_weighted`` (and its slope) repeats the 50-cell rows with the weighted
+search (``--search-weight 3``; ``astar_50_weighted`` for the antenna), which trusts the local
+planner's order and evaluates a tenth of the edges. ``--quick`` leaves out 2039 triangles
+(CI). ``cli_startup_s`` is ``bench/cli_startup.py``'s figure (min of 5 fresh processes).
 
     .venv/bin/python bench/planning.py [--json] [--model antenna] [--skip-optimality]
                                        [--quick] [--skip-growth]
@@ -60,6 +62,8 @@ GROWTH_RINGS = {50: 3, 191: 6, 519: 10, 1007: 14, 2039: 20}
 GROWTH_GRIDS = (50, 200)
 #: the largest model ``--quick`` runs
 QUICK_TRIANGLES = 1007
+#: the weighted search's weight the benchmark also reports (``--search-weight``)
+FAST_SEARCH_WEIGHT = 3.0
 
 
 #: the plan parameters a row reports about how the search ran
@@ -140,38 +144,45 @@ def optimality(material: Material) -> dict[str, Any]:
     }
 
 
-def growth(material: Material, machine: Machine, quick: bool) -> list[dict[str, Any]]:
-    """One row per dome and grid: planning time, fabrication time, baseline, bound, peak."""
-    rows = []
+def growth(
+    material: Material, machine: Machine, quick: bool
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """One row per dome and grid: planning time, fabrication time, baseline, bound, peak; and
+    the same rows at 50 cells with the weighted search (:data:`FAST_SEARCH_WEIGHT`)."""
+    rows, weighted = [], []
     for triangles, rings in GROWTH_RINGS.items():
         if quick and triangles > QUICK_TRIANGLES:
             continue
         name = f"dome-{triangles}"
         net = unfold(validate_mesh(dome(50.0, 8.0, rings=rings), name), name, machine)
         no_delay_s = None
-        for grid in GROWTH_GRIDS:
+        for grid, weight in [*((g, 1.0) for g in GROWTH_GRIDS), (50, FAST_SEARCH_WEIGHT)]:
             started = time.perf_counter()
-            planner = Planner(net, material, machine, samples=20, k=10, grid=grid, seed=0)
+            planner = Planner(
+                net, material, machine, samples=20, k=10, grid=grid, seed=0, search_weight=weight
+            )
             plan = planner.plan("adaptive", "astar").plan
             planning = time.perf_counter() - started
             if no_delay_s is None:  # a timing: the same on every grid
                 no_delay_s = planner.plan("no-delay", "astar").plan.summary.fabrication_time_s
             s = plan.summary
-            rows.append(
-                {
-                    "triangles": triangles,
-                    "grid": grid,
-                    "planning_time_s": round(planning, 3),
-                    "fabrication_time_s": round(s.fabrication_time_s, 3),
-                    "no_delay_s": round(no_delay_s, 3),
-                    "lower_bound_s": round(planner.lower_bound.seconds, 3),
-                    "ratio_vs_no_delay": round(s.fabrication_time_s / no_delay_s, 4),
-                    "peak_temp_c": round(s.peak_temp_c, 2),
-                    "checker_problems": len(check_plan(plan)),
-                }
-            )
-            print(rows[-1], file=sys.stderr, flush=True)
-    return rows
+            row = {
+                "triangles": triangles,
+                "grid": grid,
+                "planning_time_s": round(planning, 3),
+                "fabrication_time_s": round(s.fabrication_time_s, 3),
+                "no_delay_s": round(no_delay_s, 3),
+                "lower_bound_s": round(planner.lower_bound.seconds, 3),
+                "ratio_vs_no_delay": round(s.fabrication_time_s / no_delay_s, 4),
+                "peak_temp_c": round(s.peak_temp_c, 2),
+                "checker_problems": len(check_plan(plan)),
+            }
+            if weight == 1.0:
+                rows.append(row)
+            else:
+                weighted.append({**row, "search_weight": weight})
+            print(row, weight, file=sys.stderr, flush=True)
+    return rows, weighted
 
 
 def growth_slope(rows: list[dict[str, Any]]) -> dict[str, float]:
@@ -215,6 +226,11 @@ def main() -> int:
     out["proxy_fabrication_ratio"] = round(
         out["astar_50"]["fabrication_time_s"] / out["astar_50_full"]["fabrication_time_s"], 4
     )
+    weighted = Planner(
+        net, material, machine, samples=20, k=10, grid=50, seed=0,
+        search_weight=FAST_SEARCH_WEIGHT,
+    )  # fmt: skip
+    out["astar_50_weighted"] = {"search_weight": FAST_SEARCH_WEIGHT, **run(weighted, "adaptive")}
     out["exact_50"] = run(p50, "adaptive", "exact")
     out["no_delay_50"] = run(p50, "no-delay")
     out["uniform_50"] = run(p50, "uniform")  # the tuned delay
@@ -228,12 +244,17 @@ def main() -> int:
     out["ratio_vs_uniform"] = round(adaptive / out["uniform_50"]["fabrication_time_s"], 4)
     out["ratio_vs_uniform_2s"] = round(adaptive / out["uniform_2s_50"]["fabrication_time_s"], 4)
     out["ratio_vs_lower_bound"] = round(adaptive / out["lower_bound_s"], 4)
+    out["ratio_vs_no_delay_weighted"] = round(
+        out["astar_50_weighted"]["fabrication_time_s"] / out["no_delay_50"]["fabrication_time_s"],
+        4,
+    )
     out["t_upper_c"] = machine.t_upper_c
     if not args.skip_optimality:
         out["optimality"] = optimality(material)
     if not args.skip_growth:
-        out["growth"] = growth(material, machine, args.quick)
+        out["growth"], out["growth_weighted"] = growth(material, machine, args.quick)
         out["growth_slope"] = growth_slope(out["growth"])
+        out["growth_slope_weighted"] = growth_slope(out["growth_weighted"])
     # `laserfold --help` / `models` in fresh processes, min of 5 (bench/cli_startup.py)
     out["cli_startup_s"] = cli_startup(5)["cli_startup_s"]
     report(out, args.json)

@@ -73,8 +73,10 @@ class Net(StrictModel):
     creases: list[Crease]
     cuts: list[Cut]
     mesh: SourceMesh
-    _face_cache: dict[int, Face] | None = PrivateAttr(default=None)
-    _children_cache: dict[int, list[int]] | None = PrivateAttr(default=None)
+    # indexes of ``faces``, each with the list it was built from: pydantic's model_copy
+    # shares private attributes, so a copy with other faces must not read the original's
+    _face_cache: tuple[list[Face], dict[int, Face]] | None = PrivateAttr(default=None)
+    _children_cache: tuple[list[Face], dict[int, list[int]]] | None = PrivateAttr(default=None)
 
     @model_validator(mode="after")
     def _tree(self) -> Net:
@@ -127,15 +129,16 @@ class Net(StrictModel):
 
     def children(self, face_id: int) -> list[int]:
         """The faces whose parent is ``face_id``, in net.faces order (a copy)."""
-        if self._children_cache is None:
+        cache = self._children_cache
+        if cache is None or cache[0] is not self.faces:
             # one pass over the faces: a scan per call made every subtree O(faces) a face,
             # and the planner's set-up (a subtree per crease) quadratic in the net's size
             index: dict[int, list[int]] = {f.id: [] for f in self.faces}
             for f in self.faces:
                 if f.parent is not None and f.parent in index:
                     index[f.parent].append(f.id)
-            self._children_cache = index
-        return list(self._children_cache.get(face_id, ()))
+            cache = self._children_cache = (self.faces, index)
+        return list(cache[1].get(face_id, ()))
 
     def subtree(self, face_id: int) -> list[int]:
         """``face_id`` and every face below it, parents before children."""
@@ -160,9 +163,10 @@ class Net(StrictModel):
         return [c for c in self.creases if abs(c.target_angle) > tol.flat_angle_rad]
 
     def _faces_by_id(self) -> dict[int, Face]:
-        if self._face_cache is None:
-            self._face_cache = {f.id: f for f in self.faces}
-        return self._face_cache
+        cache = self._face_cache
+        if cache is None or cache[0] is not self.faces:
+            cache = self._face_cache = (self.faces, {f.id: f for f in self.faces})
+        return cache[1]
 
 
 def load_net(path: str | Path) -> Net:

@@ -309,3 +309,8 @@ def test_tree_navigation_follows_the_parent_links(nets, name):
         assert set(below) == {f.id for f in net.faces if face.id in {f.id, *net.ancestors(f.id)}}
     net.children(net.root).append(-1)  # a caller's list: the index is not changed
     assert -1 not in net.children(net.root)
+    # a copy with other faces (model_copy shares private attributes) reads its own faces
+    root = net.face(net.root)
+    alone = net.model_copy(update={"faces": [root.model_copy(update={"id": 999})]})
+    assert alone.children(999) == [] and alone.face(999).id == 999
+    assert net.face(net.root) is root and net.children(net.root)

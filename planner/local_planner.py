@@ -404,10 +404,10 @@ class LocalPlanner:
                         return None
                     scanned = self._after_wait(line, tasks[j], wait, ready)
                 else:
-                    j, wait, travel, scanned = found
+                    j, wait, travel, scanned, cooled_max = found
                     if not math.isfinite(wait):
                         return None
-                    line.wait(wait)
+                    line.delay(wait, cooled_max)
                 task = tasks[j]
                 decisions.append(_Decision(tasks, j, True, wait))
             tour.take(lanes[j])
@@ -585,10 +585,11 @@ class _PlainSteps:
 
     def least_wait(
         self, line: _Timeline, lanes: list[Lane], tasks: tuple[Task, ...]
-    ) -> tuple[int, float, float, tuple[Any, float]] | None:
+    ) -> tuple[int, float, float, tuple[Any, float], float] | None:
         """``LocalPlanner._least_wait`` and the pass after the wait in one kernel call
-        (:func:`wait_kernels.least_wait`): ``(index, wait, travel, (state, peak))``, the
-        wait ``inf`` when no lane is ever safe; None when the kernel leaves the search to
+        (:func:`wait_kernels.least_wait`): ``(index, wait, travel, (state, peak),
+        cooled_max)`` with the sheet maximum after the wait (its delay step's), the wait
+        ``inf`` when no lane is ever safe; None when the kernel leaves the search to
         Python (a pass of no length, a travel or candidate on the fast cooling path). A wait
         was ~18 kernel calls and their Python (a cooling, a first candidate and a search per
         lane): 250 µs on the 1007-triangle dome's proxy, where the waits are twice as
@@ -602,7 +603,8 @@ class _PlainSteps:
         state = line.state
         links, padded = state.links, state.padded
         scratch, ta, *stepping, capacity = self.constants
-        status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak = wk.least_wait(
+        (status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak,
+         cooled_max) = wk.least_wait(
             padded, scratch, self.ambient, links.wx, links.wy, links.watch, links.masked, ta,
             state.time_s, state.deposited_j, state.lost_j, state.max_c, capacity, *stepping,
             np.array(pids, dtype=np.int64), np.array([line.travel(t) for t in tasks]),
@@ -612,10 +614,12 @@ class _PlainSteps:
         if status == wk.FALLBACK:
             return None
         if status == wk.NEVER:
-            return 0, math.inf, 0.0, (state, math.inf)
+            return 0, math.inf, 0.0, (state, math.inf), math.nan
+        if math.isnan(cooled_max):  # a wait on the fast cooling path
+            cooled_max = self.thermal.cool(state, wait).max_c
         travel = line.travel(tasks[j])
         scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
-        return j, wait, travel, (scanned, peak)
+        return j, wait, travel, (scanned, peak), cooled_max
 
     def _pids(self, lanes: Sequence[Lane]) -> list[int]:
         """The pass id of each lane's passes."""
@@ -726,13 +730,21 @@ class _Timeline:
         if seconds <= 0:
             return
         cooled = self.model.cool(self.state, seconds)
+        self.delay(seconds, self.model.max_c(cooled))
+        self.state = cooled
+
+    def delay(self, seconds: float, cooled_max: float) -> None:
+        """Record a wait whose cooled state is not needed (the pass run after it replaces
+        it: the compiled waits), only its maximum ``cooled_max``; :meth:`run` follows."""
+        if seconds <= 0:
+            return
         self.steps.append(
             Step(
                 "delay", -1, None, 0.0, 0.0, 0.0, self.t, seconds,
-                self.model.max_c(cooled), self.model.max_c(self.state),
+                cooled_max, self.model.max_c(self.state),
             )
         )  # fmt: skip
-        self.state, self.t, self.waited = cooled, self.t + seconds, self.waited + seconds
+        self.t, self.waited = self.t + seconds, self.waited + seconds
 
     def run(self, task: Task, scanned: tuple[Any, float], travel: float) -> None:
         """Record ``task`` as run now, after a travel move of ``travel`` s, with the result

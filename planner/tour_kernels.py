@@ -29,7 +29,7 @@ import numba
 import numpy as np
 
 from .thermal_kernels import run_pass
-from .wait_kernels import _split
+from .wait_kernels import _wait_steps
 
 #: :func:`run_steps` statuses: the step budget is spent; no try was safe (the planner waits);
 #: a lane's last pass was chosen (its try's result is returned); the planner must run this
@@ -213,11 +213,7 @@ def run_steps(
             if pass_n[b] < 0 or tr < 0 or not (radiation or tr < fast_from_s):
                 return (PYTHON, steps, cur, time_s,
                         deposited_j, lost_j, max_c, 0.0, -1, 0.0, -1)  # fmt: skip
-            whole, rest = _split(tr, dt_max)
-            n_rem = 1 if rest > 0 else 0
-            r_rem = r0 * rest if n_rem else 0.0
-            decay_rem = math.exp(-beta * rest) if n_rem else 0.0
-            rad_rem = kappa * rest if n_rem else 0.0
+            whole, n_rem, r_rem, decay_rem, rad_rem = _wait_steps(tr, dt_max, r0, beta, kappa)
             coef = pass_coef[b]
             n = pass_n[b]
             p0, e0 = pass_at[b, 0], pass_at[b, 1]

@@ -44,6 +44,19 @@ def _split(seconds, dt_max):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
+def _wait_steps(seconds, dt_max, r0, beta, kappa):  # noqa: ANN001, ANN202
+    """A wait's explicit steps as ``ThermalModel._explicit`` makes them: the whole steps of
+    ``dt_max``, then 0 or 1 remainder step and its coefficients ``(r, decay, rad)``.
+    Returns ``(whole, n_rem, r_rem, decay_rem, rad_rem)``."""
+    whole, rest = _split(seconds, dt_max)
+    n_rem = 1 if rest > 0 else 0
+    r_rem = r0 * rest if n_rem else 0.0
+    decay_rem = math.exp(-beta * rest) if n_rem else 0.0
+    rad_rem = kappa * rest if n_rem else 0.0
+    return whole, n_rem, r_rem, decay_rem, rad_rem
+
+
+@numba.njit(cache=True)
 def min_wait_steps(
     padded, scratch, wx, wy, watch, masked, ta,
     time_s, deposited_j, lost_j, capacity,
@@ -191,10 +204,12 @@ def least_wait(
     once it cannot beat the best, with the ambient rise run from ``ambient`` (the sheet at
     ambient) and the bound as ``min_wait`` computes them.
 
-    Returns ``(status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak)``: ``FOUND``
-    with the lane, its wait and the state after the wait and the pass, with its peak;
-    ``NEVER`` when no lane is safe after any wait; ``FALLBACK`` when a travel or a candidate
-    needs what only the Python search does (the caller then runs it).
+    Returns ``(status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak, cooled_max)``:
+    ``FOUND`` with the lane, its wait and the state after the wait and the pass, with its
+    peak, and the maximum of the state cooled by the wait (the planner's delay step; NaN for
+    a wait on the fast cooling path); ``NEVER`` when no lane is safe after any wait;
+    ``FALLBACK`` when a travel or a candidate needs what only the Python search does (the
+    caller then runs it).
     """
     k = len(pids)
     shape = padded.shape
@@ -217,12 +232,8 @@ def least_wait(
         p0, e0 = pass_at[b, 0], pass_at[b, 1]
         if tr > 0:  # ThermalModel.cool: the explicit steps of the travel
             if not (radiation or tr < fast_from_s):
-                return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0
-            whole, rest = _split(tr, dt_max)
-            n_rem = 1 if rest > 0 else 0
-            r_rem = r0 * rest if n_rem else 0.0
-            decay_rem = math.exp(-beta * rest) if n_rem else 0.0
-            rad_rem = kappa * rest if n_rem else 0.0
+                return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+            whole, n_rem, r_rem, decay_rem, rad_rem = _wait_steps(tr, dt_max, r0, beta, kappa)
             loss, last_max, _, _, _, _ = run_pass(
                 padded, readies[j], scratch, none, wx, wy, watch, masked, no_masks, no_extra,
                 ta, whole, r_full, decay_full, rad_full, n_rem, r_rem, decay_rem, rad_rem,
@@ -315,7 +326,7 @@ def least_wait(
                         t_upper, f_lo, hi, bound, res, beaten, tr,
                     )  # fmt: skip
                     if status == FALLBACK:
-                        return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+                        return FALLBACK, 0, 0.0, padded, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
                     if status == FOUND:
                         last_found = j
                         wait = w
@@ -331,7 +342,15 @@ def least_wait(
             best = field
             best_of = found
     if math.isinf(best_wait):
-        return NEVER, 0, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+        return NEVER, 0, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    cooled_max = math.nan
+    if best_wait > 0 and (radiation or best_wait < fast_from_s):  # ThermalModel.cool
+        whole, n_rem, r_rem, decay_rem, rad_rem = _wait_steps(best_wait, dt_max, r0, beta, kappa)
+        _, cooled_max, _, _, _, _ = run_pass(
+            padded, spare, scratch, none, wx, wy, watch, masked, no_masks, no_extra, ta,
+            whole, r_full, decay_full, rad_full, n_rem, r_rem, decay_rem, rad_rem,
+            0, 0.0, 0.0, 0.0, no_ptr, no_index, none, 0.0,
+        )  # fmt: skip
     if best_wait > 0 and best_j != last_found:
         # the planner's travel_scan after the wait finds min_wait's memo only for the last
         # search that found one; otherwise it runs the wait and the pass in one call, whose
@@ -340,11 +359,7 @@ def least_wait(
         n = pass_n[b]
         coef = pass_coef[b]
         p0, e0 = pass_at[b, 0], pass_at[b, 1]
-        whole, rest = _split(best_wait, dt_max)
-        n_rem = 1 if rest > 0 else 0
-        r_rem = r0 * rest if n_rem else 0.0
-        decay_rem = math.exp(-beta * rest) if n_rem else 0.0
-        rad_rem = kappa * rest if n_rem else 0.0
+        whole, n_rem, r_rem, decay_rem, rad_rem = _wait_steps(best_wait, dt_max, r0, beta, kappa)
         best = np.empty_like(padded)
         c_loss, c_max, dep, loss, last_max, peak = run_pass(
             readies[best_j], best, scratch, none, wx, wy, watch, masked, no_masks, no_extra,
@@ -358,4 +373,4 @@ def least_wait(
         best_of[3] = last_max
         best_of[4] = c_max if c_max > peak else peak
     return (FOUND, best_j, best_wait, best.copy(), best_of[0], best_of[1],
-            best_of[2], best_of[3], best_of[4])  # fmt: skip
+            best_of[2], best_of[3], best_of[4], cooled_max)  # fmt: skip

@@ -537,8 +537,12 @@ class _PlainSteps:
         self._used = [0, 0]
         self.out = np.empty((CHECKPOINT_STEPS, 6))
         self.ambient, self.resolution, self.guess_rate = planner.thermal.wait_constants()
-        #: the open lanes of the last call, as the kernel reads them, with their pass ids
-        self._lanes: tuple[tuple[Lane, ...], np.ndarray, np.ndarray] = ((), _NO_LANES, _NO_LANES)
+        #: each lane's pass id, and the open lanes of the last call as the kernel reads them
+        #: (with their pass ids), for a tour and its version
+        self._pid = _PassIds(self.cut_pid)
+        self._lanes: tuple[_Tour | None, int, np.ndarray, np.ndarray] = (
+            None, -1, _NO_LANES, _NO_LANES
+        )  # fmt: skip
 
     def run(
         self, tour: _Tour, line: _Timeline, decisions: list[_Decision], budget: int
@@ -550,12 +554,10 @@ class _PlainSteps:
         if here is None:
             return tk.PYTHON, None
         lanes = tour.lanes
-        key = tuple(lanes)
-        if key != self._lanes[0]:  # a lane opened or closed since the last call
-            pids = self._pids(key)
-            self._lanes = (key, np.array(key, dtype=np.int64), np.array(pids, dtype=np.int64))
-        _, lane_array, pid_array = self._lanes
-        left = np.fromiter(map(tour._left.__getitem__, key), np.int64, len(key))
+        if tour is not self._lanes[0] or tour.version != self._lanes[1]:  # a lane came or went
+            self._lanes = (tour, tour.version, np.array(lanes, dtype=np.int64), self._pids(lanes))
+        _, _, lane_array, pid_array = self._lanes
+        left = np.fromiter(map(tour._left.__getitem__, lanes), np.int64, len(lanes))
         last = bisect.bisect_left(lanes, tour._last) if tour._last in tour._next else -1
         state = line.state
         links, padded = state.links, state.padded
@@ -595,7 +597,7 @@ class _PlainSteps:
         lane): 250 µs on the 1007-triangle dome's proxy, where the waits are twice as
         frequent per step as on the antenna and try 5.9 lanes instead of 4.0."""
         pids = self._pids(lanes)
-        for b in pids:
+        for b in pids.tolist():
             if self.pass_n[b] == -2:
                 self._add_pass(b)
             if self.pass_n[b] < 0:
@@ -607,7 +609,7 @@ class _PlainSteps:
          cooled_max) = wk.least_wait(
             padded, scratch, self.ambient, links.wx, links.wy, links.watch, links.masked, ta,
             state.time_s, state.deposited_j, state.lost_j, state.max_c, capacity, *stepping,
-            np.array(pids, dtype=np.int64), np.array([line.travel(t) for t in tasks]),
+            pids, np.array([line.travel(t) for t in tasks]),
             self.pass_n, self.pass_coef, self.pass_at, self.ptrs, self.indexes, self.weights,
             self.t_upper, self.resolution, self.guess_rate,
         )  # fmt: skip
@@ -621,13 +623,9 @@ class _PlainSteps:
         scanned = self.thermal.state_from(state, field, time_s, deposited_j, lost_j, max_c)
         return j, wait, travel, (scanned, peak), cooled_max
 
-    def _pids(self, lanes: Sequence[Lane]) -> list[int]:
+    def _pids(self, lanes: Sequence[Lane]) -> np.ndarray:
         """The pass id of each lane's passes."""
-        cut_pid = self.cut_pid
-        return [
-            lane & _IDENT_MASK if lane & _LANE_FOLD else cut_pid[lane & _IDENT_MASK]
-            for lane in lanes
-        ]
+        return np.fromiter(map(self._pid.__getitem__, lanes), np.int64, len(lanes))
 
     def _replay(self, tour: _Tour, line: _Timeline, decisions: list[_Decision], steps: int) -> None:
         """The kernel's plain steps on the tour, the decisions and the timeline's steps."""
@@ -668,6 +666,21 @@ class _PlainSteps:
         self.pass_at[b] = (p0, e0)
         self._used = [p0 + len(ptr), e0 + len(index)]
         self.pass_n[b] = n
+
+
+class _PassIds(dict[int, int]):
+    """Lane -> the pass id of its passes, worked out on first sight: the kernels read the
+    ids of every open lane at each change of the lane set (some 60 lanes a call at 1007
+    triangles, 120 at 2039), where the bit arithmetic per lane was 1.5 µs a step at 2039."""
+
+    def __init__(self, cut_pid: Mapping[int, int]) -> None:
+        super().__init__()
+        self._cut_pid = cut_pid
+
+    def __missing__(self, lane: Lane) -> int:
+        ident = lane & _IDENT_MASK
+        pid = self[lane] = ident if lane & _LANE_FOLD else self._cut_pid[ident]
+        return pid
 
 
 def _room(array: np.ndarray, size: int) -> np.ndarray:
@@ -865,6 +878,8 @@ class _Tour:
         self._cut_key, self._crease_key = cut_key, crease_key
         self._cut_tasks, self._cut_passes = cut_tasks, cut_passes
         self.lanes: list[Lane] = []  # sorted
+        #: counts the changes of ``lanes`` (a compiled caller keeps its arrays of them)
+        self.version = 0
         #: passes left on each open lane, and the pass it runs next
         self._left: dict[Lane, int] = {}
         self._next: dict[Lane, Task] = {}
@@ -923,6 +938,7 @@ class _Tour:
             return task
         lanes = self.lanes
         del lanes[bisect.bisect_left(lanes, lane)]
+        self.version += 1
         del self._left[lane], following[lane]
         if lane & _LANE_FOLD:
             f.count[ident] += 1
@@ -982,6 +998,7 @@ class _Tour:
 
     def _enter(self, lane: Lane, passes: int) -> None:
         bisect.insort(self.lanes, lane)
+        self.version += 1
         self._left[lane] = passes
 
 

@@ -537,6 +537,10 @@ class _PlainSteps:
         self._used = [0, 0]
         self.out = np.empty((CHECKPOINT_STEPS, 6))
         self.ambient, self.resolution, self.guess_rate = planner.thermal.wait_constants()
+        #: each pass's ambient rise with the links ``_rise_links`` (NaN: not known yet), for
+        #: the wait kernel: one pattern's, as a cut completion changes them every few waits
+        self.rises = np.full(count, np.nan)
+        self._rise_links: Any = None
         #: each lane's pass id, and the open lanes of the last call as the kernel reads them
         #: (with their pass ids), for a tour and its version
         self._pid = _PassIds(self.cut_pid)
@@ -604,6 +608,9 @@ class _PlainSteps:
                 return None
         state = line.state
         links, padded = state.links, state.padded
+        if links is not self._rise_links:
+            self.rises.fill(np.nan)
+            self._rise_links = links
         scratch, ta, *stepping, capacity = self.constants
         (status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak,
          cooled_max) = wk.least_wait(
@@ -611,7 +618,7 @@ class _PlainSteps:
             state.time_s, state.deposited_j, state.lost_j, state.max_c, capacity, *stepping,
             pids, np.array([line.travel(t) for t in tasks]),
             self.pass_n, self.pass_coef, self.pass_at, self.ptrs, self.indexes, self.weights,
-            self.t_upper, self.resolution, self.guess_rate,
+            self.rises, self.t_upper, self.resolution, self.guess_rate,
         )  # fmt: skip
         if status == wk.FALLBACK:
             return None

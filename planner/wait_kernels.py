@@ -192,7 +192,7 @@ def least_wait(
     padded, scratch, ambient, wx, wy, watch, masked, ta,
     time_s, deposited_j, lost_j, max_c, capacity,
     dt_max, r_full, decay_full, rad_full, r0, beta, kappa, fast_from_s, radiation,
-    pids, travels, pass_n, pass_coef, pass_at, ptrs, indexes, weights,
+    pids, travels, pass_n, pass_coef, pass_at, ptrs, indexes, weights, rises,
     t_upper, res, guess_rate,
 ):  # fmt: skip  # noqa: ANN001, ANN201
     """``LocalPlanner._least_wait`` with ``ThermalModel.min_wait`` for each lane, in one call:
@@ -202,7 +202,9 @@ def least_wait(
     order: each lane's travel cooled (``_Timeline.ready``), its first candidate (the pass
     with no wait), the lanes sorted by the guessed wait, then each lane's search given up
     once it cannot beat the best, with the ambient rise run from ``ambient`` (the sheet at
-    ambient) and the bound as ``min_wait`` computes them.
+    ambient) and the bound as ``min_wait`` computes them. ``rises[b]``: pass ``b``'s ambient
+    rise with these links, NaN until known (filled here; the caller clears it when the links
+    change, as ``_ambient_rise`` caches it per link pattern).
 
     Returns ``(status, j, wait, field, time_s, deposited_j, lost_j, max_c, peak, cooled_max)``:
     ``FOUND`` with the lane, its wait and the state after the wait and the pass, with its
@@ -293,16 +295,19 @@ def least_wait(
             field = firsts[j]
             found[:] = first_of[j]
         else:
-            # ThermalModel._ambient_rise: the pass from a sheet at ambient with these links
-            _, _, _, _, _, rise_peak = run_pass(
-                ambient, spare, scratch, none, wx, wy, watch, masked, no_masks, no_extra,
-                ta, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, n, coef[0], coef[1], coef[2],
-                ptr, index, weight, coef[3],
-            )  # fmt: skip
-            top = rise_peak if rise_peak > ta else ta
-            rise = top - ta
-            if 0.0 > rise:
-                rise = 0.0
+            rise = rises[b]
+            if math.isnan(rise):
+                # ThermalModel._ambient_rise: the pass from a sheet at ambient, these links
+                _, _, _, _, _, rise_peak = run_pass(
+                    ambient, spare, scratch, none, wx, wy, watch, masked, no_masks, no_extra,
+                    ta, 0, 0.0, 0.0, 0.0, 0, 0.0, 0.0, 0.0, n, coef[0], coef[1], coef[2],
+                    ptr, index, weight, coef[3],
+                )  # fmt: skip
+                top = rise_peak if rise_peak > ta else ta
+                rise = top - ta
+                if 0.0 > rise:
+                    rise = 0.0
+                rises[b] = rise
             room = t_upper - ta - rise
             if room > 0:
                 bound = math.inf

@@ -1120,12 +1120,20 @@ class _Frontier:
 class _PartialOrder:
     """The workplane order of the creases in the forms the frontiers read it (one per edge):
     ``below[i, j]`` is 1 when crease ``j`` is strictly below ``i``, ``above[i]`` the creases
-    strictly above ``i`` as ints."""
+    strictly above ``i`` as ints.
+
+    ``below`` is a sparse (CSR) matrix: each crease is below as many creases as it is deep,
+    so it has creases x depth entries, and a frontier's product with the dense one was
+    O(creases²) (a 2039-crease tree 60 deep: 5.9 ms an edge dense, 0.07 ms sparse; 33 MB)."""
 
     def __init__(self, space: ConfigurationSpace) -> None:
-        self.below = np.zeros((space.n, space.n), dtype=np.int64)
-        for i, b in enumerate(space.below):
-            self.below[i, b] = 1
+        import scipy.sparse as sp  # here, not at import: the CLI's start-up stays light
+
+        cols = [np.unique(np.asarray(b, dtype=np.int64)) for b in space.below]
+        rows = np.repeat(np.arange(space.n), [len(c) for c in cols])
+        flat = np.concatenate(cols) if cols else np.zeros(0, dtype=np.int64)
+        ones = np.ones(len(flat), dtype=np.int64)
+        self.below = sp.csr_matrix((ones, (rows, flat)), shape=(space.n, space.n))
         self.above: list[list[int]] = [[int(a) for a in above] for above in space.above]
         #: the scanned crease right above each one (-1 below none)
         self.parent = [max(a, key=lambda j: len(self.above[j]), default=-1) for a in self.above]

@@ -10,8 +10,9 @@ reach the part any more: it is scrap. On the grid that is one rule:
                 inside a face polygon).
 
 T_u and T_l apply to the part mask (``peak_part_c``); the planner's waits, the twin's
-cool-downs, the guard and the review all read it through :func:`part_mask` (the thermal model
-keeps it with each cut pattern: :attr:`thermal.Links.part`). Because the mask is a union of
+cool-downs, the guard and the review all read this one definition (the thermal model keeps it
+with each cut pattern, :attr:`thermal.Links.part`, computed by the compiled
+:func:`thermal_kernels.part_watch`, which is tested against :func:`part_mask`). Because the mask is a union of
 whole pieces, no heat flows across its border: the part's maximum obeys the same maximum
 principle as the sheet's (it never rises without the laser), which the planner's wait bounds
 rely on.

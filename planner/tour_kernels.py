@@ -182,11 +182,11 @@ def run_steps(
     turn; ``field`` is left untouched.
 
     Row ``s`` of ``out`` (budget, 6) receives plain step ``s``: the offered index taken, the
-    travel, the start, the duration, the maximum after it and its peak. Returns ``(status,
-    steps, field, last, after_last, here, clock, time_s, deposited_j, lost_j, max_c, peak,
-    index, travel, missing)``: the state after the plain steps (after the chosen try for
-    ``LAST``: then ``index``, ``travel`` and ``peak`` are that step's), and for the
-    ``MISSING_PASS`` status the pass to add.
+    travel, the start, the duration, the maximum after it and its peak; ``left`` is counted
+    down in place (the caller replays the rows on its tour). Returns ``(status, steps, field,
+    time_s, deposited_j, lost_j, max_c, peak, index, travel, missing)``: the state after the
+    plain steps (after the chosen try for ``LAST``: then ``index``, ``travel`` and ``peak``
+    are that step's), and for the ``MISSING_PASS`` status the pass to add.
     """
     offered = np.empty(limit + 1, dtype=np.int64)
     none = np.zeros(0)

@@ -80,7 +80,10 @@ _SETUP = (
     (Cmd.SET_PWM_HALF_PERIOD, 125),
     (Cmd.SET_PWM_PULSE_WIDTH, 125),
 )
-#: a list BUSY this long past its predicted end (machine s, plus 10 %) means the board is stuck
+#: a list BUSY this long past its predicted end (machine s, plus 10 %) means the board is stuck;
+#: never less than this on the host's own clock either (``time_scale``: the lateness is seen by
+#: polls whose scheduling jitter is host time, and a simulated board at 50x once looked 0.93
+#: machine s late, 19 ms of host time, and was called stuck; a real board runs at 1x: 0.5 s)
 OVERDUE_S = 0.5
 #: how long connect waits for a list left running by a host that died (machine s)
 LEFTOVER_WAIT_S = 30.0
@@ -151,6 +154,8 @@ class LmcMarker(Marker):
         self._correction = correction
         self._clock = clock
         self._time_scale = time_scale
+        #: how late a list may look before the board is called stuck (machine s, OVERDUE_S)
+        self._overdue_s = OVERDUE_S * max(1.0, time_scale)
         self._poll_s = 1.0 / status_hz
         self._timeout_ms = timeout_ms
         self._traffic: deque[str] = deque(maxlen=traffic_lines)
@@ -549,7 +554,10 @@ class LmcMarker(Marker):
                 asked = self._hold_asked
                 self._report(running, now if asked is None else min(now, asked), done=False)
                 late = now - running.predicted_end()
-                if running.held_since is None and late > OVERDUE_S + 0.1 * running.lst.duration_s:
+                if (
+                    running.held_since is None
+                    and late > self._overdue_s + 0.1 * running.lst.duration_s
+                ):
                     raise MarkerError(
                         f"{self.name} still BUSY {late:.2f} s after its list (blocks "
                         f"{running.lst.parts[0].index}..{running.lst.parts[-1].index}) should "

@@ -62,6 +62,7 @@ import numpy as np
 from .bounds import LowerBound, fabrication_lower_bound
 from .configuration import ConfigurationSpace, Progress
 from .constraints import GeometryChecker
+from .errors import InputError
 from .local_planner import CUT_LEAD_LEVELS, Arrival, CutLead, EdgePlan, LocalPlanner, Step
 from .netfile import Net
 from .planfile import (
@@ -168,6 +169,13 @@ class Planner:
         search_weight: float = 1.0,
     ) -> None:
         self.net, self.material, self.machine = net, material, machine
+        if not net.creases:
+            # a flat mesh unfolds into one face: a cut-only job, which the marker's own
+            # software runs; every rule here (roadmap, tour, cut timing) is about folds
+            raise InputError(
+                f"{net.name}: the net has no creases (the part is flat): nothing to fold, "
+                "so nothing to plan"
+            )
         if isinstance(search_weight, bool) or not (
             isinstance(search_weight, int | float)
             and math.isfinite(search_weight)

@@ -75,6 +75,18 @@ def test_bad_options_exit_2_with_one_line(tmp_path, args, message):
     assert not out.exists()
 
 
+def test_a_flat_mesh_exits_2_with_one_line(tmp_path):
+    # two coplanar triangles unfold into one face: a net with no creases, nothing to fold
+    flat = tmp_path / "flat.obj"
+    flat.write_text("v 0 0 0\nv 10 0 0\nv 10 10 0\nv 0 10 0\nf 1 2 3\nf 1 3 4\n")
+    out = tmp_path / "plan.json"
+    for command in ("plan", "compare"):
+        r = invoke(command, str(flat), *(["-o", str(out)] if command == "plan" else []))
+        assert r.exit_code == 2, r.output
+        assert "no creases" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
 def test_bad_inputs_exit_2(tmp_path):
     out = tmp_path / "plan.json"
     broken = tmp_path / "broken.json"

@@ -98,13 +98,18 @@ class _Running:
     into its run (``Part.start_s`` / ``end_s``) has a time on the marker's clock."""
 
     lst: LmcList
+    #: when the transfer that starts it was answered: the latest the board can have begun
     started: float
     busy_seen: float
+    #: how much earlier the board may have begun: from that transfer's sending to its answer
+    #: (a host descheduled in between reads its clock late)
+    slack: float = 0.0
     #: (offset into the run where a hold began, its length) of each hold so far
     holds: list[tuple[float, float]] = field(default_factory=list)
     held_since: float | None = None
-    #: starts and ends of its parts reported so far (2k: part k's start, 2k+1: its end)
-    edges: int = 0
+    #: its parts whose start, and whose end, were reported so far (ends <= starts)
+    starts: int = 0
+    ends: int = 0
 
     def time_at(self, offset_s: float) -> float:
         return self.started + offset_s + sum(d for at, d in self.holds if at < offset_s)
@@ -120,7 +125,7 @@ class _Running:
     def next_edge_time(self) -> float:
         """When the next unreported end of a part (or the list's end) is due."""
         parts = self.lst.parts
-        k = max(self.edges // 2, 0)
+        k = self.ends
         while k < len(parts) - 1 and not parts[k].last:
             k += 1
         return self.time_at(parts[k].end_s) if k < len(parts) else self.predicted_end()
@@ -182,6 +187,7 @@ class LmcMarker(Marker):
         self._held = False
         self._last_poll = 0.0
         self._hold_asked: float | None = None
+        self._hold_replied: float | None = None
         #: observations for benchmarks: (machine time of ExecuteList, list) per list sent
         self.lists_sent = 0
 
@@ -236,6 +242,8 @@ class LmcMarker(Marker):
         self._guarded(lambda: self._command(Cmd.STOP_LIST))
         with self._lock:
             now = self._clock()
+            if self._hold_replied is None:
+                self._hold_replied = now  # the board has paused by now
             if self._running is None and not self._held:
                 # nothing on the board: held at once (no list is sent until resume)
                 self._held = True
@@ -249,7 +257,7 @@ class LmcMarker(Marker):
             self._check_usable()
         self._guarded(lambda: self._command(Cmd.RESTART_LIST))
         with self._lock:
-            self._hold_asked = None
+            self._hold_asked = self._hold_replied = None
             if self._running is None and self._held:
                 now = self._clock()
                 self._held = False
@@ -478,9 +486,10 @@ class LmcMarker(Marker):
         with self._lock:
             if self._stopping or self._fault is not None:
                 return
+            sent = self._clock()
             reply = parse_reply(self._transfer(transfers[-1], answer=True) or b"")
             started = self._clock()
-            self._running = _Running(lst, started, started)
+            self._running = _Running(lst, started, started, slack=started - sent)
             self.lists_sent += 1
             self._last_poll = started
             self._check_status(reply)
@@ -494,22 +503,39 @@ class LmcMarker(Marker):
         parts = running.lst.parts
         run = running.lst.duration_s if done else running.elapsed(now)
         end = min(max(running.predicted_end(), running.busy_seen), now) if done else now
-        while running.edges < 2 * len(parts):
-            part = parts[running.edges // 2]
-            if running.edges % 2 == 0:
+        while running.ends < len(parts):
+            if running.starts == running.ends:
+                part = parts[running.starts]
                 if part.start_s > run:
                     break
                 if part.first:
                     t = min(running.time_at(part.start_s), end)
                     self._emit(MarkerEventKind.STARTED, t, part.index)
+                running.starts += 1
             else:
-                last_of_list = running.edges == 2 * len(parts) - 1
+                part = parts[running.ends]
+                last_of_list = running.ends == len(parts) - 1
                 if not done and (last_of_list or part.end_s > run):
                     break
                 if part.last:
                     t = end if last_of_list else min(running.time_at(part.end_s), end)
                     self._emit(MarkerEventKind.FINISHED, t, part.index)
-            running.edges += 1
+                running.ends += 1
+
+    def _report_possible_starts(self, running: _Running, stopped_by: float) -> None:
+        """Once a hold stopped the list (by ``stopped_by`` at the latest): STARTED for every
+        part the board may have reached, with the list begun as early as it can have
+        (``slack``). Finishes stay dated by the latest start (:meth:`_report`), starts by the
+        earliest: a pass is never reported finished short, nor taken for unstarted (the
+        executor sends those again on resume) when the board began it."""
+        parts = running.lst.parts
+        run = running.elapsed(stopped_by) + running.slack
+        while running.starts < len(parts) and parts[running.starts].start_s <= run:
+            part = parts[running.starts]
+            if part.first:
+                t = min(running.time_at(part.start_s) - running.slack, stopped_by)
+                self._emit(MarkerEventKind.STARTED, t, part.index)
+            running.starts += 1
 
     def _set_status(self, state: str, now: float) -> None:
         """The latest status: ``held`` (``Hold:0``) once a hold stopped the list and the beam;
@@ -540,6 +566,7 @@ class LmcMarker(Marker):
             if running is not None:
                 if reply.paused and running.held_since is None:
                     running.held_since = self._hold_asked or now
+                    self._report_possible_starts(running, self._hold_replied or now)
                 elif not reply.paused and running.held_since is not None:
                     at = running.elapsed(running.held_since)
                     running.holds.append((at, now - running.held_since))

@@ -16,8 +16,17 @@ from pathlib import Path
 import pytest
 
 from laserfold.controller.marker_urls import check_marker_url, open_marker
-from laserfold.hw.interfaces import Dwell, Mark, MarkerError, MarkerEventKind, MotionBlock, Travel
+from laserfold.hw.interfaces import (
+    Dwell,
+    Mark,
+    Marker,
+    MarkerError,
+    MarkerEventKind,
+    MotionBlock,
+    Travel,
+)
 from laserfold.hw.lmc_field import CorrectionError, GalvoField, load_correction, write_correction
+from laserfold.hw.lmc_protocol import Cmd, single
 from laserfold.planner.errors import InputError
 from laserfold.planner.profiles import LmcProfile, Machine
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
@@ -317,6 +326,17 @@ def test_no_board_on_the_bus_is_a_one_line_error_with_the_fix() -> None:
     assert "lsusb" in text or "libusb" in text
 
 
+def _held(marker: Marker) -> list:
+    """Hold, wait until the hold is confirmed, and return the events until shortly after."""
+    marker.hold()
+    events: list = []
+    deadline = time.monotonic() + 20
+    while not any(e.kind is MarkerEventKind.HOLD for e in events):
+        assert time.monotonic() < deadline, f"the hold was never confirmed: {events}"
+        events += marker.events(0.05)
+    return events + marker.events(0.2)
+
+
 @pytest.mark.parametrize("hold_after_s", [0.013 * k for k in range(12)] + [0.3])
 def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
     tmp_path: Path, hold_after_s: float
@@ -333,12 +353,7 @@ def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
     while not any(e.kind is MarkerEventKind.STARTED for e in events):
         events += marker.events(0.05)
     time.sleep(hold_after_s)
-    marker.hold()
-    deadline = time.monotonic() + 20
-    while not any(e.kind is MarkerEventKind.HOLD for e in events):
-        assert time.monotonic() < deadline, f"the hold was never confirmed: {events}"
-        events += marker.events(0.05)
-    events += marker.events(0.2)
+    events += _held(marker)
     marker.shutdown()
     lit: dict[int, float] = {}
     for r in read_log(log):
@@ -348,6 +363,41 @@ def test_a_pass_a_hold_cuts_short_is_never_reported_finished(
     finished = [e.index for e in events if e.kind is MarkerEventKind.FINISHED]
     short = {k: round(lit.get(k, 0.0), 3) for k in finished if lit.get(k, 0.0) < 2.0 - 1e-3}
     assert not short, f"reported finished but lit only {short} mm of 2 mm"
+
+
+def test_every_pass_the_board_lit_before_a_hold_is_reported_started(tmp_path: Path) -> None:
+    """The host reads its clock only after the transfer that starts a list returns; when it
+    is descheduled in between, the board is ahead of the host's timing. A hold then must
+    still report every pass the board reached as started: the executor sends the unstarted
+    ones again on resume, and a pass it took for unstarted would run twice."""
+    log = tmp_path / "exec.jsonl"
+    marker = open_marker(f"sim-lmc://?time_scale=10&log={log}", Machine()).marker
+    marker.connect()
+    transfer = marker._transfer
+    execute = single(Cmd.EXECUTE_LIST)
+
+    def late(data: bytes, *, answer: bool) -> bytes | None:
+        reply = transfer(data, answer=answer)
+        if data == execute:
+            time.sleep(0.03)  # 0.3 s of machine time: the board runs ~4 passes meanwhile
+        return reply
+
+    marker._transfer = late  # type: ignore[method-assign]
+    for k in range(20):  # 2 mm at 30 mm/s: 67 ms each, one list (merged)
+        marker.submit(MotionBlock(k, (Travel(10, 10 + k), Mark(12, 10 + k, 2.0, 30.0)), 0.07))
+    events: list = []
+    while not any(e.kind is MarkerEventKind.STARTED for e in events):
+        events += marker.events(0.05)
+    events += _held(marker)
+    marker.shutdown()
+    lit = {
+        round(r.y0) - 10
+        for r in read_log(log)
+        if isinstance(r, MotionSegment) and r.power_w > 0 and r.x1 > r.x0
+    }
+    started = {e.index for e in events if e.kind is MarkerEventKind.STARTED}
+    assert len(lit) >= 3, lit  # the board did get ahead of the host
+    assert lit <= started, f"lit on the board but never reported started: {sorted(lit - started)}"
 
 
 def test_hold_stops_the_beam_and_resume_finishes_the_pass(tmp_path: Path) -> None:

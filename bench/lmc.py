@@ -31,7 +31,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _common import bench_parser, report
+from _common import bench_parser, report, run_demo_plan
 
 from laserfold.controller.marker_urls import open_marker
 from laserfold.hw.interfaces import Mark, MarkerEventKind, MotionBlock, Travel
@@ -87,59 +87,30 @@ def abort_latencies(trials: int, seed: int) -> list[float]:
 
 
 def machine_time(time_scale: float, samples: int) -> dict[str, float]:
-    from laserfold.controller.executor import Control, RunOptions, execute_job
-    from laserfold.controller.journal import Journal
-    from laserfold.planner.planfile import save_plan
-    from laserfold.planner.strategies import Planner
-    from laserfold.planner.unfold import net_for
-
-    with tempfile.TemporaryDirectory() as tmp:
-        log = Path(tmp) / "exec.jsonl"
-        base = Machine()
-        machine = base.model_copy(
-            update={
-                "marker": base.marker.model_copy(
-                    update={"url": f"sim-lmc://?time_scale={time_scale:g}&log={log}"}
-                ),
-                "camera": base.camera.model_copy(update={"url": "none"}),
-            }
-        )
-        net = net_for("antenna", machine)
-        from laserfold.planner.profiles import Material
-
-        plan = Planner(net, Material(), machine, samples=samples).plan("adaptive", "astar").plan
-        path = Path(tmp) / "plan.json"
-        save_plan(plan, path)
-        journal = Journal(Path(tmp) / "journal.sqlite3")
-        job = journal.create_job(
-            "plan.json", path.read_text(), len(plan.commands), dry_run=False, submitted_by=None
-        )
-        t0 = time.monotonic()
-        final = execute_job(journal, job.id, machine, Control(), RunOptions(pause_ends_run=True))
-        wall = time.monotonic() - t0
-        records = read_log(log)
-        first = min(r.t0 for r in records if isinstance(r, MotionSegment))
-        ends = {
-            r.line: r.t for r in records if isinstance(r, DeviceEvent) and r.detail == "end of list"
-        }
-        starts: dict[int | None, float] = {}
-        for r in records:
-            if isinstance(r, MotionSegment):
-                starts.setdefault(r.line, r.t0)
-            elif isinstance(r, DeviceEvent) and r.event == "dwell":
-                starts.setdefault(r.line, r.t)
-        busy = sum(ends[n] - starts[n] for n in ends if n in starts)
-        planned = plan.summary.fabrication_time_s
-        return {
-            "machine_time_ratio": (max(ends.values()) - first) / planned,
-            "board_time_ratio": busy / planned,
-            "plan_fabrication_s": planned,
-            "lists": len(ends),
-            "commands": len(plan.commands),
-            "job_state": final.state.value,
-            "time_scale": time_scale,
-            "wall_s": wall,
-        }
+    run = run_demo_plan(lambda log: f"sim-lmc://?time_scale={time_scale:g}&log={log}", samples)
+    plan, records = run["plan"], run["records"]
+    first = min(r.t0 for r in records if isinstance(r, MotionSegment))
+    ends = {
+        r.line: r.t for r in records if isinstance(r, DeviceEvent) and r.detail == "end of list"
+    }
+    starts: dict[int | None, float] = {}
+    for r in records:
+        if isinstance(r, MotionSegment):
+            starts.setdefault(r.line, r.t0)
+        elif isinstance(r, DeviceEvent) and r.event == "dwell":
+            starts.setdefault(r.line, r.t)
+    busy = sum(ends[n] - starts[n] for n in ends if n in starts)
+    planned = plan.summary.fabrication_time_s
+    return {
+        "machine_time_ratio": (max(ends.values()) - first) / planned,
+        "board_time_ratio": busy / planned,
+        "plan_fabrication_s": planned,
+        "lists": len(ends),
+        "commands": len(plan.commands),
+        "job_state": run["state"],
+        "time_scale": time_scale,
+        "wall_s": run["wall_s"],
+    }
 
 
 def main() -> None:

@@ -21,6 +21,14 @@ listed), since on a shared machine a slow run measures the neighbours' load as m
 code. ``--json`` prints one JSON object with ``counting_line_rate_fraction``,
 ``send_response_line_rate_fraction``, ``estop_ms_median``, ``estop_ms_p99`` and the raw rates.
 Targets (issue 5): ≥ 0.95 with character counting, e-stop p99 ≤ 2 ms.
+
+- ``machine_time_ratio``: the antenna demo's plan (planned as ``laserfold demo`` does) run by
+  the executor on the simulated GRBL device (in this process, on a pty), camera off, at the
+  default lookahead: the device's machine time from its first motion to the end of its last,
+  over the plan's fabrication time; ``idle_s`` is that span less the motion and the plan's
+  delays (what the host made the firmware wait). At ``--time-scale`` (default 1, real time:
+  the host's latency counts as on hardware; as long as the plan, about 3 minutes);
+  ``--skip-demo`` leaves it out.
 """
 
 from __future__ import annotations
@@ -33,7 +41,7 @@ import subprocess
 import sys
 import time
 
-from _common import bench_parser, report
+from _common import bench_parser, report, run_demo_plan
 
 BAUD = 115200
 
@@ -107,6 +115,29 @@ def estop_calls(port: str, repeats: int) -> tuple[list[float], list[float]]:
     return calls, written
 
 
+def machine_time(time_scale: float) -> dict[str, object]:
+    from laserfold.controller.lookahead import DEFAULT_LOOKAHEAD
+    from laserfold.sim_hw.execution_log import MotionSegment
+
+    run = run_demo_plan(lambda log: f"sim://?time_scale={time_scale:g}&log={log}")
+    plan = run["plan"]
+    motions = [r for r in run["records"] if isinstance(r, MotionSegment)]
+    span = max(r.t1 for r in motions) - min(r.t0 for r in motions)
+    moving = sum(r.t1 - r.t0 for r in motions)
+    delays = sum(c.duration_s for c in plan.commands if c.op == "delay")
+    planned = plan.summary.fabrication_time_s
+    return {
+        "machine_time_ratio": round(span / planned, 4),
+        "idle_s": round(span - moving - delays, 2),
+        "plan_fabrication_s": round(planned, 2),
+        "commands": len(plan.commands),
+        "lookahead": DEFAULT_LOOKAHEAD,
+        "job_state": run["state"],
+        "time_scale": time_scale,
+        "wall_s": round(run["wall_s"], 1),
+    }
+
+
 def main() -> None:
     parser = bench_parser(__doc__)
     parser.add_argument("--lines", type=int, default=2000, help="G1 lines per streaming run")
@@ -114,6 +145,8 @@ def main() -> None:
     parser.add_argument(
         "--repeats", type=int, default=3, help="streaming runs per mode (best kept)"
     )
+    parser.add_argument("--time-scale", type=float, default=1.0)
+    parser.add_argument("--skip-demo", action="store_true", help="leave machine_time_ratio out")
     parser.add_argument("--device", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.device:
@@ -166,6 +199,8 @@ def main() -> None:
         )
         result[f"{name}_ms_max"] = round(latencies[-1], 3)
     result["estop_samples"] = len(calls)
+    if not args.skip_demo:
+        result.update(machine_time(args.time_scale))
     result["load_average_1min"] = round(os.getloadavg()[0], 2)
     report(result, args.json)
 

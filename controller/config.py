@@ -49,7 +49,7 @@ class DaemonConfig(StrictModel):
     #: blocks handed to the marker beyond the one executing (see controller.lookahead): more
     #: keeps the marker busy instead of idle for a status round trip between blocks; after a
     #: crash the blocks' signature positions tell how many of them ran (the kill -9 test
-    #: proves 0 and the default 4); 0 keeps the uncertainty to one block
+    #: proves 0 and the default); 0 keeps the uncertainty to one block
     lookahead: Annotated[int, Field(ge=0, le=MAX_LOOKAHEAD)] = DEFAULT_LOOKAHEAD
     #: serve the live web viewer on 127.0.0.1 at this port (its gRPC proxy on the next one),
     #: started once with the daemon so a browser tab stays valid from job to job

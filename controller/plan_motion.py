@@ -12,7 +12,7 @@ Two things are decided here because they are motion, not encoding:
   pieces without stopping, so the split costs nothing at the work piece).
 - **Signatures.** Every block ends with a laser-off travel to a point of its own: block ``i``
   steps aside along x from where its pass ended by ``(1 + i mod SIGNATURE_WINDOW) ×
-  SIGNATURE_MM`` (0.02 to 0.16 mm; a delay steps aside before it dwells). Blocks within a
+  SIGNATURE_MM`` (0.02 to 0.32 mm; a delay steps aside before it dwells). Blocks within a
   window then end at distinct points, and never where a pass ends, so a device whose only
   evidence after a crash is its position (GRBL, ``hw.grbl_resume``) can tell how many of the
   blocks in flight ran, even when they repeat the same pass. The step changes nothing on the

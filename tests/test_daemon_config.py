@@ -31,7 +31,7 @@ def test_defaults_and_relative_paths(tmp_path: Path) -> None:
     [
         ("sockets = 'x'\n", "sockets: Extra inputs are not permitted"),
         ("twin_hz = 0\n", "twin_hz"),
-        ("lookahead = 7\n", "lookahead"),
+        ("lookahead = 15\n", "lookahead"),
         ("state_dir = [\n", "not valid TOML"),
     ],
 )

@@ -19,7 +19,7 @@ from marker_support import MARKERS, identical_passes
 from test_daemon import LASERFOLD, LENIENT_MACHINE, PLAN, DaemonProcess, executions, laser_ends_off
 
 from laserfold.controller.journal import Journal
-from laserfold.controller.lookahead import MAX_LOOKAHEAD
+from laserfold.controller.lookahead import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
 from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine
 from laserfold.sim_hw.execution_log import DeviceEvent, MotionSegment, read_log
@@ -320,7 +320,9 @@ def _wait_until_the_log_settles(log: Path, quiet_s: float = 0.5, bound_s: float 
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.parametrize(("kind", "lookahead"), [("grbl", 0), ("grbl", 4), ("lmc", 4)])
+@pytest.mark.parametrize(
+    ("kind", "lookahead"), [("grbl", 0), ("grbl", DEFAULT_LOOKAHEAD), ("lmc", DEFAULT_LOOKAHEAD)]
+)
 def test_kill_9_mid_job_then_resume_executes_every_command_exactly_once(
     tmp_path: Path, kind: str, lookahead: int
 ) -> None:

@@ -36,19 +36,23 @@ GANTRY = {32: 1, 30: 1000, 100: 80, 101: 80, 110: 18000, 111: 18000, 120: 1000, 
 
 
 def _configure(settings: dict[int, float]) -> None:
-    """Write ``settings`` with one line at a time, each answered ``ok``, before the driver."""
+    """Unlock, then write ``settings``, one line at a time, each answered ``ok``, before the
+    driver."""
     assert URL is not None
     port = serial.serial_for_url(URL, baudrate=115200, timeout=0.05)
     try:
         port.write(b"\x18")
         time.sleep(1.5)
         port.reset_input_buffer()
-        for key, value in settings.items():
-            port.write(f"${key}={value:g}\n".encode())
+        # the last test's reset (after its hold) leaves the device in ALARM, which GRBL keeps
+        # across resets: unlock it as an operator would, or a second run finds it locked
+        lines = [b"$X\n", *(f"${key}={value:g}\n".encode() for key, value in settings.items())]
+        for line in lines:
+            port.write(line)
             deadline, got = time.monotonic() + 5.0, b""
             while b"ok" not in got and b"error" not in got and time.monotonic() < deadline:
                 got += port.read(64)
-            assert b"ok" in got, (key, got)
+            assert b"ok" in got, (line, got)
     finally:
         port.close()
 

@@ -529,7 +529,8 @@ class LmcMarker(Marker):
         earliest: a pass is never reported finished short, nor taken for unstarted (the
         executor sends those again on resume) when the board began it."""
         parts = running.lst.parts
-        run = running.elapsed(stopped_by) + running.slack
+        # up to stopped_by, not to the hold's asking (``elapsed`` stops at ``held_since``)
+        run = stopped_by - running.started - sum(d for _, d in running.holds) + running.slack
         while running.starts < len(parts) and parts[running.starts].start_s <= run:
             part = parts[running.starts]
             if part.first:

@@ -21,7 +21,7 @@ from laserfold.planner.errors import InputError
 
 from .cli_common import JsonOption, command, emit, fail
 from .cli_common import progress as progress_bar
-from .lookahead import DEFAULT_LOOKAHEAD, DEMO_LOOKAHEAD, MAX_LOOKAHEAD
+from .lookahead import DEFAULT_LOOKAHEAD, MAX_LOOKAHEAD
 
 if TYPE_CHECKING:
     from .executor import RunOptions
@@ -534,9 +534,7 @@ def demo_cmd(
     with ExitStack() as stack:
         view = start_live_view(stack, live_port)
         live_url = None if view is None else view.grpc_url
-        options = RunOptions(
-            rrd=rrd, live_url=live_url, pause_ends_run=True, lookahead=DEMO_LOOKAHEAD
-        )
+        options = RunOptions(rrd=rrd, live_url=live_url, pause_ends_run=True)
         final, snap = run_foreground(journal, job.id, machine, options, as_json)
     plot = out / "review.png"
     rec = read_recording(final.rrd or rrd)

@@ -24,5 +24,3 @@ MAX_LOOKAHEAD = SIGNATURE_WINDOW - 2
 #: the kill -9 test proves it for 0 (stop-and-wait) and for this value. The driver still
 #: bounds the laser-on time the blocks hold (``max_queued_laser_s``)
 DEFAULT_LOOKAHEAD = 12
-#: the simulated demo's lookahead (the default's reasons hold at the demo's 10x as well)
-DEMO_LOOKAHEAD = DEFAULT_LOOKAHEAD

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import collections
 import math
+import sys
 from typing import Any
 
 import numpy as np
@@ -135,19 +136,25 @@ def test_the_kernels_travel_is_pythons_hypot() -> None:
     ``np.hypot`` differs from it on some of these), or -1 where it leaves them to Python."""
     rng = np.random.default_rng(11)
     ends = rng.uniform(-300.0, 300.0, (60_000, 4))
-    pairs = [(x1 - x0, y1 - y0) for x0, y0, x1, y1 in ends.tolist()]
-    pairs += [(x, 0.0) for x in ends[:1000, 0].tolist()] + [(0.0, 0.0), (-0.0, 3.0), (3.0, 4.0)]
+    moves = [(x1 - x0, y1 - y0) for x0, y0, x1, y1 in ends.tolist()]
+    moves += [(x, 0.0) for x in ends[:1000, 0].tolist()] + [(0.0, 0.0), (-0.0, 3.0), (3.0, 4.0)]
+    # and far outside any work area: each coordinate scaled by up to 2**±1000
     scales = 2.0 ** rng.integers(-1000, 1000, (20_000, 2))
-    pairs += [(x * a, y * b) for (x, y), (a, b) in zip(pairs, scales.tolist(), strict=False)]
+    extreme = [(x * a, y * b) for (x, y), (a, b) in zip(moves, scales.tolist(), strict=False)]
+    pairs = moves + extreme
     libm = sum(float(np.hypot(x, y)) != math.hypot(x, y) for x, y in pairs)
     assert libm > 100  # the cases that tell the two apart are among them
-    left = 0
+    left = []
     for x, y in pairs:
         got = tk._hypot(x, y)
         if got == -1.0:
-            left += 1
+            left.append((x, y))
         else:
             assert got == math.hypot(x, y), (x, y)
-    assert left < len(pairs) / 100
+    # every move of a work area is the kernel's; only extreme ratios go to Python (on 3.12+,
+    # where CPython's own algorithm changed, a smaller coordinate below 2**-500 of the larger:
+    # 56 % of the extreme pairs there, none on 3.11)
+    assert not set(left) & set(moves)
+    assert len(left) < len(extreme) * (0.01 if sys.version_info < (3, 12) else 0.7)
     for x, y in ((math.inf, 1.0), (math.nan, 1.0), (5e-324, 1e-320)):
         assert tk._hypot(x, y) == -1.0

@@ -115,9 +115,12 @@ class _Running:
         return self.started + offset_s + sum(d for at, d in self.holds if at < offset_s)
 
     def elapsed(self, now: float) -> float:
-        """Seconds of the list run by ``now`` (holds left out)."""
-        t = (now if self.held_since is None else self.held_since) - self.started
-        return t - sum(d for _, d in self.holds)
+        """Seconds of the list run by ``now`` (holds left out; a hold under way stops it)."""
+        return self.run_at(now if self.held_since is None else self.held_since)
+
+    def run_at(self, t: float) -> float:
+        """Seconds of the list run by ``t``, the holds ended so far left out."""
+        return t - self.started - sum(d for _, d in self.holds)
 
     def predicted_end(self) -> float:
         return self.time_at(self.lst.duration_s)
@@ -529,8 +532,8 @@ class LmcMarker(Marker):
         earliest: a pass is never reported finished short, nor taken for unstarted (the
         executor sends those again on resume) when the board began it."""
         parts = running.lst.parts
-        # up to stopped_by, not to the hold's asking (``elapsed`` stops at ``held_since``)
-        run = stopped_by - running.started - sum(d for _, d in running.holds) + running.slack
+        # up to stopped_by, not to the hold's asking (where ``elapsed`` stops)
+        run = running.run_at(stopped_by) + running.slack
         while running.starts < len(parts) and parts[running.starts].start_s <= run:
             part = parts[running.starts]
             if part.first:

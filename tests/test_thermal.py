@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 from scipy.special import erfc
+from thermal_support import exact_pass_rise
 
 from laserfold.planner import thermal_kernels as k
 from laserfold.planner.planfile import CutCommand, DelayCommand, FoldCommand
@@ -249,6 +250,86 @@ def test_peak_of_a_fold_pass_converges_with_the_grid(dtype: type) -> None:
     assert d2 < d1
     assert d2 < 0.02 * (peaks[2] - 25)
     assert order > 1
+
+
+#: the exact solutions' sheet (mm) and beam: far enough from the sheet's edges (the diffusion
+#: length of a second is ~3 mm) for the infinite plate, off the cell centres of every grid
+EXACT_SHEET = 40.0
+EXACT_BEAM = ((10.0, 20.3), (30.0, 20.3))
+
+
+def _against_exact(
+    cell: float, power: float, speed: float, region: np.ndarray, edge: float | None = None,
+    cuts: dict | None = None, later_s: float = 0.0,
+) -> tuple[float, float, float]:  # fmt: skip
+    """The model's pass along :data:`EXACT_BEAM` (then ``later_s`` of cooling) against
+    :func:`thermal_support.exact_pass_rise` on the cells of ``region`` (a (ny, nx) mask):
+    ``(max |model - exact| there, the exact maximum there, the model's pass peak rise)``."""
+    grid = ThermalGrid.for_rect((0, 0), (EXACT_SHEET, EXACT_SHEET), cell)
+    model = ThermalModel(grid, MAT, cuts=cuts)
+    state = model.initial_state()
+    for cid in cuts or ():
+        state = model.complete_cut(state, cid)
+    state, peak = model.scan(state, EXACT_BEAM, power, speed)
+    if later_s:
+        state = model.cool(state, later_s)
+    t = math.dist(*EXACT_BEAM) / speed + later_s
+    centres = grid.cell_centers()
+    exact = exact_pass_rise(centres[region], t, EXACT_BEAM, power, speed, MAT, edge)
+    error = np.abs(state.field[region] - MAT.ambient_c - exact).max()
+    return float(error), float(exact.max()), peak - MAT.ambient_c
+
+
+def _near_the_beam(cell: float, below: float = math.inf) -> np.ndarray:
+    """The cells within 4 mm of the beam's line (and below ``below``), along its second half."""
+    grid = ThermalGrid.for_rect((0, 0), (EXACT_SHEET, EXACT_SHEET), cell)
+    x, y = np.moveaxis(grid.cell_centers(), -1, 0)
+    return (abs(y - 20.3) < 4) & (y < below) & (x > 18) & (x < 33)
+
+
+@pytest.mark.parametrize(
+    ("kind", "power", "speed"),
+    [("fold", MAT.fold_power_w, MAT.fold_speed_mm_s), ("cut", MAT.cut_power_w, MAT.cut_speed_mm_s)],
+)
+def test_a_pass_on_an_open_sheet_is_the_exact_moving_source_solution(
+    kind: str, power: float, speed: float
+) -> None:
+    """The heat equation's own solution for a moving Gaussian source on a plate (the
+    Green's-function integral of ``exact_pass_rise``, nothing of the model in it): on 0.2 mm
+    cells within 0.6 % of the peak rise everywhere near the beam, at the end of the pass and
+    0.5 s later, and the pass's peak too (measured 0.23 % fold, 0.27 % cut; on 0.4 mm cells
+    0.89 % / 0.53 %, on 0.1 mm 0.06 % for the fold)."""
+    region = _near_the_beam(0.2)
+    error, top, peak = _against_exact(0.2, power, speed, region)
+    print(f"{kind} pass, 0.2 mm cells: max |model - exact| {error:.4f} K of {top:.3f} K")
+    assert error <= 0.006 * top
+    assert peak == pytest.approx(top, rel=0.006)
+    error, top_later, _ = _against_exact(0.2, power, speed, region, later_s=0.5)
+    assert error <= 0.006 * top
+
+
+@pytest.mark.parametrize(("cell", "bound"), [(0.4, 0.012), (0.2, 0.005)])
+def test_a_pass_beside_a_cut_is_the_exact_half_plane_solution(cell: float, bound: float) -> None:
+    """A fold pass 0.9 mm from a straight completed cut, which the model treats as an
+    adiabatic edge: the exact solution is the half-plane's (the mirror image, and the
+    source's tail beyond the cut heating the far side). The cut lies on a cell face of both
+    grids, so this is the model's treatment of an edge, not where it puts one: within 1.2 %
+    of the peak rise on 0.4 mm cells (the resolution rule's, measured 0.7 %) and 0.5 % on
+    0.2 mm (0.2 %). A cut across the middle of cells is taken at a cell face, up to half a
+    cell from where it is; the README gives what that costs."""
+    edge = 21.2
+    cuts = {0: ((0.0, edge), (EXACT_SHEET, edge))}
+    region = _near_the_beam(cell, below=edge)
+    error, top, peak = _against_exact(
+        cell, MAT.fold_power_w, MAT.fold_speed_mm_s, region, edge, cuts
+    )
+    print(
+        f"fold pass 0.9 mm from a cut, {cell} mm cells: |model - exact| {error:.4f} K of {top:.3f}"
+    )
+    assert error <= bound * top
+    assert peak == pytest.approx(top, rel=bound)
+    open_error, open_top, _ = _against_exact(cell, MAT.fold_power_w, MAT.fold_speed_mm_s, region)
+    assert top > 1.05 * open_top  # the edge holds the heat in: the comparison sees it
 
 
 @pytest.mark.parametrize("dtype", DTYPES)

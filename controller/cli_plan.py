@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from laserfold.planner.planfile import Plan
     from laserfold.planner.profiles import Machine
     from laserfold.planner.strategies import Planner, PlannerSettings, SearchName, Strategy
+    from laserfold.planner.thermal import DiscretisationCheck
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -318,6 +319,15 @@ def plan_command(
     )
 
 
+def _grid_resolving(plan: Plan, check: DiscretisationCheck, refine: int) -> int:
+    """The ``--grid`` whose cells, split ``refine`` times, resolve the net's narrowest face
+    :data:`~laserfold.planner.thermal.CELLS_ACROSS_FACE` times across."""
+    from laserfold.planner.thermal import CELLS_ACROSS_FACE
+
+    longer = max(plan.thermal.shape) * plan.thermal.cell_mm
+    return math.ceil(longer * CELLS_ACROSS_FACE / (check.narrowest_face_mm * refine))
+
+
 def plan_checked(
     planner: Planner,
     strategy: Strategy,
@@ -332,6 +342,7 @@ def plan_checked(
     A plan still not safe is kept, and stderr says why (``plan`` and ``demo``)."""
     from laserfold.planner.margin import plan_within_bound
     from laserfold.planner.search import NoPath, SearchLimit
+    from laserfold.planner.thermal import CELLS_ACROSS_FACE
 
     name = planner.net.name
     with progress(planner.roadmap.edge_count, f"planning {name}", quiet) as advance:
@@ -348,6 +359,14 @@ def plan_checked(
     if not check.safe:
         if check.peak_part_c > check.t_upper_c + 1e-6:
             over = f"its part peaks at {check.peak_part_c:.1f} °C, over T_u {check.t_upper_c:g} °C"
+        elif not check.resolved:
+            over = (
+                f"its narrowest face ({check.narrowest_face_mm:.2f} mm) is "
+                f"{check.cells_across:.1f} cells across on the {check.cell_mm:.2f} mm cells "
+                f"of the {refine}x check, fewer than {CELLS_ACROSS_FACE:g}, so finer cells "
+                f"can raise its peak by more than the check shows; --grid "
+                f"{_grid_resolving(plan, check, refine)} or more resolves it"
+            )
         else:
             over = (
                 f"its part peaks at {check.fine_peak_part_c:.1f} °C on {refine}x finer cells, "

@@ -79,8 +79,15 @@ CELLS_PER_SIGMA = 2.5
 #: replay at cells half as large may exceed T_u by at most this much
 DISCRETISATION_BOUND_C = 2.0
 #: ``laserfold plan`` replays a plan on finer cells only when its part comes within this much
-#: of T_u (°C): five times the largest error measured at the rule's cells (README)
+#: of T_u (°C): five times the largest error measured at the rule's cells (README) on nets
+#: they resolve (:data:`CELLS_ACROSS_FACE`); on the others a plan is always replayed
 CHECK_MARGIN_C = 5.0
+#: a replay can stand for finer cells only when its cells resolve the net's narrowest face
+#: (:func:`narrowest_face_mm`) this many times across. Measured (README, "thermal
+#: resolution"): shallow domes whose check grid had 9.7 and 16 cells across their narrowest
+#: face moved by under 1 °C from that grid to cells half as large; one with 3.4 cells across
+#: (3975 triangles, 0.69 mm faces) rose 15 °C more, so a check on it proves nothing
+CELLS_ACROSS_FACE = 8.0
 #: passes (segment, power, speed with their deposit pattern) and waits kept per model
 PASS_CACHE = 4096
 #: and at most about this many bytes of deposit patterns: a pass's pattern grows with the cube
@@ -125,6 +132,30 @@ def resolved_cells(net: Net, material: Material, margin_mm: float = MARGIN_MM) -
     pts = np.array([p for f in net.faces for p in f.polygon], dtype=float)
     size = float((pts.max(axis=0) - pts.min(axis=0)).max()) + 2 * margin_mm
     return max(2, math.ceil(size * CELLS_PER_SIGMA / material.heat_source_sigma_mm - 1e-9))
+
+
+def face_width_mm(polygon: Sequence[Point]) -> float:
+    """A face's width (mm): the least over its edges of the farthest vertex from the edge's
+    line, which for a convex face is its least extent across (the calipers' width) and for
+    a non-convex one at most its hull's."""
+    p = np.asarray(polygon, dtype=float)
+    edge = np.roll(p, -1, axis=0) - p
+    length = np.hypot(edge[:, 0], edge[:, 1])
+    keep = length > 0
+    normal = np.stack([-edge[keep, 1], edge[keep, 0]], axis=1) / length[keep, None]
+    # distances of every vertex from every edge's line: (edges, vertices)
+    reach = np.abs(np.einsum("ek,evk->ev", normal, p[None, :, :] - p[keep][:, None, :]))
+    return float(reach.max(axis=1).min())
+
+
+def narrowest_face_mm(net: Net) -> float:
+    """The least :func:`face_width_mm` of the net's faces.
+
+    Why it matters: a cut is placed up to half a cell from its line, which moves a face's
+    heat capacity and the share of a pass's heat it takes by a fraction of a cell over the
+    face's width, so the error of a plan's peak grows as faces narrow toward the cell size
+    and a finer replay is no longer near the limit (:data:`CELLS_ACROSS_FACE`)."""
+    return min(face_width_mm(face.polygon) for face in net.faces)
 
 
 # --- grid ------------------------------------------------------------------------------------
@@ -1577,6 +1608,9 @@ class DiscretisationCheck:
     t_upper_c: float
     bound_c: float
     margin_c: float = 0.0
+    #: the net's narrowest face (mm; :func:`narrowest_face_mm`), which the finer cells must
+    #: resolve for their replay to stand for the limit
+    narrowest_face_mm: float = math.inf
 
     @property
     def error_c(self) -> float | None:
@@ -1584,13 +1618,26 @@ class DiscretisationCheck:
         return None if self.fine_peak_part_c is None else self.fine_peak_part_c - self.peak_part_c
 
     @property
+    def cells_across(self) -> float:
+        """Cells of the finer grid across the net's narrowest face."""
+        return self.narrowest_face_mm / self.cell_mm
+
+    @property
+    def resolved(self) -> bool:
+        """The finer cells resolve the narrowest face :data:`CELLS_ACROSS_FACE` times across:
+        below that, cells finer still can raise the peak by more than the bound, so the
+        replay bounds nothing (README, "thermal resolution")."""
+        return self.cells_across >= CELLS_ACROSS_FACE
+
+    @property
     def safe(self) -> bool:
-        """The plan keeps T_u on its grid, and on finer cells its part stays within the bound
-        of T_u (or it kept the margin below T_u, which is larger than any error measured at
-        the resolution rule's cells). For a plan that touches T_u this is "finer cells raise
-        its peak by at most the bound"; a plan made below T_u (:mod:`margin`) may rise more
-        and still keep the promise, which is about T_u, not about its own peak."""
-        if self.peak_part_c > self.t_upper_c + 1e-6:
+        """The plan keeps T_u on its grid, the finer cells resolve its faces, and on them its
+        part stays within the bound of T_u (or it kept the margin below T_u, which is larger
+        than any error measured at the resolution rule's cells on nets they resolve). For a
+        plan that touches T_u this is "finer cells raise its peak by at most the bound"; a
+        plan made below T_u (:mod:`margin`) may rise more and still keep the promise, which
+        is about T_u, not about its own peak."""
+        if self.peak_part_c > self.t_upper_c + 1e-6 or not self.resolved:
             return False
         if self.fine_peak_part_c is None:
             return self.peak_part_c <= self.t_upper_c - self.margin_c
@@ -1606,6 +1653,9 @@ class DiscretisationCheck:
             "error_c": self.error_c,
             "bound_c": self.bound_c,
             "margin_c": self.margin_c,
+            "narrowest_face_mm": self.narrowest_face_mm,
+            "cells_across": self.cells_across,
+            "resolved": self.resolved,
             "safe": self.safe,
         }
 
@@ -1618,19 +1668,22 @@ def discretisation_check(
     observe: Callable[[int, float, ThermalState], None] | None = None,
 ) -> DiscretisationCheck:
     """Replay ``plan`` on cells ``refine`` times smaller (part maxima only) and compare its
-    part peak with the plan's own replay: the plan is called safe only when finer cells raise
-    the peak by at most ``bound_c`` (:data:`DISCRETISATION_BOUND_C`). A plan whose own peak
-    stays ``margin_c`` or more below T_u is not replayed (``laserfold plan`` uses
-    :data:`CHECK_MARGIN_C`: the fine replay costs 16 times its own)."""
+    part peak with the plan's own replay: the plan is called safe only when the finer cells
+    resolve its narrowest face (:data:`CELLS_ACROSS_FACE`) and raise the peak by at most
+    ``bound_c`` (:data:`DISCRETISATION_BOUND_C`). A plan whose own peak stays ``margin_c`` or
+    more below T_u is not replayed when its own cells resolve its faces (``laserfold plan``
+    uses :data:`CHECK_MARGIN_C`: the fine replay costs 16 times its own)."""
     own = replay(plan, scrap=False)
     grid = replay_grid(plan.thermal, refine=refine)
     t_upper = plan.machine.t_upper_c
+    face_mm = narrowest_face_mm(plan.net)
+    own_resolved = face_mm / plan.thermal.cell_mm >= CELLS_ACROSS_FACE
     fine_peak = None
-    if margin_c <= 0 or own.peak_c > t_upper - margin_c:
+    if margin_c <= 0 or not own_resolved or own.peak_c > t_upper - margin_c:
         # float32 halves the time of the fine replay and moves its peak by ~0.002 °C
         fine_model = plan_model(plan, grid, dtype=np.float32)
         fine = simulate_commands(fine_model, plan.commands, observe=observe, scrap=False)
         fine_peak = fine.peak_c
     return DiscretisationCheck(
-        refine, grid.cell_mm, own.peak_c, fine_peak, t_upper, bound_c, margin_c
+        refine, grid.cell_mm, own.peak_c, fine_peak, t_upper, bound_c, margin_c, face_mm
     )

@@ -9,15 +9,20 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.strategies import Planner
 from laserfold.planner.thermal import (
+    CELLS_ACROSS_FACE,
     CELLS_PER_SIGMA,
     DISCRETISATION_BOUND_C,
     DiscretisationCheck,
     discretisation_check,
+    face_width_mm,
+    narrowest_face_mm,
     replay,
     replay_grid,
     resolved_cells,
@@ -64,6 +69,58 @@ def test_a_plan_is_not_called_safe_when_finer_cells_raise_its_peak() -> None:
     # not replayed: safe only with the margin below T_u
     assert DiscretisationCheck(2, 0.2, 94.0, None, 100.0, 2.0, 5.0).safe
     assert not DiscretisationCheck(2, 0.2, 96.0, None, 100.0, 2.0, 5.0).safe
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_a_face_width_is_its_least_extent_across(seed: int) -> None:
+    """Against a brute force over 36,000 directions, on the hull of random points."""
+    rng = np.random.default_rng(seed)
+    points = rng.random((rng.integers(3, 12), 2)) * rng.uniform(0.5, 20.0, 2)
+    polygon = points[ConvexHull(points).vertices]
+    angles = np.linspace(0.0, np.pi, 36000, endpoint=False)
+    extent = polygon @ np.stack([np.cos(angles), np.sin(angles)])
+    brute = float((extent.max(axis=0) - extent.min(axis=0)).min())
+    # the sampled directions can only miss the least one, by at most the diameter times
+    # half the step: brute is a bound from above
+    diameter = max(np.hypot(*(a - b)) for a in polygon for b in polygon)
+    assert brute - diameter * np.pi / 36000 <= face_width_mm(polygon) <= brute + 1e-12
+    assert face_width_mm(polygon[::-1]) == pytest.approx(face_width_mm(polygon))
+
+
+def test_the_narrowest_face_of_the_built_in_models() -> None:
+    assert narrowest_face_mm(net_for("tetrahedron", MACHINE)) == pytest.approx(15 * math.sqrt(3))
+    assert narrowest_face_mm(net_for("open-cube", MACHINE)) == pytest.approx(20.0)
+    assert narrowest_face_mm(net_for("antenna", MACHINE)) == pytest.approx(3.215, abs=1e-3)
+
+
+def test_a_check_on_cells_that_do_not_resolve_the_faces_proves_nothing() -> None:
+    """The 3975-triangle dome's re-planned plan (README): 99.3 °C on the 2x check's 0.20 mm
+    cells, 3.4 cells across its 0.69 mm faces, and 114.6 °C on 0.10 mm. Not safe, whatever
+    the replay reads; the same numbers on faces the check resolves are."""
+    unresolved = DiscretisationCheck(2, 0.2, 89.1, 99.3, 100.0, 2.0, 0.0, 0.69)
+    assert unresolved.cells_across == pytest.approx(3.45)
+    assert not unresolved.resolved and not unresolved.safe
+    assert not unresolved.as_dict()["resolved"] and not unresolved.as_dict()["safe"]
+    resolved = DiscretisationCheck(2, 0.2, 89.1, 99.3, 100.0, 2.0, 0.0, 8 * 0.2)
+    assert resolved.resolved and resolved.safe
+    assert CELLS_ACROSS_FACE * 0.2 == pytest.approx(1.6)
+
+
+def test_a_plan_on_cells_too_coarse_for_its_faces_is_replayed_however_cool() -> None:
+    """The margin (no replay for a plan far below T_u) stands only on cells that resolve the
+    faces: the tetrahedron on 14 mm cells (1.9 across its 26 mm faces; 60 °C, 40 below T_u)
+    is replayed, and the check (3.7 across) calls it not safe; on 1.75 mm cells (15 across;
+    98 °C) a margin of 1 °C skips the replay."""
+    net = net_for("tetrahedron", MACHINE)
+    coarse = Planner(net, MATERIAL, MACHINE, 3, 2, 5).plan().plan
+    assert coarse.summary.peak_temp_c < MACHINE.t_upper_c - 30
+    check = discretisation_check(coarse, 2, margin_c=5.0)
+    assert check.fine_peak_part_c is not None
+    assert not check.resolved and not check.safe
+    fine = Planner(net, MATERIAL, MACHINE, 3, 2, 40).plan().plan
+    assert fine.summary.peak_temp_c < MACHINE.t_upper_c - 1
+    skipped = discretisation_check(fine, 2, margin_c=1.0)
+    assert skipped.fine_peak_part_c is None and skipped.resolved and skipped.safe
 
 
 @pytest.mark.slow

@@ -14,7 +14,9 @@ Then ``growth``: the adaptive A* on shallow domes ``dome(50, 8, rings=R)`` of 50
 1007 and 2039 triangles at 50 and 200 cells (20 samples, K 10), one row each with the plan's
 fabrication time, the no-delay baseline's (the same roadmap; its timing does not depend on the
 grid), the lower bound (beam time + least travel, ``planner/bounds.py``), their ratio and the
-peak; ``growth_slope`` is the log-log slope of planning time over triangles from 191 to 2039
+peak, and for the 50-cell rows the part's peak replayed on cells half as large
+(``peak_part_2x_c``, with ``resolved_2x``: whether those cells resolve the net's narrowest face,
+``thermal.CELLS_ACROSS_FACE``); ``growth_slope`` is the log-log slope of planning time over triangles from 191 to 2039
 per grid. ``growth_weighted`` (and its slope) repeats the 50-cell rows with the weighted
 search (``--search-weight 3``; ``astar_50_weighted`` for the antenna), which trusts the local
 planner's order and evaluates a tenth of the edges. ``--quick`` leaves out 2039 triangles
@@ -43,10 +45,12 @@ from laserfold.planner.local_planner import Arrival
 from laserfold.planner.mesh_io import validate_mesh
 from laserfold.planner.models import dome
 from laserfold.planner.plan_check import check_plan
+from laserfold.planner.planfile import Plan
 from laserfold.planner.profiles import Machine, Material
 from laserfold.planner.roadmap import GOAL, START
 from laserfold.planner.search import SearchLimit, brute_force
 from laserfold.planner.strategies import Planner
+from laserfold.planner.thermal import discretisation_check
 from laserfold.planner.unfold import net_for, unfold
 
 #: small models, seeds and roadmap sizes for the optimality count (brute force is exponential),
@@ -176,6 +180,7 @@ def growth(
                 "ratio_vs_no_delay": round(s.fabrication_time_s / no_delay_s, 4),
                 "peak_temp_c": round(s.peak_temp_c, 2),
                 "checker_problems": len(check_plan(plan)),
+                **_finer_peak(plan, grid),
             }
             if weight == 1.0:
                 rows.append(row)
@@ -183,6 +188,18 @@ def growth(
                 weighted.append({**row, "search_weight": weight})
             print(row, weight, file=sys.stderr, flush=True)
     return rows, weighted
+
+
+def _finer_peak(plan: Plan, grid: int) -> dict[str, Any]:
+    """For a 50-cell row, the part's peak on cells half as large and whether those resolve the
+    net's faces (``thermal.discretisation_check``): the 1.27 mm cells the issue fixed for the
+    timings resolve none of these domes, so their peaks are not what a finer model reads
+    (README, #14). None on 200 cells, whose 400-cell replay would double the benchmark."""
+    if grid != 50:
+        return {"peak_part_2x_c": None, "resolved_2x": None}
+    check = discretisation_check(plan, 2)
+    assert check.fine_peak_part_c is not None
+    return {"peak_part_2x_c": round(check.fine_peak_part_c, 2), "resolved_2x": check.resolved}
 
 
 def growth_slope(rows: list[dict[str, Any]]) -> dict[str, float]:

@@ -85,8 +85,9 @@ CHECK_MARGIN_C = 5.0
 #: a replay can stand for finer cells only when its cells resolve the net's narrowest face
 #: (:func:`narrowest_face_mm`) this many times across. Measured (README, "thermal
 #: resolution"): shallow domes whose check grid had 9.7 and 16 cells across their narrowest
-#: face moved by under 1 °C from that grid to cells half as large; one with 3.4 cells across
-#: (3975 triangles, 0.69 mm faces) rose 15 °C more, so a check on it proves nothing
+#: face moved by under 1 °C from that grid to cells half as large, and a cylinder's at 4.9
+#: by 0.3 °C; domes with 4.8 and 3.4 cells across (2039 and 3975 triangles, 0.97 and 0.69 mm
+#: faces) rose 16 and 15 °C more, and one with 6.9 fell 7 °C: a check on them proves nothing
 CELLS_ACROSS_FACE = 8.0
 #: passes (segment, power, speed with their deposit pattern) and waits kept per model
 PASS_CACHE = 4096

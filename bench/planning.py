@@ -15,9 +15,9 @@ Then ``growth``: the adaptive A* on shallow domes ``dome(50, 8, rings=R)`` of 50
 fabrication time, the no-delay baseline's (the same roadmap; its timing does not depend on the
 grid), the lower bound (beam time + least travel, ``planner/bounds.py``), their ratio and the
 peak, and for the 50-cell rows the part's peak replayed on cells half as large
-(``peak_part_2x_c``, with ``resolved_2x``: whether those cells resolve the net's narrowest face,
-``thermal.CELLS_ACROSS_FACE``); ``growth_slope`` is the log-log slope of planning time over triangles from 191 to 2039
-per grid. ``growth_weighted`` (and its slope) repeats the 50-cell rows with the weighted
+(``peak_part_2x_c``, with ``resolved_2x``: whether those cells resolve the net's narrowest
+face, ``thermal.CELLS_ACROSS_FACE``); ``growth_slope`` is the log-log slope of planning time
+over triangles from 191 to 2039 per grid. ``growth_weighted`` (and its slope) repeats the 50-cell rows with the weighted
 search (``--search-weight 3``; ``astar_50_weighted`` for the antenna), which trusts the local
 planner's order and evaluates a tenth of the edges. ``--quick`` leaves out 2039 triangles
 (CI). ``cli_startup_s`` is ``bench/cli_startup.py``'s figure (min of 5 fresh processes).

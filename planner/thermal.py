@@ -159,6 +159,11 @@ def narrowest_face_mm(net: Net) -> float:
     return min(face_width_mm(face.polygon) for face in net.faces)
 
 
+def resolves_faces(face_mm: float, cell_mm: float) -> bool:
+    """Cells of ``cell_mm`` span a face ``face_mm`` wide :data:`CELLS_ACROSS_FACE` times."""
+    return face_mm / cell_mm >= CELLS_ACROSS_FACE
+
+
 # --- grid ------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
 class ThermalGrid:
@@ -1628,7 +1633,7 @@ class DiscretisationCheck:
         """The finer cells resolve the narrowest face :data:`CELLS_ACROSS_FACE` times across:
         below that, cells finer still can raise the peak by more than the bound, so the
         replay bounds nothing (README, "thermal resolution")."""
-        return self.cells_across >= CELLS_ACROSS_FACE
+        return resolves_faces(self.narrowest_face_mm, self.cell_mm)
 
     @property
     def safe(self) -> bool:
@@ -1678,9 +1683,12 @@ def discretisation_check(
     grid = replay_grid(plan.thermal, refine=refine)
     t_upper = plan.machine.t_upper_c
     face_mm = narrowest_face_mm(plan.net)
-    own_resolved = face_mm / plan.thermal.cell_mm >= CELLS_ACROSS_FACE
     fine_peak = None
-    if margin_c <= 0 or not own_resolved or own.peak_c > t_upper - margin_c:
+    if (
+        margin_c <= 0
+        or not resolves_faces(face_mm, plan.thermal.cell_mm)
+        or own.peak_c > t_upper - margin_c
+    ):
         # float32 halves the time of the fine replay and moves its peak by ~0.002 °C
         fine_model = plan_model(plan, grid, dtype=np.float32)
         fine = simulate_commands(fine_model, plan.commands, observe=observe, scrap=False)

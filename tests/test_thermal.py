@@ -260,16 +260,18 @@ EXACT_BEAM = ((10.0, 20.3), (30.0, 20.3))
 
 def _against_exact(
     cell: float, power: float, speed: float, region: np.ndarray, edge: float | None = None,
-    cuts: dict | None = None, later_s: float = 0.0,
+    later_s: float = 0.0,
 ) -> tuple[float, float, float]:  # fmt: skip
-    """The model's pass along :data:`EXACT_BEAM` (then ``later_s`` of cooling) against
+    """The model's pass along :data:`EXACT_BEAM` (beside a completed cut along ``y = edge``
+    across the sheet, when given; then ``later_s`` of cooling) against
     :func:`thermal_support.exact_pass_rise` on the cells of ``region`` (a (ny, nx) mask):
     ``(max |model - exact| there, the exact maximum there, the model's pass peak rise)``."""
     grid = ThermalGrid.for_rect((0, 0), (EXACT_SHEET, EXACT_SHEET), cell)
+    cuts = None if edge is None else {0: ((0.0, edge), (EXACT_SHEET, edge))}
     model = ThermalModel(grid, MAT, cuts=cuts)
     state = model.initial_state()
-    for cid in cuts or ():
-        state = model.complete_cut(state, cid)
+    if cuts:
+        state = model.complete_cut(state, 0)
     state, peak = model.scan(state, EXACT_BEAM, power, speed)
     if later_s:
         state = model.cool(state, later_s)
@@ -304,7 +306,7 @@ def test_a_pass_on_an_open_sheet_is_the_exact_moving_source_solution(
     print(f"{kind} pass, 0.2 mm cells: max |model - exact| {error:.4f} K of {top:.3f} K")
     assert error <= 0.006 * top
     assert peak == pytest.approx(top, rel=0.006)
-    error, top_later, _ = _against_exact(0.2, power, speed, region, later_s=0.5)
+    error, _, _ = _against_exact(0.2, power, speed, region, later_s=0.5)
     assert error <= 0.006 * top
 
 
@@ -318,11 +320,8 @@ def test_a_pass_beside_a_cut_is_the_exact_half_plane_solution(cell: float, bound
     0.2 mm (0.2 %). A cut across the middle of cells is taken at a cell face, up to half a
     cell from where it is; the README gives what that costs."""
     edge = 21.2
-    cuts = {0: ((0.0, edge), (EXACT_SHEET, edge))}
     region = _near_the_beam(cell, below=edge)
-    error, top, peak = _against_exact(
-        cell, MAT.fold_power_w, MAT.fold_speed_mm_s, region, edge, cuts
-    )
+    error, top, peak = _against_exact(cell, MAT.fold_power_w, MAT.fold_speed_mm_s, region, edge)
     print(
         f"fold pass 0.9 mm from a cut, {cell} mm cells: |model - exact| {error:.4f} K of {top:.3f}"
     )

@@ -92,10 +92,11 @@ def exact_pass_rise(
     ``p(τ)`` moving at ``speed_mm_s``: its Green's function is ``e^{-βs} N(x, 2αs)`` (``β =
     2h/(ρcδ)``, ``α = k/(ρc)``), so the Gaussian source spreads to ``N(x - p(τ), σ² + 2αs)``
     after ``s = t - τ``, and ``θ`` is the integral over ``τ`` (trapezoids on ``nodes``
-    intervals; the integrand is smooth on the scale of σ; ``chunk`` points at a time). With ``edge_y_mm`` the plate is
-    the half-plane ``y < edge_y_mm`` behind an adiabatic edge (a completed cut): the Neumann
-    Green's function adds the mirror image, and only the source's part on this side heats
-    it (the rest falls on the far side), which in ``y`` integrates in closed form to
+    intervals, the integrand being smooth on the scale of σ; ``chunk`` points at a time).
+    With ``edge_y_mm`` the plate is the half-plane ``y < edge_y_mm`` behind an adiabatic edge
+    (a completed cut): the Neumann Green's function adds the mirror image, and only the
+    source's part on this side heats it (the rest falls on the far side), which in ``y``
+    integrates in closed form to
     ``N(y - p_y, S) Φ((c - m)/s)`` with ``S = σ² + v``, ``m = (p_y v + y σ²)/S``,
     ``s² = σ² v / S``, ``v = 2α(t - τ)``, for ``y`` and its image ``2c - y``.
     """

@@ -26,6 +26,8 @@ if TYPE_CHECKING:
     from laserfold.planner.thermal import DiscretisationCheck
 
 F = TypeVar("F", bound=Callable[..., Any])
+#: the finest grid ``--grid`` and ``--search-grid`` accept (cells along the sheet's longer side)
+MAX_GRID_CELLS = 1024
 
 SourceArg = typer.Argument(..., help="A built-in model name, a mesh file, or a net.json.")
 
@@ -174,10 +176,12 @@ def _settings(
         raise InputError(f"--samples must be between 0 and 1000, not {samples}")
     if not 1 <= k <= 1000:
         raise InputError(f"--k must be between 1 and 1000, not {k}")
-    if grid is not None and not 4 <= grid <= 1024:
-        raise InputError(f"--grid must be between 4 and 1024 cells, not {grid}")
-    if not 4 <= search_grid <= 1024:
-        raise InputError(f"--search-grid must be between 4 and 1024 cells, not {search_grid}")
+    if grid is not None and not 4 <= grid <= MAX_GRID_CELLS:
+        raise InputError(f"--grid must be between 4 and {MAX_GRID_CELLS} cells, not {grid}")
+    if not 4 <= search_grid <= MAX_GRID_CELLS:
+        raise InputError(
+            f"--search-grid must be between 4 and {MAX_GRID_CELLS} cells, not {search_grid}"
+        )
     if uniform_delay is not None and not 0 <= uniform_delay <= 600:
         raise InputError(f"--uniform-delay must be between 0 and 600 s, not {uniform_delay}")
     return PlannerSettings(  # type: ignore[arg-type]
@@ -328,6 +332,16 @@ def _grid_resolving(plan: Plan, check: DiscretisationCheck, refine: int) -> int:
     return math.ceil(longer * CELLS_ACROSS_FACE / (check.narrowest_face_mm * refine))
 
 
+def _resolving_advice(cells: int) -> str:
+    """What to re-plan with: the ``--grid`` that resolves the faces, when one is accepted."""
+    if cells <= MAX_GRID_CELLS:
+        return f"--grid {cells} or more resolves it"
+    return (
+        f"resolving it would take {cells} cells along the sheet, more than --grid accepts "
+        f"({MAX_GRID_CELLS}): faces this narrow are finer than the thermal model can vouch for"
+    )
+
+
 def plan_checked(
     planner: Planner,
     strategy: Strategy,
@@ -364,8 +378,8 @@ def plan_checked(
                 f"its narrowest face ({check.narrowest_face_mm:.2f} mm) is "
                 f"{check.cells_across:.1f} cells across on the {check.cell_mm:.2f} mm cells "
                 f"of the {refine}x check, fewer than {CELLS_ACROSS_FACE:g}, so finer cells "
-                f"can raise its peak by more than the check shows; --grid "
-                f"{_grid_resolving(plan, check, refine)} or more resolves it"
+                f"can raise its peak by more than the check shows; "
+                + _resolving_advice(_grid_resolving(plan, check, refine))
             )
         else:
             over = (

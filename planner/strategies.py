@@ -76,7 +76,7 @@ from .process import ProcessModel
 from .profiles import Machine, Material
 from .roadmap import GOAL, START, Roadmap, build_roadmap
 from .search import Evaluate, Label, NoPath, SearchResult, astar, exact_search, refine
-from .thermal import ThermalGrid, ThermalModel, net_model, resolved_cells
+from .thermal import ThermalGrid, ThermalModel, face_width_mm, net_model, resolved_cells
 
 Strategy = Literal["adaptive", "uniform", "no-delay"]
 SearchName = Literal["astar", "exact"]
@@ -116,6 +116,25 @@ def search_cells(grid: int, search_grid: int | None = None) -> int:
     if wanted < 2:
         raise ValueError("a search grid needs at least 2 cells along the sheet")
     return min(grid, wanted)
+
+
+def _check_faces_formable(net: Net, material: Material) -> None:
+    """Refuse a net with a face narrower than the sheet is thick.
+
+    Such a face is no plate: the cut's kerf (~30 µm) takes a good part of it, a crease along
+    it has nothing to bend, and no thermal grid resolves it (a 30 x 20 x 0.01 mm box's
+    0.01 mm sides would need 20,000 cells along the sheet). It comes from a mesh that is
+    not the part (a sheet modelled as a thin box, a sliver triangle), so it is bad input,
+    named, rather than a plan that cannot be made."""
+    widths = [(face_width_mm(face.polygon), face.id) for face in net.faces]
+    width, face = min(widths)
+    if width < material.thickness_mm:
+        thinner = sum(w < material.thickness_mm for w, _ in widths)
+        others = f", and {thinner - 1} more face(s) are" if thinner > 1 else ""
+        raise InputError(
+            f"{net.name}: face {face} is {width:.3g} mm wide{others} narrower than the sheet is "
+            f"thick ({material.thickness_mm:g} mm): such a face cannot be cut out and folded"
+        )
 
 
 @dataclass(frozen=True)
@@ -176,6 +195,7 @@ class Planner:
                 f"{net.name}: the net has no creases (the part is flat): nothing to fold, "
                 "so nothing to plan"
             )
+        _check_faces_formable(net, material)
         if isinstance(search_weight, bool) or not (
             isinstance(search_weight, int | float)
             and math.isfinite(search_weight)

@@ -87,6 +87,39 @@ def test_a_flat_mesh_exits_2_with_one_line(tmp_path):
     assert not out.exists()
 
 
+def test_a_face_thinner_than_the_sheet_exits_2_naming_it(tmp_path):
+    # a 30 x 20 x 0.01 mm box: its four sides are 0.01 mm strips of a 0.1 mm sheet, which no
+    # laser cuts out and folds (and no grid resolves: the check would ask for 20,000 cells)
+    thin = tmp_path / "thin.obj"
+    corners = [(x, y, z) for z in (0, 0.01) for y in (0, 20) for x in (0, 30)]
+    quads = [(1, 3, 4, 2), (5, 6, 8, 7), (1, 2, 6, 5), (3, 7, 8, 4), (1, 5, 7, 3), (2, 4, 8, 6)]
+    thin.write_text(
+        "".join(f"v {x} {y} {z}\n" for x, y, z in corners)
+        + "".join(f"f {a} {b} {c}\nf {a} {c} {d}\n" for a, b, c, d in quads)
+    )
+    out = tmp_path / "plan.json"
+    for command in ("plan", "compare"):
+        r = invoke(command, str(thin), *(["-o", str(out)] if command == "plan" else []))
+        assert r.exit_code == 2, r.output
+        assert "0.01 mm wide" in r.stderr and "narrower than the sheet is thick (0.1 mm)" in (
+            r.stderr
+        )
+        assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+def test_the_advice_for_unresolved_faces_names_only_a_grid_plan_accepts(tmp_path):
+    from laserfold.controller.cli_plan import MAX_GRID_CELLS, _resolving_advice
+
+    assert _resolving_advice(345) == "--grid 345 or more resolves it"
+    advice = _resolving_advice(20009)
+    assert "--grid 20009" not in advice and f"more than --grid accepts ({MAX_GRID_CELLS})" in advice
+    out = tmp_path / "plan.json"
+    r = invoke("plan", "open-cube", "-o", str(out), "--grid", str(MAX_GRID_CELLS + 1))
+    assert r.exit_code == 2 and f"between 4 and {MAX_GRID_CELLS} cells" in r.stderr
+    assert not out.exists()
+
+
 def test_bad_inputs_exit_2(tmp_path):
     out = tmp_path / "plan.json"
     broken = tmp_path / "broken.json"

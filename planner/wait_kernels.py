@@ -68,7 +68,8 @@ def min_wait_steps(
     wait, excess ``f_lo`` > 0) and its bound, from the state (``padded``, its links and its
     bookkeeping ``time_s``, ``deposited_j``, ``lost_j``) with the pass's kernel arguments;
     ``BEATEN`` once an infeasible candidate ``lo`` has ``lo + offset >= beaten`` (the
-    caller's give-up rule, ``min_wait``'s ``beaten_s`` and ``offset_s``).
+    caller's give-up rule, ``min_wait``'s ``beaten_s`` and ``offset_s``), the shortest such
+    wait tried first when the first candidate ``hi`` lies beyond it.
 
     Returns ``(status, wait, field, time_s, deposited_j, lost_j, max_c, peak)``: the wait,
     and the state after it and the pass (its padded field and bookkeeping) with the pass's
@@ -92,6 +93,16 @@ def min_wait_steps(
     best = padded
     best_time = best_dep = best_lost = best_max = best_peak = 0.0
 
+    # ThermalModel.min_wait's give-up before a first candidate the caller cannot use
+    losing = beaten - offset
+    while losing + offset < beaten:
+        losing = np.nextafter(losing, math.inf)
+    if losing < hi:
+        f_losing, _, _, _, _, _, _, ok = _candidate(losing, kept_states, fixed)
+        if not ok:
+            return FALLBACK, losing, padded, 0.0, 0.0, 0.0, 0.0, 0.0
+        if f_losing > 0:
+            return BEATEN, math.inf, padded, 0.0, 0.0, 0.0, 0.0, 0.0
     lo = 0.0
     f_hi = 0.0
     status = NEVER

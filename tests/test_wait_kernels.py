@@ -10,7 +10,7 @@ import pytest
 
 from laserfold.planner import wait_kernels as wk
 from laserfold.planner.profiles import Material
-from laserfold.planner.thermal import ThermalGrid, ThermalModel
+from laserfold.planner.thermal import WAIT_GUESS_RATE_C_S, ThermalGrid, ThermalModel
 
 MAT = Material()
 
@@ -107,3 +107,35 @@ def test_a_search_that_cannot_beat_the_caller_gives_up(kernel: bool) -> None:
                 assert got in (wait, math.inf)
                 gave_up += got == math.inf
     assert gave_up >= len(waits)
+
+
+def test_a_lane_that_cannot_win_is_given_up_without_cooling_for_its_guess(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """When the first candidate (the guessed wait) lies beyond the shortest losing wait and
+    the pass is still too hot after that one, the search gives up there: it cools the sheet
+    for the losing wait only, never for the guess (the Python search, whose steps can be
+    counted; the kernel agrees with it, above)."""
+    model, waits = cases(False, False)
+    stepped: list[int] = []
+    whole_steps = model._whole_steps
+
+    def counting(state, n):  # noqa: ANN001, ANN202
+        stepped.append(n)
+        return whole_steps(state, n)
+
+    monkeypatch.setattr(model, "_whole_steps", counting)
+    saved = 0
+    for state, seg, power, speed, t_u in waits:
+        wait = model.min_wait(state, seg, power, speed, t_u, kernel=False)
+        guess = (model.scan(state, seg, power, speed)[1] - t_u) / WAIT_GUESS_RATE_C_S
+        offset = 0.05
+        losing = min(wait, guess) / 2  # the pass is still too hot after it
+        stepped.clear()
+        got = model.min_wait(
+            state, seg, power, speed, t_u, kernel=False, beaten_s=losing + offset, offset_s=offset
+        )
+        assert got == math.inf
+        assert sum(stepped) <= math.floor(losing / model.dt_max)
+        saved += math.floor(guess / model.dt_max) - sum(stepped)
+    assert saved >= len(waits)  # steps the guesses would have cooled for

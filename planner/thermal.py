@@ -1052,17 +1052,16 @@ class ThermalModel:
         Such an answer is not remembered for :meth:`travel_scan`. ``first``: the search's
         first candidate, ``travel_scan(state, 0.0, …)``, when the caller has run it.
 
-        Before a first candidate the caller could not use (``hi + offset_s > beaten_s``: a
-        lane guessed to need a longer wait than the best lane's), the search tries the
-        shortest wait that already loses (:func:`losing_from`) and gives up when the pass is
-        still too hot after it. The first candidate would have cooled the sheet for the
-        whole guess to learn the same: at 200² most of the waits' cooling went there
-        (1007-triangle dome: 395,000 cooling steps in 3,915 wait searches -> 109,000, the
-        plan 58.9 -> 46.4 s), and the plans of every benchmark model are the same (command
-        hashes). A longer wait can only lose, so a search that now gives up returns
-        what its caller would have discarded, except where the excess rises again with the
-        wait (a shorter wait safe, the losing one not): then the lane is passed over for
-        the one the caller has.
+        Before a first candidate the caller could not use (a lane guessed to need a longer
+        wait than would beat the best lane's), the search tries the shortest wait that
+        already loses (:func:`wait_kernels.losing_from`) and gives up when the pass is still
+        too hot after it. The first candidate would have cooled the sheet for the whole guess
+        to learn the same: at 200² most of the waits' cooling went there (1007-triangle dome:
+        395,000 cooling steps in 3,915 wait searches -> 109,000, the plan 58.9 -> 46.4 s),
+        and the plans of every benchmark model are the same (command hashes). A longer wait
+        can only lose, so a search that now gives up returns what its caller would have
+        discarded, except where the excess rises again with the wait (a shorter wait safe,
+        the losing one not): then the lane is passed over for the one the caller has.
 
         Waiting is not always monotone (heat from an earlier pass can spread towards this
         segment), so the wait is the first feasible one on an increasing sequence of
@@ -1130,7 +1129,7 @@ class ThermalModel:
             found = self._min_wait_kernel(state, p, t_upper_c, f_lo, hi, bound, beaten_s, offset_s)
             if found is not None:
                 return found
-        losing = losing_from(beaten_s, offset_s)
+        losing = wk.losing_from(beaten_s, offset_s)
         if losing < hi and excess(losing) > 0:
             return math.inf
         for _ in range(64):  # the bound holds in exact arithmetic; guard against rounding
@@ -1371,15 +1370,6 @@ def conduction_matrix(links: Links, r0: float) -> Any:
     cols = np.concatenate([q, p, np.arange(ny * nx)])
     vals = np.concatenate([-w, -w, diag])
     return sp.csc_matrix((vals, (rows, cols)), shape=(ny * nx, ny * nx))
-
-
-def losing_from(beaten_s: float, offset_s: float) -> float:
-    """The shortest wait ``w`` with ``w + offset_s >= beaten_s`` (floating point): from it
-    on, a wait cannot beat ``beaten_s`` (:meth:`ThermalModel.min_wait`)."""
-    wait = beaten_s - offset_s
-    while wait + offset_s < beaten_s:
-        wait = math.nextafter(wait, math.inf)
-    return wait
 
 
 class _Krylov:

@@ -57,6 +57,17 @@ def _wait_steps(seconds, dt_max, r0, beta, kappa):  # noqa: ANN001, ANN202
 
 
 @numba.njit(cache=True)
+def losing_from(beaten, offset):  # noqa: ANN001, ANN201
+    """A wait from which on no wait beats ``beaten`` (``w + offset >= beaten`` in floating
+    point): ``beaten - offset``, stepped up an ulp at a time until it loses, so the shortest
+    such wait or an ulp above it (``ThermalModel.min_wait``'s give-up, here and there)."""
+    wait = beaten - offset
+    while wait + offset < beaten:
+        wait = np.nextafter(wait, math.inf)
+    return wait
+
+
+@numba.njit(cache=True)
 def min_wait_steps(
     padded, scratch, wx, wy, watch, masked, ta,
     time_s, deposited_j, lost_j, capacity,
@@ -94,9 +105,7 @@ def min_wait_steps(
     best_time = best_dep = best_lost = best_max = best_peak = 0.0
 
     # ThermalModel.min_wait's give-up before a first candidate the caller cannot use
-    losing = beaten - offset
-    while losing + offset < beaten:
-        losing = np.nextafter(losing, math.inf)
+    losing = losing_from(beaten, offset)
     if losing < hi:
         f_losing, _, _, _, _, _, _, ok = _candidate(losing, kept_states, fixed)
         if not ok:

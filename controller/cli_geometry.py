@@ -76,6 +76,7 @@ def net(
     human = (
         f"{summary['name']}: {summary['faces']} faces, {summary['creases']} creases, "
         f"cut {summary['cut_length_mm']:.1f} mm, tree depth {summary['tree_depth']}, "
+        f"narrowest face {summary['narrowest_face_mm']:g} mm, "
         f"{summary['size_mm'][0]:.1f} x {summary['size_mm'][1]:.1f} mm ({seconds:.2f} s)\n"
         f"wrote {', '.join(map(str, written))}"
     )

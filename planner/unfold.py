@@ -50,6 +50,7 @@ from .kinematics import boundary_loop
 from .mesh_io import coplanar_labels, load_mesh
 from .netfile import Crease, Cut, Face, Net, SourceMesh
 from .profiles import Machine
+from .thermal import narrowest_face_mm
 from .tolerances import tol
 
 #: root faces tried, in order of (eccentricity in the face graph, -area)
@@ -741,6 +742,8 @@ def net_summary(net: Net) -> dict[str, object]:
         "creases": len(net.scanned_creases()),
         "cut_length_mm": round(cut, 3),
         "tree_depth": depth,
+        # what the thermal check must resolve and a plan refuses below the sheet's thickness
+        "narrowest_face_mm": round(narrowest_face_mm(net), 3),
         "bbox_mm": [round(float(v), 3) for v in (*lo, *hi)],
         "size_mm": [round(float(v), 3) for v in hi - lo],
     }

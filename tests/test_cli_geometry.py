@@ -100,7 +100,10 @@ def test_net_writes_json_svg_and_dxf_that_read_back(tmp_path):
     )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.stdout)
-    for key in ("faces", "creases", "cut_length_mm", "tree_depth", "bbox_mm", "seconds"):
+    for key in (
+        "faces", "creases", "cut_length_mm", "tree_depth", "narrowest_face_mm", "bbox_mm",
+        "seconds",
+    ):  # fmt: skip
         assert key in summary
     net = load_net(out)
     assert summary["faces"] == len(net.faces) == 14 and summary["creases"] == 13

@@ -106,6 +106,7 @@ def test_ranking_prefers_positive_shallow_trees(nets):
 def test_summary_reports_cut_length_and_box(nets):
     s = net_summary(nets["closed-cube"])
     assert s["faces"] == 6 and s["creases"] == 5 and s["tree_depth"] >= 1
+    assert s["narrowest_face_mm"] == pytest.approx(20.0)  # every face a 20 mm square
     # a cube net of six 20 mm squares: 24 edges of the cube outline minus the 5 creases, x2
     assert s["cut_length_mm"] == pytest.approx((4 * 6 - 2 * 5) * 20.0)
     x0, y0, x1, y1 = s["bbox_mm"]

@@ -17,9 +17,11 @@ grid), the lower bound (beam time + least travel, ``planner/bounds.py``), their 
 peak, and for the 50-cell rows the part's peak replayed on cells half as large
 (``peak_part_2x_c``, with ``resolved_2x``: whether those cells resolve the net's narrowest
 face, ``thermal.CELLS_ACROSS_FACE``); ``growth_slope`` is the log-log slope of planning time
-over triangles from 191 to 2039 per grid. ``growth_weighted`` (and its slope) repeats the 50-cell rows with the weighted
-search (``--search-weight 3``; ``astar_50_weighted`` for the antenna), which trusts the local
-planner's order and evaluates a tenth of the edges. ``--quick`` leaves out 2039 triangles
+over triangles from 191 to 2039 per grid. ``growth_weighted`` (and its slopes) repeats the
+rows at both grids with the weighted search (``--search-weight 3``; ``astar_50_weighted`` for
+the antenna), which trusts the local planner's order and evaluates a tenth of the edges; from
+519 triangles up its plans are weight 1's, so there its 200-cell rows time little more than
+the fine run. ``--quick`` leaves out 2039 triangles
 (CI). ``cli_startup_s`` is ``bench/cli_startup.py``'s figure (min of 5 fresh processes).
 
     .venv/bin/python bench/planning.py [--json] [--model antenna] [--skip-optimality]
@@ -33,6 +35,7 @@ antenna and <= 1.30 at 1007 triangles.
 
 from __future__ import annotations
 
+import itertools
 import math
 import sys
 import time
@@ -152,7 +155,7 @@ def growth(
     material: Material, machine: Machine, quick: bool
 ) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """One row per dome and grid: planning time, fabrication time, baseline, bound, peak; and
-    the same rows at 50 cells with the weighted search (:data:`FAST_SEARCH_WEIGHT`)."""
+    the same rows with the weighted search (:data:`FAST_SEARCH_WEIGHT`)."""
     rows, weighted = [], []
     for triangles, rings in GROWTH_RINGS.items():
         if quick and triangles > QUICK_TRIANGLES:
@@ -160,7 +163,7 @@ def growth(
         name = f"dome-{triangles}"
         net = unfold(validate_mesh(dome(50.0, 8.0, rings=rings), name), name, machine)
         no_delay_s = None
-        for grid, weight in [*((g, 1.0) for g in GROWTH_GRIDS), (50, FAST_SEARCH_WEIGHT)]:
+        for weight, grid in itertools.product((1.0, FAST_SEARCH_WEIGHT), GROWTH_GRIDS):
             started = time.perf_counter()
             planner = Planner(
                 net, material, machine, samples=20, k=10, grid=grid, seed=0, search_weight=weight
